@@ -1,0 +1,40 @@
+# Two entry points for a fresh machine: `make demo` and `make test`. Both install what they
+# need: PyTorch (for libtorch, linked by tampkit-worker only) into .venv, then build.
+SHELL := /bin/bash
+TORCH_VERSION := 2.13.0
+VENV := $(CURDIR)/.venv
+TORCH_STAMP := $(VENV)/.torch-$(TORCH_VERSION)
+# torch-sys finds libtorch by asking the python3 on PATH (LIBTORCH_USE_PYTORCH=1 is set in
+# .cargo/config.toml); the binaries get an rpath to it, so nothing is needed at run time.
+export PATH := $(VENV)/bin:$(PATH)
+CARGO ?= cargo
+
+.PHONY: demo test build venv bench clean-store
+
+demo: build
+	./target/debug/tampkit run experiments/smoke.toml --out out/smoke
+	@echo
+	@echo "outputs: out/smoke/<stage>/ (links into the store .tampkit/), out/smoke/run.json"
+	@echo "again:   ./target/debug/tampkit run experiments/smoke.toml   (everything cached)"
+
+test: build
+	$(CARGO) test --workspace --no-fail-fast 2>&1 | tee target/test.log; exit $${PIPESTATUS[0]}
+
+# Bins and tests in one invocation: one feature resolution, so `make test` after `make demo`
+# (or the reverse) rebuilds nothing.
+build: $(TORCH_STAMP)
+	$(CARGO) build --workspace --bins --tests
+
+venv: $(TORCH_STAMP)
+
+$(TORCH_STAMP):
+	python3 -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check torch==$(TORCH_VERSION)
+	touch $@
+
+# Medians of a cached `tampkit run` (process start to exit) and other benchmarks.
+bench: build
+	./target/debug/tampkit bench cached-run experiments/smoke.toml
+
+clean-store:
+	rm -rf .tampkit out

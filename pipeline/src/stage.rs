@@ -1,0 +1,211 @@
+//! The stage contract: what a stage declares and what the executor calls.
+//!
+//! A stage declares its config section ([`ParamSpec`]s), a code version, the artifacts it
+//! reads and the artifacts it writes. Its work is split into shards; each shard is run with a
+//! [`ShardCtx`] that holds the resolved config, the input artifacts and an empty directory to
+//! write the shard's files into. The executor commits a shard only after it returns `Ok`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ParamSpec, Value};
+use crate::store::{Artifact, FileEntry};
+
+/// A failure inside a stage.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    /// A config combination the spec alone cannot rule out (e.g. box outside the table).
+    #[error("[{stage}] {message}")]
+    Config { stage: String, message: String },
+    #[error("[{stage}] {message}")]
+    Failed { stage: String, message: String },
+    #[error("input {artifact}: {message}")]
+    Input { artifact: String, message: String },
+    #[error("cancelled")]
+    Cancelled,
+}
+
+impl StageError {
+    pub fn failed(stage: &str, e: impl std::fmt::Display) -> Self {
+        StageError::Failed { stage: stage.into(), message: e.to_string() }
+    }
+}
+
+/// One unit of a stage's work. `id` names its files (`<id>.parquet` …) and must be unique
+/// within the stage; `items` is what progress counts (scenes, solves, …).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShardSpec {
+    pub id: String,
+    pub items: u64,
+    /// Whatever the stage needs to know which part of the work this is.
+    pub params: serde_json::Value,
+}
+
+/// What a finished shard reports.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct ShardOutcome {
+    /// Rows written per table, e.g. {"scenes": 16}.
+    pub rows: BTreeMap<String, u64>,
+}
+
+/// A stage's resolved config section (defaults filled, validated), plus the experiment seed.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StageConfig {
+    pub stage: String,
+    pub values: BTreeMap<String, Value>,
+    pub seed: u64,
+}
+
+impl StageConfig {
+    fn get(&self, key: &str) -> Result<&Value, StageError> {
+        self.values.get(key).ok_or_else(|| StageError::Config { stage: self.stage.clone(), message: format!("missing `{key}`") })
+    }
+    fn mistyped(&self, key: &str, want: &str) -> StageError {
+        StageError::Config { stage: self.stage.clone(), message: format!("`{key}` is not {want}") }
+    }
+    pub fn int(&self, key: &str) -> Result<i64, StageError> {
+        match self.get(key)? {
+            Value::Int(i) => Ok(*i),
+            _ => Err(self.mistyped(key, "an integer")),
+        }
+    }
+    pub fn usize(&self, key: &str) -> Result<usize, StageError> {
+        usize::try_from(self.int(key)?).map_err(|_| self.mistyped(key, "a non-negative integer"))
+    }
+    pub fn float(&self, key: &str) -> Result<f64, StageError> {
+        match self.get(key)? {
+            Value::Float(x) => Ok(*x),
+            Value::Int(i) => Ok(*i as f64),
+            _ => Err(self.mistyped(key, "a number")),
+        }
+    }
+    pub fn range(&self, key: &str) -> Result<[f64; 2], StageError> {
+        match self.get(key)? {
+            Value::Range(r) => Ok(*r),
+            _ => Err(self.mistyped(key, "a range")),
+        }
+    }
+    pub fn str(&self, key: &str) -> Result<&str, StageError> {
+        match self.get(key)? {
+            Value::Str(s) => Ok(s),
+            _ => Err(self.mistyped(key, "a string")),
+        }
+    }
+    pub fn bool(&self, key: &str) -> Result<bool, StageError> {
+        match self.get(key)? {
+            Value::Bool(b) => Ok(*b),
+            _ => Err(self.mistyped(key, "a boolean")),
+        }
+    }
+}
+
+/// The committed input artifacts of a stage, by artifact name.
+#[derive(Debug, Clone, Default)]
+pub struct Inputs {
+    pub artifacts: BTreeMap<String, Artifact>,
+}
+
+impl Inputs {
+    pub fn get(&self, name: &str) -> Result<&Artifact, StageError> {
+        self.artifacts
+            .get(name)
+            .ok_or_else(|| StageError::Input { artifact: name.into(), message: "not among this stage's inputs".into() })
+    }
+}
+
+/// Everything a shard run sees.
+pub struct ShardCtx<'a> {
+    pub config: &'a StageConfig,
+    pub inputs: &'a Inputs,
+    pub shard: &'a ShardSpec,
+    /// An empty directory; the shard's files go here and nowhere else.
+    pub out_dir: &'a Path,
+    pub cancel: &'a CancelFlag,
+}
+
+impl ShardCtx<'_> {
+    /// Path for a file of this shard: `<out_dir>/<shard id>.<suffix>`.
+    pub fn file(&self, suffix: &str) -> PathBuf {
+        self.out_dir.join(format!("{}.{suffix}", self.shard.id))
+    }
+}
+
+/// Set on Ctrl-C; long shards poll it between items.
+#[derive(Debug, Clone, Default)]
+pub struct CancelFlag(Arc<AtomicBool>);
+
+impl CancelFlag {
+    pub fn cancel(&self) {
+        self.0.store(true, Ordering::SeqCst)
+    }
+    pub fn is_cancelled(&self) -> bool {
+        self.0.load(Ordering::SeqCst)
+    }
+    pub fn check(&self) -> Result<(), StageError> {
+        if self.is_cancelled() { Err(StageError::Cancelled) } else { Ok(()) }
+    }
+}
+
+/// A pipeline stage.
+pub trait Stage: Send + Sync {
+    /// Stage name; also its config section and its store directory.
+    fn name(&self) -> &'static str;
+    /// Code version: bump it when the stage's output for the same config changes.
+    fn version(&self) -> u32;
+    /// The config section.
+    fn params(&self) -> Vec<ParamSpec>;
+    /// Names of the artifacts this stage reads.
+    fn inputs(&self) -> Vec<&'static str>;
+    /// Names of the artifacts this stage writes (one artifact per stage so far: its name).
+    fn outputs(&self) -> Vec<&'static str> {
+        vec![self.name()]
+    }
+    /// Whether the experiment seed is part of this stage's key.
+    fn uses_seed(&self) -> bool {
+        false
+    }
+    /// Whether the stage must run in a `tampkit-worker` process (stages that link libtorch).
+    fn needs_worker(&self) -> bool {
+        false
+    }
+    /// Cross-key checks the per-key spec cannot express; errors here are bad input.
+    fn validate(&self, _config: &StageConfig) -> Result<(), StageError> {
+        Ok(())
+    }
+    /// The shards of the work, from the config and the inputs. Must be cheap and deterministic.
+    fn shards(&self, config: &StageConfig, inputs: &Inputs) -> Result<Vec<ShardSpec>, StageError>;
+    /// Runs one shard, writing its files under `ctx.out_dir`.
+    fn run_shard(&self, ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError>;
+}
+
+/// The stages one binary knows, in registration order.
+#[derive(Clone, Default)]
+pub struct Registry {
+    stages: Vec<Arc<dyn Stage>>,
+}
+
+impl Registry {
+    pub fn new() -> Self {
+        Self::default()
+    }
+    pub fn register(&mut self, stage: Arc<dyn Stage>) -> &mut Self {
+        self.stages.retain(|s| s.name() != stage.name());
+        self.stages.push(stage);
+        self
+    }
+    pub fn get(&self, name: &str) -> Option<&Arc<dyn Stage>> {
+        self.stages.iter().find(|s| s.name() == name)
+    }
+    pub fn stages(&self) -> &[Arc<dyn Stage>] {
+        &self.stages
+    }
+}
+
+/// Finds a file of an input artifact by name, checking its content hash first.
+pub fn verified_input(artifact: &Artifact, file: &FileEntry) -> Result<PathBuf, StageError> {
+    artifact.verify_file(file).map_err(|e| StageError::Input { artifact: artifact.manifest.stage.clone(), message: e.to_string() })
+}

@@ -1,0 +1,109 @@
+//! Running a shard in another process: the `tampkit-worker` protocol.
+//!
+//! The executor writes a [`WorkerTask`] (JSON) next to the stage's staging directory and
+//! spawns `tampkit-worker shard TASK.json`. The worker opens the store, loads the input
+//! artifacts by key, runs the shard with [`crate::exec::run_shard`] (the in-process code path)
+//! and commits it; its exit status says whether it did. Stages that link libtorch always run
+//! this way, so the `tampkit` binary itself never loads libtorch; a cluster backend would
+//! submit the same command as a job.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde::{Deserialize, Serialize};
+
+use crate::exec::worker_task;
+use crate::plan::PlannedStage;
+use crate::stage::{CancelFlag, Inputs, Registry, ShardSpec, StageConfig};
+use crate::store::{Lookup, ShardRecord, Store};
+
+/// Name of the worker binary.
+pub const WORKER_BIN: &str = "tampkit-worker";
+
+/// Everything a worker needs to run one shard.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct WorkerTask {
+    pub store: PathBuf,
+    pub stage: String,
+    pub version: u32,
+    pub key: String,
+    pub config: StageConfig,
+    /// Input artifact name → (producing stage, key, version).
+    pub inputs: BTreeMap<String, (String, String, u32)>,
+    pub shard: ShardSpec,
+    pub staging_dir: PathBuf,
+}
+
+/// Where the worker binary is: `$TAMPKIT_WORKER`, else beside the running executable.
+pub fn locate_worker(explicit: Option<&Path>) -> Result<PathBuf, String> {
+    if let Some(p) = explicit {
+        return Ok(p.to_path_buf());
+    }
+    if let Some(p) = std::env::var_os("TAMPKIT_WORKER") {
+        return Ok(PathBuf::from(p));
+    }
+    let exe = std::env::current_exe().map_err(|e| format!("cannot locate the running executable: {e}"))?;
+    let dir = exe.parent().ok_or("the running executable has no directory")?;
+    // Test binaries live in target/<profile>/deps; the worker one level up.
+    for d in [dir, dir.parent().unwrap_or(dir)] {
+        let p = d.join(WORKER_BIN);
+        if p.is_file() {
+            return Ok(p);
+        }
+    }
+    Err(format!("{WORKER_BIN} not found beside {} (build it with `make build`, or set TAMPKIT_WORKER)", exe.display()))
+}
+
+/// Runs one shard in a worker process and returns its committed record.
+pub fn run_in_worker(
+    store: &Store,
+    p: &PlannedStage,
+    inputs: &Inputs,
+    shard: &ShardSpec,
+    staging_dir: &Path,
+    worker_exe: Option<&Path>,
+) -> Result<ShardRecord, String> {
+    let exe = locate_worker(worker_exe)?;
+    let task = worker_task(store, p, inputs, shard, staging_dir);
+    let task_path = staging_dir.join(format!(".task-{}.json", shard.id));
+    crate::store::write_json_atomic(&task_path, &task).map_err(|e| e.to_string())?;
+    let output = Command::new(&exe)
+        .arg("shard")
+        .arg(&task_path)
+        .output()
+        .map_err(|e| format!("cannot start {}: {e}", exe.display()));
+    let _ = std::fs::remove_file(&task_path);
+    let output = output?;
+    if !output.status.success() {
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        let last = stderr.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("").trim().to_string();
+        return Err(format!("{WORKER_BIN} exited with {}: {last}", output.status));
+    }
+    let rec_path = staging_dir.join(format!("shard-{}", shard.id)).join("shard.json");
+    let text = std::fs::read_to_string(&rec_path).map_err(|e| format!("{}: {e}", rec_path.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", rec_path.display()))
+}
+
+/// The worker side: reads a task file and runs its shard. Returns a message on failure.
+pub fn serve_task(registry: &Registry, task_path: &Path) -> Result<ShardRecord, String> {
+    let text = std::fs::read_to_string(task_path).map_err(|e| format!("{}: {e}", task_path.display()))?;
+    let task: WorkerTask = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", task_path.display()))?;
+    let stage = registry.get(&task.stage).ok_or_else(|| format!("this worker has no stage `{}`", task.stage))?;
+    if stage.version() != task.version {
+        return Err(format!("stage {} is version {} here, the task wants {}", task.stage, stage.version(), task.version));
+    }
+    let store = Store::at(&task.store);
+    let mut inputs = Inputs::default();
+    for (artifact, (stage_name, key, version)) in &task.inputs {
+        match store.lookup(stage_name, key, *version) {
+            Lookup::Complete(a) => {
+                inputs.artifacts.insert(artifact.clone(), a);
+            }
+            Lookup::Missing => return Err(format!("input {artifact} ({stage_name}/{key}) is not in the store")),
+            Lookup::Corrupt(why) => return Err(format!("input {artifact} ({stage_name}/{key}) is corrupt: {why}")),
+        }
+    }
+    let cancel = CancelFlag::default();
+    crate::exec::run_shard(stage.as_ref(), &task.config, &inputs, &task.shard, &task.staging_dir, &cancel).map_err(|e| e.to_string())
+}

@@ -1,0 +1,121 @@
+//! Parquet writing and validated reading for any [`SchemaDef`].
+
+use std::collections::HashMap;
+use std::fs::File;
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow::datatypes::{Field, Schema, SchemaRef};
+use arrow::record_batch::RecordBatch;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::metadata::KeyValue;
+use parquet::file::properties::WriterProperties;
+
+use crate::{Result, SchemaError, META_SCHEMA, META_VERSION};
+
+/// A named, versioned table layout.
+#[derive(Debug, Clone)]
+pub struct SchemaDef {
+    pub name: &'static str,
+    pub version: u32,
+    pub fields: Vec<Field>,
+}
+
+impl SchemaDef {
+    /// The Arrow schema, with name and version in its metadata.
+    pub fn arrow_schema(&self) -> SchemaRef {
+        let meta: HashMap<String, String> = [
+            (META_SCHEMA.to_string(), self.name.to_string()),
+            (META_VERSION.to_string(), self.version.to_string()),
+        ]
+        .into();
+        Arc::new(Schema::new_with_metadata(self.fields.clone(), meta))
+    }
+
+    /// Checks that `schema` is this table at this version with exactly these columns.
+    pub fn check(&self, path: &str, schema: &Schema) -> Result<()> {
+        let meta = schema.metadata();
+        let found = meta.get(META_SCHEMA).cloned().unwrap_or_else(|| "<none>".into());
+        if found != self.name {
+            return Err(SchemaError::WrongTable { path: path.into(), expected: self.name.into(), found });
+        }
+        let version = meta.get(META_VERSION).cloned().unwrap_or_else(|| "<none>".into());
+        if version != self.version.to_string() {
+            return Err(SchemaError::WrongVersion {
+                path: path.into(),
+                table: self.name.into(),
+                expected: self.version,
+                found: version,
+            });
+        }
+        for want in &self.fields {
+            let col = |message: String| SchemaError::Column { path: path.into(), column: want.name().clone(), message };
+            let got = schema.field_with_name(want.name()).map_err(|_| col("missing".into()))?;
+            if got.data_type() != want.data_type() {
+                return Err(col(format!("type {} where {} is expected", got.data_type(), want.data_type())));
+            }
+            if got.is_nullable() && !want.is_nullable() {
+                return Err(col("nullable where a non-null column is expected".into()));
+            }
+        }
+        if schema.fields().len() != self.fields.len() {
+            let extra: Vec<&str> = schema
+                .fields()
+                .iter()
+                .map(|f| f.name().as_str())
+                .filter(|n| !self.fields.iter().any(|w| w.name() == n))
+                .collect();
+            return Err(SchemaError::Column {
+                path: path.into(),
+                column: extra.join(", "),
+                message: "not part of this schema version".into(),
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Rows per Parquet row group unless a table asks otherwise.
+pub const DEFAULT_ROW_GROUP_ROWS: usize = 64 * 1024;
+
+/// Writes `batches` (already in `def`'s layout) to `path` as one zstd Parquet file.
+pub fn write_batches(path: &Path, def: &SchemaDef, batches: &[RecordBatch], row_group_rows: usize) -> Result<()> {
+    let p = path.display().to_string();
+    let schema = def.arrow_schema();
+    let props = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).map_err(|e| pq_err(&p, e))?))
+        .set_max_row_group_row_count(Some(row_group_rows.max(1)))
+        .set_key_value_metadata(Some(vec![
+            KeyValue::new(META_SCHEMA.to_string(), def.name.to_string()),
+            KeyValue::new(META_VERSION.to_string(), def.version.to_string()),
+        ]))
+        .build();
+    let file = File::create(path).map_err(|source| SchemaError::Io { path: p.clone(), source })?;
+    let mut writer = ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(|e| pq_err(&p, e))?;
+    for batch in batches {
+        let batch = RecordBatch::try_new(schema.clone(), batch.columns().to_vec()).map_err(|e| SchemaError::Build {
+            table: def.name.into(),
+            message: e.to_string(),
+        })?;
+        writer.write(&batch).map_err(|e| pq_err(&p, e))?;
+    }
+    let file = writer.into_inner().map_err(|e| pq_err(&p, e))?;
+    file.sync_all().map_err(|source| SchemaError::Io { path: p, source })?;
+    Ok(())
+}
+
+/// Reads a whole file after checking that it holds `def`'s table at `def`'s version.
+pub fn read_batches(path: &Path, def: &SchemaDef) -> Result<Vec<RecordBatch>> {
+    let p = path.display().to_string();
+    let file = File::open(path).map_err(|source| SchemaError::Io { path: p.clone(), source })?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| pq_err(&p, e))?;
+    def.check(&p, builder.schema())?;
+    let reader = builder.build().map_err(|e| pq_err(&p, e))?;
+    reader.map(|b| b.map_err(|e| pq_err(&p, e))).collect()
+}
+
+fn pq_err(path: &str, e: impl std::fmt::Display) -> SchemaError {
+    SchemaError::Parquet { path: path.into(), message: e.to_string() }
+}

@@ -1,0 +1,322 @@
+//! `tampkit`: runs experiments (declarative pipelines), reports their status and lists runs.
+//!
+//! This binary never links libtorch (it starts in milliseconds); stages that need it run in
+//! `tampkit-worker` processes. Exit codes: 0 success, 1 a stage failed, 2 bad input (nothing
+//! written), 130 interrupted.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+use pipeline::exec::{Outcome, RunOptions};
+use pipeline::plan::StageState;
+use pipeline::registry::{self, RunRecord};
+use pipeline::run::{self, RunError, RunRequest};
+use pipeline::store::Store;
+use pipeline::CancelFlag;
+
+#[derive(Parser)]
+#[command(name = "tampkit", version = project_version(), about = "Learned TAMP experiments: data, training, evaluation, reports")]
+struct Cli {
+    /// Store directory [default: .tampkit]
+    #[arg(long, global = true, env = "TAMPKIT_STORE")]
+    store: Option<PathBuf>,
+    /// Log format on stderr.
+    #[arg(long, global = true, default_value = "text", value_parser = ["text", "json"])]
+    log_format: String,
+    /// More log output (-v info, -vv debug).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Args)]
+struct ExpArgs {
+    /// Experiment file (TOML).
+    experiment: PathBuf,
+    /// Override a key: --set section.key=value (validated like the file).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run an experiment: compute every stage that is not cached.
+    Run {
+        #[command(flatten)]
+        exp: ExpArgs,
+        /// Parallel jobs (threads) [default: number of cores]
+        #[arg(short, long)]
+        jobs: Option<usize>,
+        /// Recompute STAGE and everything that depends on it.
+        #[arg(long, value_name = "STAGE")]
+        force: Vec<String>,
+        /// Run STAGE's shards in tampkit-worker processes.
+        #[arg(long, value_name = "STAGE")]
+        isolate: Vec<String>,
+        /// Link the run's artifacts under DIR/<stage>/ and write DIR/run.json.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Only say what would run (same as `tampkit status`).
+        #[arg(long)]
+        dry_run: bool,
+    },
+    /// Say for each stage: cached, stale (and why) or missing. Runs nothing.
+    Status {
+        #[command(flatten)]
+        exp: ExpArgs,
+    },
+    /// List runs, newest first.
+    Runs {
+        /// Only runs of this experiment (name or file path).
+        #[arg(long, short)]
+        experiment: Option<String>,
+        /// At most this many.
+        #[arg(long, short = 'n', default_value_t = 20)]
+        limit: usize,
+    },
+    /// Benchmarks, printed as medians.
+    Bench {
+        #[command(subcommand)]
+        what: Bench,
+    },
+    /// Show one run (id, unique id prefix, or `latest`).
+    Show {
+        run: String,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
+enum Bench {
+    /// Wall time of a whole `tampkit run` process whose stages are all cached.
+    CachedRun {
+        experiment: PathBuf,
+        /// Repetitions.
+        #[arg(short, long, default_value_t = 30)]
+        n: usize,
+    },
+}
+
+fn project_version() -> &'static str {
+    concat!(env!("CARGO_PKG_VERSION"), " (", env!("TAMPKIT_GIT"), ")")
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let level = match cli.verbose {
+        0 => "warn,tampkit=info,pipeline=info",
+        1 => "info",
+        _ => "debug",
+    };
+    pipeline::init_logging(cli.log_format == "json", level);
+    let store_root = cli.store.clone().unwrap_or_else(|| PathBuf::from(".tampkit"));
+    let code = match cli.command {
+        Command::Run { exp, jobs, force, isolate, out, dry_run } => {
+            if dry_run {
+                status(&exp, &store_root)
+            } else {
+                let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+                run_cmd(exp, &store_root, jobs, force, isolate, out)
+            }
+        }
+        Command::Status { exp } => status(&exp, &store_root),
+        Command::Runs { experiment, limit } => runs(&store_root, experiment.as_deref(), limit),
+        Command::Show { run, json } => show(&store_root, &run, json),
+        Command::Bench { what: Bench::CachedRun { experiment, n } } => bench_cached_run(&store_root, &experiment, n),
+    };
+    ExitCode::from(code)
+}
+
+fn run_cmd(exp: ExpArgs, store: &Path, jobs: usize, force: Vec<String>, isolate: Vec<String>, out: Option<PathBuf>) -> u8 {
+    let registry = catalog::registry();
+    let cancel = CancelFlag::default();
+    {
+        let cancel = cancel.clone();
+        let _ = ctrlc::set_handler(move || {
+            if cancel.is_cancelled() {
+                eprintln!("second interrupt: exiting now");
+                std::process::exit(130);
+            }
+            eprintln!("interrupt: finishing the shards in flight (Ctrl-C again to exit now)");
+            cancel.cancel();
+        });
+    }
+    let req = RunRequest {
+        experiment: exp.experiment,
+        overrides: exp.overrides,
+        store: store.to_path_buf(),
+        options: RunOptions { jobs, force, isolate, worker_exe: None, project_version: project_version().to_string() },
+        out: out.clone(),
+    };
+    let progress = pipeline::progress::for_stderr();
+    match run::run(&registry, &req, progress.as_ref(), &cancel) {
+        Ok(rec) => {
+            print_record(&rec);
+            if let Some(out) = out {
+                println!("outputs: {}/<stage>/ (links into {}), {}/run.json", out.display(), store.display(), out.display());
+            }
+            0
+        }
+        Err(e) => {
+            if !matches!(e, RunError::Input(_)) {
+                if let Ok(rec) = registry::find(&Store::at(store), "latest") {
+                    print_record(&rec);
+                }
+            }
+            eprintln!("error: {e}");
+            e.exit_code() as u8
+        }
+    }
+}
+
+fn print_record(rec: &RunRecord) {
+    println!("run {}  {}  {:.3} s  (store {})", rec.id, rec.shown_status(), rec.wall_secs.unwrap_or(0.0), rec.store.display());
+    println!("{:<10} {:<22} {:<9} {:>9} {:>14}  rows", "stage", "key", "outcome", "wall", "shards");
+    for s in &rec.stages {
+        let outcome = match s.outcome {
+            Outcome::Cached => "cached",
+            Outcome::Ran => "ran",
+            Outcome::Failed => "FAILED",
+            Outcome::Cancelled => "cancelled",
+            Outcome::Skipped => "skipped",
+        };
+        let shards = if s.shards_resumed > 0 {
+            format!("{}/{} +{} resumed", s.shards_run, s.shards_total, s.shards_resumed)
+        } else {
+            format!("{}/{}", s.shards_run, s.shards_total)
+        };
+        let rows: Vec<String> = s.rows.iter().map(|(t, n)| format!("{t}={n}")).collect();
+        println!("{:<10} {:<22} {:<9} {:>7.2} s {:>14}  {}", s.stage, s.key, outcome, s.wall_secs, shards, rows.join(" "));
+        if let Some(r) = &s.recovered {
+            println!("{:<10} recovered a corrupt artifact: {r}", "");
+        }
+        if let Some(e) = &s.error {
+            println!("{:<10} {e}", "");
+        }
+    }
+    if !rec.stages.is_empty() && rec.stages.iter().all(|s| s.outcome == Outcome::Cached) {
+        println!("every stage is cached; nothing ran");
+    }
+}
+
+fn status(exp: &ExpArgs, store: &Path) -> u8 {
+    let registry = catalog::registry();
+    let (_, plan) = match run::prepare(&registry, &exp.experiment, &exp.overrides) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return e.exit_code() as u8;
+        }
+    };
+    for s in pipeline::plan::status(&plan, &Store::at(store)) {
+        let partial = if s.committed_shards > 0 { format!(" ({} shards committed, will resume)", s.committed_shards) } else { String::new() };
+        match s.state {
+            StageState::Cached => println!("{:<10} {:<22} cached", s.name, s.key),
+            StageState::Missing => println!("{:<10} {:<22} missing{partial}", s.name, s.key),
+            StageState::Corrupt(why) => println!("{:<10} {:<22} corrupt: {why} (will recompute)", s.name, s.key),
+            StageState::Stale(reasons) => println!("{:<10} {:<22} stale: {}{partial}", s.name, s.key, reasons.join("; ")),
+        }
+    }
+    0
+}
+
+fn runs(store: &Path, experiment: Option<&str>, limit: usize) -> u8 {
+    let all = registry::list(&Store::at(store));
+    let matches = |r: &RunRecord| match experiment {
+        None => true,
+        Some(e) => r.experiment_name == e || r.experiment == Path::new(e) || r.experiment.file_stem().is_some_and(|s| s == e),
+    };
+    println!("{:<26} {:<11} {:<20} {:>9}  stages (ran/cached)", "run", "status", "started", "wall");
+    for r in all.iter().filter(|r| matches(r)).take(limit) {
+        let ran = r.stages.iter().filter(|s| s.outcome == Outcome::Ran).count();
+        let cached = r.stages.iter().filter(|s| s.outcome == Outcome::Cached).count();
+        println!(
+            "{:<26} {:<11} {:<20} {:>7.2} s  {ran}/{cached}  {}{}",
+            r.id,
+            r.shown_status(),
+            r.started_at,
+            r.wall_secs.unwrap_or(0.0),
+            r.experiment.display(),
+            if r.overrides.is_empty() { String::new() } else { format!(" --set {}", r.overrides.join(" --set ")) }
+        );
+    }
+    0
+}
+
+fn show(store: &Path, id: &str, json: bool) -> u8 {
+    match registry::find(&Store::at(store), id) {
+        Ok(rec) => {
+            if json {
+                match serde_json::to_string_pretty(&rec) {
+                    Ok(t) => println!("{t}"),
+                    Err(e) => {
+                        eprintln!("error: {e}");
+                        return 1;
+                    }
+                }
+            } else {
+                println!("experiment {} ({}), file hash {}", rec.experiment.display(), rec.experiment_name, &rec.experiment_hash[..16.min(rec.experiment_hash.len())]);
+                if !rec.overrides.is_empty() {
+                    println!("overrides  {}", rec.overrides.join(", "));
+                }
+                println!("version    {}", rec.project_version);
+                println!("started    {}  ended {}  jobs {}", rec.started_at, rec.ended_at.as_deref().unwrap_or("-"), rec.jobs);
+                print_record(&rec);
+            }
+            0
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            2
+        }
+    }
+}
+
+fn bench_cached_run(store: &Path, experiment: &Path, n: usize) -> u8 {
+    let exe = match std::env::current_exe() {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return 1;
+        }
+    };
+    let once = || {
+        std::process::Command::new(&exe)
+            .arg("run")
+            .arg(experiment)
+            .env("TAMPKIT_STORE", store)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status()
+    };
+    // The first run computes whatever is missing; it is not timed.
+    match once() {
+        Ok(s) if s.success() => {}
+        other => {
+            eprintln!("error: the warm-up run failed: {other:?}");
+            return 1;
+        }
+    }
+    let mut ms: Vec<f64> = Vec::with_capacity(n);
+    for _ in 0..n.max(1) {
+        let t0 = std::time::Instant::now();
+        if !once().is_ok_and(|s| s.success()) {
+            eprintln!("error: a timed run failed");
+            return 1;
+        }
+        ms.push(t0.elapsed().as_secs_f64() * 1e3);
+    }
+    ms.sort_by(f64::total_cmp);
+    println!(
+        "cached `tampkit run {}`: median {:.1} ms, min {:.1} ms, max {:.1} ms over {} runs",
+        experiment.display(),
+        ms[ms.len() / 2],
+        ms[0],
+        ms[ms.len() - 1],
+        ms.len()
+    );
+    0
+}

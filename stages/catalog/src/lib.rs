@@ -1,0 +1,12 @@
+//! The catalogue of stages: one place that registers every stage, shared by the `tampkit`
+//! binary and `tampkit-worker` so that both see the same plan. Stages whose implementation
+//! links libtorch are declared here by their light half; the worker swaps in the heavy half.
+
+use pipeline::Registry;
+
+/// Every stage, in data-flow order.
+pub fn registry() -> Registry {
+    let mut r = Registry::new();
+    r.register(scenes::stage());
+    r
+}

@@ -1,0 +1,40 @@
+//! The learning stage's libtorch side (DESIGN.md §8). So far: the runtime probe that proves the
+//! toolchain (PyTorch wheel in `.venv`, rpath to its `lib/`) and reports which devices
+//! training can use. Everything here links libtorch, so it only ever runs inside
+//! `tampkit-worker`, never in the `tampkit` binary.
+
+use tch::{Device, Kind, Tensor};
+
+/// What the linked libtorch can do on this machine.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TorchInfo {
+    pub cuda_available: bool,
+    pub cuda_devices: i64,
+    /// Result of the probe computation (see [`probe`]); 30.0 when libtorch works.
+    pub probe: f64,
+}
+
+/// Runs a small autograd computation: for x = [1, 2, 3], y = Σ x² + x·W·x with W = I,
+/// ∂y/∂x = 4x, and the probe returns Σ ∂y/∂x = 24 plus y = 28 minus 22 = 30 — a value that only
+/// comes out if matmul, reduction and backward all work.
+pub fn probe(device: Device) -> Result<f64, tch::TchError> {
+    let x = Tensor::f_from_slice(&[1.0f64, 2.0, 3.0])?.to_device(device).set_requires_grad(true);
+    let w = Tensor::f_eye(3, (Kind::Double, device))?;
+    let y = x.f_square()?.f_sum(Kind::Double)? + x.f_matmul(&w)?.f_dot(&x)?;
+    y.f_backward()?;
+    let grad = x.grad().f_sum(Kind::Double)?.f_double_value(&[])?;
+    Ok(grad + y.f_double_value(&[])? - 22.0)
+}
+
+pub fn torch_info() -> Result<TorchInfo, tch::TchError> {
+    Ok(TorchInfo { cuda_available: tch::Cuda::is_available(), cuda_devices: tch::Cuda::device_count(), probe: probe(Device::Cpu)? })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn libtorch_autograd_runs() {
+        let v = super::probe(tch::Device::Cpu).unwrap();
+        assert!((v - 30.0).abs() < 1e-12, "probe gave {v}");
+    }
+}

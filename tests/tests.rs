@@ -1,0 +1,286 @@
+//! End-to-end tests of the `tampkit` binary: caching, overrides, kill and resume, errors,
+//! store corruption, worker processes, and reading artifacts back with polars.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+const TAMPKIT: &str = env!("CARGO_BIN_EXE_tampkit");
+
+fn worker_exe() -> PathBuf {
+    Path::new(TAMPKIT).with_file_name("tampkit-worker")
+}
+
+struct Sandbox {
+    dir: tempfile::TempDir,
+}
+
+impl Sandbox {
+    fn new() -> Self {
+        Self { dir: tempfile::tempdir().expect("tempdir") }
+    }
+    fn path(&self, p: &str) -> PathBuf {
+        self.dir.path().join(p)
+    }
+    fn store(&self) -> PathBuf {
+        self.path("store")
+    }
+    /// Writes an experiment file and returns its path.
+    fn experiment(&self, name: &str, text: &str) -> PathBuf {
+        let p = self.path(name);
+        std::fs::write(&p, text).expect("write experiment");
+        p
+    }
+    fn tampkit(&self, args: &[&str]) -> Output {
+        self.tampkit_in(&self.store(), args)
+    }
+    fn tampkit_in(&self, store: &Path, args: &[&str]) -> Output {
+        Command::new(TAMPKIT)
+            .args(args)
+            .env("TAMPKIT_STORE", store)
+            .env("TAMPKIT_WORKER", worker_exe())
+            .env_remove("TAMPKIT_TEST_SHARD_DELAY_MS")
+            .current_dir(self.dir.path())
+            .output()
+            .expect("run tampkit")
+    }
+}
+
+fn text(o: &Output) -> String {
+    format!("stdout:\n{}\nstderr:\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+fn ok(o: Output) -> String {
+    assert!(o.status.success(), "tampkit failed: {}", text(&o));
+    String::from_utf8_lossy(&o.stdout).to_string()
+}
+
+const SMALL: &str = "[experiment]\nseed = 1\n\n[scenes]\ntrain = 40\nval = 8\ntest = 8\nshard_size = 8\n";
+
+/// The scenes artifact directories of a store (one per key).
+fn artifact_dirs(store: &Path, stage: &str) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(store.join(stage))
+        .map(|d| d.flatten().map(|e| e.path()).filter(|p| !p.file_name().unwrap().to_string_lossy().starts_with('.')).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// name → bytes of every data file of an artifact (the manifest is excluded: it holds timings).
+fn data_files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name() != "manifest.json")
+        .map(|e| (e.file_name().to_string_lossy().to_string(), std::fs::read(e.path()).unwrap()))
+        .collect()
+}
+
+fn hidden_entries(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .map(|d| d.flatten().map(|e| e.file_name().to_string_lossy().to_string()).filter(|n| n.starts_with('.')).collect())
+        .unwrap_or_default()
+}
+
+#[test]
+fn second_run_is_all_cached_and_recorded() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment("small.toml", SMALL);
+    let first = ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    assert!(first.contains("scenes") && first.contains(" ran "), "{first}");
+    let second = ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    assert!(second.contains("every stage is cached; nothing ran"), "{second}");
+    let runs = ok(sb.tampkit(&["runs"]));
+    assert_eq!(runs.lines().filter(|l| l.contains("succeeded")).count(), 2, "{runs}");
+    let json = ok(sb.tampkit(&["show", "latest", "--json"]));
+    let rec: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(rec["status"], "succeeded");
+    assert_eq!(rec["stages"][0]["outcome"], "cached");
+    assert_eq!(rec["stages"][0]["rows"]["scenes"], 56);
+    assert_eq!(rec["experiment_hash"].as_str().unwrap().len(), 64);
+    let status = ok(sb.tampkit(&["status", exp.to_str().unwrap()]));
+    assert!(status.contains("cached"), "{status}");
+    let filtered = ok(sb.tampkit(&["runs", "--experiment", "other"]));
+    assert_eq!(filtered.lines().count(), 1, "only the header: {filtered}");
+}
+
+#[test]
+fn an_override_changes_the_scenes_key_and_status_names_it() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment("small.toml", SMALL);
+    ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    let status = ok(sb.tampkit(&["status", exp.to_str().unwrap(), "--set", "scenes.train=41"]));
+    assert!(status.contains("stale: scenes.train: 40 → 41"), "{status}");
+    let out = ok(sb.tampkit(&["run", exp.to_str().unwrap(), "--set", "scenes.train=41"]));
+    assert!(out.contains(" ran "), "{out}");
+    assert_eq!(artifact_dirs(&sb.store(), "scenes").len(), 2);
+    let status = ok(sb.tampkit(&["status", exp.to_str().unwrap()]));
+    assert!(status.contains("cached"), "the first key is still there: {status}");
+}
+
+#[test]
+fn jobs_do_not_change_the_bytes_nor_does_a_worker_process() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment("small.toml", SMALL);
+    let (s1, s2, s3) = (sb.path("j1"), sb.path("j2"), sb.path("iso"));
+    ok(sb.tampkit_in(&s1, &["run", exp.to_str().unwrap(), "-j", "1"]));
+    ok(sb.tampkit_in(&s2, &["run", exp.to_str().unwrap(), "-j", "2"]));
+    ok(sb.tampkit_in(&s3, &["run", exp.to_str().unwrap(), "-j", "2", "--isolate", "scenes"]));
+    let a = data_files(&artifact_dirs(&s1, "scenes")[0]);
+    assert_eq!(a.len(), 7, "5 train + 1 val + 1 test shards");
+    assert_eq!(a, data_files(&artifact_dirs(&s2, "scenes")[0]));
+    assert_eq!(a, data_files(&artifact_dirs(&s3, "scenes")[0]));
+}
+
+#[test]
+fn a_killed_run_resumes_from_committed_shards_with_identical_bytes() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment("kill.toml", "[scenes]\ntrain = 64\nval = 0\ntest = 0\nshard_size = 4\n");
+    let reference = sb.path("reference");
+    ok(sb.tampkit_in(&reference, &["run", exp.to_str().unwrap()]));
+
+    let store = sb.store();
+    let mut child = Command::new(TAMPKIT)
+        .args(["run", exp.to_str().unwrap(), "-j", "1"])
+        .env("TAMPKIT_STORE", &store)
+        .env("TAMPKIT_TEST_SHARD_DELAY_MS", "150")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let committed = |store: &Path| -> usize {
+        std::fs::read_dir(store.join("scenes"))
+            .into_iter()
+            .flatten()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(".staging-"))
+            .flat_map(|e| std::fs::read_dir(e.path()).into_iter().flatten().flatten())
+            .filter(|e| e.file_name().to_string_lossy().starts_with("shard-"))
+            .count()
+    };
+    let t0 = Instant::now();
+    while committed(&store) < 3 {
+        assert!(t0.elapsed() < Duration::from_secs(30), "no shard committed in 30 s");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let before = committed(&store);
+    assert!((3..16).contains(&before), "killed mid-stage: {before} of 16 shards committed");
+    assert!(artifact_dirs(&store, "scenes").is_empty(), "no artifact before the stage completes");
+
+    let status = ok(sb.tampkit(&["status", exp.to_str().unwrap()]));
+    assert!(status.contains("shards committed, will resume"), "{status}");
+    let out = ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    assert!(out.contains(&format!("+{before} resumed")), "{out}");
+    let dirs = artifact_dirs(&store, "scenes");
+    assert_eq!(dirs.len(), 1);
+    assert_eq!(data_files(&dirs[0]), data_files(&artifact_dirs(&reference, "scenes")[0]));
+    assert!(hidden_entries(&store.join("scenes")).is_empty(), "partial directories left: {:?}", hidden_entries(&store.join("scenes")));
+    let runs = ok(sb.tampkit(&["runs"]));
+    assert!(runs.contains("died"), "the killed run is shown as died: {runs}");
+}
+
+fn assert_bad_input(sb: &Sandbox, args: &[&str], needles: &[&str]) {
+    let o = sb.tampkit(args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    for n in needles {
+        assert!(err.contains(n), "stderr lacks {n:?}: {err}");
+    }
+    assert!(!sb.store().exists(), "bad input wrote to the store");
+}
+
+#[test]
+fn bad_inputs_are_exit_2_with_a_clear_message_and_write_nothing() {
+    let sb = Sandbox::new();
+    let unknown = sb.experiment("unknown.toml", "[scenes]\ntrain = 4\nshard_sise = 2\n");
+    assert_bad_input(&sb, &["run", unknown.to_str().unwrap()], &["unknown.toml:3", "scenes.shard_sise", "allowed keys", "shard_size"]);
+    let typed = sb.experiment("typed.toml", "[scenes]\ntrain = \"four\"\n");
+    assert_bad_input(&sb, &["run", typed.to_str().unwrap()], &["typed.toml:2", "scenes.train", "must be an integer", "0 ≤ train ≤ 10000000"]);
+    let range = sb.experiment("range.toml", "[scenes]\ngoal_x = [-2.0, 0.5]\n");
+    assert_bad_input(&sb, &["run", range.to_str().unwrap()], &["range.toml:2", "scenes.goal_x", "out of range", "-1.15 ≤ lo ≤ hi ≤ 1.15"]);
+    assert_bad_input(&sb, &["run", "missing.toml"], &["missing.toml", "not found"]);
+    let good = sb.experiment("good.toml", SMALL);
+    assert_bad_input(&sb, &["run", good.to_str().unwrap(), "--set", "scenes.test=-1"], &["--set scenes.test=-1", "out of range"]);
+    assert_bad_input(&sb, &["run", good.to_str().unwrap(), "--force", "lgp"], &["unknown stage `lgp`", "--force"]);
+
+    let file = sb.path("a-file");
+    std::fs::write(&file, "not a directory").unwrap();
+    let store = file.join("store");
+    let o = sb.tampkit_in(&store, &["run", good.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("cannot create it"), "{}", text(&o));
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "not a directory");
+}
+
+#[test]
+fn a_corrupt_manifest_or_truncated_parquet_is_recomputed_with_a_warning() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment("small.toml", SMALL);
+    ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    let dir = artifact_dirs(&sb.store(), "scenes").remove(0);
+    let good = data_files(&dir);
+
+    std::fs::write(dir.join("manifest.json"), "{ \"format\": 1, \"stage\": ").unwrap();
+    let o = sb.tampkit(&["run", exp.to_str().unwrap()]);
+    let all = text(&o);
+    assert!(o.status.success() && all.contains("corrupt") && all.contains("manifest.json does not parse"), "{all}");
+    assert!(all.contains(" ran "), "{all}");
+    assert_eq!(data_files(&dir), good);
+
+    let victim = dir.join("train-00002.parquet");
+    let bytes = std::fs::read(&victim).unwrap();
+    std::fs::write(&victim, &bytes[..bytes.len() / 2]).unwrap();
+    let o = sb.tampkit(&["run", exp.to_str().unwrap()]);
+    let all = text(&o);
+    assert!(o.status.success() && all.contains("train-00002.parquet has") && all.contains("recovered"), "{all}");
+    assert_eq!(data_files(&dir), good);
+    assert!(ok(sb.tampkit(&["run", exp.to_str().unwrap()])).contains("every stage is cached"));
+}
+
+#[test]
+fn force_recomputes_and_out_links_the_artifacts() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment("small.toml", SMALL);
+    ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    let out_dir = sb.path("out");
+    let out = ok(sb.tampkit(&["run", exp.to_str().unwrap(), "--force", "scenes", "--out", out_dir.to_str().unwrap()]));
+    assert!(out.contains(" ran ") && out.contains("outputs:"), "{out}");
+    let link = out_dir.join("scenes").join("test-00000.parquet");
+    assert!(link.symlink_metadata().unwrap().file_type().is_symlink());
+    assert!(std::fs::metadata(&link).unwrap().len() > 0);
+    let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("run.json")).unwrap()).unwrap();
+    assert_eq!(run["forced"][0], "scenes");
+}
+
+#[test]
+fn polars_reads_the_scenes_artifact_with_the_documented_columns() {
+    use polars::prelude::*;
+    let sb = Sandbox::new();
+    let exp = sb.experiment("small.toml", SMALL);
+    ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    let dir = artifact_dirs(&sb.store(), "scenes").remove(0);
+    let pattern = format!("{}/*.parquet", dir.display());
+    let df = LazyFrame::scan_parquet(PlRefPath::new(pattern.as_str()), ScanArgsParquet::default()).unwrap().collect().unwrap();
+    let names: Vec<String> = df.get_column_names().iter().map(|s| s.to_string()).collect();
+    assert_eq!(
+        names,
+        ["split", "scene", "seed", "goal_x_m", "goal_y_m", "stick_x_m", "stick_y_m", "stick_yaw_rad", "stick_length_m", "attempts"]
+    );
+    assert_eq!(df.height(), 56);
+    let per_split = df.clone().lazy().group_by([col("split")]).agg([len().alias("n")]).sort(["split"], Default::default()).collect().unwrap();
+    let n: Vec<u32> = per_split.column("n").unwrap().u32().unwrap().into_no_null_iter().collect();
+    assert_eq!(n, [8, 40, 8], "test, train, val");
+    let x = df.column("goal_x_m").unwrap().f64().unwrap();
+    assert!(x.min().unwrap() >= -0.9 && x.max().unwrap() <= 0.9);
+}
+
+#[test]
+fn the_worker_links_libtorch_and_runs_it() {
+    let o = Command::new(worker_exe()).arg("info").output().expect("run tampkit-worker");
+    let out = text(&o);
+    assert!(o.status.success(), "{out}");
+    assert!(out.contains("libtorch probe: 30"), "{out}");
+}
