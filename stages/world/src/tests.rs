@@ -9,8 +9,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::collision::{Body, CollisionWorld};
 use crate::features::phi;
 use crate::kinematics::{all_jacobians, arm_fk, fk, q_home, q_limits, urdf, Arm, DOF};
-use crate::render::{render, Camera};
-use crate::scene::{Scene, StickPose, TABLE_THICKNESS_M};
+use crate::render::{ray_capsule, render, Camera};
+use crate::scene::{Scene, StickPose};
 
 fn random_q(rng: &mut ChaCha8Rng) -> [f64; DOF] {
     let (lo, hi) = q_limits();
@@ -177,6 +177,7 @@ fn bare_table_pixels_have_the_analytic_depth() {
     let sc = scene();
     let s = fk(&q_home());
     let img = render(&cam, &sc, &s, &sc.stick_resting());
+    let capsules = crate::collision::arm_capsules(&s);
     let mut checked = 0;
     for row in 0..64 {
         for col in 0..64 {
@@ -185,9 +186,10 @@ fn bare_table_pixels_have_the_analytic_depth() {
             let t = -cam.pos.z / d.z;
             let p = cam.pos + t * d;
             let i = row * 64 + col;
-            let on_table = p.x.abs() < 1.1 && p.y.abs() < 0.85;
-            // Pixels whose ray passes near nothing else: check the ones rendered at the table.
-            if on_table && img.stick[i] == 0 && img.goal[i] == 0 && ((img.depth_m[i] as f64) - t).abs() < 0.05 {
+            let on_table = p.x.abs() < 1.15 && p.y.abs() < 0.9;
+            // A bare-table pixel: the ray meets no arm capsule, no stick and no button.
+            let arm_hit = capsules.iter().any(|c| ray_capsule(&cam.pos, &d, &c.a, &c.b, c.radius_m).is_some());
+            if on_table && !arm_hit && img.stick[i] == 0 && img.goal[i] == 0 {
                 assert!(((img.depth_m[i] as f64) - t).abs() < 1e-3, "pixel ({col}, {row}): {} vs {t}", img.depth_m[i]);
                 checked += 1;
             }
@@ -197,8 +199,7 @@ fn bare_table_pixels_have_the_analytic_depth() {
     // The camera looks down and forwards: the centre pixel sees the table at z = 0 about
     // 1.4/0.866 m away (depth = distance along the axis).
     let centre_t = -cam.pos.z / cam.ray(32, 32).z;
-    assert!((centre_t - 1.4 / 0.866 * (1.0f64)).abs() < 0.05, "{centre_t}");
-    let _ = TABLE_THICKNESS_M;
+    assert!((centre_t - 1.4 / 0.866).abs() < 0.01, "{centre_t}");
 }
 
 #[test]
@@ -213,11 +214,17 @@ fn masks_are_consistent_and_amodal() {
         assert!(!(img.stick_end1[i] == 1 && img.stick_end2[i] == 1), "ends overlap at {i}");
         assert!(img.stick_end1[i] <= img.stick[i] && img.stick_end2[i] <= img.stick[i]);
     }
-    // Put the goal right under the left arm's link-5 capsule, as seen from the camera.
+    // Put the goal right behind an arm capsule, as seen from the camera: the left arm reaches
+    // forward so that its forearm is in view, and the goal goes where the ray through the
+    // forearm's middle meets the button's top.
+    let mut q = q_home();
+    q[..7].copy_from_slice(&[-0.5, 0.6, 0.0, -1.6, 0.0, 2.2, -0.5]);
+    let s = fk(&q);
     let capsules = crate::collision::arm_capsules(&s);
     let forearm = capsules.iter().find(|c| c.name() == "link5" && matches!(c.body, Body::Link { arm: Arm::Left, .. })).unwrap();
     let m = 0.5 * (forearm.a + forearm.b);
-    // Follow the ray from the camera through the forearm's middle down to z = 0.02.
+    let (mu, mv, _) = cam.project(&m);
+    assert!((4.0..60.0).contains(&mu) && (4.0..60.0).contains(&mv), "forearm in view: ({mu}, {mv})");
     let dir = (m - cam.pos).normalize();
     let t = (0.02 - cam.pos.z) / dir.z;
     let hit = cam.pos + t * dir;
@@ -225,7 +232,7 @@ fn masks_are_consistent_and_amodal() {
     let img = render(&cam, &hidden, &s, &hidden.stick_resting());
     let (u, v, _) = cam.project(&hidden.goal());
     let i = (v as usize) * 64 + u as usize;
-    assert_eq!(img.goal[i], 1, "the goal is in its mask");
+    assert_eq!(img.goal[i], 1, "the goal is in its mask (pixel {u:.1}, {v:.1}; goal {:?})", hidden.goal());
     let goal_depth = cam.project(&hidden.goal()).2;
     assert!((img.depth_m[i] as f64) < goal_depth - 0.2, "the arm occludes it: depth {} vs goal {goal_depth}", img.depth_m[i]);
 }
