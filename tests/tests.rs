@@ -149,21 +149,7 @@ fn a_killed_run_resumes_from_committed_shards_with_identical_bytes() {
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap();
-    let committed = |store: &Path| -> usize {
-        std::fs::read_dir(store.join("scenes"))
-            .into_iter()
-            .flatten()
-            .flatten()
-            .filter(|e| e.file_name().to_string_lossy().starts_with(".staging-"))
-            .flat_map(|e| std::fs::read_dir(e.path()).into_iter().flatten().flatten())
-            .filter(|e| e.file_name().to_string_lossy().starts_with("shard-"))
-            .count()
-    };
-    let t0 = Instant::now();
-    while committed(&store) < 3 {
-        assert!(t0.elapsed() < Duration::from_secs(30), "no shard committed in 30 s");
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    wait_for_committed(&store, 3);
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let before = committed(&store);
@@ -180,6 +166,56 @@ fn a_killed_run_resumes_from_committed_shards_with_identical_bytes() {
     assert!(hidden_entries(&store.join("scenes")).is_empty(), "partial directories left: {:?}", hidden_entries(&store.join("scenes")));
     let runs = ok(sb.tampkit(&["runs"]));
     assert!(runs.contains("died"), "the killed run is shown as died: {runs}");
+}
+
+/// Committed shards of the scenes stage's run in progress.
+fn committed(store: &Path) -> usize {
+    std::fs::read_dir(store.join("scenes"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(".staging-"))
+        .flat_map(|e| std::fs::read_dir(e.path()).into_iter().flatten().flatten())
+        .filter(|e| e.file_name().to_string_lossy().starts_with("shard-"))
+        .count()
+}
+
+fn wait_for_committed(store: &Path, n: usize) {
+    let t0 = Instant::now();
+    while committed(store) < n {
+        assert!(t0.elapsed() < Duration::from_secs(30), "fewer than {n} shards committed in 30 s");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[test]
+fn ctrl_c_stops_cleanly_and_the_next_run_resumes() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment("int.toml", "[scenes]\ntrain = 48\nval = 0\ntest = 0\nshard_size = 4\n");
+    let reference = sb.path("reference");
+    ok(sb.tampkit_in(&reference, &["run", exp.to_str().unwrap()]));
+    let store = sb.store();
+    let child = Command::new(TAMPKIT)
+        .args(["run", exp.to_str().unwrap(), "-j", "2"])
+        .env("TAMPKIT_STORE", &store)
+        .env("TAMPKIT_TEST_SHARD_DELAY_MS", "200")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_for_committed(&store, 2);
+    // SAFETY: plain kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130), "{}", text(&out));
+    let n = committed(&store);
+    assert!((2..12).contains(&n), "{n} of 12 shards committed");
+    let rec: serde_json::Value = serde_json::from_str(&ok(sb.tampkit(&["show", "latest", "--json"]))).unwrap();
+    assert_eq!(rec["status"], "interrupted");
+    assert_eq!(rec["stages"][0]["outcome"], "cancelled");
+    let again = ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    assert!(again.contains(&format!("+{n} resumed")), "{again}");
+    assert_eq!(data_files(&artifact_dirs(&store, "scenes")[0]), data_files(&artifact_dirs(&reference, "scenes")[0]));
 }
 
 fn assert_bad_input(sb: &Sandbox, args: &[&str], needles: &[&str]) {
