@@ -1,9 +1,12 @@
 # Two entry points for a fresh machine: `make demo` and `make test`. Both install what they
-# need: PyTorch (for libtorch, linked by tampkit-worker only) into .venv, then build.
+# need into .venv: PyTorch (for libtorch, linked by tampkit-worker only) and the Rerun SDK
+# (whose `rerun` CLI the tests use to decode recordings), then build.
 SHELL := /bin/bash
 TORCH_VERSION := 2.13.0
 VENV := $(CURDIR)/.venv
 TORCH_STAMP := $(VENV)/.torch-$(TORCH_VERSION)
+RERUN_VERSION := 0.36.3
+RERUN_STAMP := $(VENV)/.rerun-$(RERUN_VERSION)
 # torch-sys finds libtorch by asking the python3 on PATH (LIBTORCH_USE_PYTORCH=1 is set in
 # .cargo/config.toml); the binaries get an rpath to it, so nothing is needed at run time.
 export PATH := $(VENV)/bin:$(PATH)
@@ -22,14 +25,20 @@ test: build
 
 # Bins and tests in one invocation: one feature resolution, so `make test` after `make demo`
 # (or the reverse) rebuilds nothing.
-build: $(TORCH_STAMP)
+build: venv
 	$(CARGO) build --workspace --bins --tests
 
-venv: $(TORCH_STAMP)
+venv: $(TORCH_STAMP) $(RERUN_STAMP)
 
-$(TORCH_STAMP):
+$(VENV)/bin/python3:
 	python3 -m venv $(VENV)
+
+$(TORCH_STAMP): | $(VENV)/bin/python3
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check torch==$(TORCH_VERSION)
+	touch $@
+
+$(RERUN_STAMP): | $(VENV)/bin/python3
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check rerun-sdk==$(RERUN_VERSION)
 	touch $@
 
 # Medians of a cached `tampkit run` (process start to exit) and other benchmarks.

@@ -56,7 +56,7 @@ fn ok(o: Output) -> String {
     String::from_utf8_lossy(&o.stdout).to_string()
 }
 
-const SMALL: &str = "[experiment]\nseed = 1\n\n[scenes]\ntrain = 40\nval = 8\ntest = 8\nshard_size = 8\n";
+const SMALL: &str = "[experiment]\nseed = 1\n\n[scenes]\ntrain = 40\nval = 8\ntest = 8\nshard_size = 8\n\n[skeletons]\n";
 
 /// The scenes artifact directories of a store (one per key).
 fn artifact_dirs(store: &Path, stage: &str) -> Vec<PathBuf> {
@@ -67,13 +67,20 @@ fn artifact_dirs(store: &Path, stage: &str) -> Vec<PathBuf> {
     v
 }
 
-/// name → bytes of every data file of an artifact (the manifest is excluded: it holds timings).
-fn data_files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+/// name → (length, fingerprint) of every Parquet file of an artifact. The manifest (timings)
+/// and the Rerun recordings (side outputs with time-based chunk ids) are not compared.
+fn data_files(dir: &Path) -> BTreeMap<String, (usize, u64)> {
+    use std::hash::{Hash, Hasher};
     std::fs::read_dir(dir)
         .unwrap()
         .flatten()
-        .filter(|e| e.file_name() != "manifest.json")
-        .map(|e| (e.file_name().to_string_lossy().to_string(), std::fs::read(e.path()).unwrap()))
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".parquet"))
+        .map(|e| {
+            let bytes = std::fs::read(e.path()).unwrap();
+            let mut h = std::collections::hash_map::DefaultHasher::new();
+            bytes.hash(&mut h);
+            (e.file_name().to_string_lossy().to_string(), (bytes.len(), h.finish()))
+        })
         .collect()
 }
 
@@ -98,6 +105,8 @@ fn second_run_is_all_cached_and_recorded() {
     assert_eq!(rec["status"], "succeeded");
     assert_eq!(rec["stages"][0]["outcome"], "cached");
     assert_eq!(rec["stages"][0]["rows"]["scenes"], 56);
+    assert_eq!(rec["stages"][1]["stage"], "skeletons");
+    assert_eq!(rec["stages"][1]["rows"]["skeletons"], 10);
     assert_eq!(rec["experiment_hash"].as_str().unwrap().len(), 64);
     let status = ok(sb.tampkit(&["status", exp.to_str().unwrap()]));
     assert!(status.contains("cached"), "{status}");
@@ -110,10 +119,22 @@ fn an_override_changes_the_scenes_key_and_status_names_it() {
     let sb = Sandbox::new();
     let exp = sb.experiment("small.toml", SMALL);
     ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    let keys = |o: &str| -> BTreeMap<String, String> {
+        o.lines().filter_map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            (f.len() >= 3 && (f[0] == "scenes" || f[0] == "skeletons")).then(|| (f[0].to_string(), f[1].to_string()))
+        }).collect()
+    };
+    let before = keys(&ok(sb.tampkit(&["status", exp.to_str().unwrap()])));
     let status = ok(sb.tampkit(&["status", exp.to_str().unwrap(), "--set", "scenes.train=41"]));
     assert!(status.contains("stale: scenes.train: 40 → 41"), "{status}");
+    assert!(status.lines().any(|l| l.starts_with("skeletons") && l.ends_with("cached")), "{status}");
+    let after = keys(&status);
+    assert_ne!(before["scenes"], after["scenes"]);
+    assert_eq!(before["skeletons"], after["skeletons"], "an unrelated stage keeps its key");
     let out = ok(sb.tampkit(&["run", exp.to_str().unwrap(), "--set", "scenes.train=41"]));
-    assert!(out.contains(" ran "), "{out}");
+    assert!(out.lines().any(|l| l.starts_with("scenes") && l.contains(" ran ")), "{out}");
+    assert!(out.lines().any(|l| l.starts_with("skeletons") && l.contains(" cached ")), "{out}");
     assert_eq!(artifact_dirs(&sb.store(), "scenes").len(), 2);
     let status = ok(sb.tampkit(&["status", exp.to_str().unwrap()]));
     assert!(status.contains("cached"), "the first key is still there: {status}");
@@ -303,8 +324,37 @@ fn polars_reads_the_scenes_artifact_with_the_documented_columns() {
     let names: Vec<String> = df.get_column_names().iter().map(|s| s.to_string()).collect();
     assert_eq!(
         names,
-        ["split", "scene", "seed", "goal_x_m", "goal_y_m", "stick_x_m", "stick_y_m", "stick_yaw_rad", "stick_length_m", "attempts"]
+        [
+            "split",
+            "scene",
+            "seed",
+            "goal_x_m",
+            "goal_y_m",
+            "stick_x_m",
+            "stick_y_m",
+            "stick_yaw_rad",
+            "stick_length_m",
+            "attempts",
+            "image_width",
+            "image_height",
+            "depth_m",
+            "mask_goal",
+            "mask_stick",
+            "mask_stick_end1",
+            "mask_stick_end2"
+        ]
     );
+    let depth = df.column("depth_m").unwrap().list().unwrap();
+    assert!((0..depth.len()).all(|i| depth.get_as_series(i).map(|s| s.len()) == Some(64 * 64)), "every depth image has 64 × 64 pixels");
+    for m in ["mask_goal", "mask_stick", "mask_stick_end1", "mask_stick_end2"] {
+        let l = df.column(m).unwrap().list().unwrap();
+        assert!((0..l.len()).all(|i| l.get_as_series(i).map(|s| s.len()) == Some(64 * 64)), "{m}");
+    }
+    let stick = df.column("mask_stick").unwrap().list().unwrap();
+    let stick_pixels: Vec<usize> = (0..stick.len())
+        .map(|i| stick.get_as_series(i).unwrap().bool().unwrap().sum().unwrap_or(0) as usize)
+        .collect();
+    assert!(stick_pixels.iter().all(|n| *n > 0), "every stick is seen by the camera: {stick_pixels:?}");
     assert_eq!(df.height(), 56);
     let per_split = df.clone().lazy().group_by([col("split")]).agg([len().alias("n")]).sort(["split"], Default::default()).collect().unwrap();
     let n: Vec<u32> = per_split.column("n").unwrap().u32().unwrap().into_no_null_iter().collect();
@@ -319,4 +369,47 @@ fn the_worker_links_libtorch_and_runs_it() {
     let out = text(&o);
     assert!(o.status.success(), "{out}");
     assert!(out.contains("libtorch probe: 30"), "{out}");
+}
+
+/// The `rerun` CLI of the rerun-sdk wheel that `make` installs into .venv (Rerun 0.36.3).
+fn rerun_cli() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/rerun")
+}
+
+#[test]
+fn scene_recordings_are_decoded_by_rerun_itself_with_the_expected_entities() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment("rec.toml", "[scenes]\ntrain = 12\nval = 2\ntest = 0\nshard_size = 4\nrecord = 3\n");
+    ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    let dir = artifact_dirs(&sb.store(), "scenes").remove(0);
+    let mut rrds: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .filter(|n| n.ends_with(".rrd"))
+        .collect();
+    rrds.sort();
+    // train scenes 0, 4, 8 (every 4th of 12) fall in shards 0, 1, 2; val has both scenes in shard 0.
+    assert_eq!(rrds, ["train-00000.rrd", "train-00001.rrd", "train-00002.rrd", "val-00000.rrd"]);
+    for f in &rrds {
+        let path = dir.join(f);
+        let verify = Command::new(rerun_cli()).args(["rrd", "verify"]).arg(&path).output().expect("run rerun rrd verify");
+        assert!(verify.status.success(), "{f}: {}", text(&verify));
+        let print = Command::new(rerun_cli()).args(["rrd", "print", "-v"]).arg(&path).output().expect("run rerun rrd print");
+        assert!(print.status.success(), "{f}: {}", text(&print));
+        let listing = String::from_utf8_lossy(&print.stdout);
+        for entity in [
+            "/world/table",
+            "/world/arms/left",
+            "/world/arms/right",
+            "/world/stick",
+            "/world/goal",
+            "/world/camera",
+            "/world/camera/depth",
+            "/world/camera/mask_goal",
+            "/world/camera/mask_stick_end2",
+        ] {
+            assert!(listing.contains(entity), "{f} lacks {entity}:\n{listing}");
+        }
+    }
 }

@@ -141,14 +141,23 @@ pub fn execute(plan: &Plan, store: &Store, opts: &RunOptions, cancel: &CancelFla
                     return;
                 }
                 let Some(task) = queue.lock().ok().and_then(|mut q| q.pop_front()) else { continue };
-                let result = if cancel.is_cancelled() {
-                    Err("cancelled".to_string())
-                } else if task.in_worker {
-                    worker::run_in_worker(&store, &task.planned, &task.inputs, &task.shard, &task.staging_dir, worker_exe.as_deref())
-                } else {
-                    run_shard(task.planned.stage.as_ref(), &task.planned.config, &task.inputs, &task.shard, &task.staging_dir, cancel)
-                        .map_err(|e| e.to_string())
-                };
+                // A panicking stage must not take its pool thread (and the result the
+                // scheduler waits for) with it: it becomes a failed shard.
+                let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    if cancel.is_cancelled() {
+                        Err("cancelled".to_string())
+                    } else if task.in_worker {
+                        worker::run_in_worker(&store, &task.planned, &task.inputs, &task.shard, &task.staging_dir, worker_exe.as_deref())
+                    } else {
+                        let p = &task.planned;
+                        run_shard(p.stage.as_ref(), &p.key, &p.config, &task.inputs, &task.shard, &task.staging_dir, cancel)
+                            .map_err(|e| e.to_string())
+                    }
+                }))
+                .unwrap_or_else(|panic| {
+                    let what = panic.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| panic.downcast_ref::<String>().cloned());
+                    Err(format!("panicked: {}", what.unwrap_or_else(|| "(no message)".into())))
+                });
                 let _ = tx_done.send(TaskResult { stage: task.stage, shard: task.shard.id.clone(), result });
             });
         }
@@ -254,6 +263,12 @@ fn activate(
     if !forced {
         match store.lookup(name, &p.key, p.stage.version()) {
             Lookup::Complete(art) => {
+                // A kill between the artifact's rename and the staging cleanup leaves the
+                // (fully used) staging directory behind; it holds nothing of value.
+                let staging = store.staging_dir(name, &p.key);
+                if staging.exists() {
+                    let _ = std::fs::remove_dir_all(&staging);
+                }
                 report.outcome = Outcome::Cached;
                 report.rows = art.manifest.rows.clone();
                 report.shards_total = art.manifest.shards;
@@ -385,6 +400,7 @@ fn finish(
 /// `tampkit-worker`, so both paths write identical bytes.
 pub fn run_shard(
     stage: &dyn Stage,
+    key: &str,
     config: &StageConfig,
     inputs: &Inputs,
     shard: &ShardSpec,
@@ -393,7 +409,7 @@ pub fn run_shard(
 ) -> Result<ShardRecord, StageError> {
     let t0 = Instant::now();
     let out_dir = Staging::begin_shard(staging_dir, &shard.id).map_err(|e| StageError::failed(stage.name(), e))?;
-    let ctx = ShardCtx { config, inputs, shard, out_dir: &out_dir, cancel };
+    let ctx = ShardCtx { key, config, inputs, shard, out_dir: &out_dir, cancel };
     let outcome = match stage.run_shard(&ctx) {
         Ok(o) => o,
         Err(e) => {

@@ -119,6 +119,8 @@ impl Inputs {
 
 /// Everything a shard run sees.
 pub struct ShardCtx<'a> {
+    /// The stage's cache key (names recordings and other side outputs).
+    pub key: &'a str,
     pub config: &'a StageConfig,
     pub inputs: &'a Inputs,
     pub shard: &'a ShardSpec,
@@ -208,4 +210,22 @@ impl Registry {
 /// Finds a file of an input artifact by name, checking its content hash first.
 pub fn verified_input(artifact: &Artifact, file: &FileEntry) -> Result<PathBuf, StageError> {
     artifact.verify_file(file).map_err(|e| StageError::Input { artifact: artifact.manifest.stage.clone(), message: e.to_string() })
+}
+
+/// Reads every row of an input artifact's table: each `.parquet` file hash-checked against
+/// the manifest, schema-checked against `def`, decoded by `decode`, in manifest order.
+pub fn read_table<T>(
+    artifact: &Artifact,
+    def: &schemas::SchemaDef,
+    decode: impl Fn(&schemas::RecordBatch) -> schemas::Result<Vec<T>>,
+) -> Result<Vec<T>, StageError> {
+    let err = |e: schemas::SchemaError| StageError::Input { artifact: artifact.manifest.stage.clone(), message: e.to_string() };
+    let mut out = Vec::new();
+    for f in artifact.files_ending(".parquet") {
+        let path = verified_input(artifact, f)?;
+        for b in schemas::read_batches(&path, def).map_err(err)? {
+            out.extend(decode(&b).map_err(err)?);
+        }
+    }
+    Ok(out)
 }

@@ -105,5 +105,5 @@ pub fn serve_task(registry: &Registry, task_path: &Path) -> Result<ShardRecord, 
         }
     }
     let cancel = CancelFlag::default();
-    crate::exec::run_shard(stage.as_ref(), &task.config, &inputs, &task.shard, &task.staging_dir, &cancel).map_err(|e| e.to_string())
+    crate::exec::run_shard(stage.as_ref(), &task.key, &task.config, &inputs, &task.shard, &task.staging_dir, &cancel).map_err(|e| e.to_string())
 }

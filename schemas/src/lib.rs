@@ -6,11 +6,14 @@
 //! the Parquet key-value metadata, so that polars, pyarrow and DuckDB users see them too.
 //! Reading checks the name, the version and every column's type before any row is used.
 //!
-//! Tables so far: [`scenes`] (scene parameters per split).
+//! Tables so far: [`scenes`] (scene parameters and initial images per split), [`skeletons`]
+//! (the symbolic search's action sequences).
 
 pub mod parquet_io;
 pub mod scenes;
+pub mod skeletons;
 
+pub use arrow::record_batch::RecordBatch;
 pub use parquet_io::{read_batches, write_batches, SchemaDef};
 
 /// Metadata key holding the table name.

@@ -10,18 +10,25 @@
 //! | `stick_yaw_rad` | f64 | stick yaw about world z; end 1 lies along +x of the stick frame |
 //! | `stick_length_m` | f64 | stick length |
 //! | `attempts` | u32 | draws needed to satisfy the scene's placement rules (≥ 1) |
+//! | `image_width`, `image_height` | u32 | size of the images below |
+//! | `depth_m` | list<f32> | depth along the optical axis (m), row-major, height × width |
+//! | `mask_goal`, `mask_stick`, `mask_stick_end1`, `mask_stick_end2` | list<bool> | amodal object masks, row-major |
 //!
-//! Version 1 holds the parameters only; depth images and masks arrive in version 2.
+//! Version 1 held the parameters only; version 2 adds the initial depth image and masks,
+//! rendered with the arms at home (DESIGN.md §4). Lists (not fixed-size lists) of f32 and
+//! bool keep the table readable by every Parquet reader without extra features (polars'
+//! default build has no u8 type); Parquet bit-packs the masks.
 
 use std::sync::Arc;
 
-use arrow::array::{Array, Float64Array, RecordBatch, StringArray, UInt32Array, UInt64Array};
+use arrow::array::{Array, BooleanArray, Float32Array, Float64Array, ListArray, RecordBatch, StringArray, UInt32Array, UInt64Array};
+use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Field};
 
 use crate::{Result, SchemaDef, SchemaError};
 
 pub const NAME: &str = "scenes";
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// One sampled scene.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,6 +43,25 @@ pub struct SceneRow {
     pub stick_yaw_rad: f64,
     pub stick_length_m: f64,
     pub attempts: u32,
+    pub images: SceneImages,
+}
+
+/// The initial view of a scene: depth (m) and amodal masks (0/1), row-major.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct SceneImages {
+    pub width: u32,
+    pub height: u32,
+    pub depth_m: Vec<f32>,
+    pub goal: Vec<u8>,
+    pub stick: Vec<u8>,
+    pub stick_end1: Vec<u8>,
+    pub stick_end2: Vec<u8>,
+}
+
+const MASK_COLUMNS: [&str; 4] = ["mask_goal", "mask_stick", "mask_stick_end1", "mask_stick_end2"];
+
+fn list_of(item: DataType) -> DataType {
+    DataType::List(Arc::new(Field::new("item", item, false)))
 }
 
 const F64_COLUMNS: [&str; 6] = ["goal_x_m", "goal_y_m", "stick_x_m", "stick_y_m", "stick_yaw_rad", "stick_length_m"];
@@ -49,6 +75,10 @@ pub fn schema() -> SchemaDef {
     ];
     fields.extend(F64_COLUMNS.iter().map(|c| Field::new(*c, DataType::Float64, false)));
     fields.push(Field::new("attempts", DataType::UInt32, false));
+    fields.push(Field::new("image_width", DataType::UInt32, false));
+    fields.push(Field::new("image_height", DataType::UInt32, false));
+    fields.push(Field::new("depth_m", list_of(DataType::Float32), false));
+    fields.extend(MASK_COLUMNS.iter().map(|c| Field::new(*c, list_of(DataType::Boolean), false)));
     SchemaDef { name: NAME, version: VERSION, fields }
 }
 
@@ -67,9 +97,40 @@ pub fn to_batch(rows: &[SceneRow]) -> Result<RecordBatch> {
         f(|r| r.stick_yaw_rad),
         f(|r| r.stick_length_m),
         Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.attempts))),
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.images.width))),
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.images.height))),
+        Arc::new(list_array(rows.iter().map(|r| r.images.depth_m.as_slice()), DataType::Float32, |v: Vec<f32>| Arc::new(Float32Array::from(v)))),
     ];
+    let masks: [fn(&SceneImages) -> &[u8]; 4] = [|i| &i.goal, |i| &i.stick, |i| &i.stick_end1, |i| &i.stick_end2];
+    let mut columns = columns;
+    for m in masks {
+        columns.push(Arc::new(list_array(rows.iter().map(|r| m(&r.images)), DataType::Boolean, |v: Vec<u8>| {
+            Arc::new(BooleanArray::from(v.into_iter().map(|x| x != 0).collect::<Vec<bool>>()))
+        })));
+    }
     RecordBatch::try_new(def.arrow_schema(), columns)
         .map_err(|e| SchemaError::Build { table: NAME.into(), message: e.to_string() })
+}
+
+/// Concatenates per-row slices into one list column.
+fn list_array<'a, T: Copy + 'a>(
+    items: impl Iterator<Item = &'a [T]>,
+    item_type: DataType,
+    values: impl Fn(Vec<T>) -> Arc<dyn Array>,
+) -> ListArray {
+    let mut lengths = Vec::new();
+    let mut flat = Vec::new();
+    for it in items {
+        lengths.push(it.len());
+        flat.extend_from_slice(it);
+    }
+    ListArray::new(Arc::new(Field::new("item", item_type, false)), OffsetBuffer::from_lengths(lengths), values(flat), None)
+}
+
+/// Row `i` of a list column as a vector.
+fn list_row<A: Array + 'static, T>(list: &ListArray, i: usize, get: impl Fn(&A) -> Vec<T>) -> Option<Vec<T>> {
+    let v = list.value(i);
+    v.as_any().downcast_ref::<A>().map(get)
 }
 
 /// A validated batch → rows.
@@ -85,12 +146,42 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<SceneRow>> {
     let scene = col("scene")?.as_any().downcast_ref::<UInt32Array>().ok_or_else(|| typed("scene"))?;
     let seed = col("seed")?.as_any().downcast_ref::<UInt64Array>().ok_or_else(|| typed("seed"))?;
     let attempts = col("attempts")?.as_any().downcast_ref::<UInt32Array>().ok_or_else(|| typed("attempts"))?;
+    let width = col("image_width")?.as_any().downcast_ref::<UInt32Array>().ok_or_else(|| typed("image_width"))?;
+    let height = col("image_height")?.as_any().downcast_ref::<UInt32Array>().ok_or_else(|| typed("image_height"))?;
+    let depth = col("depth_m")?.as_any().downcast_ref::<ListArray>().ok_or_else(|| typed("depth_m"))?;
+    let mut masks = Vec::with_capacity(4);
+    for name in MASK_COLUMNS {
+        masks.push(col(name)?.as_any().downcast_ref::<ListArray>().ok_or_else(|| typed(name))?);
+    }
     let mut f64s = Vec::with_capacity(F64_COLUMNS.len());
     for name in F64_COLUMNS {
         f64s.push(col(name)?.as_any().downcast_ref::<Float64Array>().ok_or_else(|| typed(name))?);
     }
-    Ok((0..batch.num_rows())
-        .map(|i| SceneRow {
+    let mut out = Vec::with_capacity(batch.num_rows());
+    for i in 0..batch.num_rows() {
+        let f32s = |a: &Float32Array| a.values().to_vec();
+        let u8s = |a: &BooleanArray| a.values().iter().map(u8::from).collect::<Vec<u8>>();
+        let mask = |k: usize| list_row(masks[k], i, u8s).ok_or_else(|| typed(MASK_COLUMNS[k]));
+        let images = SceneImages {
+            width: width.value(i),
+            height: height.value(i),
+            depth_m: list_row(depth, i, f32s).ok_or_else(|| typed("depth_m"))?,
+            goal: mask(0)?,
+            stick: mask(1)?,
+            stick_end1: mask(2)?,
+            stick_end2: mask(3)?,
+        };
+        let pixels = images.width as usize * images.height as usize;
+        if [images.depth_m.len(), images.goal.len(), images.stick.len(), images.stick_end1.len(), images.stick_end2.len()]
+            .iter()
+            .any(|n| *n != pixels)
+        {
+            return Err(SchemaError::Build {
+                table: NAME.into(),
+                message: format!("row {i}: image columns do not hold {} × {} pixels", images.width, images.height),
+            });
+        }
+        out.push(SceneRow {
             split: split.value(i).to_string(),
             scene: scene.value(i),
             seed: seed.value(i),
@@ -101,8 +192,10 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<SceneRow>> {
             stick_yaw_rad: f64s[4].value(i),
             stick_length_m: f64s[5].value(i),
             attempts: attempts.value(i),
-        })
-        .collect())
+            images,
+        });
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -122,6 +215,15 @@ mod tests {
             stick_yaw_rad: 1.0,
             stick_length_m: 0.4,
             attempts: 1,
+            images: SceneImages {
+                width: 3,
+                height: 2,
+                depth_m: (0..6).map(|k| k as f32 * 0.5 + i as f32).collect(),
+                goal: vec![0, 1, 0, 0, 0, 0],
+                stick: vec![1, 1, 0, 0, 1, 1],
+                stick_end1: vec![1, 0, 0, 0, 0, 0],
+                stick_end2: vec![0, 0, 0, 0, 0, 1],
+            },
         }
     }
 

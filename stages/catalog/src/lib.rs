@@ -8,5 +8,6 @@ use pipeline::Registry;
 pub fn registry() -> Registry {
     let mut r = Registry::new();
     r.register(scenes::stage());
+    r.register(lgp::skeletons_stage());
     r
 }

@@ -6,6 +6,11 @@
 //! thread count and of which shards a resumed run recomputes. A draw that breaks a placement
 //! rule (stick off the table, stick on the goal button, stick or goal on an arm's base) is
 //! redrawn from the same scene stream; `attempts` records how many draws it took.
+//!
+//! Each scene is rendered with the arms at home (`world::render`): depth and the four amodal
+//! masks, at the resolution the config gives. A sample of the scenes of each split (every
+//! k-th, at most `record` of them) is also written to a Rerun recording per shard,
+//! `<shard>.rrd`, beside the Parquet file: a side output that no stage reads.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -13,16 +18,13 @@ use std::sync::Arc;
 use pipeline::{derive_seed, Inputs, ParamSpec, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use schemas::scenes::{self as table, SceneRow};
+use schemas::scenes::{self as table, SceneImages, SceneRow};
+use world::render::{render, Camera};
+use world::{fk, q_home, Scene};
 
-/// Table top extent, world frame (origin at the table top's centre): 2.3 m wide in x, and
-/// 1.8 m deep in y so that goals up to ~1 m in front of the arm bases fit (DESIGN.md §4).
-pub const TABLE_X_M: [f64; 2] = [-1.15, 1.15];
-pub const TABLE_Y_M: [f64; 2] = [-0.9, 0.9];
-/// Arm base positions on the table (left, right).
-pub const ARM_BASES_XY_M: [[f64; 2]; 2] = [[-0.4, -0.3], [0.4, -0.3]];
-pub const STICK_RADIUS_M: f64 = 0.015;
-pub const BUTTON_RADIUS_M: f64 = 0.03;
+use world::kinematics::BASE_M;
+use world::scene::{BUTTON_RADIUS_M, STICK_RADIUS_M, TABLE_X_M, TABLE_Y_M};
+
 /// Keep-out radius around an arm base's axis (the Panda's base link is ~0.11 m in radius).
 pub const BASE_KEEPOUT_M: f64 = 0.13;
 /// Clearance between the stick and the table edge and the goal button.
@@ -80,6 +82,7 @@ pub fn sample_scene(split: &str, split_seed: u64, index: u32, boxes: &SceneBoxes
             stick_yaw_rad: draw(boxes.stick_yaw),
             stick_length_m: draw(boxes.stick_length),
             attempts: attempt,
+            images: SceneImages::default(),
         };
         if placement_ok(&row) {
             return Ok(row);
@@ -89,6 +92,37 @@ pub fn sample_scene(split: &str, split_seed: u64, index: u32, boxes: &SceneBoxes
         stage: "scenes".into(),
         message: format!("no valid placement for {split} scene {index} in {MAX_ATTEMPTS} draws; widen the boxes"),
     })
+}
+
+/// The world-model view of a scene row.
+pub fn world_scene(row: &SceneRow) -> Scene {
+    Scene::new([row.goal_x_m, row.goal_y_m], [row.stick_x_m, row.stick_y_m], row.stick_yaw_rad, row.stick_length_m)
+}
+
+/// Renders a scene's initial view (arms at home, stick resting) into its row.
+pub fn render_scene(row: &mut SceneRow, camera: &Camera) -> world::render::Images {
+    let scene = world_scene(row);
+    let img = render(camera, &scene, &fk(&q_home()), &scene.stick_resting());
+    row.images = SceneImages {
+        width: img.width as u32,
+        height: img.height as u32,
+        depth_m: img.depth_m.clone(),
+        goal: img.goal.clone(),
+        stick: img.stick.clone(),
+        stick_end1: img.stick_end1.clone(),
+        stick_end2: img.stick_end2.clone(),
+    };
+    img
+}
+
+/// Whether scene `index` of a split of `n` scenes is in the recorded sample: every k-th scene
+/// with k = ⌈n / max⌉, so a small split is recorded whole and a large one evenly.
+pub fn recorded(index: u32, n: u32, max: u32) -> bool {
+    if max == 0 {
+        return false;
+    }
+    let stride = n.div_ceil(max).max(1);
+    index % stride == 0 && index / stride < max
 }
 
 /// The stick's end points in the table plane: (end 1, end 2).
@@ -118,9 +152,10 @@ pub fn placement_ok(row: &SceneRow) -> bool {
     on_table(e1)
         && on_table(e2)
         && point_segment_distance(goal, e1, e2) > STICK_RADIUS_M + BUTTON_RADIUS_M + CLEARANCE_M
-        && ARM_BASES_XY_M.iter().all(|b| {
-            point_segment_distance(*b, e1, e2) > BASE_KEEPOUT_M + STICK_RADIUS_M
-                && point_segment_distance(*b, goal, goal) > BASE_KEEPOUT_M + BUTTON_RADIUS_M
+        && BASE_M.iter().all(|b| {
+            let b = [b[0], b[1]];
+            point_segment_distance(b, e1, e2) > BASE_KEEPOUT_M + STICK_RADIUS_M
+                && point_segment_distance(b, goal, goal) > BASE_KEEPOUT_M + BUTTON_RADIUS_M
         })
 }
 
@@ -128,6 +163,7 @@ pub fn placement_ok(row: &SceneRow) -> bool {
 struct ShardParams {
     split: String,
     split_seed: u64,
+    split_size: u32,
     start: u32,
     count: u32,
 }
@@ -138,7 +174,7 @@ impl Stage for Scenes {
     }
 
     fn version(&self) -> u32 {
-        1
+        2
     }
 
     fn params(&self) -> Vec<ParamSpec> {
@@ -157,6 +193,9 @@ impl Stage for Scenes {
             ParamSpec::range("stick_y", TABLE_Y_M[0], TABLE_Y_M[1], [-0.1, 0.4], "stick centre y box (m)"),
             ParamSpec::range("stick_yaw", -pi, pi, [-pi, pi], "stick yaw box (rad)"),
             ParamSpec::range("stick_length", 0.1, 1.5, [0.3, 0.6], "stick length box (m)"),
+            ParamSpec::int("image_width", 8, 1024, 64, "depth image width (px)"),
+            ParamSpec::int("image_height", 8, 1024, 64, "depth image height (px)"),
+            ParamSpec::int("record", 0, 1_000_000, 8, "scenes per split written to Rerun recordings"),
         ]
     }
 
@@ -176,7 +215,8 @@ impl Stage for Scenes {
             let split_seed = config.int(&format!("{split}_seed"))? as u64;
             for (block, start) in (0..n).step_by(size).enumerate() {
                 let count = size.min(n - start);
-                let params = ShardParams { split: split.into(), split_seed, start: start as u32, count: count as u32 };
+                let params =
+                    ShardParams { split: split.into(), split_seed, split_size: n as u32, start: start as u32, count: count as u32 };
                 out.push(ShardSpec {
                     id: format!("{split}-{block:05}"),
                     items: count as u64,
@@ -190,10 +230,31 @@ impl Stage for Scenes {
     fn run_shard(&self, ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         let p: ShardParams = serde_json::from_value(ctx.shard.params.clone()).map_err(|e| StageError::failed("scenes", e))?;
         let boxes = SceneBoxes::from_config(ctx.config)?;
+        let camera = Camera::new(ctx.config.usize("image_width")?, ctx.config.usize("image_height")?);
+        let record = ctx.config.int("record")? as u32;
         let mut rows = Vec::with_capacity(p.count as usize);
+        let mut recording: Option<viz::Recording> = None;
         for i in p.start..p.start + p.count {
             ctx.cancel.check()?;
-            rows.push(sample_scene(&p.split, p.split_seed, i, &boxes)?);
+            let mut row = sample_scene(&p.split, p.split_seed, i, &boxes)?;
+            let img = render_scene(&mut row, &camera);
+            if recorded(i, p.split_size, record) {
+                if recording.is_none() {
+                    let rec = viz::Recording::create("tampkit_scenes", &format!("scenes-{}-{}", ctx.key, ctx.shard.id), &ctx.file("rrd")).map_err(|e| StageError::failed("scenes", e))?;
+                    rec.log_static_world().map_err(|e| StageError::failed("scenes", e))?;
+                    recording = Some(rec);
+                }
+                if let Some(rec) = &recording {
+                    rec.stream.set_time_sequence("scene", i64::from(i));
+                    let scene = world_scene(&row);
+                    rec.log_scene(&scene, &fk(&q_home()), &scene.stick_resting()).map_err(|e| StageError::failed("scenes", e))?;
+                    rec.log_camera(&camera, &img).map_err(|e| StageError::failed("scenes", e))?;
+                }
+            }
+            rows.push(row);
+        }
+        if let Some(rec) = recording {
+            rec.finish().map_err(|e| StageError::failed("scenes", e))?;
         }
         let batch = table::to_batch(&rows).map_err(|e| StageError::failed("scenes", e))?;
         schemas::write_batches(&ctx.file("parquet"), &table::schema(), &[batch], schemas::parquet_io::DEFAULT_ROW_GROUP_ROWS)
@@ -204,16 +265,7 @@ impl Stage for Scenes {
 
 /// Reads every scene of a `scenes` artifact (hash-checked, schema-checked), in shard order.
 pub fn read_scenes(artifact: &pipeline::store::Artifact) -> Result<Vec<SceneRow>, StageError> {
-    let mut out = Vec::new();
-    for f in artifact.files_ending(".parquet") {
-        let path = pipeline::stage::verified_input(artifact, f)?;
-        let batches = schemas::read_batches(&path, &table::schema())
-            .map_err(|e| StageError::Input { artifact: "scenes".into(), message: e.to_string() })?;
-        for b in &batches {
-            out.extend(table::from_batch(b).map_err(|e| StageError::Input { artifact: "scenes".into(), message: e.to_string() })?);
-        }
-    }
-    Ok(out)
+    pipeline::stage::read_table(artifact, &table::schema(), table::from_batch)
 }
 
 #[cfg(test)]
@@ -251,6 +303,15 @@ mod tests {
         let mut r = sample_scene("test", 3, 1, &boxes()).unwrap();
         r.stick_x_m = TABLE_X_M[1];
         assert!(!placement_ok(&r));
+    }
+
+    #[test]
+    fn the_recorded_sample_spreads_over_the_split() {
+        let all: Vec<u32> = (0..10).filter(|i| recorded(*i, 10, 16)).collect();
+        assert_eq!(all, (0..10).collect::<Vec<_>>(), "a small split is recorded whole");
+        let some: Vec<u32> = (0..1000).filter(|i| recorded(*i, 1000, 8)).collect();
+        assert_eq!(some, [0, 125, 250, 375, 500, 625, 750, 875]);
+        assert!(!(0..100).any(|i| recorded(i, 100, 0)));
     }
 
     #[test]

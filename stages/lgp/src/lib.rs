@@ -1,0 +1,74 @@
+//! Logic Geometric Programming (DESIGN.md §5–§6). So far the symbolic level: the logic domain
+//! as data and the skeleton search ([`logic`]), run by the `skeletons` stage, whose artifact
+//! (`schemas::skeletons`) lists every action sequence the trajectory optimiser will try.
+
+pub mod logic;
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use pipeline::{Inputs, ParamSpec, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError};
+use schemas::skeletons::{self as table, SkeletonRow};
+
+/// The `skeletons` stage: one unsharded table.
+pub struct Skeletons;
+
+pub fn skeletons_stage() -> Arc<dyn Stage> {
+    Arc::new(Skeletons)
+}
+
+/// The search's result as table rows.
+pub fn skeleton_rows(max_length: usize) -> Vec<SkeletonRow> {
+    let d = logic::domain();
+    logic::skeletons(&d, max_length)
+        .iter()
+        .enumerate()
+        .map(|(i, s)| SkeletonRow {
+            skeleton: i as u32,
+            actions: s.actions.iter().map(|a| d[*a].name.to_string()).collect(),
+            objects: s.actions.iter().map(|a| d[*a].objects.join("+")).collect(),
+        })
+        .collect()
+}
+
+impl Stage for Skeletons {
+    fn name(&self) -> &'static str {
+        "skeletons"
+    }
+    fn version(&self) -> u32 {
+        1
+    }
+    fn params(&self) -> Vec<ParamSpec> {
+        vec![ParamSpec::int("max_length", 1, 6, 3, "longest action sequence searched (paper: 3)")]
+    }
+    fn inputs(&self) -> Vec<&'static str> {
+        vec![]
+    }
+    fn shards(&self, _: &StageConfig, _: &Inputs) -> Result<Vec<ShardSpec>, StageError> {
+        Ok(vec![ShardSpec { id: "skeletons".into(), items: 1, params: serde_json::Value::Null }])
+    }
+    fn run_shard(&self, ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
+        let rows = skeleton_rows(ctx.config.usize("max_length")?);
+        let batch = table::to_batch(&rows).map_err(|e| StageError::failed("skeletons", e))?;
+        schemas::write_batches(&ctx.file("parquet"), &table::schema(), &[batch], schemas::parquet_io::DEFAULT_ROW_GROUP_ROWS)
+            .map_err(|e| StageError::failed("skeletons", e))?;
+        Ok(ShardOutcome { rows: BTreeMap::from([("skeletons".to_string(), rows.len() as u64)]) })
+    }
+}
+
+/// Reads a `skeletons` artifact (hash-checked, schema-checked).
+pub fn read_skeletons(artifact: &pipeline::store::Artifact) -> Result<Vec<SkeletonRow>, StageError> {
+    pipeline::stage::read_table(artifact, &table::schema(), table::from_batch)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn rows_name_actions_and_their_objects() {
+        let rows = super::skeleton_rows(3);
+        assert_eq!(rows.len(), 10);
+        assert_eq!(rows[6].actions, ["grasp(L)", "grasp(R)", "touchStick(end1)"]);
+        assert_eq!(rows[6].objects, ["stick", "stick", "stick_end1+goal"]);
+        assert_eq!(rows[0].objects, ["goal"]);
+    }
+}

@@ -1,0 +1,148 @@
+//! Rerun recordings of the world (DESIGN.md §11): one place that knows how a scene, the arms,
+//! the stick, the camera and its images are drawn, shared by every stage that records.
+//!
+//! Entity paths: `world/table`, `world/arms/{left,right}` (link capsules), `world/stick`,
+//! `world/goal`, `world/camera` (pinhole, with `depth`, `mask_goal`, `mask_stick`,
+//! `mask_stick_end1`, `mask_stick_end2` beneath it). Recordings are side outputs: written
+//! next to an artifact, never read by a stage.
+
+use std::path::Path;
+
+use nalgebra::{UnitQuaternion, Vector3};
+use rerun::{RecordingStream, RecordingStreamBuilder};
+use world::collision::{arm_capsules, Body};
+use world::kinematics::Arm;
+use world::render::{Camera, Images};
+use world::scene::{Scene, StickPose, BUTTON_RADIUS_M, FLOOR_Z_M, GOAL_HEIGHT_M, TABLE_THICKNESS_M, TABLE_X_M, TABLE_Y_M};
+use world::RobotState;
+
+#[derive(Debug, thiserror::Error)]
+pub enum VizError {
+    #[error("recording {path}: {message}")]
+    Rerun { path: String, message: String },
+}
+
+/// A recording being written to an `.rrd` file.
+pub struct Recording {
+    pub stream: RecordingStream,
+    path: String,
+}
+
+impl Recording {
+    /// Starts a recording saved to `path`. The application id names the stage; the recording
+    /// id is given (derived from the artifact key and shard) so that re-written recordings of
+    /// the same shard are the same recording to the viewer.
+    pub fn create(app_id: &'static str, recording_id: &str, path: &Path) -> Result<Self, VizError> {
+        let p = path.display().to_string();
+        let stream = RecordingStreamBuilder::new(app_id)
+            .recording_id(recording_id.to_string())
+            .save(path)
+            .map_err(|e| VizError::Rerun { path: p.clone(), message: e.to_string() })?;
+        Ok(Self { stream, path: p })
+    }
+
+    fn err(&self, e: impl std::fmt::Display) -> VizError {
+        VizError::Rerun { path: self.path.clone(), message: e.to_string() }
+    }
+
+    /// Flushes everything to disk.
+    pub fn finish(self) -> Result<(), VizError> {
+        self.stream.flush_blocking().map_err(|e| self.err(e))
+    }
+
+    /// The static parts: table and floor, and the world's up axis.
+    pub fn log_static_world(&self) -> Result<(), VizError> {
+        let r = &self.stream;
+        r.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()).map_err(|e| self.err(e))?;
+        let size = [(TABLE_X_M[1] - TABLE_X_M[0]) as f32, (TABLE_Y_M[1] - TABLE_Y_M[0]) as f32, TABLE_THICKNESS_M as f32];
+        let centre = [0.5 * (TABLE_X_M[0] + TABLE_X_M[1]) as f32, 0.5 * (TABLE_Y_M[0] + TABLE_Y_M[1]) as f32, -0.5 * TABLE_THICKNESS_M as f32];
+        r.log_static(
+            "world/table",
+            &rerun::Boxes3D::from_centers_and_sizes([centre], [size])
+                .with_colors([rerun::Color::from_rgb(170, 140, 110)])
+                .with_fill_mode(rerun::FillMode::Solid),
+        )
+        .map_err(|e| self.err(e))?;
+        r.log_static(
+            "world/floor",
+            &rerun::Boxes3D::from_centers_and_sizes([[0.0, 0.0, FLOOR_Z_M as f32 - 0.005]], [[4.0, 4.0, 0.01]])
+                .with_colors([rerun::Color::from_rgb(90, 90, 90)]),
+        )
+        .map_err(|e| self.err(e))
+    }
+
+    /// The arms (as their collision capsules), the stick and the goal, for one configuration.
+    pub fn log_scene(&self, scene: &Scene, robot: &RobotState, stick: &StickPose) -> Result<(), VizError> {
+        let r = &self.stream;
+        let caps = arm_capsules(robot);
+        for arm in Arm::BOTH {
+            let mine: Vec<_> = caps.iter().filter(|c| matches!(c.body, Body::Link { arm: a, .. } if a == arm)).collect();
+            let path = format!("world/arms/{}", if arm == Arm::Left { "left" } else { "right" });
+            let colour = if arm == Arm::Left { rerun::Color::from_rgb(200, 200, 230) } else { rerun::Color::from_rgb(230, 210, 200) };
+            r.log(path.as_str(), &capsules(mine.iter().map(|c| (c.a, c.b, c.radius_m)), colour).with_labels(mine.iter().map(|c| c.name())))
+                .map_err(|e| self.err(e))?;
+        }
+        let (e1, e2) = stick.ends(robot, scene);
+        r.log("world/stick", &capsules([(e2, e1, scene.stick_radius_m)], rerun::Color::from_rgb(40, 170, 60))).map_err(|e| self.err(e))?;
+        r.log(
+            "world/stick/ends",
+            &rerun::Points3D::new([to_f32(&e1), to_f32(&e2)]).with_labels(["end 1", "end 2"]).with_radii([0.012]),
+        )
+        .map_err(|e| self.err(e))?;
+        let g = scene.goal();
+        r.log(
+            "world/goal",
+            &rerun::Cylinders3D::from_lengths_and_radii([GOAL_HEIGHT_M as f32], [BUTTON_RADIUS_M as f32])
+                .with_centers([[g.x as f32, g.y as f32, 0.5 * GOAL_HEIGHT_M as f32]])
+                .with_colors([rerun::Color::from_rgb(220, 30, 30)]),
+        )
+        .map_err(|e| self.err(e))
+    }
+
+    /// The camera as a pinhole at its pose, with what it saw beneath it.
+    pub fn log_camera(&self, camera: &Camera, images: &Images) -> Result<(), VizError> {
+        let r = &self.stream;
+        let cols = [0, 1, 2].map(|k| rerun::datatypes::Vec3D::from(to_f32(&camera.rot.column(k).into_owned())));
+        r.log("world/camera", &rerun::Transform3D::from_translation_mat3x3(to_f32(&camera.pos), rerun::datatypes::Mat3x3::from(cols)))
+            .map_err(|e| self.err(e))?;
+        let res = [images.width as f32, images.height as f32];
+        r.log("world/camera", &rerun::Pinhole::from_focal_length_and_resolution([camera.focal_px as f32; 2], res))
+            .map_err(|e| self.err(e))?;
+        let wh = [images.width as u32, images.height as u32];
+        let bytes: Vec<u8> = images.depth_m.iter().flat_map(|d| d.to_le_bytes()).collect();
+        r.log("world/camera/depth", &rerun::DepthImage::from_data_type_and_bytes(bytes, wh, rerun::ChannelDatatype::F32).with_meter(1.0))
+            .map_err(|e| self.err(e))?;
+        for (name, m) in [("mask_goal", &images.goal), ("mask_stick", &images.stick), ("mask_stick_end1", &images.stick_end1), ("mask_stick_end2", &images.stick_end2)] {
+            let l8: Vec<u8> = m.iter().map(|v| v.saturating_mul(255)).collect();
+            r.log(format!("world/camera/{name}"), &rerun::Image::from_l8(l8, wh)).map_err(|e| self.err(e))?;
+        }
+        Ok(())
+    }
+}
+
+fn to_f32(v: &Vector3<f64>) -> [f32; 3] {
+    [v.x as f32, v.y as f32, v.z as f32]
+}
+
+/// Capsules from axis end points: Rerun's capsules run along their local +z from the origin.
+fn capsules(items: impl IntoIterator<Item = (Vector3<f64>, Vector3<f64>, f64)>, colour: rerun::Color) -> rerun::Capsules3D {
+    let mut lengths = Vec::new();
+    let mut radii = Vec::new();
+    let mut translations = Vec::new();
+    let mut rotations = Vec::new();
+    for (a, b, r) in items {
+        let d = b - a;
+        let q = UnitQuaternion::rotation_between(&Vector3::z(), &d)
+            .unwrap_or_else(|| UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+        lengths.push(d.norm() as f32);
+        radii.push(r as f32);
+        translations.push(to_f32(&a));
+        let c = q.coords; // (x, y, z, w)
+        rotations.push(rerun::Quaternion::from_xyzw([c.x as f32, c.y as f32, c.z as f32, c.w as f32]));
+    }
+    let n = lengths.len();
+    rerun::Capsules3D::from_lengths_and_radii(lengths, radii)
+        .with_translations(translations)
+        .with_quaternions(rotations)
+        .with_colors(std::iter::repeat_n(colour, n))
+}
