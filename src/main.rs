@@ -370,6 +370,13 @@ fn bench_world(size: usize) -> u8 {
         pairs = d.len();
         black_box(d);
     });
+    let mut all_pairs = 0;
+    let all_ns = median_ns(101, 200, |i| {
+        let s = &states[i % states.len()];
+        let d = CollisionWorld::new(&scene, s, scene.stick_resting()).distances(black_box(f64::INFINITY));
+        all_pairs = d.len();
+        black_box(d);
+    });
     let camera = world::render::Camera::new(size, size);
     let home = fk(&q_home());
     let img_ns = median_ns(31, 10, |_| {
@@ -378,6 +385,7 @@ fn bench_world(size: usize) -> u8 {
     println!("world benchmarks (single thread, median):");
     println!("  fk + all Jacobians, both arms      {:>10.3} µs", fk_ns / 1e3);
     println!("  collision distances + gradients    {:>10.3} µs  ({pairs} pairs within 0.2 m)", col_ns / 1e3);
+    println!("  the same without culling            {:>10.3} µs  ({all_pairs} pairs)", all_ns / 1e3);
     println!("  depth + 4 masks, {size} × {size}          {:>10.3} ms", img_ns / 1e6);
     0
 }
