@@ -162,14 +162,7 @@ fn a_killed_run_resumes_from_committed_shards_with_identical_bytes() {
     ok(sb.tampkit_in(&reference, &["run", exp.to_str().unwrap()]));
 
     let store = sb.store();
-    let mut child = Command::new(TAMPKIT)
-        .args(["run", exp.to_str().unwrap(), "-j", "1"])
-        .env("TAMPKIT_STORE", &store)
-        .env("TAMPKIT_TEST_SHARD_DELAY_MS", "150")
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_slow_run(&store, &exp, "1", "150");
     wait_for_committed(&store, 3);
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
@@ -187,6 +180,18 @@ fn a_killed_run_resumes_from_committed_shards_with_identical_bytes() {
     assert!(hidden_entries(&store.join("scenes")).is_empty(), "partial directories left: {:?}", hidden_entries(&store.join("scenes")));
     let runs = ok(sb.tampkit(&["runs"]));
     assert!(runs.contains("died"), "the killed run is shown as died: {runs}");
+}
+
+/// Starts `tampkit run` with every shard slowed down, so that a test can interrupt it.
+fn spawn_slow_run(store: &Path, exp: &Path, jobs: &str, delay_ms: &str) -> std::process::Child {
+    Command::new(TAMPKIT)
+        .args(["run", exp.to_str().unwrap(), "-j", jobs])
+        .env("TAMPKIT_STORE", store)
+        .env("TAMPKIT_TEST_SHARD_DELAY_MS", delay_ms)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
 }
 
 /// Committed shards of the scenes stage's run in progress.
@@ -216,14 +221,7 @@ fn ctrl_c_stops_cleanly_and_the_next_run_resumes() {
     let reference = sb.path("reference");
     ok(sb.tampkit_in(&reference, &["run", exp.to_str().unwrap()]));
     let store = sb.store();
-    let child = Command::new(TAMPKIT)
-        .args(["run", exp.to_str().unwrap(), "-j", "2"])
-        .env("TAMPKIT_STORE", &store)
-        .env("TAMPKIT_TEST_SHARD_DELAY_MS", "200")
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
+    let child = spawn_slow_run(&store, &exp, "2", "200");
     wait_for_committed(&store, 2);
     // SAFETY: plain kill(2) on our own child's pid.
     assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);

@@ -134,6 +134,15 @@ impl ShardCtx<'_> {
     pub fn file(&self, suffix: &str) -> PathBuf {
         self.out_dir.join(format!("{}.{suffix}", self.shard.id))
     }
+
+    /// Writes the shard's table as `<shard id>.parquet` and reports its rows under the
+    /// table's name.
+    pub fn write_table(&self, def: &schemas::SchemaDef, batch: schemas::RecordBatch) -> Result<ShardOutcome, StageError> {
+        let rows = batch.num_rows() as u64;
+        schemas::write_batches(&self.file("parquet"), def, &[batch], schemas::parquet_io::DEFAULT_ROW_GROUP_ROWS)
+            .map_err(|e| StageError::failed(&self.config.stage, e))?;
+        Ok(ShardOutcome { rows: BTreeMap::from([(def.name.to_string(), rows)]) })
+    }
 }
 
 /// Set on Ctrl-C; long shards poll it between items.

@@ -1,10 +1,13 @@
-//! Logic Geometric Programming (DESIGN.md §5–§6). So far the symbolic level: the logic domain
-//! as data and the skeleton search ([`logic`]), run by the `skeletons` stage, whose artifact
-//! (`schemas::skeletons`) lists every action sequence the trajectory optimiser will try.
+//! Logic Geometric Programming (DESIGN.md §5–§6). So far: the symbolic level — the logic
+//! domain as data and the skeleton search ([`logic`]), run by the `skeletons` stage, whose
+//! artifact (`schemas::skeletons`) lists every action sequence the trajectory optimiser will
+//! try — and the phase-end constraint terms (touch, grasp, touchStick) with their Jacobians
+//! ([`terms`]) from which the nonlinear program will be assembled.
 
+pub mod banded;
 pub mod logic;
+pub mod terms;
 
-use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use pipeline::{Inputs, ParamSpec, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError};
@@ -50,9 +53,7 @@ impl Stage for Skeletons {
     fn run_shard(&self, ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         let rows = skeleton_rows(ctx.config.usize("max_length")?);
         let batch = table::to_batch(&rows).map_err(|e| StageError::failed("skeletons", e))?;
-        schemas::write_batches(&ctx.file("parquet"), &table::schema(), &[batch], schemas::parquet_io::DEFAULT_ROW_GROUP_ROWS)
-            .map_err(|e| StageError::failed("skeletons", e))?;
-        Ok(ShardOutcome { rows: BTreeMap::from([("skeletons".to_string(), rows.len() as u64)]) })
+        ctx.write_table(&table::schema(), batch)
     }
 }
 

@@ -12,7 +12,6 @@
 //! k-th, at most `record` of them) is also written to a Rerun recording per shard,
 //! `<shard>.rrd`, beside the Parquet file: a side output that no stage reads.
 
-use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use pipeline::{derive_seed, Inputs, ParamSpec, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError};
@@ -257,9 +256,7 @@ impl Stage for Scenes {
             rec.finish().map_err(|e| StageError::failed("scenes", e))?;
         }
         let batch = table::to_batch(&rows).map_err(|e| StageError::failed("scenes", e))?;
-        schemas::write_batches(&ctx.file("parquet"), &table::schema(), &[batch], schemas::parquet_io::DEFAULT_ROW_GROUP_ROWS)
-            .map_err(|e| StageError::failed("scenes", e))?;
-        Ok(ShardOutcome { rows: BTreeMap::from([("scenes".to_string(), rows.len() as u64)]) })
+        ctx.write_table(&table::schema(), batch)
     }
 }
 

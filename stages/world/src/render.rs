@@ -67,6 +67,37 @@ pub struct Images {
     pub stick_end2: Vec<u8>,
 }
 
+impl Images {
+    /// The mask of a named object: `goal`, `stick`, `stick_end1` or `stick_end2`.
+    pub fn mask(&self, object: &str) -> Option<&[u8]> {
+        match object {
+            "goal" => Some(&self.goal),
+            "stick" => Some(&self.stick),
+            "stick_end1" => Some(&self.stick_end1),
+            "stick_end2" => Some(&self.stick_end2),
+            _ => None,
+        }
+    }
+
+    /// The action-object image of §IV-A: three channels `[depth, mask(o1), mask(o2)]`,
+    /// channel-major (3 × height × width); unused object slots are zero. At most two objects.
+    pub fn action_object_image(&self, objects: &[&str]) -> Result<Vec<f32>, String> {
+        if objects.len() > 2 {
+            return Err(format!("an action operates on at most two objects, got {objects:?}"));
+        }
+        let n = self.width * self.height;
+        let mut out = vec![0.0f32; 3 * n];
+        out[..n].copy_from_slice(&self.depth_m);
+        for (slot, o) in objects.iter().enumerate() {
+            let m = self.mask(o).ok_or_else(|| format!("unknown object `{o}`; objects: goal, stick, stick_end1, stick_end2"))?;
+            for (dst, v) in out[(slot + 1) * n..(slot + 2) * n].iter_mut().zip(m) {
+                *dst = f32::from(*v);
+            }
+        }
+        Ok(out)
+    }
+}
+
 /// Smallest t > 0 where the ray o + t·d meets the capsule, if any.
 pub fn ray_capsule(o: &Vector3<f64>, d: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>, r: f64) -> Option<f64> {
     let ba = b - a;

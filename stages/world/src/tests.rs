@@ -236,3 +236,20 @@ fn masks_are_consistent_and_amodal() {
     let goal_depth = cam.project(&hidden.goal()).2;
     assert!((img.depth_m[i] as f64) < goal_depth - 0.2, "the arm occludes it: depth {} vs goal {goal_depth}", img.depth_m[i]);
 }
+
+#[test]
+fn action_object_images_stack_depth_and_the_objects_masks() {
+    let cam = Camera::new(32, 24);
+    let sc = scene();
+    let img = render(&cam, &sc, &fk(&q_home()), &sc.stick_resting());
+    let n = 32 * 24;
+    let touch_stick = img.action_object_image(&["stick_end1", "goal"]).unwrap();
+    assert_eq!(touch_stick.len(), 3 * n);
+    assert_eq!(&touch_stick[..n], &img.depth_m[..]);
+    assert!(touch_stick[n..2 * n].iter().zip(&img.stick_end1).all(|(a, b)| *a == f32::from(*b)));
+    assert!(touch_stick[2 * n..].iter().zip(&img.goal).all(|(a, b)| *a == f32::from(*b)));
+    let touch = img.action_object_image(&["goal"]).unwrap();
+    assert!(touch[2 * n..].iter().all(|v| *v == 0.0), "the unused slot is zero");
+    assert!(img.action_object_image(&["table"]).unwrap_err().contains("unknown object `table`"));
+    assert!(img.action_object_image(&["goal", "stick", "goal"]).is_err());
+}
