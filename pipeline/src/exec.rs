@@ -241,11 +241,7 @@ pub fn execute(plan: &Plan, store: &Store, opts: &RunOptions, cancel: &CancelFla
         }
         drop(tx_work); // ends the pool threads
     });
-    for (i, s) in states.iter().enumerate() {
-        if matches!(s, State::Pending) && cancel.is_cancelled() {
-            reports[i].outcome = Outcome::Skipped;
-        }
-    }
+    // Stages never activated (cancelled or behind a failure) keep their initial `Skipped`.
     reports
 }
 

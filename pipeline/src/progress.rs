@@ -115,14 +115,3 @@ impl Progress for Lines {
         tracing::info!("{text}");
     }
 }
-
-/// Reports nothing (library use, tests).
-pub struct Silent;
-
-impl Progress for Silent {
-    fn stage_cached(&self, _: &str, _: &str) {}
-    fn stage_started(&self, _: &str, _: &str, _: u64, _: u64, _: usize) {}
-    fn shard_done(&self, _: &str, _: u64) {}
-    fn stage_finished(&self, _: &str, _: bool) {}
-    fn message(&self, _: &str) {}
-}
