@@ -98,6 +98,21 @@ enum Bench {
         #[arg(long, default_value_t = 64)]
         size: usize,
     },
+    /// The LGP solver on one thread: every skeleton on the first N scenes of a split of the
+    /// experiment's scene distribution (sampled, not rendered); medians per skeleton length
+    /// and the feasible fraction per length.
+    Lgp {
+        #[command(flatten)]
+        exp: ExpArgs,
+        /// Scenes (from index 0 of the split).
+        #[arg(long, default_value_t = 20)]
+        scenes: u32,
+        #[arg(long, default_value = "test", value_parser = ["train", "val", "test"])]
+        split: String,
+        /// Also print one line per solve.
+        #[arg(long)]
+        each: bool,
+    },
     /// Wall time of a whole `tampkit run` process whose stages are all cached.
     CachedRun {
         experiment: PathBuf,
@@ -134,6 +149,7 @@ fn main() -> ExitCode {
         Command::Show { run, json } => show(&store_root, &run, json),
         Command::Bench { what: Bench::CachedRun { experiment, n } } => bench_cached_run(&store_root, &experiment, n),
         Command::Bench { what: Bench::World { size } } => bench_world(size),
+        Command::Bench { what: Bench::Lgp { exp, scenes, split, each } } => bench_lgp(&exp, scenes, &split, each),
     };
     ExitCode::from(code)
 }
@@ -387,5 +403,88 @@ fn bench_world(size: usize) -> u8 {
     println!("  collision distances + gradients    {:>10.3} µs  ({pairs} pairs within 0.2 m)", col_ns / 1e3);
     println!("  the same without culling            {:>10.3} µs  ({all_pairs} pairs)", all_ns / 1e3);
     println!("  depth + 4 masks, {size} × {size}          {:>10.3} ms", img_ns / 1e6);
+    0
+}
+
+fn bench_lgp(exp: &ExpArgs, n: u32, split: &str, each: bool) -> u8 {
+    let registry = catalog::registry();
+    let (_, plan) = match run::prepare(&registry, &exp.experiment, &exp.overrides) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return e.exit_code() as u8;
+        }
+    };
+    let config = |name: &str| plan.stages.iter().find(|s| s.name() == name).map(|s| s.config.clone());
+    let (Some(sc), Some(lc), Some(kc)) = (config("scenes"), config("lgp"), config("skeletons")) else {
+        eprintln!("error: {}: the experiment needs [scenes], [skeletons] and [lgp] sections for this benchmark", exp.experiment.display());
+        return 2;
+    };
+    let prepared = (|| -> Result<_, pipeline::StageError> {
+        let boxes = scenes::SceneBoxes::from_config(&sc)?;
+        let seed = sc.int(&format!("{split}_seed"))? as u64;
+        let cfg = lgp::stage::LgpConfig::from_config(&lc)?;
+        let skeletons = lgp::skeleton_rows(kc.usize("max_length")?);
+        let rows = (0..n).map(|i| scenes::sample_scene(split, seed, i, &boxes)).collect::<Result<Vec<_>, _>>()?;
+        Ok((cfg, skeletons, rows))
+    })();
+    let (cfg, skeletons, rows) = match prepared {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return 2;
+        }
+    };
+    // Per length: times (ms), feasible count, iterations.
+    let mut by_k: std::collections::BTreeMap<usize, (Vec<f64>, usize, Vec<u32>)> = Default::default();
+    for scene in &rows {
+        for sk in &skeletons {
+            let p = match lgp::stage::problem(scene, sk, &cfg) {
+                Ok(p) => p,
+                Err(e) => {
+                    eprintln!("error: {e}");
+                    return 2;
+                }
+            };
+            let t0 = std::time::Instant::now();
+            let sol = lgp::solver::solve(&p, &cfg.solver, lgp::stage::solve_seed(scene, sk.skeleton));
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            let e = by_k.entry(sk.actions.len()).or_default();
+            e.0.push(ms);
+            e.1 += usize::from(sol.status == lgp::solver::Status::Feasible);
+            e.2.push(sol.iterations);
+            if each {
+                println!(
+                    "  scene {:>4} sk {:>2} {:<40} {:<17} init {} it {:>4} cost {:>8.4} eq {:.1e} ineq {:.1e} {:>8.2} ms",
+                    scene.scene,
+                    sk.skeleton,
+                    sk.actions.join(" "),
+                    sol.status.as_str(),
+                    sol.init,
+                    sol.iterations,
+                    sol.cost,
+                    sol.eq_violation,
+                    sol.ineq_violation,
+                    ms
+                );
+            }
+        }
+    }
+    println!("lgp benchmark: {n} {split} scenes × {} skeletons, single thread, T = {}:", skeletons.len(), cfg.nlp.steps_per_phase);
+    println!("  {:>3} {:>7} {:>10} {:>12} {:>12} {:>12} {:>10}", "K", "solves", "feasible", "median ms", "p90 ms", "max ms", "median it");
+    let pct = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    for (k, (mut t, feas, mut it)) in by_k {
+        t.sort_by(f64::total_cmp);
+        it.sort();
+        println!(
+            "  {k:>3} {:>7} {:>9.1}% {:>12.2} {:>12.2} {:>12.2} {:>10}",
+            t.len(),
+            100.0 * feas as f64 / t.len() as f64,
+            pct(&t, 0.5),
+            pct(&t, 0.9),
+            pct(&t, 1.0),
+            it[it.len() / 2]
+        );
+    }
     0
 }

@@ -7,11 +7,13 @@
 //! Reading checks the name, the version and every column's type before any row is used.
 //!
 //! Tables so far: [`scenes`] (scene parameters and initial images per split), [`skeletons`]
-//! (the symbolic search's action sequences).
+//! (the symbolic search's action sequences), [`solutions`] (the LGP optimiser's result per
+//! scene × skeleton, with its sibling `solve_times`).
 
 pub mod parquet_io;
 pub mod scenes;
 pub mod skeletons;
+pub mod solutions;
 
 pub use arrow::record_batch::RecordBatch;
 pub use parquet_io::{read_batches, write_batches, SchemaDef};

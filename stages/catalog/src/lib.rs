@@ -9,5 +9,6 @@ pub fn registry() -> Registry {
     let mut r = Registry::new();
     r.register(scenes::stage());
     r.register(lgp::skeletons_stage());
+    r.register(lgp::stage::stage());
     r
 }

@@ -6,7 +6,13 @@
 
 pub mod banded;
 pub mod logic;
+pub mod nlp;
+pub mod solver;
+pub mod stage;
 pub mod terms;
+
+#[cfg(test)]
+mod solve_tests;
 
 use std::sync::Arc;
 

@@ -8,14 +8,15 @@ use nalgebra::{SMatrix, Vector3};
 use world::kinematics::{Arm, RobotState};
 use world::scene::Scene;
 
-/// A vector-valued term: value (n) and Jacobian (n × 8: the arm's 7 joints, then s).
+/// A vector-valued term: value (N) and Jacobian (N × C; by default C = 8: the arm's 7 joints,
+/// then s).
 #[derive(Debug, Clone, PartialEq)]
-pub struct Term<const N: usize> {
+pub struct Term<const N: usize, const C: usize = 8> {
     pub value: SMatrix<f64, N, 1>,
-    pub jac: SMatrix<f64, N, 8>,
+    pub jac: SMatrix<f64, N, C>,
 }
 
-fn put_point_jacobian<const N: usize>(jac: &mut SMatrix<f64, N, 8>, row: usize, robot: &RobotState, arm: Arm, p: &Vector3<f64>) {
+fn put_point_jacobian<const N: usize, const C: usize>(jac: &mut SMatrix<f64, N, C>, row: usize, robot: &RobotState, arm: Arm, p: &Vector3<f64>) {
     for (j, col) in robot.arm(arm).point_jacobian(7, p).iter().enumerate() {
         for k in 0..3 {
             jac[(row + k, j)] = col[k];
@@ -100,6 +101,55 @@ pub fn grasp(robot: &RobotState, arm: Arm, s_m: f64, scene: &Scene, margin_m: f6
     (eq, ineq)
 }
 
+/// handover: arm `new` grasps the stick while arm `old` holds it at s_old; the new grasp is at
+/// s_new along the stick. Columns of the Jacobians: new arm's 7 joints, old arm's 7 joints,
+/// s_old, s_new. Equalities (5):
+/// - eq 0–2: the new TCP at the stick's point s_new, p_new − (p_old + (s_new − s_old)·x_old);
+/// - eq 3–4: the new fingers across the stick, y_new·x_old = z_new·x_old = 0;
+///
+/// inequalities (3, ≤ 0): |s_new| ≤ L/2 − margin, and the new TCP x along the stick's
+/// end-1 direction (−x_new·x_old ≤ 0), so that end 1 stays end 1 after the switch.
+pub fn handover(robot: &RobotState, new: Arm, old: Arm, s_old: f64, s_new: f64, scene: &Scene, margin_m: f64) -> (Term<5, 16>, Term<3, 16>) {
+    let (tn, to) = (robot.arm(new).tcp(), robot.arm(old).tcp());
+    let hold = held_stick_point(robot, old, s_old, s_new);
+    let xo = to.rot.column(0).into_owned();
+    let (xn, yn, zn) = (tn.rot.column(0).into_owned(), tn.rot.column(1).into_owned(), tn.rot.column(2).into_owned());
+    let jp_new = robot.arm(new).point_jacobian(7, &tn.pos);
+    let (jr_new, jr_old) = (robot.arm(new).rot_jacobian(7), robot.arm(old).rot_jacobian(7));
+    let mut eq = Term { value: SMatrix::<f64, 5, 1>::zeros(), jac: SMatrix::<f64, 5, 16>::zeros() };
+    let d = tn.pos - hold.value;
+    for k in 0..3 {
+        eq.value[k] = d[k];
+        for j in 0..7 {
+            eq.jac[(k, j)] = jp_new[j][k];
+            eq.jac[(k, 7 + j)] = -hold.jac[(k, j)];
+        }
+        eq.jac[(k, 14)] = -hold.jac[(k, 7)];
+        eq.jac[(k, 15)] = -xo[k];
+    }
+    eq.value[3] = yn.dot(&xo);
+    eq.value[4] = zn.dot(&xo);
+    for j in 0..7 {
+        // d(a·b)/dq for frame axes a (new arm) and b (old arm): ω_new × a · b and a · ω_old × b.
+        eq.jac[(3, j)] = jr_new[j].dot(&yn.cross(&xo));
+        eq.jac[(4, j)] = jr_new[j].dot(&zn.cross(&xo));
+        eq.jac[(3, 7 + j)] = jr_old[j].dot(&xo.cross(&yn));
+        eq.jac[(4, 7 + j)] = jr_old[j].dot(&xo.cross(&zn));
+    }
+    let half = 0.5 * scene.stick_length_m - margin_m;
+    let mut ineq = Term { value: SMatrix::<f64, 3, 1>::zeros(), jac: SMatrix::<f64, 3, 16>::zeros() };
+    ineq.value[0] = s_new - half;
+    ineq.value[1] = -s_new - half;
+    ineq.value[2] = -xn.dot(&xo);
+    ineq.jac[(0, 15)] = 1.0;
+    ineq.jac[(1, 15)] = -1.0;
+    for j in 0..7 {
+        ineq.jac[(2, j)] = -jr_new[j].dot(&xn.cross(&xo));
+        ineq.jac[(2, 7 + j)] = -jr_old[j].dot(&xo.cross(&xn));
+    }
+    (eq, ineq)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -144,6 +194,63 @@ mod tests {
             check(|q, s| touch_stick(&fk(q), arm, s, false, &sc), arm);
             check(|q, s| grasp(&fk(q), arm, s, &sc, 0.03).0, arm);
             check(|q, s| grasp(&fk(q), arm, s, &sc, 0.03).1, arm);
+        }
+    }
+
+    /// Central differences of the handover terms over both arms' joints and both s.
+    fn check_handover(eq: bool, new: Arm) {
+        let sc = scene();
+        let old = if new == Arm::Left { Arm::Right } else { Arm::Left };
+        let mut q = q_home();
+        for (j, v) in q.iter_mut().enumerate() {
+            *v += 0.3 * ((j as f64) * 0.7 + 0.2).sin();
+        }
+        let (so, sn) = (0.06, -0.08);
+        let f = |q: &[f64; DOF], so: f64, sn: f64| {
+            let (e, i) = handover(&fk(q), new, old, so, sn, &sc, 0.03);
+            if eq { e.value.as_slice().to_vec() } else { i.value.as_slice().to_vec() }
+        };
+        let (e, i) = handover(&fk(&q), new, old, so, sn, &sc, 0.03);
+        let jac: Vec<Vec<f64>> = if eq {
+            (0..16).map(|c| e.jac.column(c).iter().copied().collect()).collect()
+        } else {
+            (0..16).map(|c| i.jac.column(c).iter().copied().collect()).collect()
+        };
+        let eps = 1e-6;
+        let mut worst: f64 = 0.0;
+        for c in 0..16 {
+            let (mut qp, mut qm, mut sp, mut sm) = (q, q, (so, sn), (so, sn));
+            match c {
+                0..7 => {
+                    qp[new.offset() + c] += eps;
+                    qm[new.offset() + c] -= eps;
+                }
+                7..14 => {
+                    qp[old.offset() + c - 7] += eps;
+                    qm[old.offset() + c - 7] -= eps;
+                }
+                14 => {
+                    sp.0 += eps;
+                    sm.0 -= eps;
+                }
+                _ => {
+                    sp.1 += eps;
+                    sm.1 -= eps;
+                }
+            }
+            let (a, b) = (f(&qp, sp.0, sp.1), f(&qm, sm.0, sm.1));
+            for r in 0..a.len() {
+                worst = worst.max(((a[r] - b[r]) / (2.0 * eps) - jac[c][r]).abs());
+            }
+        }
+        assert!(worst < 1e-6, "handover (eq {eq}, new {new:?}): largest Jacobian error {worst:e}");
+    }
+
+    #[test]
+    fn handover_jacobians_match_central_differences() {
+        for new in Arm::BOTH {
+            check_handover(true, new);
+            check_handover(false, new);
         }
     }
 

@@ -99,6 +99,16 @@ impl Recording {
         .map_err(|e| self.err(e))
     }
 
+    /// A text document at `path` (a title or a summary).
+    pub fn log_text(&self, path: &str, text: &str) -> Result<(), VizError> {
+        self.stream.log_static(path, &rerun::TextDocument::new(text)).map_err(|e| self.err(e))
+    }
+
+    /// One scalar at the current time (a point of a plot).
+    pub fn log_scalar(&self, path: &str, value: f64) -> Result<(), VizError> {
+        self.stream.log(path, &rerun::Scalars::new([value])).map_err(|e| self.err(e))
+    }
+
     /// The camera as a pinhole at its pose, with what it saw beneath it.
     pub fn log_camera(&self, camera: &Camera, images: &Images) -> Result<(), VizError> {
         let r = &self.stream;

@@ -1,0 +1,258 @@
+//! `solutions`: one row per scene × skeleton, what the LGP trajectory optimiser found
+//! (DESIGN.md §6). A numerical failure is a row with its status, never a missing row.
+//!
+//! | column | type | meaning |
+//! |---|---|---|
+//! | `split` | utf8 | the scene's split |
+//! | `scene` | u32 | the scene's index within its split |
+//! | `skeleton` | u32 | id in the `skeletons` table |
+//! | `length` | u32 | K, actions in the skeleton |
+//! | `status` | utf8 | `feasible`, `infeasible` or `numerical_failure` |
+//! | `feasible` | bool | status = feasible |
+//! | `cost` | f64 | V_1 = Σ_t f_t of the returned path (V_1* when feasible) |
+//! | `z` | f64 | z* = exp(−V_1*/scale) for feasible rows, 0 otherwise |
+//! | `eq_violation` | f64 | largest \|h_eq\| over the path |
+//! | `ineq_violation` | f64 | largest h_ineq (≤ 0 is satisfied) over the path |
+//! | `touch_distance_m` | f64 | ‖TCP or stick end − goal‖ at the final step |
+//! | `min_distance_m` | f64 | smallest signed collision distance over the path's steps (all pairs) |
+//! | `iterations` | u32 | Gauss–Newton iterations, every initialisation tried |
+//! | `init` | u32 | the initialisation that gave the row's path |
+//! | `steps` | u32 | K·T |
+//! | `q` | list<f64> | the path q_1..q_{KT}, row-major steps × 14 (left arm first) |
+//! | `s` | list<f64> | the attachment parameter s_t per step (m along the stick from its centre) |
+//! | `grasp_s` | list<f64> | per grasp action in the skeleton, its grasp parameter (m) |
+//!
+//! Solve times (wall clock, not a function of the inputs) live in the sibling table
+//! `solve_times` so that the solutions are byte-identical across runs and thread counts.
+
+use std::sync::Arc;
+
+use arrow::array::{Array, BooleanArray, Float64Array, ListArray, RecordBatch, StringArray, UInt32Array};
+use arrow::buffer::OffsetBuffer;
+use arrow::datatypes::{DataType, Field};
+
+use crate::{Result, SchemaDef, SchemaError};
+
+pub const NAME: &str = "solutions";
+pub const VERSION: u32 = 1;
+pub const TIMES_NAME: &str = "solve_times";
+pub const TIMES_VERSION: u32 = 1;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolutionRow {
+    pub split: String,
+    pub scene: u32,
+    pub skeleton: u32,
+    pub length: u32,
+    pub status: String,
+    pub feasible: bool,
+    pub cost: f64,
+    pub z: f64,
+    pub eq_violation: f64,
+    pub ineq_violation: f64,
+    pub touch_distance_m: f64,
+    pub min_distance_m: f64,
+    pub iterations: u32,
+    pub init: u32,
+    pub steps: u32,
+    pub q: Vec<f64>,
+    pub s: Vec<f64>,
+    pub grasp_s: Vec<f64>,
+}
+
+/// Wall-clock time of one solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolveTimeRow {
+    pub split: String,
+    pub scene: u32,
+    pub skeleton: u32,
+    pub length: u32,
+    pub solve_ms: f64,
+}
+
+const F64_COLUMNS: [&str; 6] = ["cost", "z", "eq_violation", "ineq_violation", "touch_distance_m", "min_distance_m"];
+const LIST_COLUMNS: [&str; 3] = ["q", "s", "grasp_s"];
+
+fn f64_list() -> DataType {
+    DataType::List(Arc::new(Field::new("item", DataType::Float64, false)))
+}
+
+pub fn schema() -> SchemaDef {
+    let mut fields = vec![
+        Field::new("split", DataType::Utf8, false),
+        Field::new("scene", DataType::UInt32, false),
+        Field::new("skeleton", DataType::UInt32, false),
+        Field::new("length", DataType::UInt32, false),
+        Field::new("status", DataType::Utf8, false),
+        Field::new("feasible", DataType::Boolean, false),
+    ];
+    fields.extend(F64_COLUMNS.iter().map(|c| Field::new(*c, DataType::Float64, false)));
+    fields.extend(["iterations", "init", "steps"].iter().map(|c| Field::new(*c, DataType::UInt32, false)));
+    fields.extend(LIST_COLUMNS.iter().map(|c| Field::new(*c, f64_list(), false)));
+    SchemaDef { name: NAME, version: VERSION, fields }
+}
+
+pub fn times_schema() -> SchemaDef {
+    SchemaDef {
+        name: TIMES_NAME,
+        version: TIMES_VERSION,
+        fields: vec![
+            Field::new("split", DataType::Utf8, false),
+            Field::new("scene", DataType::UInt32, false),
+            Field::new("skeleton", DataType::UInt32, false),
+            Field::new("length", DataType::UInt32, false),
+            Field::new("solve_ms", DataType::Float64, false),
+        ],
+    }
+}
+
+fn f64_list_array<'a>(items: impl Iterator<Item = &'a [f64]>) -> ListArray {
+    let mut lengths = Vec::new();
+    let mut flat = Vec::new();
+    for it in items {
+        lengths.push(it.len());
+        flat.extend_from_slice(it);
+    }
+    ListArray::new(Arc::new(Field::new("item", DataType::Float64, false)), OffsetBuffer::from_lengths(lengths), Arc::new(Float64Array::from(flat)), None)
+}
+
+fn build(def: &SchemaDef, columns: Vec<Arc<dyn Array>>) -> Result<RecordBatch> {
+    RecordBatch::try_new(def.arrow_schema(), columns).map_err(|e| SchemaError::Build { table: def.name.into(), message: e.to_string() })
+}
+
+pub fn to_batch(rows: &[SolutionRow]) -> Result<RecordBatch> {
+    let u = |get: fn(&SolutionRow) -> u32| Arc::new(UInt32Array::from_iter_values(rows.iter().map(get))) as Arc<dyn Array>;
+    let f = |get: fn(&SolutionRow) -> f64| Arc::new(Float64Array::from_iter_values(rows.iter().map(get))) as Arc<dyn Array>;
+    let l = |get: fn(&SolutionRow) -> &[f64]| Arc::new(f64_list_array(rows.iter().map(get))) as Arc<dyn Array>;
+    let columns: Vec<Arc<dyn Array>> = vec![
+        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.split.as_str()))),
+        u(|r| r.scene),
+        u(|r| r.skeleton),
+        u(|r| r.length),
+        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.status.as_str()))),
+        Arc::new(BooleanArray::from(rows.iter().map(|r| r.feasible).collect::<Vec<bool>>())),
+        f(|r| r.cost),
+        f(|r| r.z),
+        f(|r| r.eq_violation),
+        f(|r| r.ineq_violation),
+        f(|r| r.touch_distance_m),
+        f(|r| r.min_distance_m),
+        u(|r| r.iterations),
+        u(|r| r.init),
+        u(|r| r.steps),
+        l(|r| &r.q),
+        l(|r| &r.s),
+        l(|r| &r.grasp_s),
+    ];
+    build(&schema(), columns)
+}
+
+pub fn times_to_batch(rows: &[SolveTimeRow]) -> Result<RecordBatch> {
+    let columns: Vec<Arc<dyn Array>> = vec![
+        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.split.as_str()))),
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.scene))),
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.skeleton))),
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.length))),
+        Arc::new(Float64Array::from_iter_values(rows.iter().map(|r| r.solve_ms))),
+    ];
+    build(&times_schema(), columns)
+}
+
+fn column<'a, A: Array + 'static>(batch: &'a RecordBatch, table: &str, name: &str) -> Result<&'a A> {
+    batch
+        .column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<A>())
+        .ok_or_else(|| SchemaError::Build { table: table.into(), message: format!("column `{name}` missing or mistyped") })
+}
+
+pub fn from_batch(batch: &RecordBatch) -> Result<Vec<SolutionRow>> {
+    let s = |n: &str| column::<StringArray>(batch, NAME, n);
+    let u = |n: &str| column::<UInt32Array>(batch, NAME, n);
+    let f = |n: &str| column::<Float64Array>(batch, NAME, n);
+    let l = |n: &str| column::<ListArray>(batch, NAME, n);
+    let (split, status) = (s("split")?, s("status")?);
+    let (scene, skeleton, length, iterations, init, steps) = (u("scene")?, u("skeleton")?, u("length")?, u("iterations")?, u("init")?, u("steps")?);
+    let feasible = column::<BooleanArray>(batch, NAME, "feasible")?;
+    let fs: Vec<&Float64Array> = F64_COLUMNS.iter().map(|c| f(c)).collect::<Result<_>>()?;
+    let ls: Vec<&ListArray> = LIST_COLUMNS.iter().map(|c| l(c)).collect::<Result<_>>()?;
+    let row_list = |k: usize, i: usize| -> Result<Vec<f64>> {
+        let v = ls[k].value(i);
+        v.as_any()
+            .downcast_ref::<Float64Array>()
+            .map(|a| a.values().to_vec())
+            .ok_or_else(|| SchemaError::Build { table: NAME.into(), message: format!("column `{}` items are not f64", LIST_COLUMNS[k]) })
+    };
+    (0..batch.num_rows())
+        .map(|i| {
+            Ok(SolutionRow {
+                split: split.value(i).to_string(),
+                scene: scene.value(i),
+                skeleton: skeleton.value(i),
+                length: length.value(i),
+                status: status.value(i).to_string(),
+                feasible: feasible.value(i),
+                cost: fs[0].value(i),
+                z: fs[1].value(i),
+                eq_violation: fs[2].value(i),
+                ineq_violation: fs[3].value(i),
+                touch_distance_m: fs[4].value(i),
+                min_distance_m: fs[5].value(i),
+                iterations: iterations.value(i),
+                init: init.value(i),
+                steps: steps.value(i),
+                q: row_list(0, i)?,
+                s: row_list(1, i)?,
+                grasp_s: row_list(2, i)?,
+            })
+        })
+        .collect()
+}
+
+pub fn times_from_batch(batch: &RecordBatch) -> Result<Vec<SolveTimeRow>> {
+    let split = column::<StringArray>(batch, TIMES_NAME, "split")?;
+    let u = |n: &str| column::<UInt32Array>(batch, TIMES_NAME, n);
+    let (scene, skeleton, length) = (u("scene")?, u("skeleton")?, u("length")?);
+    let ms = column::<Float64Array>(batch, TIMES_NAME, "solve_ms")?;
+    Ok((0..batch.num_rows())
+        .map(|i| SolveTimeRow {
+            split: split.value(i).to_string(),
+            scene: scene.value(i),
+            skeleton: skeleton.value(i),
+            length: length.value(i),
+            solve_ms: ms.value(i),
+        })
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_round_trip() {
+        let row = SolutionRow {
+            split: "test".into(),
+            scene: 3,
+            skeleton: 7,
+            length: 3,
+            status: "feasible".into(),
+            feasible: true,
+            cost: 0.4,
+            z: (-0.4f64).exp(),
+            eq_violation: 1e-5,
+            ineq_violation: -1e-3,
+            touch_distance_m: 2e-4,
+            min_distance_m: 0.006,
+            iterations: 50,
+            init: 0,
+            steps: 2,
+            q: (0..28).map(|i| i as f64 * 0.1).collect(),
+            s: vec![0.0, 0.1],
+            grasp_s: vec![0.1],
+        };
+        let rows = vec![row.clone(), SolutionRow { status: "infeasible".into(), feasible: false, z: 0.0, grasp_s: vec![], ..row }];
+        assert_eq!(from_batch(&to_batch(&rows).unwrap()).unwrap(), rows);
+        let t = vec![SolveTimeRow { split: "val".into(), scene: 1, skeleton: 2, length: 2, solve_ms: 3.5 }];
+        assert_eq!(times_from_batch(&times_to_batch(&t).unwrap()).unwrap(), t);
+    }
+}

@@ -1,0 +1,332 @@
+//! The nonlinear program of one scene and one skeleton (DESIGN.md §6, paper eq. 1).
+//!
+//! The path has K phases of T steps; step t = 1..=KT has the state x_t = (q_t ∈ R^14, s_t),
+//! where s_t is the grasp parameter of the stick's attachment (the holding TCP's signed
+//! position along the stick from its centre). x_0 = (q_home, 0) is fixed. The stick's roll
+//! about its own axis is not a variable: the stick is a capsule, symmetric about its axis, so
+//! no cost or constraint depends on it (it would be a direction of zero curvature).
+//!
+//! Which s places the stick at step t: the stick's mode at step t is that of its phase (the
+//! symbolic state before the phase's action), with attachment parameter s_{t−1}. Within a mode
+//! s_t = s_{t−1} (continuity, an equality); at the end step of a grasp phase s_t is free — it
+//! is the new grasp, tied to the stick by the grasp constraints — and the next phase's stick
+//! hangs from the new gripper at s_t. So every term below is a function of (x_{t−1}, x_t)
+//! only, and the stick never jumps at a switch (the grasp constraints put the new gripper
+//! where the stick is).
+//!
+//! Every step has: the control cost w_t‖q_t − q_{t−1}‖² (w_t = control weight, times the rest
+//! weight at a phase's last step, which makes coming to rest at a phase end a cost), a small
+//! homing cost w_h‖q_t − q_home‖², joint limits and collision distances (inequalities,
+//! ≤ 0 form), attachment continuity (equality). A phase's last step adds its action's terms
+//! from [`crate::terms`].
+
+use nalgebra::SVector;
+use world::collision::{Body, CollisionWorld, ARM_CAPSULES};
+use world::kinematics::{fk, q_home, q_limits, Arm, RobotState, DOF};
+use world::scene::{Scene, StickPose};
+
+use crate::logic::Geometric;
+use crate::terms;
+
+/// Variables per step: q (14) and the grasp parameter s.
+pub const NX: usize = 15;
+/// Index of s in a step's state.
+pub const S: usize = 14;
+pub type State = SVector<f64, NX>;
+/// A gradient with respect to (x_{t−1}, x_t).
+pub type Grad2 = SVector<f64, { 2 * NX }>;
+
+/// What happens at the end of a phase.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PhaseEnd {
+    Touch(Arm),
+    /// `from`: the arm that holds the stick until this step (a handover), if any.
+    Grasp { arm: Arm, from: Option<Arm> },
+    TouchStick { end1: bool },
+}
+
+/// A phase: who holds the stick during it, and its final action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Phase {
+    pub holder: Option<Arm>,
+    pub end: PhaseEnd,
+}
+
+fn arm_of(left: bool) -> Arm {
+    if left { Arm::Left } else { Arm::Right }
+}
+
+/// The phases of a skeleton, given its actions' geometric meaning.
+pub fn phases(actions: &[Geometric]) -> Result<Vec<Phase>, String> {
+    let mut holder = None;
+    let mut out = Vec::with_capacity(actions.len());
+    for (k, a) in actions.iter().enumerate() {
+        let end = match *a {
+            Geometric::Touch { left } => PhaseEnd::Touch(arm_of(left)),
+            Geometric::Grasp { left } => PhaseEnd::Grasp { arm: arm_of(left), from: holder },
+            Geometric::TouchStick { end1 } => {
+                if holder.is_none() {
+                    return Err(format!("action {k} touches with the stick, but no arm holds it"));
+                }
+                PhaseEnd::TouchStick { end1 }
+            }
+        };
+        out.push(Phase { holder, end });
+        if let PhaseEnd::Grasp { arm, from } = end {
+            if from == Some(arm) {
+                return Err(format!("action {k}: the arm grasps the stick it already holds"));
+            }
+            holder = Some(arm);
+        }
+    }
+    Ok(out)
+}
+
+/// The program's weights and margins (the `lgp` stage's config).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NlpConfig {
+    pub steps_per_phase: usize,
+    pub control_weight: f64,
+    pub rest_weight: f64,
+    pub home_weight: f64,
+    /// Required clearance of every collision pair except the held stick and the table.
+    pub collision_margin_m: f64,
+    /// Pairs farther apart than this are not constraints at this step.
+    pub cull_m: f64,
+    /// A grasp keeps this far from the stick's ends.
+    pub grasp_margin_m: f64,
+}
+
+impl Default for NlpConfig {
+    fn default() -> Self {
+        Self {
+            steps_per_phase: 20,
+            control_weight: 1.0,
+            rest_weight: 10.0,
+            home_weight: 1e-3,
+            collision_margin_m: 0.005,
+            cull_m: 0.05,
+            grasp_margin_m: 0.03,
+        }
+    }
+}
+
+/// One constraint row: id (stable across iterations, for its multiplier), value and gradient
+/// with respect to (x_{t−1}, x_t). `prev` is false when the x_{t−1} half is zero.
+#[derive(Debug, Clone)]
+pub struct Row {
+    pub id: u32,
+    pub value: f64,
+    pub grad: Grad2,
+    pub prev: bool,
+}
+
+/// Ids of inequality rows: joint limits 0..28 (upper, then lower), grasp 100..103,
+/// collisions 1000 + pair id.
+pub const ID_GRASP: u32 = 100;
+pub const ID_COLLISION: u32 = 1000;
+
+/// The constraints of one step.
+#[derive(Debug, Clone, Default)]
+pub struct StepConstraints {
+    pub eq: Vec<Row>,
+    pub ineq: Vec<Row>,
+    /// Smallest collision distance among the pairs within the cull distance (∞ if none).
+    pub min_distance_m: f64,
+    /// ‖TCP or stick end − goal‖ at a touch step.
+    pub touch_distance_m: Option<f64>,
+}
+
+/// Index of a body for pair ids.
+fn body_index(b: Body) -> u32 {
+    let n = ARM_CAPSULES.len() as u32;
+    match b {
+        Body::Link { arm, group } => arm as u32 * n + group as u32,
+        Body::Stick => 2 * n,
+        Body::Goal => 2 * n + 1,
+        Body::Table => 2 * n + 2,
+    }
+}
+
+/// A scene and a skeleton's program.
+#[derive(Debug, Clone)]
+pub struct Problem {
+    pub scene: Scene,
+    pub phases: Vec<Phase>,
+    pub cfg: NlpConfig,
+    pub x0: State,
+    q_lo: [f64; DOF],
+    q_hi: [f64; DOF],
+}
+
+impl Problem {
+    pub fn new(scene: Scene, phases: Vec<Phase>, cfg: NlpConfig) -> Self {
+        let mut x0 = State::zeros();
+        x0.rows_mut(0, DOF).copy_from_slice(&q_home());
+        let (q_lo, q_hi) = q_limits();
+        Self { scene, phases, cfg, x0, q_lo, q_hi }
+    }
+
+    /// K · T.
+    pub fn steps(&self) -> usize {
+        self.phases.len() * self.cfg.steps_per_phase
+    }
+
+    /// The (0-based) phase of step t (1-based).
+    pub fn phase_of(&self, t: usize) -> usize {
+        (t - 1) / self.cfg.steps_per_phase
+    }
+
+    /// The action ending at step t, if t is a phase's last step.
+    pub fn end_at(&self, t: usize) -> Option<PhaseEnd> {
+        (t % self.cfg.steps_per_phase == 0).then(|| self.phases[t / self.cfg.steps_per_phase - 1].end)
+    }
+
+    /// Where the stick is at step t, given x_{t−1}.
+    pub fn stick_at(&self, t: usize, x_prev: &State) -> StickPose {
+        match self.phases[self.phase_of(t)].holder {
+            None => self.scene.stick_resting(),
+            Some(arm) => StickPose::Held { arm, s_m: x_prev[S], roll_rad: 0.0 },
+        }
+    }
+
+    /// Control weight of step t.
+    pub fn velocity_weight(&self, t: usize) -> f64 {
+        self.cfg.control_weight * if t % self.cfg.steps_per_phase == 0 { self.cfg.rest_weight } else { 1.0 }
+    }
+
+    /// The cost f_t(x_{t−1}, x_t).
+    pub fn cost(&self, t: usize, xp: &State, x: &State) -> f64 {
+        let w = self.velocity_weight(t);
+        let home = self.x0.rows(0, DOF);
+        let mut f = 0.0;
+        for j in 0..DOF {
+            f += w * (x[j] - xp[j]).powi(2) + self.cfg.home_weight * (x[j] - home[j]).powi(2);
+        }
+        f
+    }
+
+    /// The whole path's cost Σ_t f_t.
+    pub fn path_cost(&self, path: &[State]) -> f64 {
+        (1..=path.len()).map(|t| self.cost(t, self.prev(path, t), &path[t - 1])).sum()
+    }
+
+    /// x_{t−1} for a path holding x_1..x_N.
+    pub fn prev<'a>(&'a self, path: &'a [State], t: usize) -> &'a State {
+        if t == 1 { &self.x0 } else { &path[t - 2] }
+    }
+
+    /// The constraints of step t at (x_{t−1}, x_t); `cull_m` overrides the config's cull.
+    pub fn constraints(&self, t: usize, xp: &State, x: &State, cull_m: Option<f64>, out: &mut StepConstraints) {
+        out.eq.clear();
+        out.ineq.clear();
+        out.touch_distance_m = None;
+        let q: [f64; DOF] = std::array::from_fn(|j| x[j]);
+        let robot = fk(&q);
+        let end = self.end_at(t);
+        // Attachment continuity, except where a grasp sets a new s.
+        if !matches!(end, Some(PhaseEnd::Grasp { .. })) {
+            let mut g = Grad2::zeros();
+            g[S] = -1.0;
+            g[NX + S] = 1.0;
+            out.eq.push(Row { id: 0, value: x[S] - xp[S], grad: g, prev: true });
+        }
+        if let Some(end) = end {
+            self.phase_end(t, end, &robot, xp, x, out);
+        }
+        // Joint limits.
+        for j in 0..DOF {
+            let mut g = Grad2::zeros();
+            g[NX + j] = 1.0;
+            out.ineq.push(Row { id: j as u32, value: x[j] - self.q_hi[j], grad: g, prev: false });
+            let mut g = Grad2::zeros();
+            g[NX + j] = -1.0;
+            out.ineq.push(Row { id: (DOF + j) as u32, value: self.q_lo[j] - x[j], grad: g, prev: false });
+        }
+        // Collisions: margin − d ≤ 0 (the held stick may touch the table's plane, margin 0).
+        let stick = self.stick_at(t, xp);
+        let world = CollisionWorld::new(&self.scene, &robot, stick);
+        let cull = cull_m.unwrap_or(self.cfg.cull_m);
+        out.min_distance_m = f64::INFINITY;
+        for d in world.distances(cull) {
+            out.min_distance_m = out.min_distance_m.min(d.distance_m);
+            let margin = if matches!((d.a, d.b), (Body::Stick, Body::Table)) { 0.0 } else { self.cfg.collision_margin_m };
+            let mut g = Grad2::zeros();
+            for j in 0..DOF {
+                g[NX + j] = -d.grad_q[j];
+            }
+            // The stick hangs at s_{t−1}.
+            g[S] = -d.grad_g[0];
+            let id = ID_COLLISION + body_index(d.a) * 32 + body_index(d.b);
+            out.ineq.push(Row { id, value: margin - d.distance_m, grad: g, prev: d.grad_g[0] != 0.0 });
+        }
+    }
+
+    fn phase_end(&self, t: usize, end: PhaseEnd, robot: &RobotState, xp: &State, x: &State, out: &mut StepConstraints) {
+        // Places an arm-local Jacobian (7 joints of `arm` at step t, then optional s columns).
+        fn put(g: &mut Grad2, arm: Arm, cols: &[f64]) {
+            for j in 0..7 {
+                g[NX + arm.offset() + j] += cols[j];
+            }
+        }
+        match end {
+            PhaseEnd::Touch(arm) => {
+                let term = terms::touch(robot, arm, &self.scene);
+                out.touch_distance_m = Some(term.value.norm());
+                for k in 0..3 {
+                    let mut g = Grad2::zeros();
+                    put(&mut g, arm, &term.jac.row(k).iter().copied().collect::<Vec<_>>());
+                    out.eq.push(Row { id: 1 + k as u32, value: term.value[k], grad: g, prev: false });
+                }
+            }
+            PhaseEnd::TouchStick { end1 } => {
+                let arm = self.phases[self.phase_of(t)].holder.expect("checked by phases()");
+                let term = terms::touch_stick(robot, arm, xp[S], end1, &self.scene);
+                out.touch_distance_m = Some(term.value.norm());
+                for k in 0..3 {
+                    let row: Vec<f64> = term.jac.row(k).iter().copied().collect();
+                    let mut g = Grad2::zeros();
+                    put(&mut g, arm, &row);
+                    g[S] = row[7];
+                    out.eq.push(Row { id: 1 + k as u32, value: term.value[k], grad: g, prev: true });
+                }
+            }
+            PhaseEnd::Grasp { arm, from: None } => {
+                let (eq, ineq) = terms::grasp(robot, arm, x[S], &self.scene, self.cfg.grasp_margin_m);
+                for k in 0..5 {
+                    let row: Vec<f64> = eq.jac.row(k).iter().copied().collect();
+                    let mut g = Grad2::zeros();
+                    put(&mut g, arm, &row);
+                    g[NX + S] = row[7];
+                    out.eq.push(Row { id: 1 + k as u32, value: eq.value[k], grad: g, prev: false });
+                }
+                for k in 0..3 {
+                    let row: Vec<f64> = ineq.jac.row(k).iter().copied().collect();
+                    let mut g = Grad2::zeros();
+                    put(&mut g, arm, &row);
+                    g[NX + S] = row[7];
+                    out.ineq.push(Row { id: ID_GRASP + k as u32, value: ineq.value[k], grad: g, prev: false });
+                }
+            }
+            PhaseEnd::Grasp { arm, from: Some(old) } => {
+                let (eq, ineq) = terms::handover(robot, arm, old, xp[S], x[S], &self.scene, self.cfg.grasp_margin_m);
+                let rows = |value: f64, jac: Vec<f64>| {
+                    let mut g = Grad2::zeros();
+                    put(&mut g, arm, &jac[0..7]);
+                    put(&mut g, old, &jac[7..14]);
+                    g[S] = jac[14];
+                    g[NX + S] = jac[15];
+                    (value, g, jac[14] != 0.0)
+                };
+                for k in 0..5 {
+                    let (value, grad, prev) = rows(eq.value[k], eq.jac.row(k).iter().copied().collect());
+                    out.eq.push(Row { id: 1 + k as u32, value, grad, prev });
+                }
+                for k in 0..3 {
+                    let (value, grad, prev) = rows(ineq.value[k], ineq.jac.row(k).iter().copied().collect());
+                    out.ineq.push(Row { id: ID_GRASP + k as u32, value, grad, prev });
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,436 @@
+//! The LGP trajectory optimiser (DESIGN.md §6): an augmented Lagrangian over the program of
+//! [`crate::nlp`], whose inner problems are solved by Gauss–Newton steps with
+//! Levenberg–Marquardt damping on the block-tridiagonal normal equations ([`crate::banded`])
+//! and a backtracking (Armijo) line search.
+//!
+//! Merit of the inner problem (PHR form, every term a square, so Gauss–Newton applies):
+//!   Φ(x) = Σ_t f_t + Σ_eq μ (h + λ/2μ)² + Σ_ineq μ max(0, g + κ/2μ)²,
+//! with the updates λ ← λ + 2μh, κ ← max(0, κ + 2μg) and μ ← μ·factor after each inner
+//! solve. Multipliers are kept per step and per row id (a collision pair keeps its id while it
+//! comes and goes with the cull distance). Several initialisations are tried in order, each
+//! deterministic; the first one that ends feasible is the solution (otherwise the one with the
+//! smallest violation is reported, as infeasible).
+
+use crate::banded::BlockTridiagonal;
+use crate::nlp::{Problem, State, StepConstraints, NX};
+use world::kinematics::{q_limits, DOF};
+
+/// Solver settings (the `lgp` stage's config).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SolverConfig {
+    /// Initialisations tried in order: 0 = stay at home; i ≥ 1 = home plus seeded noise.
+    pub inits: usize,
+    pub init_noise_rad: f64,
+    pub max_outer: usize,
+    pub max_inner: usize,
+    pub mu0: f64,
+    pub mu_factor: f64,
+    /// Feasible: every equality within eq_tol and every inequality ≤ ineq_tol.
+    pub eq_tol: f64,
+    pub ineq_tol: f64,
+    /// Inner convergence: the step's largest entry.
+    pub step_tol: f64,
+    /// Largest entry of one Gauss–Newton step (rad or m).
+    pub max_step: f64,
+}
+
+impl Default for SolverConfig {
+    fn default() -> Self {
+        Self {
+            inits: 3,
+            init_noise_rad: 0.5,
+            max_outer: 10,
+            max_inner: 20,
+            mu0: 10.0,
+            mu_factor: 5.0,
+            eq_tol: 1e-3,
+            ineq_tol: 1e-3,
+            step_tol: 1e-5,
+            max_step: 0.5,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Status {
+    /// Every constraint within tolerance after convergence.
+    Feasible,
+    /// The solver ended with a violated constraint (from every initialisation).
+    Infeasible,
+    /// A non-finite value or an unfactorisable system even with heavy damping.
+    Numerical,
+}
+
+impl Status {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Status::Feasible => "feasible",
+            Status::Infeasible => "infeasible",
+            Status::Numerical => "numerical_failure",
+        }
+    }
+}
+
+/// One Gauss–Newton iteration (after its line search), for the plots of a recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IterRecord {
+    pub init: u32,
+    pub outer: u32,
+    pub cost: f64,
+    pub eq_violation: f64,
+    pub ineq_violation: f64,
+    pub mu: f64,
+}
+
+/// What the solver found.
+#[derive(Debug, Clone)]
+pub struct Solution {
+    pub status: Status,
+    /// Which initialisation gave it.
+    pub init: u32,
+    /// x_1..x_{KT}.
+    pub path: Vec<State>,
+    pub cost: f64,
+    pub eq_violation: f64,
+    pub ineq_violation: f64,
+    /// Gauss–Newton iterations over every initialisation tried.
+    pub iterations: u32,
+    pub history: Vec<IterRecord>,
+}
+
+/// Per-step multipliers, sorted by row id.
+#[derive(Debug, Clone, Default)]
+struct Multipliers {
+    eq: Vec<Vec<(u32, f64)>>,
+    ineq: Vec<Vec<(u32, f64)>>,
+}
+
+fn lookup(v: &[(u32, f64)], id: u32) -> f64 {
+    v.binary_search_by_key(&id, |e| e.0).map(|i| v[i].1).unwrap_or(0.0)
+}
+
+/// Normal equations of the inner problem: JᵀJ and Jᵀρ.
+struct Normal {
+    h: BlockTridiagonal<NX>,
+    g: Vec<State>,
+}
+
+impl Normal {
+    fn new(n: usize) -> Self {
+        Self { h: BlockTridiagonal::zeros(n), g: vec![State::zeros(); n] }
+    }
+    fn clear(&mut self) {
+        self.h.clear();
+        self.g.iter_mut().for_each(|v| v.fill(0.0));
+    }
+    /// A residual ρ with gradient (a, b) with respect to (x_{t−1}, x_t); i = t − 1.
+    fn add_row(&mut self, i: usize, rho: f64, grad: &nalgebra::SVector<f64, { 2 * NX }>, prev: bool) {
+        let b = grad.fixed_rows::<NX>(NX);
+        self.h.diag[i] += b * b.transpose();
+        self.g[i] += b * rho;
+        if prev && i > 0 {
+            let a = grad.fixed_rows::<NX>(0);
+            self.h.diag[i - 1] += a * a.transpose();
+            self.h.lower[i - 1] += b * a.transpose();
+            self.g[i - 1] += a * rho;
+        }
+    }
+}
+
+/// Violations of a path.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Violations {
+    pub eq: f64,
+    pub ineq: f64,
+}
+
+struct Evaluator<'a> {
+    problem: &'a Problem,
+    sc: StepConstraints,
+}
+
+/// Φ with the path's cost and violations, from one pass.
+#[derive(Debug, Clone, Copy)]
+struct Merit {
+    phi: f64,
+    cost: f64,
+    eq: f64,
+    ineq: f64,
+}
+
+impl<'a> Evaluator<'a> {
+    /// Φ at `path`; fills `normal` when given; updates the multipliers when `update` is given
+    /// (then μ is the penalty the update uses) and returns the violations.
+    fn merit(&mut self, path: &[State], mult: &Multipliers, mu: f64, mut normal: Option<&mut Normal>) -> Merit {
+        let p = self.problem;
+        if let Some(n) = normal.as_deref_mut() {
+            n.clear();
+        }
+        let home = p.x0;
+        let sq = mu.sqrt();
+        let mut phi = 0.0;
+        let (mut cost, mut veq, mut vineq) = (0.0, 0.0f64, f64::NEG_INFINITY);
+        for t in 1..=path.len() {
+            let (xp, x) = (*p.prev(path, t), path[t - 1]);
+            let i = t - 1;
+            let f = p.cost(t, &xp, &x);
+            cost += f;
+            phi += f;
+            if let Some(n) = normal.as_deref_mut() {
+                let w = p.velocity_weight(t);
+                let wh = p.cfg.home_weight;
+                for j in 0..DOF {
+                    let dq = x[j] - xp[j];
+                    n.h.diag[i][(j, j)] += w + wh;
+                    n.g[i][j] += w * dq + wh * (x[j] - home[j]);
+                    if i > 0 {
+                        n.h.diag[i - 1][(j, j)] += w;
+                        n.h.lower[i - 1][(j, j)] -= w;
+                        n.g[i - 1][j] -= w * dq;
+                    }
+                }
+            }
+            p.constraints(t, &xp, &x, None, &mut self.sc);
+            for row in &self.sc.eq {
+                veq = veq.max(row.value.abs());
+                let l = lookup(&mult.eq[i], row.id);
+                let rho = sq * (row.value + l / (2.0 * mu));
+                phi += rho * rho;
+                if let Some(n) = normal.as_deref_mut() {
+                    n.add_row(i, rho, &(row.grad * sq), row.prev);
+                }
+            }
+            for row in &self.sc.ineq {
+                vineq = vineq.max(row.value);
+                let k = lookup(&mult.ineq[i], row.id);
+                let v = row.value + k / (2.0 * mu);
+                if v > 0.0 {
+                    let rho = sq * v;
+                    phi += rho * rho;
+                    if let Some(n) = normal.as_deref_mut() {
+                        n.add_row(i, rho, &(row.grad * sq), row.prev);
+                    }
+                }
+            }
+        }
+        Merit { phi, cost, eq: veq, ineq: vineq }
+    }
+
+    /// Largest violations; with `update`, also the multiplier update at penalty μ.
+    fn violations(&mut self, path: &[State], update: Option<(&mut Multipliers, f64)>) -> Violations {
+        let p = self.problem;
+        let mut v = Violations::default();
+        let mut upd = update;
+        for t in 1..=path.len() {
+            let i = t - 1;
+            p.constraints(t, p.prev(path, t), &path[i], None, &mut self.sc);
+            for row in &self.sc.eq {
+                v.eq = v.eq.max(row.value.abs());
+            }
+            for row in &self.sc.ineq {
+                v.ineq = v.ineq.max(row.value);
+            }
+            if let Some((m, mu)) = upd.as_mut() {
+                let mut eq: Vec<(u32, f64)> =
+                    self.sc.eq.iter().map(|r| (r.id, lookup(&m.eq[i], r.id) + 2.0 * *mu * r.value)).collect();
+                eq.sort_by_key(|e| e.0);
+                let mut ineq: Vec<(u32, f64)> = self
+                    .sc
+                    .ineq
+                    .iter()
+                    .map(|r| (r.id, (lookup(&m.ineq[i], r.id) + 2.0 * *mu * r.value).max(0.0)))
+                    .filter(|e| e.1 > 0.0)
+                    .collect();
+                ineq.sort_by_key(|e| e.0);
+                ineq.dedup_by_key(|e| e.0);
+                m.eq[i] = eq;
+                m.ineq[i] = ineq;
+            }
+        }
+        v
+    }
+}
+
+/// A small deterministic generator (SplitMix64) for the initialisations.
+fn splitmix(state: &mut u64) -> f64 {
+    *state = state.wrapping_add(0x9E3779B97F4A7C15);
+    let mut z = *state;
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
+    z ^= z >> 31;
+    (z >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// The initial path of initialisation `init`.
+pub fn initial_path(problem: &Problem, cfg: &SolverConfig, seed: u64, init: usize) -> Vec<State> {
+    let mut x = problem.x0;
+    if init > 0 {
+        let (lo, hi) = q_limits();
+        let mut st = seed ^ (init as u64).wrapping_mul(0xD1B54A32D192ED03);
+        for j in 0..DOF {
+            // Box–Muller from two uniforms.
+            let (u1, u2) = (splitmix(&mut st).max(1e-300), splitmix(&mut st));
+            let n = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
+            x[j] = (x[j] + cfg.init_noise_rad * n).clamp(lo[j] + 1e-3, hi[j] - 1e-3);
+        }
+    }
+    vec![x; problem.steps()]
+}
+
+/// Solves the program from every initialisation in turn until one is feasible.
+pub fn solve(problem: &Problem, cfg: &SolverConfig, seed: u64) -> Solution {
+    let mut best: Option<Solution> = None;
+    let mut iterations = 0;
+    for init in 0..cfg.inits.max(1) {
+        let mut s = solve_from(problem, cfg, initial_path(problem, cfg, seed, init), init as u32);
+        iterations += s.iterations;
+        s.iterations = iterations;
+        let better = match &best {
+            None => true,
+            Some(b) => rank(&s) < rank(b),
+        };
+        let done = s.status == Status::Feasible;
+        if better {
+            best = Some(s);
+        } else if let Some(b) = best.as_mut() {
+            b.iterations = iterations;
+        }
+        if done {
+            break;
+        }
+    }
+    best.expect("at least one initialisation")
+}
+
+/// Orders solutions: feasible first, then by violation, then by cost.
+fn rank(s: &Solution) -> (u8, f64, f64) {
+    let status = match s.status {
+        Status::Feasible => 0,
+        Status::Infeasible => 1,
+        Status::Numerical => 2,
+    };
+    let v = s.eq_violation.max(s.ineq_violation);
+    (status, if v.is_finite() { v } else { f64::MAX }, if s.cost.is_finite() { s.cost } else { f64::MAX })
+}
+
+/// Runs the augmented Lagrangian from one initial path.
+pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, init: u32) -> Solution {
+    let n = path.len();
+    let mut ev = Evaluator { problem, sc: StepConstraints::default() };
+    let mut mult = Multipliers { eq: vec![Vec::new(); n], ineq: vec![Vec::new(); n] };
+    let mut mu = cfg.mu0;
+    let mut history = Vec::new();
+    let mut iterations = 0u32;
+    let mut status = Status::Infeasible;
+    let mut normal = Normal::new(n);
+    let mut trial_normal = Normal::new(n);
+    let mut trial = path.clone();
+    let mut last = Violations { eq: f64::INFINITY, ineq: f64::INFINITY };
+    let mut lambda = 1e-3;
+    'outer: for outer in 0..cfg.max_outer {
+        let mut phi = ev.merit(&path, &mult, mu, Some(&mut normal)).phi;
+        let mut inner = 0u32;
+        let mut converged = false;
+        while (inner as usize) < cfg.max_inner {
+            inner += 1;
+            iterations += 1;
+            // Damped Gauss–Newton step: (JᵀJ + λI) δ = −Jᵀρ.
+            let mut step = None;
+            for _ in 0..8 {
+                let mut h = normal.h.clone();
+                h.add_diagonal(lambda);
+                if let Some(delta) = h.cholesky().and_then(|c| c.solve(&normal.g)) {
+                    step = Some(delta);
+                    break;
+                }
+                lambda *= 10.0;
+            }
+            let Some(mut delta) = step else {
+                status = Status::Numerical;
+                break 'outer;
+            };
+            let largest = delta.iter().flat_map(|d| d.iter()).fold(0.0f64, |m, v| m.max(v.abs()));
+            if !largest.is_finite() {
+                status = Status::Numerical;
+                break 'outer;
+            }
+            let scale = if largest > cfg.max_step { cfg.max_step / largest } else { 1.0 };
+            let mut slope = 0.0;
+            for (d, g) in delta.iter_mut().zip(&normal.g) {
+                *d *= -scale;
+                slope += 2.0 * g.dot(d);
+            }
+            // Backtracking line search on Φ (Armijo); the full step also rebuilds.
+            let mut alpha = 1.0;
+            let mut accepted = false;
+            for attempt in 0..12 {
+                for (tr, (x, d)) in trial.iter_mut().zip(path.iter().zip(&delta)) {
+                    *tr = x + d * alpha;
+                }
+                let build = if attempt == 0 { Some(&mut trial_normal) } else { None };
+                let built = build.is_some();
+                let m = ev.merit(&trial, &mult, mu, build);
+                let phi_new = m.phi;
+                if phi_new.is_finite() && phi_new <= phi + 1e-4 * alpha * slope {
+                    let decrease = phi - phi_new;
+                    std::mem::swap(&mut path, &mut trial);
+                    if built {
+                        std::mem::swap(&mut normal, &mut trial_normal);
+                    } else {
+                        ev.merit(&path, &mult, mu, Some(&mut normal));
+                    }
+                    phi = phi_new;
+                    accepted = true;
+                    history.push(IterRecord { init, outer: outer as u32, cost: m.cost, eq_violation: m.eq, ineq_violation: m.ineq, mu });
+                    lambda = if attempt == 0 { (lambda / 3.0).max(1e-9) } else { lambda * 3.0 };
+                    if alpha * largest * scale < cfg.step_tol || decrease < 1e-12 * (1.0 + phi.abs()) {
+                        converged = true;
+                    }
+                    break;
+                }
+                alpha *= 0.5;
+            }
+            if !accepted {
+                // No decrease along the damped direction: a (local) minimum of Φ to the
+                // line search's resolution, or a direction spoilt by too little damping.
+                lambda *= 10.0;
+                if lambda > 1e6 {
+                    converged = true;
+                }
+            }
+            if converged {
+                break;
+            }
+        }
+        let v = ev.violations(&path, None);
+        let cost = problem.path_cost(&path);
+        if !(v.eq.is_finite() && v.ineq.is_finite() && cost.is_finite()) {
+            status = Status::Numerical;
+            break;
+        }
+        if v.eq <= cfg.eq_tol && v.ineq <= cfg.ineq_tol && converged {
+            status = Status::Feasible;
+            break;
+        }
+        // Stagnation far from feasibility: the constraints cannot be met from here.
+        let worst = v.eq.max(v.ineq);
+        if outer >= 3 && worst > 10.0 * cfg.eq_tol.max(cfg.ineq_tol) && worst > 0.8 * last.eq.max(last.ineq) {
+            break;
+        }
+        last = v;
+        ev.violations(&path, Some((&mut mult, mu)));
+        mu *= cfg.mu_factor;
+        lambda = lambda.max(1e-3);
+    }
+    let v = ev.violations(&path, None);
+    Solution {
+        status,
+        init,
+        cost: problem.path_cost(&path),
+        eq_violation: v.eq,
+        ineq_violation: v.ineq,
+        path,
+        iterations,
+        history,
+    }
+}
