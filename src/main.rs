@@ -455,8 +455,14 @@ fn bench_lgp(exp: &ExpArgs, n: u32, split: &str, each: bool) -> u8 {
             e.2.push(sol.iterations);
             if each {
                 println!(
-                    "  scene {:>4} sk {:>2} {:<40} {:<17} init {} it {:>4} cost {:>8.4} eq {:.1e} ineq {:.1e} {:>8.2} ms",
+                    "  scene {:>4} [{:.3} {:.3} {:.3} {:.3} {:.3} {:.3}] sk {:>2} {:<40} {:<17} init {} it {:>4} cost {:>8.4} eq {:.1e} ineq {:.1e} {:>8.2} ms",
                     scene.scene,
+                    scene.goal_x_m,
+                    scene.goal_y_m,
+                    scene.stick_x_m,
+                    scene.stick_y_m,
+                    scene.stick_yaw_rad,
+                    scene.stick_length_m,
                     sk.skeleton,
                     sk.actions.join(" "),
                     sol.status.as_str(),

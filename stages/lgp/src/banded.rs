@@ -74,20 +74,29 @@ impl<const N: usize> BlockTridiagonal<N> {
 
     /// Block Cholesky; `None` if a pivot block is not positive definite.
     pub fn cholesky(&self) -> Option<BlockCholesky<N>> {
+        self.cholesky_damped(0.0)
+    }
+
+    /// Block Cholesky of A + λI (without forming it).
+    pub fn cholesky_damped(&self, lambda: f64) -> Option<BlockCholesky<N>> {
         let t = self.blocks();
         let mut diag: Vec<SMatrix<f64, N, N>> = Vec::with_capacity(t);
         let mut lower: Vec<SMatrix<f64, N, N>> = Vec::with_capacity(t.saturating_sub(1));
         for k in 0..t {
             let mut s = self.diag[k];
+            for i in 0..N {
+                s[(i, i)] += lambda;
+            }
             if k > 0 {
                 let c = &lower[k - 1];
                 s -= c * c.transpose();
             }
             let lk = s.cholesky()?.l();
             if k + 1 < t {
-                // C = A_{k+1,k} L_k⁻ᵀ, i.e. solve L_k Cᵀ = A_{k+1,k}ᵀ.
-                let ct = lk.solve_lower_triangular(&self.lower[k].transpose())?;
-                lower.push(ct.transpose());
+                // C = A_{k+1,k} L_k⁻ᵀ, with L_k⁻¹ formed once (a static matrix product is
+                // faster than N triangular solves).
+                let inv = lower_inverse(&lk)?;
+                lower.push(self.lower[k] * inv.transpose());
             }
             diag.push(lk);
         }
@@ -119,6 +128,26 @@ impl<const N: usize> BlockCholesky<N> {
         }
         Some(x)
     }
+}
+
+/// The inverse of a lower-triangular matrix (forward substitution on the identity).
+fn lower_inverse<const N: usize>(l: &SMatrix<f64, N, N>) -> Option<SMatrix<f64, N, N>> {
+    let mut inv = SMatrix::<f64, N, N>::zeros();
+    for j in 0..N {
+        let d = l[(j, j)];
+        if d == 0.0 || !d.is_finite() {
+            return None;
+        }
+        inv[(j, j)] = 1.0 / d;
+        for i in j + 1..N {
+            let mut acc = 0.0;
+            for k in j..i {
+                acc += l[(i, k)] * inv[(k, j)];
+            }
+            inv[(i, j)] = -acc / l[(i, i)];
+        }
+    }
+    Some(inv)
 }
 
 /// Stacks block vectors into one dense vector (tests, reports).

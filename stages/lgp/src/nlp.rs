@@ -124,6 +124,8 @@ pub struct Row {
 /// Ids of inequality rows: joint limits 0..28 (upper, then lower), grasp 100..103,
 /// collisions 1000 + pair id.
 pub const ID_GRASP: u32 = 100;
+/// Joint limits farther than this from being reached are not rows at a step.
+pub const LIMIT_NEAR_RAD: f64 = 0.2;
 pub const ID_COLLISION: u32 = 1000;
 
 /// The constraints of one step.
@@ -234,14 +236,16 @@ impl Problem {
         if let Some(end) = end {
             self.phase_end(t, end, &robot, xp, x, out);
         }
-        // Joint limits.
+        // Joint limits, those within LIMIT_NEAR_RAD of being reached (the others can carry no
+        // multiplier and add nothing to the merit).
         for j in 0..DOF {
-            let mut g = Grad2::zeros();
-            g[NX + j] = 1.0;
-            out.ineq.push(Row { id: j as u32, value: x[j] - self.q_hi[j], grad: g, prev: false });
-            let mut g = Grad2::zeros();
-            g[NX + j] = -1.0;
-            out.ineq.push(Row { id: (DOF + j) as u32, value: self.q_lo[j] - x[j], grad: g, prev: false });
+            for (id, value, sign) in [(j, x[j] - self.q_hi[j], 1.0), (DOF + j, self.q_lo[j] - x[j], -1.0)] {
+                if value > -LIMIT_NEAR_RAD {
+                    let mut g = Grad2::zeros();
+                    g[NX + j] = sign;
+                    out.ineq.push(Row { id: id as u32, value, grad: g, prev: false });
+                }
+            }
         }
         // Collisions: margin − d ≤ 0 (the held stick may touch the table's plane, margin 0).
         let stick = self.stick_at(t, xp);

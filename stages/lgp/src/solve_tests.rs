@@ -2,7 +2,7 @@
 
 use crate::logic::{self, Geometric};
 use crate::nlp::{self, NlpConfig, Problem};
-use crate::solver::{self, SolverConfig, Status};
+use crate::solver::{self, SolverConfig};
 use world::Scene;
 
 /// The program of skeleton `index` (of the 10) in `scene`.
@@ -13,18 +13,23 @@ pub fn problem(scene: Scene, index: usize) -> Problem {
     Problem::new(scene, nlp::phases(&g).unwrap(), NlpConfig::default())
 }
 
+/// Prints the solver's progress on one problem: PROBE="gx gy sx sy yaw len skeleton".
 #[test]
 fn probe() {
-    let sc = Scene::new([-0.5, 0.4], [0.3, 0.3], 0.4, 0.5);
-    for k in 0..10 {
-        let p = problem(sc, k);
-        let t0 = std::time::Instant::now();
-        let s = solver::solve(&p, &SolverConfig::default(), 1);
-        let ms = t0.elapsed().as_secs_f64() * 1e3;
-        println!("sk {k}: {:?} init {} cost {:.4} eq {:.2e} ineq {:.2e} it {} {ms:.1} ms", s.status, s.init, s.cost, s.eq_violation, s.ineq_violation, s.iterations);
-        for h in &s.history {
-            println!("    {:?}", h);
+    let Ok(spec) = std::env::var("PROBE") else { return };
+    let v: Vec<f64> = spec.split_whitespace().map(|x| x.parse().unwrap()).collect();
+    let sc = Scene::new([v[0], v[1]], [v[2], v[3]], v[4], v[5]);
+    let p = problem(sc, v[6] as usize);
+    let s = solver::solve(&p, &SolverConfig::default(), 1);
+    println!("{:?} init {} cost {:.4} eq {:.2e} ineq {:.2e} it {}", s.status, s.init, s.cost, s.eq_violation, s.ineq_violation, s.iterations);
+    let mut last = (u32::MAX, u32::MAX);
+    for h in &s.history {
+        if (h.init, h.outer) != last {
+            println!();
+            print!("init {} outer {} mu {:.0e}:", h.init, h.outer, h.mu);
+            last = (h.init, h.outer);
         }
+        print!(" [{:.3} {:.1e} {:.1e}]", h.cost, h.eq_violation, h.ineq_violation);
     }
-    let _ = Status::Feasible;
+    println!();
 }

@@ -28,8 +28,10 @@ pub struct SolverConfig {
     /// Feasible: every equality within eq_tol and every inequality ≤ ineq_tol.
     pub eq_tol: f64,
     pub ineq_tol: f64,
-    /// Inner convergence: the step's largest entry.
+    /// Inner convergence: the step's largest entry below this, or
     pub step_tol: f64,
+    /// the merit's relative decrease in one step below this.
+    pub decrease_tol: f64,
     /// Largest entry of one Gauss–Newton step (rad or m).
     pub max_step: f64,
 }
@@ -46,6 +48,7 @@ impl Default for SolverConfig {
             eq_tol: 1e-3,
             ineq_tol: 1e-3,
             step_tol: 1e-5,
+            decrease_tol: 1e-4,
             max_step: 0.5,
         }
     }
@@ -337,9 +340,7 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
             // Damped Gauss–Newton step: (JᵀJ + λI) δ = −Jᵀρ.
             let mut step = None;
             for _ in 0..8 {
-                let mut h = normal.h.clone();
-                h.add_diagonal(lambda);
-                if let Some(delta) = h.cholesky().and_then(|c| c.solve(&normal.g)) {
+                if let Some(delta) = normal.h.cholesky_damped(lambda).and_then(|c| c.solve(&normal.g)) {
                     step = Some(delta);
                     break;
                 }
@@ -382,8 +383,11 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
                     phi = phi_new;
                     accepted = true;
                     history.push(IterRecord { init, outer: outer as u32, cost: m.cost, eq_violation: m.eq, ineq_violation: m.ineq, mu });
+                    // A full, lightly damped step that barely lowers Φ is at a stationary
+                    // point; a tiny step because of heavy damping or backtracking is not.
+                    let stationary = attempt == 0 && decrease < cfg.decrease_tol * phi.abs();
                     lambda = if attempt == 0 { (lambda / 3.0).max(1e-9) } else { lambda * 3.0 };
-                    if alpha * largest * scale < cfg.step_tol || decrease < 1e-12 * (1.0 + phi.abs()) {
+                    if alpha * largest * scale < cfg.step_tol || stationary {
                         converged = true;
                     }
                     break;
@@ -417,9 +421,12 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
         if outer >= 3 && worst > 10.0 * cfg.eq_tol.max(cfg.ineq_tol) && worst > 0.8 * last.eq.max(last.ineq) {
             break;
         }
-        last = v;
         ev.violations(&path, Some((&mut mult, mu)));
-        mu *= cfg.mu_factor;
+        // The penalty grows only when the multipliers alone did not halve the violation.
+        if worst > 0.5 * last.eq.max(last.ineq) {
+            mu *= cfg.mu_factor;
+        }
+        last = v;
         lambda = lambda.max(1e-3);
     }
     let v = ev.violations(&path, None);

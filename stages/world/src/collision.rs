@@ -207,18 +207,20 @@ impl<'a> CollisionWorld<'a> {
     pub fn distances(&self, cull_m: f64) -> Vec<PairDistance> {
         let mut out = Vec::new();
         let n = self.capsules.len();
+        // Bounding spheres, once per capsule: centre and radius.
+        let spheres: Vec<(Vector3<f64>, f64)> =
+            self.capsules.iter().map(|c| (0.5 * (c.a + c.b), 0.5 * (c.b - c.a).norm() + c.radius_m)).collect();
         for i in 0..n {
             for j in i + 1..n {
+                // Cull by bounding spheres (squared distances, no square root).
+                let reach = spheres[i].1 + spheres[j].1 + cull_m;
+                if (spheres[i].0 - spheres[j].0).norm_squared() > reach * reach {
+                    continue;
+                }
                 if !self.pair_allowed(i, j) {
                     continue;
                 }
                 let (ci, cj) = (&self.capsules[i], &self.capsules[j]);
-                // Cull by bounding spheres.
-                let (mi, mj) = (0.5 * (ci.a + ci.b), 0.5 * (cj.a + cj.b));
-                let (ri, rj) = (0.5 * (ci.b - ci.a).norm() + ci.radius_m, 0.5 * (cj.b - cj.a).norm() + cj.radius_m);
-                if (mi - mj).norm() - ri - rj > cull_m {
-                    continue;
-                }
                 let (s, t) = segment_segment(&ci.a, &ci.b, &cj.a, &cj.b);
                 let pa = ci.a + s * (ci.b - ci.a);
                 let pb = cj.a + t * (cj.b - cj.a);
