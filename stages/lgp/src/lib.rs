@@ -12,7 +12,7 @@ pub mod stage;
 pub mod terms;
 
 #[cfg(test)]
-mod solve_tests;
+pub(crate) mod solve_tests;
 
 use std::sync::Arc;
 

@@ -95,6 +95,8 @@ pub struct NlpConfig {
     pub cull_m: f64,
     /// A grasp keeps this far from the stick's ends.
     pub grasp_margin_m: f64,
+    /// Interior points per step whose collisions are constraints too.
+    pub collision_substeps: usize,
 }
 
 impl Default for NlpConfig {
@@ -107,6 +109,7 @@ impl Default for NlpConfig {
             collision_margin_m: 0.005,
             cull_m: 0.05,
             grasp_margin_m: 0.03,
+            collision_substeps: 3,
         }
     }
 }
@@ -122,11 +125,19 @@ pub struct Row {
 }
 
 /// Ids of inequality rows: joint limits 0..28 (upper, then lower), grasp 100..103,
-/// collisions 1000 + pair id.
+/// collisions 1000 + pair id at x_t, 3000·k + pair id at the step's interior point k.
 pub const ID_GRASP: u32 = 100;
+/// The continuity row is (s_t − s_{t−1}) in units of 1/CONTINUITY_SCALE m, so that the
+/// equality tolerance allows a slip of eq_tol/CONTINUITY_SCALE per step (10 µm at 1e-3) and
+/// the stick cannot creep along the gripper over a phase (20 steps at 1 mm would be 2 cm).
+pub const CONTINUITY_SCALE: f64 = 100.0;
+/// Clearance the held stick keeps from the table plane (it may pass closer to it than the
+/// arms: the goal is only 2 cm above the table).
+pub const STICK_TABLE_MARGIN_M: f64 = 0.002;
 /// Joint limits farther than this from being reached are not rows at a step.
 pub const LIMIT_NEAR_RAD: f64 = 0.2;
 pub const ID_COLLISION: u32 = 1000;
+pub const ID_COLLISION_MID: u32 = 3000;
 
 /// The constraints of one step.
 #[derive(Debug, Clone, Default)]
@@ -229,9 +240,9 @@ impl Problem {
         // Attachment continuity, except where a grasp sets a new s.
         if !matches!(end, Some(PhaseEnd::Grasp { .. })) {
             let mut g = Grad2::zeros();
-            g[S] = -1.0;
-            g[NX + S] = 1.0;
-            out.eq.push(Row { id: 0, value: x[S] - xp[S], grad: g, prev: true });
+            g[S] = -CONTINUITY_SCALE;
+            g[NX + S] = CONTINUITY_SCALE;
+            out.eq.push(Row { id: 0, value: CONTINUITY_SCALE * (x[S] - xp[S]), grad: g, prev: true });
         }
         if let Some(end) = end {
             self.phase_end(t, end, &robot, xp, x, out);
@@ -247,22 +258,44 @@ impl Problem {
                 }
             }
         }
-        // Collisions: margin − d ≤ 0 (the held stick may touch the table's plane, margin 0).
+        // Collisions, margin − d ≤ 0, at x_t and at `collision_substeps` interior points of the
+        // step (linear in q): a link that moves several centimetres in one step could
+        // otherwise pass through an obstacle between two collision-free steps. All are
+        // functions of (x_{t−1}, x_t).
         let stick = self.stick_at(t, xp);
-        let world = CollisionWorld::new(&self.scene, &robot, stick);
         let cull = cull_m.unwrap_or(self.cfg.cull_m);
         out.min_distance_m = f64::INFINITY;
+        self.collision_rows(&robot, stick, cull, None, out);
+        let n = self.cfg.collision_substeps;
+        for k in 1..=n {
+            // Interior point k of n: weight w on q_{t−1}.
+            let w = 1.0 - k as f64 / (n + 1) as f64;
+            let q_mid: [f64; DOF] = std::array::from_fn(|j| w * xp[j] + (1.0 - w) * x[j]);
+            self.collision_rows(&fk(&q_mid), stick, cull, Some((k as u32, w)), out);
+        }
+    }
+
+    /// Collision rows of one configuration; `mid` = Some((k, w)) for interior point k whose q
+    /// is w·q_{t−1} + (1 − w)·q_t.
+    fn collision_rows(&self, robot: &RobotState, stick: StickPose, cull: f64, mid: Option<(u32, f64)>, out: &mut StepConstraints) {
+        let world = CollisionWorld::new(&self.scene, robot, stick);
         for d in world.distances(cull) {
             out.min_distance_m = out.min_distance_m.min(d.distance_m);
-            let margin = if matches!((d.a, d.b), (Body::Stick, Body::Table)) { 0.0 } else { self.cfg.collision_margin_m };
+            let margin = if matches!((d.a, d.b), (Body::Stick, Body::Table)) { STICK_TABLE_MARGIN_M } else { self.cfg.collision_margin_m };
             let mut g = Grad2::zeros();
+            let w = mid.map_or(0.0, |m| m.1);
             for j in 0..DOF {
-                g[NX + j] = -d.grad_q[j];
+                g[j] = -w * d.grad_q[j];
+                g[NX + j] = -(1.0 - w) * d.grad_q[j];
             }
             // The stick hangs at s_{t−1}.
             g[S] = -d.grad_g[0];
-            let id = ID_COLLISION + body_index(d.a) * 32 + body_index(d.b);
-            out.ineq.push(Row { id, value: margin - d.distance_m, grad: g, prev: d.grad_g[0] != 0.0 });
+            let pair = body_index(d.a) * 32 + body_index(d.b);
+            let id = match mid {
+                Some((k, _)) => ID_COLLISION_MID * k + pair,
+                None => ID_COLLISION + pair,
+            };
+            out.ineq.push(Row { id, value: margin - d.distance_m, grad: g, prev: mid.is_some() || d.grad_g[0] != 0.0 });
         }
     }
 
@@ -332,5 +365,52 @@ impl Problem {
                 }
             }
         }
+    }
+}
+
+/// An independent check of a path (not the solver's own bookkeeping): constraint values at
+/// the steps with every collision pair (no cull), joint-limit excess, and the smallest
+/// collision distance along the path with `substeps` configurations per step (linear in q,
+/// the stick as the step's mode puts it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PathCheck {
+    pub eq_violation: f64,
+    pub ineq_violation: f64,
+    pub touch_distance_m: f64,
+    pub limit_excess_rad: f64,
+    pub min_distance_m: f64,
+    /// Where the smallest distance is: step t, substep, the pair.
+    pub closest: Option<(usize, usize, Body, Body)>,
+}
+
+impl Problem {
+    pub fn check_path(&self, path: &[State], substeps: usize) -> PathCheck {
+        let mut c = PathCheck { eq_violation: 0.0, ineq_violation: f64::NEG_INFINITY, touch_distance_m: f64::NAN, limit_excess_rad: 0.0, min_distance_m: f64::INFINITY, closest: None };
+        let mut sc = StepConstraints::default();
+        for t in 1..=path.len() {
+            let (xp, x) = (self.prev(path, t), &path[t - 1]);
+            self.constraints(t, xp, x, Some(f64::INFINITY), &mut sc);
+            c.eq_violation = sc.eq.iter().fold(c.eq_violation, |m, r| m.max(r.value.abs()));
+            c.ineq_violation = sc.ineq.iter().fold(c.ineq_violation, |m, r| m.max(r.value));
+            if t == path.len() {
+                c.touch_distance_m = sc.touch_distance_m.unwrap_or(f64::NAN);
+            }
+            for j in 0..DOF {
+                c.limit_excess_rad = c.limit_excess_rad.max(x[j] - self.q_hi[j]).max(self.q_lo[j] - x[j]);
+            }
+            let stick = self.stick_at(t, xp);
+            for k in 1..=substeps.max(1) {
+                let a = k as f64 / substeps.max(1) as f64;
+                let q: [f64; DOF] = std::array::from_fn(|j| xp[j] + a * (x[j] - xp[j]));
+                let robot = fk(&q);
+                for d in CollisionWorld::new(&self.scene, &robot, stick).distances(f64::INFINITY) {
+                    if d.distance_m < c.min_distance_m {
+                        c.min_distance_m = d.distance_m;
+                        c.closest = Some((t, k, d.a, d.b));
+                    }
+                }
+            }
+        }
+        c
     }
 }

@@ -441,3 +441,45 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
         history,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::solve_tests::{problem, wiggled_path};
+    use world::Scene;
+
+    /// The normal equations' gradient Jᵀρ is half the merit's gradient: checked against
+    /// central differences of Φ over the whole path (costs, AL rows, multipliers), for every
+    /// skeleton.
+    #[test]
+    fn the_merit_gradient_matches_central_differences() {
+        let scene = Scene::new([0.1, 0.45], [-0.05, 0.25], 0.6, 0.5);
+        for k in 0..10 {
+            let mut p = problem(scene, k);
+            p.cfg.steps_per_phase = 3;
+            let path = wiggled_path(&p, 0.2);
+            let n = path.len();
+            let mut ev = Evaluator { problem: &p, sc: StepConstraints::default() };
+            // Multipliers from one update at the wiggled path, so that they are non-zero.
+            let mut mult = Multipliers { eq: vec![Vec::new(); n], ineq: vec![Vec::new(); n] };
+            ev.violations(&path, Some((&mut mult, 3.0)));
+            let mu = 7.0;
+            let mut normal = Normal::new(n);
+            ev.merit(&path, &mult, mu, Some(&mut normal));
+            let eps = 1e-6;
+            let mut worst: f64 = 0.0;
+            for i in 0..n {
+                for v in 0..NX {
+                    let (mut a, mut b) = (path.clone(), path.clone());
+                    a[i][v] += eps;
+                    b[i][v] -= eps;
+                    let fd = (ev.merit(&a, &mult, mu, None).phi - ev.merit(&b, &mult, mu, None).phi) / (2.0 * eps);
+                    let an = 2.0 * normal.g[i][v];
+                    let err = (fd - an).abs() / (1.0 + an.abs());
+                    worst = worst.max(err);
+                }
+            }
+            assert!(worst < 1e-4, "skeleton {k}: largest relative gradient error {worst:e}");
+        }
+    }
+}

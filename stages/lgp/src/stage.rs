@@ -42,6 +42,7 @@ impl LgpConfig {
                 collision_margin_m: c.float("collision_margin")?,
                 cull_m: c.float("collision_cull")?,
                 grasp_margin_m: c.float("grasp_margin")?,
+                collision_substeps: c.usize("collision_substeps")?,
             },
             solver: SolverConfig {
                 inits: c.usize("inits")?,
@@ -71,6 +72,7 @@ fn params() -> Vec<ParamSpec> {
         ParamSpec::float("home_weight", 0.0, 1e3, n.home_weight, "weight of ‖q_t − q_home‖²"),
         ParamSpec::float("collision_margin", 0.0, 0.1, n.collision_margin_m, "required clearance between bodies (m)"),
         ParamSpec::float("collision_cull", 0.0, 1.0, n.cull_m, "pairs farther apart are not constraints at a step (m)"),
+        ParamSpec::int("collision_substeps", 0, 16, n.collision_substeps as i64, "interior points per step whose collisions are constraints too"),
         ParamSpec::float("grasp_margin", 0.0, 0.5, n.grasp_margin_m, "a grasp keeps this far from the stick's ends (m)"),
         ParamSpec::int("inits", 1, 64, s.inits as i64, "initialisations tried in order until one is feasible"),
         ParamSpec::float("init_noise", 0.0, 3.0, s.init_noise_rad, "std of the seeded noise on q_home of initialisations ≥ 1 (rad)"),
