@@ -74,7 +74,8 @@ fn data_files(dir: &Path) -> BTreeMap<String, (usize, u64)> {
     std::fs::read_dir(dir)
         .unwrap()
         .flatten()
-        .filter(|e| e.file_name().to_string_lossy().ends_with(".parquet"))
+        // Solve times are wall clock, the one output that is not a function of the inputs.
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".parquet") && !e.file_name().to_string_lossy().ends_with(".times.parquet"))
         .map(|e| {
             let bytes = std::fs::read(e.path()).unwrap();
             let mut h = std::collections::hash_map::DefaultHasher::new();
@@ -152,6 +153,34 @@ fn jobs_do_not_change_the_bytes_nor_does_a_worker_process() {
     assert_eq!(a.len(), 7, "5 train + 1 val + 1 test shards");
     assert_eq!(a, data_files(&artifact_dirs(&s2, "scenes")[0]));
     assert_eq!(a, data_files(&artifact_dirs(&s3, "scenes")[0]));
+}
+
+/// The lgp stage: one row per scene × skeleton, readable by polars, byte-identical with
+/// -j 1 and -j 2, solve times beside it, recordings for the recorded scenes.
+#[test]
+fn lgp_solutions_are_identical_across_job_counts_and_complete() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment(
+        "lgp.toml",
+        "[experiment]\nseed = 4\n\n[scenes]\ntrain = 0\nval = 1\ntest = 2\nshard_size = 1\n\n[skeletons]\n\n[lgp]\nrecord = 1\n",
+    );
+    let (s1, s2) = (sb.path("j1"), sb.path("j2"));
+    ok(sb.tampkit_in(&s1, &["run", exp.to_str().unwrap(), "-j", "1"]));
+    ok(sb.tampkit_in(&s2, &["run", exp.to_str().unwrap(), "-j", "2"]));
+    let dir = &artifact_dirs(&s1, "lgp")[0];
+    let a = data_files(dir);
+    assert_eq!(a.len(), 3, "one solutions file per scenes shard: {a:?}");
+    assert_eq!(a, data_files(&artifact_dirs(&s2, "lgp")[0]));
+    let files: Vec<String> = std::fs::read_dir(dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
+    assert_eq!(files.iter().filter(|f| f.ends_with(".times.parquet")).count(), 3);
+    assert_eq!(files.iter().filter(|f| f.ends_with(".rrd")).count(), 20, "every skeleton of scene 0 of val and test: {files:?}");
+    use polars::prelude::*;
+    let glob = format!("{}/*-0000?.parquet", dir.display());
+    let df = LazyFrame::scan_parquet(PlRefPath::new(&glob), Default::default()).unwrap().collect().unwrap();
+    assert_eq!(df.height(), 30, "3 scenes × 10 skeletons");
+    for c in ["split", "scene", "skeleton", "length", "status", "feasible", "cost", "z", "eq_violation", "ineq_violation", "touch_distance_m", "min_distance_m", "iterations", "init", "steps", "q", "s", "grasp_s"] {
+        assert!(df.column(c).is_ok(), "column {c} missing");
+    }
 }
 
 #[test]
