@@ -12,7 +12,7 @@
 //! | `cost` | f64 | V_1 = Σ_t f_t of the returned path (V_1* when feasible) |
 //! | `z` | f64 | z* = exp(−V_1*/scale) for feasible rows, 0 otherwise |
 //! | `eq_violation` | f64 | largest \|h_eq\| over the path |
-//! | `ineq_violation` | f64 | largest h_ineq (≤ 0 is satisfied) over the path |
+//! | `ineq_violation` | f64 | largest h_ineq over the path, 0 when every inequality holds |
 //! | `touch_distance_m` | f64 | ‖TCP or stick end − goal‖ at the final step |
 //! | `min_distance_m` | f64 | smallest signed collision distance over the path's steps (all pairs) |
 //! | `iterations` | u32 | Gauss–Newton iterations, every initialisation tried |

@@ -95,7 +95,8 @@ pub struct NlpConfig {
     pub cull_m: f64,
     /// A grasp keeps this far from the stick's ends.
     pub grasp_margin_m: f64,
-    /// Interior points per step whose collisions are constraints too.
+    /// Interior points per step whose collisions are constraints too, at most; a step uses as
+    /// many as its motion needs (see SUBSTEP_SPACING_M).
     pub collision_substeps: usize,
 }
 
@@ -134,6 +135,16 @@ pub const CONTINUITY_SCALE: f64 = 100.0;
 /// Clearance the held stick keeps from the table plane (it may pass closer to it than the
 /// arms: the goal is only 2 cm above the table).
 pub const STICK_TABLE_MARGIN_M: f64 = 0.002;
+/// Interior points of a step check the pairs within the cull distance plus this at x_t
+/// (a link moves at most a few centimetres between two steps of a solution; the independent
+/// check at 4× and 8× interpolation over all pairs is what tells whether this is enough).
+pub const SUBSTEP_WIDEN_M: f64 = 0.1;
+/// Largest motion between two configurations whose collisions are checked (see
+/// `collision_substeps`): 3 cm lets a capsule pass a 10 cm one at a 5 mm margin with at most
+/// about a millimetre lost between the checks.
+pub const SUBSTEP_SPACING_M: f64 = 0.03;
+/// Reach of the hand's capsules beyond the last frame origin.
+pub const HAND_REACH_M: f64 = 0.1;
 /// Joint limits farther than this from being reached are not rows at a step.
 pub const LIMIT_NEAR_RAD: f64 = 0.2;
 pub const ID_COLLISION: u32 = 1000;
@@ -231,6 +242,12 @@ impl Problem {
 
     /// The constraints of step t at (x_{t−1}, x_t); `cull_m` overrides the config's cull.
     pub fn constraints(&self, t: usize, xp: &State, x: &State, cull_m: Option<f64>, out: &mut StepConstraints) {
+        self.constraints_with(t, xp, x, cull_m, true, out)
+    }
+
+    /// As [`Self::constraints`]; without `grad` the collision rows' gradients are left zero
+    /// (for merit evaluations that build no normal equations).
+    pub fn constraints_with(&self, t: usize, xp: &State, x: &State, cull_m: Option<f64>, grad: bool, out: &mut StepConstraints) {
         out.eq.clear();
         out.ineq.clear();
         out.touch_distance_m = None;
@@ -265,38 +282,90 @@ impl Problem {
         let stick = self.stick_at(t, xp);
         let cull = cull_m.unwrap_or(self.cfg.cull_m);
         out.min_distance_m = f64::INFINITY;
-        self.collision_rows(&robot, stick, cull, None, out);
+        let world = CollisionWorld::new(&self.scene, &robot, stick);
         let n = self.cfg.collision_substeps;
-        for k in 1..=n {
-            // Interior point k of n: weight w on q_{t−1}.
+        // Pairs within cull + SUBSTEP_WIDEN_M at x_t are the ones the interior points check.
+        let widen = if n > 0 { SUBSTEP_WIDEN_M } else { 0.0 };
+        let mut near = Vec::new();
+        for (i, j) in world.near_pairs(cull + widen) {
+            let mut d = world.pair_distance(i, j, false);
+            if d.distance_m <= cull + widen {
+                near.push((i, j));
+            }
+            if d.distance_m <= cull {
+                if grad {
+                    world.add_gradients(i, j, &mut d);
+                }
+                self.collision_row(&d, None, out);
+            }
+        }
+        // How many of the n interior points this step needs: a point of the bodies moves at
+        // most `sweep` metres over the step; checked configurations are at most
+        // SUBSTEP_SPACING_M of motion apart.
+        let count = if n == 0 { 0 } else { ((self.sweep_bound_m(&robot, xp, x, stick) / SUBSTEP_SPACING_M).ceil() as usize).saturating_sub(1).min(n) };
+        for c in 0..count {
+            // Interior point k of n (an evenly spread subset when fewer are needed), weight w
+            // on q_{t−1}.
+            let k = (((c + 1) * (n + 1)) as f64 / (count + 1) as f64).round() as usize;
             let w = 1.0 - k as f64 / (n + 1) as f64;
             let q_mid: [f64; DOF] = std::array::from_fn(|j| w * xp[j] + (1.0 - w) * x[j]);
-            self.collision_rows(&fk(&q_mid), stick, cull, Some((k as u32, w)), out);
+            let robot_mid = fk(&q_mid);
+            let world_mid = CollisionWorld::new(&self.scene, &robot_mid, stick);
+            for &(i, j) in &near {
+                let mut d = world_mid.pair_distance(i, j, false);
+                if d.distance_m <= cull {
+                    if grad {
+                        world_mid.add_gradients(i, j, &mut d);
+                    }
+                    self.collision_row(&d, Some((k as u32, w)), out);
+                }
+            }
         }
     }
 
-    /// Collision rows of one configuration; `mid` = Some((k, w)) for interior point k whose q
-    /// is w·q_{t−1} + (1 − w)·q_t.
-    fn collision_rows(&self, robot: &RobotState, stick: StickPose, cull: f64, mid: Option<(u32, f64)>, out: &mut StepConstraints) {
-        let world = CollisionWorld::new(&self.scene, robot, stick);
-        for d in world.distances(cull) {
-            out.min_distance_m = out.min_distance_m.min(d.distance_m);
-            let margin = if matches!((d.a, d.b), (Body::Stick, Body::Table)) { STICK_TABLE_MARGIN_M } else { self.cfg.collision_margin_m };
-            let mut g = Grad2::zeros();
-            let w = mid.map_or(0.0, |m| m.1);
-            for j in 0..DOF {
-                g[j] = -w * d.grad_q[j];
-                g[NX + j] = -(1.0 - w) * d.grad_q[j];
-            }
-            // The stick hangs at s_{t−1}.
-            g[S] = -d.grad_g[0];
-            let pair = body_index(d.a) * 32 + body_index(d.b);
-            let id = match mid {
-                Some((k, _)) => ID_COLLISION_MID * k + pair,
-                None => ID_COLLISION + pair,
+    /// An upper bound on how far any point of the arms (and of a held stick) moves between
+    /// q_{t−1} and q_t: Σ_j |Δq_j| times joint j's largest lever (the distance from its
+    /// origin to any later frame at x_t, plus the hand's size and the held stick's reach),
+    /// summed over both arms.
+    fn sweep_bound_m(&self, robot: &RobotState, xp: &State, x: &State, stick: StickPose) -> f64 {
+        let mut total = 0.0;
+        for arm in Arm::BOTH {
+            let st = robot.arm(arm);
+            let extra = match stick {
+                StickPose::Held { arm: h, s_m, .. } if h == arm => 0.5 * self.scene.stick_length_m + s_m.abs(),
+                _ => 0.0,
             };
-            out.ineq.push(Row { id, value: margin - d.distance_m, grad: g, prev: mid.is_some() || d.grad_g[0] != 0.0 });
+            for j in 0..7 {
+                let dq = (x[arm.offset() + j] - xp[arm.offset() + j]).abs();
+                if dq == 0.0 {
+                    continue;
+                }
+                let lever = st.frames[j..].iter().map(|f| (f.pos - st.origins[j]).norm()).fold(0.0, f64::max) + HAND_REACH_M + extra;
+                total += dq * lever;
+            }
         }
+        total
+    }
+
+    /// The row of one pair distance; `mid` = Some((k, w)) for interior point k whose q is
+    /// w·q_{t−1} + (1 − w)·q_t.
+    fn collision_row(&self, d: &world::collision::PairDistance, mid: Option<(u32, f64)>, out: &mut StepConstraints) {
+        out.min_distance_m = out.min_distance_m.min(d.distance_m);
+        let margin = if matches!((d.a, d.b), (Body::Stick, Body::Table)) { STICK_TABLE_MARGIN_M } else { self.cfg.collision_margin_m };
+        let mut g = Grad2::zeros();
+        let w = mid.map_or(0.0, |m| m.1);
+        for j in 0..DOF {
+            g[j] = -w * d.grad_q[j];
+            g[NX + j] = -(1.0 - w) * d.grad_q[j];
+        }
+        // The stick hangs at s_{t−1}.
+        g[S] = -d.grad_g[0];
+        let pair = body_index(d.a) * 32 + body_index(d.b);
+        let id = match mid {
+            Some((k, _)) => ID_COLLISION_MID * k + pair,
+            None => ID_COLLISION + pair,
+        };
+        out.ineq.push(Row { id, value: margin - d.distance_m, grad: g, prev: mid.is_some() || d.grad_g[0] != 0.0 });
     }
 
     fn phase_end(&self, t: usize, end: PhaseEnd, robot: &RobotState, xp: &State, x: &State, out: &mut StepConstraints) {

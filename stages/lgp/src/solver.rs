@@ -162,9 +162,12 @@ struct Merit {
 }
 
 impl<'a> Evaluator<'a> {
-    /// Φ at `path`; fills `normal` when given; updates the multipliers when `update` is given
-    /// (then μ is the penalty the update uses) and returns the violations.
-    fn merit(&mut self, path: &[State], mult: &Multipliers, mu: f64, mut normal: Option<&mut Normal>) -> Merit {
+    /// Φ at `path` with penalty μ, with the path's cost and largest violations; fills
+    /// `normal` when given. With `update = Some(μ_old)` the multipliers are first updated
+    /// step by step from the rows at `path` (λ ← λ + 2μ_old h, κ ← max(0, κ + 2μ_old g)),
+    /// so that an outer iteration's update and the next inner problem's first build take one
+    /// pass over the path.
+    fn merit(&mut self, path: &[State], mult: &mut Multipliers, mu: f64, update: Option<f64>, mut normal: Option<&mut Normal>) -> Merit {
         let p = self.problem;
         if let Some(n) = normal.as_deref_mut() {
             n.clear();
@@ -172,7 +175,7 @@ impl<'a> Evaluator<'a> {
         let home = p.x0;
         let sq = mu.sqrt();
         let mut phi = 0.0;
-        let (mut cost, mut veq, mut vineq) = (0.0, 0.0f64, f64::NEG_INFINITY);
+        let (mut cost, mut veq, mut vineq) = (0.0, 0.0f64, 0.0f64);
         for t in 1..=path.len() {
             let (xp, x) = (*p.prev(path, t), path[t - 1]);
             let i = t - 1;
@@ -193,7 +196,10 @@ impl<'a> Evaluator<'a> {
                     }
                 }
             }
-            p.constraints(t, &xp, &x, None, &mut self.sc);
+            p.constraints_with(t, &xp, &x, None, normal.is_some(), &mut self.sc);
+            if let Some(mu_old) = update {
+                update_step(&self.sc, mult, i, mu_old);
+            }
             for row in &self.sc.eq {
                 veq = veq.max(row.value.abs());
                 let l = lookup(&mult.eq[i], row.id);
@@ -218,40 +224,18 @@ impl<'a> Evaluator<'a> {
         }
         Merit { phi, cost, eq: veq, ineq: vineq }
     }
+}
 
-    /// Largest violations; with `update`, also the multiplier update at penalty μ.
-    fn violations(&mut self, path: &[State], update: Option<(&mut Multipliers, f64)>) -> Violations {
-        let p = self.problem;
-        let mut v = Violations::default();
-        let mut upd = update;
-        for t in 1..=path.len() {
-            let i = t - 1;
-            p.constraints(t, p.prev(path, t), &path[i], None, &mut self.sc);
-            for row in &self.sc.eq {
-                v.eq = v.eq.max(row.value.abs());
-            }
-            for row in &self.sc.ineq {
-                v.ineq = v.ineq.max(row.value);
-            }
-            if let Some((m, mu)) = upd.as_mut() {
-                let mut eq: Vec<(u32, f64)> =
-                    self.sc.eq.iter().map(|r| (r.id, lookup(&m.eq[i], r.id) + 2.0 * *mu * r.value)).collect();
-                eq.sort_by_key(|e| e.0);
-                let mut ineq: Vec<(u32, f64)> = self
-                    .sc
-                    .ineq
-                    .iter()
-                    .map(|r| (r.id, (lookup(&m.ineq[i], r.id) + 2.0 * *mu * r.value).max(0.0)))
-                    .filter(|e| e.1 > 0.0)
-                    .collect();
-                ineq.sort_by_key(|e| e.0);
-                ineq.dedup_by_key(|e| e.0);
-                m.eq[i] = eq;
-                m.ineq[i] = ineq;
-            }
-        }
-        v
-    }
+/// The multiplier update of step i from its rows.
+fn update_step(sc: &StepConstraints, m: &mut Multipliers, i: usize, mu: f64) {
+    let mut eq: Vec<(u32, f64)> = sc.eq.iter().map(|r| (r.id, lookup(&m.eq[i], r.id) + 2.0 * mu * r.value)).collect();
+    eq.sort_by_key(|e| e.0);
+    let mut ineq: Vec<(u32, f64)> =
+        sc.ineq.iter().map(|r| (r.id, (lookup(&m.ineq[i], r.id) + 2.0 * mu * r.value).max(0.0))).filter(|e| e.1 > 0.0).collect();
+    ineq.sort_by_key(|e| e.0);
+    ineq.dedup_by_key(|e| e.0);
+    m.eq[i] = eq;
+    m.ineq[i] = ineq;
 }
 
 /// A small deterministic generator (SplitMix64) for the initialisations.
@@ -330,8 +314,9 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
     let mut trial = path.clone();
     let mut last = Violations { eq: f64::INFINITY, ineq: f64::INFINITY };
     let mut lambda = 1e-3;
+    let mut current = ev.merit(&path, &mut mult, mu, None, Some(&mut normal));
     'outer: for outer in 0..cfg.max_outer {
-        let mut phi = ev.merit(&path, &mult, mu, Some(&mut normal)).phi;
+        let mut phi = current.phi;
         let mut inner = 0u32;
         let mut converged = false;
         while (inner as usize) < cfg.max_inner {
@@ -370,7 +355,7 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
                 }
                 let build = if attempt == 0 { Some(&mut trial_normal) } else { None };
                 let built = build.is_some();
-                let m = ev.merit(&trial, &mult, mu, build);
+                let m = ev.merit(&trial, &mut mult, mu, None, build);
                 let phi_new = m.phi;
                 if phi_new.is_finite() && phi_new <= phi + 1e-4 * alpha * slope {
                     let decrease = phi - phi_new;
@@ -378,8 +363,9 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
                     if built {
                         std::mem::swap(&mut normal, &mut trial_normal);
                     } else {
-                        ev.merit(&path, &mult, mu, Some(&mut normal));
+                        ev.merit(&path, &mut mult, mu, None, Some(&mut normal));
                     }
+                    current = m;
                     phi = phi_new;
                     accepted = true;
                     history.push(IterRecord { init, outer: outer as u32, cost: m.cost, eq_violation: m.eq, ineq_violation: m.ineq, mu });
@@ -406,8 +392,8 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
                 break;
             }
         }
-        let v = ev.violations(&path, None);
-        let cost = problem.path_cost(&path);
+        let v = Violations { eq: current.eq, ineq: current.ineq };
+        let cost = current.cost;
         if !(v.eq.is_finite() && v.ineq.is_finite() && cost.is_finite()) {
             status = Status::Numerical;
             break;
@@ -421,15 +407,16 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
         if outer >= 3 && worst > 10.0 * cfg.eq_tol.max(cfg.ineq_tol) && worst > 0.8 * last.eq.max(last.ineq) {
             break;
         }
-        ev.violations(&path, Some((&mut mult, mu)));
         // The penalty grows only when the multipliers alone did not halve the violation.
+        let mu_old = mu;
         if worst > 0.5 * last.eq.max(last.ineq) {
             mu *= cfg.mu_factor;
         }
+        current = ev.merit(&path, &mut mult, mu, Some(mu_old), Some(&mut normal));
         last = v;
         lambda = lambda.max(1e-3);
     }
-    let v = ev.violations(&path, None);
+    let v = Violations { eq: current.eq, ineq: current.ineq };
     Solution {
         status,
         init,
@@ -462,10 +449,10 @@ mod tests {
             let mut ev = Evaluator { problem: &p, sc: StepConstraints::default() };
             // Multipliers from one update at the wiggled path, so that they are non-zero.
             let mut mult = Multipliers { eq: vec![Vec::new(); n], ineq: vec![Vec::new(); n] };
-            ev.violations(&path, Some((&mut mult, 3.0)));
+            ev.merit(&path, &mut mult, 3.0, Some(3.0), None);
             let mu = 7.0;
             let mut normal = Normal::new(n);
-            ev.merit(&path, &mult, mu, Some(&mut normal));
+            ev.merit(&path, &mut mult, mu, None, Some(&mut normal));
             let eps = 1e-6;
             let mut worst: f64 = 0.0;
             for i in 0..n {
@@ -473,7 +460,7 @@ mod tests {
                     let (mut a, mut b) = (path.clone(), path.clone());
                     a[i][v] += eps;
                     b[i][v] -= eps;
-                    let fd = (ev.merit(&a, &mult, mu, None).phi - ev.merit(&b, &mult, mu, None).phi) / (2.0 * eps);
+                    let fd = (ev.merit(&a, &mut mult, mu, None, None).phi - ev.merit(&b, &mut mult, mu, None, None).phi) / (2.0 * eps);
                     let an = 2.0 * normal.g[i][v];
                     let err = (fd - an).abs() / (1.0 + an.abs());
                     worst = worst.max(err);

@@ -37,6 +37,9 @@ pub struct LinkCapsule {
 
 pub const BASE_FRAME: u8 = 255;
 
+/// The second index of a capsule–table pair in [`CollisionWorld::near_pairs`].
+pub const TABLE: usize = usize::MAX;
+
 /// The arm's collision capsules, in link frames (Craig DH frames = franka URDF link frames).
 pub const ARM_CAPSULES: [LinkCapsule; 11] = [
     LinkCapsule { name: "link0", frame: BASE_FRAME, a: [-0.04, 0.0, 0.05], b: [0.0, 0.0, 0.2], radius_m: 0.1 },
@@ -205,6 +208,13 @@ impl<'a> CollisionWorld<'a> {
     /// Signed distances (with gradients) of every candidate pair closer than `cull_m`, plus
     /// the table distance of every arm capsule past the shoulder and of a held stick.
     pub fn distances(&self, cull_m: f64) -> Vec<PairDistance> {
+        self.near_pairs(cull_m).into_iter().map(|(i, j)| self.pair_distance(i, j, true)).filter(|d| d.distance_m <= cull_m).collect()
+    }
+
+    /// The pairs (indices into `capsules`; `j = TABLE` for a capsule and the table) that may be
+    /// closer than `cull_m`: allowed pairs whose bounding spheres are within it, and every
+    /// table candidate whose lowest point is. Indices are the same for every configuration.
+    pub fn near_pairs(&self, cull_m: f64) -> Vec<(usize, usize)> {
         let mut out = Vec::new();
         let n = self.capsules.len();
         // Bounding spheres, once per capsule: centre and radius.
@@ -214,58 +224,72 @@ impl<'a> CollisionWorld<'a> {
             for j in i + 1..n {
                 // Cull by bounding spheres (squared distances, no square root).
                 let reach = spheres[i].1 + spheres[j].1 + cull_m;
-                if (spheres[i].0 - spheres[j].0).norm_squared() > reach * reach {
-                    continue;
+                if (spheres[i].0 - spheres[j].0).norm_squared() <= reach * reach && self.pair_allowed(i, j) {
+                    out.push((i, j));
                 }
-                if !self.pair_allowed(i, j) {
-                    continue;
-                }
-                let (ci, cj) = (&self.capsules[i], &self.capsules[j]);
-                let (s, t) = segment_segment(&ci.a, &ci.b, &cj.a, &cj.b);
-                let pa = ci.a + s * (ci.b - ci.a);
-                let pb = cj.a + t * (cj.b - cj.a);
-                let diff = pa - pb;
-                let norm = diff.norm();
-                let dist = norm - ci.radius_m - cj.radius_m;
-                if dist > cull_m {
-                    continue;
-                }
-                let nrm = if norm > 1e-12 { diff / norm } else { Vector3::z() };
-                let mut pd = PairDistance {
-                    a: ci.body,
-                    b: cj.body,
-                    distance_m: dist,
-                    grad_q: [0.0; DOF],
-                    grad_g: [0.0; 2],
-                    point_a: pa,
-                    point_b: pb,
-                };
-                self.add_point_gradient(ci, &pa, &nrm, 1.0, &mut pd);
-                self.add_point_gradient(cj, &pb, &nrm, -1.0, &mut pd);
-                out.push(pd);
             }
         }
-        for c in &self.capsules {
+        for (i, c) in self.capsules.iter().enumerate() {
             let include = match c.body {
                 Body::Link { group, .. } => group >= 3,
                 Body::Stick => self.stick.held_by().is_some(),
                 _ => false,
             };
-            if !include {
-                continue;
+            if include && c.a.z.min(c.b.z) - c.radius_m <= cull_m {
+                out.push((i, TABLE));
             }
-            let (p, z) = if c.a.z <= c.b.z { (c.a, c.a.z) } else { (c.b, c.b.z) };
-            let dist = z - c.radius_m;
-            if dist > cull_m {
-                continue;
-            }
-            let tp = Vector3::new(p.x, p.y, 0.0);
-            let mut pd =
-                PairDistance { a: c.body, b: Body::Table, distance_m: dist, grad_q: [0.0; DOF], grad_g: [0.0; 2], point_a: p, point_b: tp };
-            self.add_point_gradient(c, &p, &Vector3::z(), 1.0, &mut pd);
-            out.push(pd);
         }
         out
+    }
+
+    /// The signed distance of one pair (as from [`Self::near_pairs`]), with its gradients
+    /// when `grad` (zeros otherwise; see [`Self::add_gradients`]).
+    pub fn pair_distance(&self, i: usize, j: usize, grad: bool) -> PairDistance {
+        let ci = &self.capsules[i];
+        if j == TABLE {
+            let p = if ci.a.z <= ci.b.z { ci.a } else { ci.b };
+            let tp = Vector3::new(p.x, p.y, 0.0);
+            let mut pd = PairDistance { a: ci.body, b: Body::Table, distance_m: p.z - ci.radius_m, grad_q: [0.0; DOF], grad_g: [0.0; 2], point_a: p, point_b: tp };
+            if grad {
+                self.add_gradients(i, j, &mut pd);
+            }
+            return pd;
+        }
+        let cj = &self.capsules[j];
+        let (s, t) = segment_segment(&ci.a, &ci.b, &cj.a, &cj.b);
+        let pa = ci.a + s * (ci.b - ci.a);
+        let pb = cj.a + t * (cj.b - cj.a);
+        let diff = pa - pb;
+        let norm = diff.norm();
+        let mut pd = PairDistance {
+            a: ci.body,
+            b: cj.body,
+            distance_m: norm - ci.radius_m - cj.radius_m,
+            grad_q: [0.0; DOF],
+            grad_g: [0.0; 2],
+            point_a: pa,
+            point_b: pb,
+        };
+        if grad {
+            self.add_gradients(i, j, &mut pd);
+        }
+        pd
+    }
+
+    /// Fills the gradients of a distance computed by `pair_distance(i, j, false)`.
+    pub fn add_gradients(&self, i: usize, j: usize, pd: &mut PairDistance) {
+        let ci = &self.capsules[i];
+        if j == TABLE {
+            let p = pd.point_a;
+            self.add_point_gradient(ci, &p, &Vector3::z(), 1.0, pd);
+            return;
+        }
+        let diff = pd.point_a - pd.point_b;
+        let norm = diff.norm();
+        let nrm = if norm > 1e-12 { diff / norm } else { Vector3::z() };
+        let (pa, pb) = (pd.point_a, pd.point_b);
+        self.add_point_gradient(ci, &pa, &nrm, 1.0, pd);
+        self.add_point_gradient(&self.capsules[j], &pb, &nrm, -1.0, pd);
     }
 
     /// Adds sign · nᵀ ∂p/∂(q, g) for a world point p moving with capsule c.
