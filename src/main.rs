@@ -436,7 +436,7 @@ fn bench_lgp(exp: &ExpArgs, n: u32, split: &str, each: bool) -> u8 {
         }
     };
     // Per length: times (ms), feasible count, iterations.
-    let mut by_k: std::collections::BTreeMap<usize, (Vec<f64>, usize, Vec<u32>)> = Default::default();
+    let mut by_k: std::collections::BTreeMap<usize, (Vec<f64>, usize, Vec<u32>, Vec<u32>)> = Default::default();
     for scene in &rows {
         for sk in &skeletons {
             let p = match lgp::stage::problem(scene, sk, &cfg) {
@@ -453,6 +453,7 @@ fn bench_lgp(exp: &ExpArgs, n: u32, split: &str, each: bool) -> u8 {
             e.0.push(ms);
             e.1 += usize::from(sol.status == lgp::solver::Status::Feasible);
             e.2.push(sol.iterations);
+            e.3.push(sol.evaluations);
             if each {
                 println!(
                     "  scene {:>4} [{:.3} {:.3} {:.3} {:.3} {:.3} {:.3}] sk {:>2} {:<40} {:<17} init {} it {:>4} cost {:>8.4} eq {:.1e} ineq {:.1e} {:>8.2} ms",
@@ -477,19 +478,21 @@ fn bench_lgp(exp: &ExpArgs, n: u32, split: &str, each: bool) -> u8 {
         }
     }
     println!("lgp benchmark: {n} {split} scenes × {} skeletons, single thread, T = {}:", skeletons.len(), cfg.nlp.steps_per_phase);
-    println!("  {:>3} {:>7} {:>10} {:>12} {:>12} {:>12} {:>10}", "K", "solves", "feasible", "median ms", "p90 ms", "max ms", "median it");
+    println!("  {:>3} {:>7} {:>10} {:>12} {:>12} {:>12} {:>10} {:>10}", "K", "solves", "feasible", "median ms", "p90 ms", "max ms", "median it", "median ev");
     let pct = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
-    for (k, (mut t, feas, mut it)) in by_k {
+    for (k, (mut t, feas, mut it, mut ev)) in by_k {
         t.sort_by(f64::total_cmp);
         it.sort();
+        ev.sort();
         println!(
-            "  {k:>3} {:>7} {:>9.1}% {:>12.2} {:>12.2} {:>12.2} {:>10}",
+            "  {k:>3} {:>7} {:>9.1}% {:>12.2} {:>12.2} {:>12.2} {:>10} {:>10}",
             t.len(),
             100.0 * feas as f64 / t.len() as f64,
             pct(&t, 0.5),
             pct(&t, 0.9),
             pct(&t, 1.0),
-            it[it.len() / 2]
+            it[it.len() / 2],
+            ev[ev.len() / 2]
         );
     }
     0

@@ -382,6 +382,9 @@ fn polars_reads_the_scenes_artifact_with_the_documented_columns() {
         .map(|i| stick.get_as_series(i).unwrap().bool().unwrap().sum().unwrap_or(0) as usize)
         .collect();
     assert!(stick_pixels.iter().all(|n| *n > 0), "every stick is seen by the camera: {stick_pixels:?}");
+    let goal = df.column("mask_goal").unwrap().list().unwrap();
+    let goal_pixels: Vec<usize> = (0..goal.len()).map(|i| goal.get_as_series(i).unwrap().bool().unwrap().sum().unwrap_or(0) as usize).collect();
+    assert!(goal_pixels.iter().all(|n| *n > 0), "every goal is seen by the camera: {goal_pixels:?}");
     assert_eq!(df.height(), 56);
     let per_split = df.clone().lazy().group_by([col("split")]).agg([len().alias("n")]).sort(["split"], Default::default()).collect().unwrap();
     let n: Vec<u32> = per_split.column("n").unwrap().u32().unwrap().into_no_null_iter().collect();

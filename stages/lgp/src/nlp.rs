@@ -191,6 +191,32 @@ impl Problem {
         Self { scene, phases, cfg, x0, q_lo, q_hi }
     }
 
+    /// The keyframe problem (LGP's sequence bound): one step per phase, so x_k is the
+    /// configuration at the end of phase k; no rest weight and no interior collision points
+    /// (consecutive keyframes are far apart).
+    pub fn keyframe_problem(&self) -> Problem {
+        let cfg = NlpConfig { steps_per_phase: 1, rest_weight: 1.0, collision_substeps: 0, ..self.cfg.clone() };
+        Problem { cfg, ..self.clone() }
+    }
+
+    /// A path of this problem through keyframes (one per phase): q linear between
+    /// consecutive keyframes (from x_0), s held at the mode's value and set to the keyframe's
+    /// at the phase's last step (where a grasp sets it).
+    pub fn interpolate_keyframes(&self, keyframes: &[State]) -> Vec<State> {
+        let t_len = self.cfg.steps_per_phase;
+        let mut out = Vec::with_capacity(self.steps());
+        for (k, key) in keyframes.iter().enumerate() {
+            let from = if k == 0 { self.x0 } else { keyframes[k - 1] };
+            for i in 1..=t_len {
+                let a = i as f64 / t_len as f64;
+                let mut x = from + (key - from) * a;
+                x[S] = if i == t_len { key[S] } else { from[S] };
+                out.push(x);
+            }
+        }
+        out
+    }
+
     /// K · T.
     pub fn steps(&self) -> usize {
         self.phases.len() * self.cfg.steps_per_phase

@@ -18,8 +18,11 @@ use world::kinematics::{q_limits, DOF};
 /// Solver settings (the `lgp` stage's config).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SolverConfig {
-    /// Initialisations tried in order: 0 = stay at home; i ≥ 1 = home plus seeded noise.
+    /// Initialisations of the path tried in order: 0 = the keyframes interpolated; i ≥ 1 =
+    /// home plus seeded noise.
     pub inits: usize,
+    /// Initialisations of the keyframe problem (cheap: K steps): 0 = home, i ≥ 1 = noise.
+    pub keyframe_inits: usize,
     pub init_noise_rad: f64,
     pub max_outer: usize,
     pub max_inner: usize,
@@ -34,12 +37,21 @@ pub struct SolverConfig {
     pub decrease_tol: f64,
     /// Largest entry of one Gauss–Newton step (rad or m).
     pub max_step: f64,
+    /// From this outer iteration on, an initialisation ends (infeasible) when an outer
+    /// iteration leaves more than `stall_ratio` of the previous violation while that is above
+    /// 10 × tolerance.
+    pub stall_after: usize,
+    pub stall_ratio: f64,
+    /// Further initialisations are tried only while the best violation so far is below this:
+    /// restarts help with local minima near feasibility, not with a goal far out of reach.
+    pub restart_below: f64,
 }
 
 impl Default for SolverConfig {
     fn default() -> Self {
         Self {
             inits: 3,
+            keyframe_inits: 8,
             init_noise_rad: 0.5,
             max_outer: 10,
             max_inner: 20,
@@ -50,6 +62,9 @@ impl Default for SolverConfig {
             step_tol: 1e-5,
             decrease_tol: 1e-4,
             max_step: 0.5,
+            stall_after: 3,
+            stall_ratio: 0.8,
+            restart_below: 0.05,
         }
     }
 }
@@ -98,6 +113,8 @@ pub struct Solution {
     pub ineq_violation: f64,
     /// Gauss–Newton iterations over every initialisation tried.
     pub iterations: u32,
+    /// Merit evaluations (passes over the path) over every initialisation tried.
+    pub evaluations: u32,
     pub history: Vec<IterRecord>,
 }
 
@@ -150,6 +167,7 @@ pub struct Violations {
 struct Evaluator<'a> {
     problem: &'a Problem,
     sc: StepConstraints,
+    evaluations: u32,
 }
 
 /// Φ with the path's cost and violations, from one pass.
@@ -169,6 +187,7 @@ impl<'a> Evaluator<'a> {
     /// pass over the path.
     fn merit(&mut self, path: &[State], mult: &mut Multipliers, mu: f64, update: Option<f64>, mut normal: Option<&mut Normal>) -> Merit {
         let p = self.problem;
+        self.evaluations += 1;
         if let Some(n) = normal.as_deref_mut() {
             n.clear();
         }
@@ -264,14 +283,57 @@ pub fn initial_path(problem: &Problem, cfg: &SolverConfig, seed: u64, init: usiz
     vec![x; problem.steps()]
 }
 
-/// Solves the program from every initialisation in turn until one is feasible.
+/// Solves the program as LGP does, through its sequence bound: first the keyframes alone
+/// (one step per phase: the phase-end configurations with every constraint that holds there,
+/// costs between consecutive keyframes), which is a relaxation of the path problem. If no
+/// initialisation finds feasible keyframes the skeleton is infeasible without solving the
+/// path; otherwise initialisation 0 of the path is the keyframes interpolated (linearly in q;
+/// s held within each mode), and further initialisations are home plus seeded noise.
 pub fn solve(problem: &Problem, cfg: &SolverConfig, seed: u64) -> Solution {
+    let kp = problem.keyframe_problem();
+    let kcfg = SolverConfig { inits: cfg.keyframe_inits, ..cfg.clone() };
+    let key = solve_restarts(&kp, &kcfg, |init| initial_path(&kp, cfg, seed, init), f64::INFINITY);
+    let keyframes: Vec<State> = key.path.clone();
+    let interpolated = problem.interpolate_keyframes(&keyframes);
+    if key.status != Status::Feasible {
+        // Report the keyframe solution's path on the full problem.
+        let mut ev = Evaluator { problem, sc: StepConstraints::default(), evaluations: 0 };
+        let mut mult = Multipliers { eq: vec![Vec::new(); interpolated.len()], ineq: vec![Vec::new(); interpolated.len()] };
+        let m = ev.merit(&interpolated, &mut mult, 1.0, None, None);
+        return Solution {
+            status: key.status,
+            init: key.init,
+            path: interpolated,
+            cost: m.cost,
+            eq_violation: m.eq,
+            ineq_violation: m.ineq,
+            iterations: key.iterations,
+            evaluations: key.evaluations + 1,
+            history: key.history,
+        };
+    }
+    let mut s = solve_restarts(
+        problem,
+        cfg,
+        |init| if init == 0 { interpolated.clone() } else { initial_path(problem, cfg, seed, init) },
+        cfg.restart_below,
+    );
+    s.iterations += key.iterations;
+    s.evaluations += key.evaluations;
+    s
+}
+
+/// Runs initialisations in order until one is feasible, while the best violation so far is
+/// below `restart_below`; returns the best solution (feasible first, then by violation).
+fn solve_restarts(problem: &Problem, cfg: &SolverConfig, init_path: impl Fn(usize) -> Vec<State>, restart_below: f64) -> Solution {
     let mut best: Option<Solution> = None;
-    let mut iterations = 0;
+    let (mut iterations, mut evaluations) = (0, 0);
     for init in 0..cfg.inits.max(1) {
-        let mut s = solve_from(problem, cfg, initial_path(problem, cfg, seed, init), init as u32);
+        let mut s = solve_from(problem, cfg, init_path(init), init as u32);
         iterations += s.iterations;
+        evaluations += s.evaluations;
         s.iterations = iterations;
+        s.evaluations = evaluations;
         let better = match &best {
             None => true,
             Some(b) => rank(&s) < rank(b),
@@ -281,8 +343,10 @@ pub fn solve(problem: &Problem, cfg: &SolverConfig, seed: u64) -> Solution {
             best = Some(s);
         } else if let Some(b) = best.as_mut() {
             b.iterations = iterations;
+            b.evaluations = evaluations;
         }
-        if done {
+        let closest = best.as_ref().map_or(f64::INFINITY, |b| b.eq_violation.max(b.ineq_violation));
+        if done || !(closest < restart_below) {
             break;
         }
     }
@@ -303,7 +367,7 @@ fn rank(s: &Solution) -> (u8, f64, f64) {
 /// Runs the augmented Lagrangian from one initial path.
 pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, init: u32) -> Solution {
     let n = path.len();
-    let mut ev = Evaluator { problem, sc: StepConstraints::default() };
+    let mut ev = Evaluator { problem, sc: StepConstraints::default(), evaluations: 0 };
     let mut mult = Multipliers { eq: vec![Vec::new(); n], ineq: vec![Vec::new(); n] };
     let mut mu = cfg.mu0;
     let mut history = Vec::new();
@@ -404,7 +468,7 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
         }
         // Stagnation far from feasibility: the constraints cannot be met from here.
         let worst = v.eq.max(v.ineq);
-        if outer >= 3 && worst > 10.0 * cfg.eq_tol.max(cfg.ineq_tol) && worst > 0.8 * last.eq.max(last.ineq) {
+        if outer >= cfg.stall_after && worst > 10.0 * cfg.eq_tol.max(cfg.ineq_tol) && worst > cfg.stall_ratio * last.eq.max(last.ineq) {
             break;
         }
         // The penalty grows only when the multipliers alone did not halve the violation.
@@ -425,6 +489,7 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
         ineq_violation: v.ineq,
         path,
         iterations,
+        evaluations: ev.evaluations,
         history,
     }
 }
@@ -446,7 +511,7 @@ mod tests {
             p.cfg.steps_per_phase = 3;
             let path = wiggled_path(&p, 0.2);
             let n = path.len();
-            let mut ev = Evaluator { problem: &p, sc: StepConstraints::default() };
+            let mut ev = Evaluator { problem: &p, sc: StepConstraints::default(), evaluations: 0 };
             // Multipliers from one update at the wiggled path, so that they are non-zero.
             let mut mult = Multipliers { eq: vec![Vec::new(); n], ineq: vec![Vec::new(); n] };
             ev.merit(&path, &mut mult, 3.0, Some(3.0), None);

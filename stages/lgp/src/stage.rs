@@ -46,6 +46,7 @@ impl LgpConfig {
             },
             solver: SolverConfig {
                 inits: c.usize("inits")?,
+                keyframe_inits: c.usize("keyframe_inits")?,
                 init_noise_rad: c.float("init_noise")?,
                 max_outer: c.usize("max_outer")?,
                 max_inner: c.usize("max_inner")?,
@@ -56,6 +57,9 @@ impl LgpConfig {
                 step_tol: c.float("step_tol")?,
                 decrease_tol: c.float("decrease_tol")?,
                 max_step: c.float("max_step")?,
+                stall_after: c.usize("stall_after")?,
+                stall_ratio: c.float("stall_ratio")?,
+                restart_below: c.float("restart_below")?,
             },
             cost_scale: c.float("cost_scale")?,
         })
@@ -74,7 +78,8 @@ fn params() -> Vec<ParamSpec> {
         ParamSpec::float("collision_cull", 0.0, 1.0, n.cull_m, "pairs farther apart are not constraints at a step (m)"),
         ParamSpec::int("collision_substeps", 0, 16, n.collision_substeps as i64, "interior points per step whose collisions are constraints too"),
         ParamSpec::float("grasp_margin", 0.0, 0.5, n.grasp_margin_m, "a grasp keeps this far from the stick's ends (m)"),
-        ParamSpec::int("inits", 1, 64, s.inits as i64, "initialisations tried in order until one is feasible"),
+        ParamSpec::int("inits", 1, 64, s.inits as i64, "initialisations of the path tried in order until one is feasible (0: the keyframes)"),
+        ParamSpec::int("keyframe_inits", 1, 256, s.keyframe_inits as i64, "initialisations of the keyframe problem tried until one is feasible"),
         ParamSpec::float("init_noise", 0.0, 3.0, s.init_noise_rad, "std of the seeded noise on q_home of initialisations ≥ 1 (rad)"),
         ParamSpec::int("max_outer", 1, 100, s.max_outer as i64, "augmented-Lagrangian iterations"),
         ParamSpec::int("max_inner", 1, 1000, s.max_inner as i64, "Gauss–Newton iterations per augmented-Lagrangian iteration"),
@@ -85,6 +90,9 @@ fn params() -> Vec<ParamSpec> {
         ParamSpec::float("step_tol", 1e-12, 1.0, s.step_tol, "inner convergence: largest step entry"),
         ParamSpec::float("decrease_tol", 0.0, 1.0, s.decrease_tol, "inner convergence: the merit's relative decrease in one step"),
         ParamSpec::float("max_step", 1e-4, 10.0, s.max_step, "largest entry of one Gauss–Newton step"),
+        ParamSpec::int("stall_after", 1, 100, s.stall_after as i64, "from this outer iteration on, a stalled initialisation ends"),
+        ParamSpec::float("stall_ratio", 0.0, 1.0, s.stall_ratio, "stalled: an outer iteration keeps more than this fraction of the violation"),
+        ParamSpec::float("restart_below", 0.0, 1e3, s.restart_below, "further initialisations only while the best violation is below this"),
         ParamSpec::float("cost_scale", 1e-6, 1e6, 1.0, "z* = exp(−V_1*/cost_scale)"),
         ParamSpec::int("record", 0, 1_000_000, 1, "first scenes of each split whose solutions (all skeletons) are recorded"),
     ]

@@ -4,7 +4,8 @@
 //! Each scene has its own seed, derived from its split's seed and its index, so a shard (a
 //! block of consecutive scenes of one split) is independent of every other shard, of the
 //! thread count and of which shards a resumed run recomputes. A draw that breaks a placement
-//! rule (stick off the table, stick on the goal button, stick or goal on an arm's base) is
+//! rule (stick off the table, stick on the goal button, stick or goal on an arm's base, goal or a
+//! stick end outside the camera's view) is
 //! redrawn from the same scene stream; `attempts` records how many draws it took.
 //!
 //! Each scene is rendered with the arms at home (`world::render`): depth and the four amodal
@@ -28,6 +29,8 @@ use world::scene::{BUTTON_RADIUS_M, STICK_RADIUS_M, TABLE_X_M, TABLE_Y_M};
 pub const BASE_KEEPOUT_M: f64 = 0.13;
 /// Clearance between the stick and the table edge and the goal button.
 pub const CLEARANCE_M: f64 = 0.01;
+/// How far inside a 64-pixel-high image the goal and the stick's ends must project.
+pub const VIEW_MARGIN_PX: f64 = 1.0;
 /// Draws per scene before the boxes are declared impossible.
 pub const MAX_ATTEMPTS: u32 = 10_000;
 
@@ -148,7 +151,19 @@ pub fn placement_ok(row: &SceneRow) -> bool {
         p[0] >= TABLE_X_M[0] + margin && p[0] <= TABLE_X_M[1] - margin && p[1] >= TABLE_Y_M[0] + margin && p[1] <= TABLE_Y_M[1] - margin
     };
     let goal = [row.goal_x_m, row.goal_y_m];
-    on_table(e1)
+    // Everything the policy must act on is in the camera's view: the goal and both stick
+    // ends project at least VIEW_MARGIN_PX inside a square image (any resolution: the rule
+    // is in units of the image height).
+    let camera = Camera::new(64, 64);
+    let visible = |p: [f64; 2], z: f64| {
+        let (u, v, depth) = camera.project(&nalgebra::Vector3::new(p[0], p[1], z));
+        let (lo, hi) = (VIEW_MARGIN_PX, 64.0 - VIEW_MARGIN_PX);
+        depth > 0.0 && (lo..=hi).contains(&u) && (lo..=hi).contains(&v)
+    };
+    visible(goal, world::scene::GOAL_HEIGHT_M)
+        && visible(e1, STICK_RADIUS_M)
+        && visible(e2, STICK_RADIUS_M)
+        && on_table(e1)
         && on_table(e2)
         && point_segment_distance(goal, e1, e2) > STICK_RADIUS_M + BUTTON_RADIUS_M + CLEARANCE_M
         && BASE_M.iter().all(|b| {
@@ -173,7 +188,7 @@ impl Stage for Scenes {
     }
 
     fn version(&self) -> u32 {
-        2
+        3
     }
 
     fn params(&self) -> Vec<ParamSpec> {
