@@ -135,9 +135,8 @@ pub const CONTINUITY_SCALE: f64 = 100.0;
 /// Clearance the held stick keeps from the table plane (it may pass closer to it than the
 /// arms: the goal is only 2 cm above the table).
 pub const STICK_TABLE_MARGIN_M: f64 = 0.002;
-/// Interior points of a step check the pairs within the cull distance plus this at x_t
-/// (a link moves at most a few centimetres between two steps of a solution; the independent
-/// check at 4× and 8× interpolation over all pairs is what tells whether this is enough).
+/// Interior points of a step check the pairs within the cull distance plus the step's sweep
+/// bound (at least this) at x_t.
 pub const SUBSTEP_WIDEN_M: f64 = 0.1;
 /// Largest motion between two configurations whose collisions are checked (see
 /// `collision_substeps`): 3 cm lets a capsule pass a 10 cm one at a 5 mm margin with at most
@@ -310,8 +309,14 @@ impl Problem {
         out.min_distance_m = f64::INFINITY;
         let world = CollisionWorld::new(&self.scene, &robot, stick);
         let n = self.cfg.collision_substeps;
-        // Pairs within cull + SUBSTEP_WIDEN_M at x_t are the ones the interior points check.
-        let widen = if n > 0 { SUBSTEP_WIDEN_M } else { 0.0 };
+        // How many of the n interior points this step needs: a point of the bodies moves at
+        // most `sweep` metres over the step; checked configurations are at most
+        // SUBSTEP_SPACING_M of motion apart.
+        let sweep = if n == 0 { 0.0 } else { self.sweep_bound_m(&robot, xp, x, stick) };
+        let count = ((sweep / SUBSTEP_SPACING_M).ceil() as usize).saturating_sub(1).min(n);
+        // Pairs within cull + the sweep at x_t are the only ones that can come within cull at
+        // an interior point (no body point moves farther than the sweep over the step).
+        let widen = if count > 0 { sweep.max(SUBSTEP_WIDEN_M) } else { 0.0 };
         let mut near = Vec::new();
         for (i, j) in world.near_pairs(cull + widen) {
             let mut d = world.pair_distance(i, j, false);
@@ -325,10 +330,6 @@ impl Problem {
                 self.collision_row(&d, None, out);
             }
         }
-        // How many of the n interior points this step needs: a point of the bodies moves at
-        // most `sweep` metres over the step; checked configurations are at most
-        // SUBSTEP_SPACING_M of motion apart.
-        let count = if n == 0 { 0 } else { ((self.sweep_bound_m(&robot, xp, x, stick) / SUBSTEP_SPACING_M).ceil() as usize).saturating_sub(1).min(n) };
         for c in 0..count {
             // Interior point k of n (an evenly spread subset when fewer are needed), weight w
             // on q_{t−1}.
