@@ -118,6 +118,9 @@ enum Bench {
         scenes: u32,
         #[arg(long, default_value = "test", value_parser = ["train", "val", "test"])]
         split: String,
+        /// Index of the first scene.
+        #[arg(long, default_value_t = 0)]
+        from: u32,
         /// Also print one line per solve.
         #[arg(long)]
         each: bool,
@@ -159,7 +162,7 @@ fn main() -> ExitCode {
         Command::CheckLgp { exp, substeps } => check_lgp(&store_root, &exp, substeps),
         Command::Bench { what: Bench::CachedRun { experiment, n } } => bench_cached_run(&store_root, &experiment, n),
         Command::Bench { what: Bench::World { size } } => bench_world(size),
-        Command::Bench { what: Bench::Lgp { exp, scenes, split, each } } => bench_lgp(&exp, scenes, &split, each),
+        Command::Bench { what: Bench::Lgp { exp, scenes, split, from, each } } => bench_lgp(&exp, from, scenes, &split, each),
     };
     ExitCode::from(code)
 }
@@ -416,7 +419,7 @@ fn bench_world(size: usize) -> u8 {
     0
 }
 
-fn bench_lgp(exp: &ExpArgs, n: u32, split: &str, each: bool) -> u8 {
+fn bench_lgp(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
     let registry = catalog::registry();
     let (_, plan) = match run::prepare(&registry, &exp.experiment, &exp.overrides) {
         Ok(p) => p,
@@ -435,7 +438,7 @@ fn bench_lgp(exp: &ExpArgs, n: u32, split: &str, each: bool) -> u8 {
         let seed = sc.int(&format!("{split}_seed"))? as u64;
         let cfg = lgp::stage::LgpConfig::from_config(&lc)?;
         let skeletons = lgp::skeleton_rows(kc.usize("max_length")?);
-        let rows = (0..n).map(|i| scenes::sample_scene(split, seed, i, &boxes)).collect::<Result<Vec<_>, _>>()?;
+        let rows = (from..from + n).map(|i| scenes::sample_scene(split, seed, i, &boxes)).collect::<Result<Vec<_>, _>>()?;
         Ok((cfg, skeletons, rows))
     })();
     let (cfg, skeletons, rows) = match prepared {
@@ -465,8 +468,9 @@ fn bench_lgp(exp: &ExpArgs, n: u32, split: &str, each: bool) -> u8 {
             e.2.push(sol.iterations);
             e.3.push(sol.evaluations);
             if each {
+                let fine = p.check_path(&sol.path, 8).min_distance_m;
                 println!(
-                    "  scene {:>4} [{:.3} {:.3} {:.3} {:.3} {:.3} {:.3}] sk {:>2} {:<40} {:<17} init {} it {:>4} cost {:>8.4} eq {:.1e} ineq {:.1e} {:>8.2} ms",
+                    "  scene {:>4} [{:.3} {:.3} {:.3} {:.3} {:.3} {:.3}] sk {:>2} {:<40} {:<17} init {} it {:>4} cost {:>8.4} eq {:.1e} ineq {:.1e} {:>8.2} ms  min d at 8× {fine:+.4} m",
                     scene.scene,
                     scene.goal_x_m,
                     scene.goal_y_m,
@@ -487,7 +491,7 @@ fn bench_lgp(exp: &ExpArgs, n: u32, split: &str, each: bool) -> u8 {
             }
         }
     }
-    println!("lgp benchmark: {n} {split} scenes × {} skeletons, single thread, T = {}:", skeletons.len(), cfg.nlp.steps_per_phase);
+    println!("lgp benchmark: {n} {split} scenes from {from} × {} skeletons, single thread, T = {}:", skeletons.len(), cfg.nlp.steps_per_phase);
     println!("  {:>3} {:>7} {:>10} {:>12} {:>12} {:>12} {:>10} {:>10}", "K", "solves", "feasible", "median ms", "p90 ms", "max ms", "median it", "median ev");
     let pct = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
     for (k, (mut t, feas, mut it, mut ev)) in by_k {

@@ -173,7 +173,21 @@ fn lgp_solutions_are_identical_across_job_counts_and_complete() {
     assert_eq!(a, data_files(&artifact_dirs(&s2, "lgp")[0]));
     let files: Vec<String> = std::fs::read_dir(dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
     assert_eq!(files.iter().filter(|f| f.ends_with(".times.parquet")).count(), 3);
-    assert_eq!(files.iter().filter(|f| f.ends_with(".rrd")).count(), 20, "every skeleton of scene 0 of val and test: {files:?}");
+    let rrds: Vec<&String> = files.iter().filter(|f| f.ends_with(".rrd")).collect();
+    assert_eq!(rrds.len(), 20, "every skeleton of scene 0 of val and test: {files:?}");
+    for f in rrds.iter().take(3) {
+        let path = dir.join(f);
+        let verify = Command::new(rerun_cli()).args(["rrd", "verify"]).arg(&path).output().expect("run rerun rrd verify");
+        assert!(verify.status.success(), "{f}: {}", text(&verify));
+        let print = Command::new(rerun_cli()).args(["rrd", "print", "-v"]).arg(&path).output().expect("run rerun rrd print");
+        let listing = String::from_utf8_lossy(&print.stdout);
+        for entity in ["/world/arms/left", "/world/arms/right", "/world/stick", "/world/goal", "/plots/cost", "/plots/eq_violation", "/plots/ineq_violation", "/solution"] {
+            assert!(listing.contains(entity), "{f}: no {entity} in the recording");
+        }
+        let timelines = Command::new(rerun_cli()).args(["rrd", "print", "-vv"]).arg(&path).output().expect("run rerun rrd print -vv");
+        let timelines = String::from_utf8_lossy(&timelines.stdout);
+        assert!(timelines.contains("step") && timelines.contains("iteration"), "{f}: timelines step and iteration");
+    }
     use polars::prelude::*;
     let glob = format!("{}/*-0000?.parquet", dir.display());
     let df = LazyFrame::scan_parquet(PlRefPath::new(&glob), Default::default()).unwrap().collect().unwrap();

@@ -110,7 +110,7 @@ impl Default for NlpConfig {
             collision_margin_m: 0.005,
             cull_m: 0.05,
             grasp_margin_m: 0.03,
-            collision_substeps: 3,
+            collision_substeps: 7,
         }
     }
 }
