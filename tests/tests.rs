@@ -192,7 +192,7 @@ fn lgp_solutions_are_identical_across_job_counts_and_complete() {
     let glob = format!("{}/*-0000?.parquet", dir.display());
     let df = LazyFrame::scan_parquet(PlRefPath::new(&glob), Default::default()).unwrap().collect().unwrap();
     assert_eq!(df.height(), 30, "3 scenes × 10 skeletons");
-    for c in ["split", "scene", "skeleton", "length", "status", "feasible", "cost", "z", "eq_violation", "ineq_violation", "touch_distance_m", "min_distance_m", "iterations", "init", "steps", "q", "s", "grasp_s"] {
+    for c in ["split", "scene", "skeleton", "length", "status", "feasible", "cost", "z", "eq_violation", "ineq_violation", "touch_distance_m", "min_distance_m", "iterations", "init", "steps", "q", "s", "grasp_s", "multiplier_step", "multiplier_row", "multiplier"] {
         assert!(df.column(c).is_ok(), "column {c} missing");
     }
 }

@@ -21,6 +21,11 @@
 //! | `q` | list<f64> | the path q_1..q_{KT}, row-major steps × 14 (left arm first) |
 //! | `s` | list<f64> | the attachment parameter s_t per step (m along the stick from its centre) |
 //! | `grasp_s` | list<f64> | per grasp action in the skeleton, its grasp parameter (m) |
+//! | `multiplier_step` | list<u32> | step t (1-based) of each Lagrange multiplier at the path |
+//! | `multiplier_row` | list<u32> | its constraint row id at that step (`lgp::nlp` ids); inequality rows have bit 31 set |
+//! | `multiplier` | list<f64> | its value (L = f + λᵀh_eq + κᵀh_ineq, κ ≥ 0; only non-zero inequality multipliers) |
+//!
+//! Version 2 adds the multipliers (which the cost-to-go of the `mpc` stage needs).
 //!
 //! Solve times (wall clock, not a function of the inputs) live in the sibling table
 //! `solve_times` so that the solutions are byte-identical across runs and thread counts.
@@ -34,7 +39,7 @@ use arrow::datatypes::{DataType, Field};
 use crate::{Result, SchemaDef, SchemaError};
 
 pub const NAME: &str = "solutions";
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 pub const TIMES_NAME: &str = "solve_times";
 pub const TIMES_VERSION: u32 = 1;
 
@@ -58,6 +63,9 @@ pub struct SolutionRow {
     pub q: Vec<f64>,
     pub s: Vec<f64>,
     pub grasp_s: Vec<f64>,
+    pub multiplier_step: Vec<u32>,
+    pub multiplier_row: Vec<u32>,
+    pub multiplier: Vec<f64>,
 }
 
 /// Wall-clock time of one solve.
@@ -71,10 +79,27 @@ pub struct SolveTimeRow {
 }
 
 const F64_COLUMNS: [&str; 6] = ["cost", "z", "eq_violation", "ineq_violation", "touch_distance_m", "min_distance_m"];
-const LIST_COLUMNS: [&str; 3] = ["q", "s", "grasp_s"];
+const LIST_COLUMNS: [&str; 4] = ["q", "s", "grasp_s", "multiplier"];
+const U32_LIST_COLUMNS: [&str; 2] = ["multiplier_step", "multiplier_row"];
+/// Bit set in `multiplier_row` for an inequality row.
+pub const INEQ_BIT: u32 = 1 << 31;
 
 fn f64_list() -> DataType {
     DataType::List(Arc::new(Field::new("item", DataType::Float64, false)))
+}
+
+fn u32_list() -> DataType {
+    DataType::List(Arc::new(Field::new("item", DataType::UInt32, false)))
+}
+
+fn u32_list_array<'a>(items: impl Iterator<Item = &'a [u32]>) -> ListArray {
+    let mut lengths = Vec::new();
+    let mut flat = Vec::new();
+    for it in items {
+        lengths.push(it.len());
+        flat.extend_from_slice(it);
+    }
+    ListArray::new(Arc::new(Field::new("item", DataType::UInt32, false)), OffsetBuffer::from_lengths(lengths), Arc::new(UInt32Array::from(flat)), None)
 }
 
 pub fn schema() -> SchemaDef {
@@ -88,7 +113,9 @@ pub fn schema() -> SchemaDef {
     ];
     fields.extend(F64_COLUMNS.iter().map(|c| Field::new(*c, DataType::Float64, false)));
     fields.extend(["iterations", "init", "steps"].iter().map(|c| Field::new(*c, DataType::UInt32, false)));
-    fields.extend(LIST_COLUMNS.iter().map(|c| Field::new(*c, f64_list(), false)));
+    fields.extend(LIST_COLUMNS[..3].iter().map(|c| Field::new(*c, f64_list(), false)));
+    fields.extend(U32_LIST_COLUMNS.iter().map(|c| Field::new(*c, u32_list(), false)));
+    fields.push(Field::new(LIST_COLUMNS[3], f64_list(), false));
     SchemaDef { name: NAME, version: VERSION, fields }
 }
 
@@ -143,6 +170,9 @@ pub fn to_batch(rows: &[SolutionRow]) -> Result<RecordBatch> {
         l(|r| &r.q),
         l(|r| &r.s),
         l(|r| &r.grasp_s),
+        Arc::new(u32_list_array(rows.iter().map(|r| r.multiplier_step.as_slice()))),
+        Arc::new(u32_list_array(rows.iter().map(|r| r.multiplier_row.as_slice()))),
+        l(|r| &r.multiplier),
     ];
     build(&schema(), columns)
 }
@@ -175,6 +205,14 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<SolutionRow>> {
     let feasible = column::<BooleanArray>(batch, NAME, "feasible")?;
     let fs: Vec<&Float64Array> = F64_COLUMNS.iter().map(|c| f(c)).collect::<Result<_>>()?;
     let ls: Vec<&ListArray> = LIST_COLUMNS.iter().map(|c| l(c)).collect::<Result<_>>()?;
+    let us: Vec<&ListArray> = U32_LIST_COLUMNS.iter().map(|c| l(c)).collect::<Result<_>>()?;
+    let row_u32 = |k: usize, i: usize| -> Result<Vec<u32>> {
+        let v = us[k].value(i);
+        v.as_any()
+            .downcast_ref::<UInt32Array>()
+            .map(|a| a.values().to_vec())
+            .ok_or_else(|| SchemaError::Build { table: NAME.into(), message: format!("column `{}` items are not u32", U32_LIST_COLUMNS[k]) })
+    };
     let row_list = |k: usize, i: usize| -> Result<Vec<f64>> {
         let v = ls[k].value(i);
         v.as_any()
@@ -203,6 +241,9 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<SolutionRow>> {
                 q: row_list(0, i)?,
                 s: row_list(1, i)?,
                 grasp_s: row_list(2, i)?,
+                multiplier_step: row_u32(0, i)?,
+                multiplier_row: row_u32(1, i)?,
+                multiplier: row_list(3, i)?,
             })
         })
         .collect()
@@ -249,6 +290,9 @@ mod tests {
             q: (0..28).map(|i| i as f64 * 0.1).collect(),
             s: vec![0.0, 0.1],
             grasp_s: vec![0.1],
+            multiplier_step: vec![1, 2],
+            multiplier_row: vec![0, INEQ_BIT | 1003],
+            multiplier: vec![0.5, 0.02],
         };
         let rows = vec![row.clone(), SolutionRow { status: "infeasible".into(), feasible: false, z: 0.0, grasp_s: vec![], ..row }];
         assert_eq!(from_batch(&to_batch(&rows).unwrap()).unwrap(), rows);

@@ -116,13 +116,18 @@ pub struct Solution {
     /// Merit evaluations (passes over the path) over every initialisation tried.
     pub evaluations: u32,
     pub history: Vec<IterRecord>,
+    /// Lagrange multipliers at the returned path, per step (index t − 1), sorted by row id:
+    /// equalities (L = f + λᵀh_eq) and inequalities (κ ≥ 0, non-zero only where active). The
+    /// first-order estimates λ + 2μh and max(0, κ + 2μg) of the last penalty; empty for a
+    /// skeleton whose keyframes were infeasible.
+    pub multipliers: Multipliers,
 }
 
 /// Per-step multipliers, sorted by row id.
-#[derive(Debug, Clone, Default)]
-struct Multipliers {
-    eq: Vec<Vec<(u32, f64)>>,
-    ineq: Vec<Vec<(u32, f64)>>,
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Multipliers {
+    pub eq: Vec<Vec<(u32, f64)>>,
+    pub ineq: Vec<Vec<(u32, f64)>>,
 }
 
 fn lookup(v: &[(u32, f64)], id: u32) -> f64 {
@@ -257,6 +262,43 @@ fn update_step(sc: &StepConstraints, m: &mut Multipliers, i: usize, mu: f64) {
     m.ineq[i] = ineq;
 }
 
+/// ∇_x of the Lagrangian Σ_t f_t + λᵀh + κᵀg at `path` (all variables x_1..x_N), and ∇f
+/// alone, for stationarity checks of the multipliers.
+pub fn lagrangian_gradient(problem: &Problem, path: &[State], mult: &Multipliers) -> (Vec<State>, Vec<State>) {
+    let n = path.len();
+    let mut gl = vec![State::zeros(); n];
+    let mut gf = vec![State::zeros(); n];
+    let home = problem.x0;
+    let mut sc = StepConstraints::default();
+    for t in 1..=n {
+        let i = t - 1;
+        let (xp, x) = (*problem.prev(path, t), path[i]);
+        let w = problem.velocity_weight(t);
+        for j in 0..DOF {
+            let dq = x[j] - xp[j];
+            gf[i][j] += 2.0 * w * dq + 2.0 * problem.cfg.home_weight * (x[j] - home[j]);
+            if i > 0 {
+                gf[i - 1][j] -= 2.0 * w * dq;
+            }
+        }
+        problem.constraints(t, &xp, &x, None, &mut sc);
+        let rows = sc.eq.iter().map(|r| (r, lookup(&mult.eq[i], r.id))).chain(sc.ineq.iter().map(|r| (r, lookup(&mult.ineq[i], r.id))));
+        for (r, l) in rows {
+            if l == 0.0 {
+                continue;
+            }
+            gl[i] += r.grad.fixed_rows::<NX>(NX) * l;
+            if i > 0 {
+                gl[i - 1] += r.grad.fixed_rows::<NX>(0) * l;
+            }
+        }
+    }
+    for (a, b) in gl.iter_mut().zip(&gf) {
+        *a += b;
+    }
+    (gl, gf)
+}
+
 /// A small deterministic generator (SplitMix64) for the initialisations.
 fn splitmix(state: &mut u64) -> f64 {
     *state = state.wrapping_add(0x9E3779B97F4A7C15);
@@ -310,6 +352,7 @@ pub fn solve(problem: &Problem, cfg: &SolverConfig, seed: u64) -> Solution {
             iterations: key.iterations,
             evaluations: key.evaluations + 1,
             history: key.history,
+            multipliers: Multipliers::default(),
         };
     }
     let mut s = solve_restarts(
@@ -365,11 +408,29 @@ fn rank(s: &Solution) -> (u8, f64, f64) {
 }
 
 /// Runs the augmented Lagrangian from one initial path.
-pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, init: u32) -> Solution {
+pub fn solve_from(problem: &Problem, cfg: &SolverConfig, path: Vec<State>, init: u32) -> Solution {
+    let n = path.len();
+    solve_from_with(problem, cfg, path, init, Multipliers { eq: vec![Vec::new(); n], ineq: vec![Vec::new(); n] }, cfg.mu0)
+}
+
+/// Refines a solution to a tight stationary point, from its path and multipliers: the same
+/// augmented Lagrangian with inner loops run until a full step lowers Φ by less than 1e-10
+/// relatively, at penalty `mu`, for at most `rounds` outer iterations. The LGP stage stops as
+/// soon as a solution is feasible; the cost-to-go needs multipliers that make the
+/// Lagrangian stationary.
+pub fn polish(problem: &Problem, cfg: &SolverConfig, s: &Solution, mu: f64, rounds: usize) -> Solution {
+    let tight = SolverConfig { decrease_tol: 1e-10, step_tol: 1e-10, max_outer: rounds, max_inner: 50, ..cfg.clone() };
+    let mut out = solve_from_with(problem, &tight, s.path.clone(), s.init, s.multipliers.clone(), mu);
+    out.iterations += s.iterations;
+    out.evaluations += s.evaluations;
+    out
+}
+
+fn solve_from_with(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, init: u32, mult0: Multipliers, mu0: f64) -> Solution {
     let n = path.len();
     let mut ev = Evaluator { problem, sc: StepConstraints::default(), evaluations: 0 };
-    let mut mult = Multipliers { eq: vec![Vec::new(); n], ineq: vec![Vec::new(); n] };
-    let mut mu = cfg.mu0;
+    let mut mult = mult0;
+    let mut mu = mu0;
     let mut history = Vec::new();
     let mut iterations = 0u32;
     let mut status = Status::Infeasible;
@@ -481,9 +542,13 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, i
         lambda = lambda.max(1e-3);
     }
     let v = Violations { eq: current.eq, ineq: current.ineq };
+    // The multipliers' first-order update at the final path and penalty.
+    let mut multipliers = mult.clone();
+    ev.merit(&path, &mut multipliers, mu, Some(mu), None);
     Solution {
         status,
         init,
+        multipliers,
         cost: problem.path_cost(&path),
         eq_violation: v.eq,
         ineq_violation: v.ineq,
@@ -499,6 +564,34 @@ mod tests {
     use super::*;
     use crate::solve_tests::{problem, wiggled_path};
     use world::Scene;
+
+    /// The exported multipliers make the Lagrangian stationary at feasible solutions:
+    /// ‖∇f + Σλ∇h + Σκ∇g‖∞ is small against ‖∇f‖∞, for every feasible skeleton of a scene.
+    #[test]
+    fn exported_multipliers_make_the_lagrangian_stationary() {
+        let scene = Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45);
+        let mut checked = 0;
+        for k in 0..10 {
+            let p = problem(scene, k);
+            let s = solve(&p, &SolverConfig::default(), 3);
+            if s.status != Status::Feasible {
+                continue;
+            }
+            checked += 1;
+            let norm = |v: &[State]| v.iter().flat_map(|x| x.iter()).fold(0.0f64, |m, a| m.max(a.abs()));
+            let (gl, gf) = lagrangian_gradient(&p, &s.path, &s.multipliers);
+            let (l0, f0) = (norm(&gl), norm(&gf));
+            // The LGP solver stops as soon as it is feasible; polished, the multipliers make
+            // the Lagrangian stationary.
+            let polished = polish(&p, &SolverConfig::default(), &s, 1e3, 3);
+            assert_eq!(polished.status, Status::Feasible, "skeleton {k}: polishing lost feasibility");
+            let (gl, gf) = lagrangian_gradient(&p, &polished.path, &polished.multipliers);
+            let (l, f) = (norm(&gl), norm(&gf));
+            println!("skeleton {k}: |∇L| {l0:.2e} → {l:.2e} polished, |∇f| {f0:.2e} → {f:.2e}, cost {:.5} → {:.5}", s.cost, polished.cost);
+            assert!(l < 1e-2 * f, "skeleton {k}: ∇L {l:e} against ∇f {f:e} after polishing");
+        }
+        assert!(checked >= 3, "only {checked} feasible skeletons");
+    }
 
     /// The normal equations' gradient Jᵀρ is half the merit's gradient: checked against
     /// central differences of Φ over the whole path (costs, AL rows, multipliers), for every

@@ -153,6 +153,7 @@ pub fn grasp_params(p: &Problem, path: &[State]) -> Vec<f64> {
 pub fn solution_row(scene: &SceneRow, skeleton: &SkeletonRow, p: &Problem, s: &Solution, cost_scale: f64) -> SolutionRow {
     let (touch, min_d) = path_report(p, &s.path);
     let feasible = s.status == Status::Feasible;
+    let flat = flatten_multipliers(&s.multipliers);
     SolutionRow {
         split: scene.split.clone(),
         scene: scene.scene,
@@ -172,7 +173,35 @@ pub fn solution_row(scene: &SceneRow, skeleton: &SkeletonRow, p: &Problem, s: &S
         q: s.path.iter().flat_map(|x| x.iter().take(DOF).copied()).collect(),
         s: s.path.iter().map(|x| x[S]).collect(),
         grasp_s: grasp_params(p, &s.path),
+        multiplier_step: flat.iter().map(|m| m.0).collect(),
+        multiplier_row: flat.iter().map(|m| m.1).collect(),
+        multiplier: flat.iter().map(|m| m.2).collect(),
     }
+}
+
+/// Multipliers as (step, row id with INEQ_BIT for inequalities, value), by step then id.
+pub fn flatten_multipliers(m: &solver::Multipliers) -> Vec<(u32, u32, f64)> {
+    let mut out = Vec::new();
+    for (i, (eq, ineq)) in m.eq.iter().zip(&m.ineq).enumerate() {
+        out.extend(eq.iter().map(|(id, v)| (i as u32 + 1, *id, *v)));
+        out.extend(ineq.iter().map(|(id, v)| (i as u32 + 1, *id | table::INEQ_BIT, *v)));
+    }
+    out
+}
+
+/// The multipliers of a row, per step.
+pub fn row_multipliers(row: &SolutionRow) -> solver::Multipliers {
+    let n = row.steps as usize;
+    let mut m = solver::Multipliers { eq: vec![Vec::new(); n], ineq: vec![Vec::new(); n] };
+    for ((t, id), v) in row.multiplier_step.iter().zip(&row.multiplier_row).zip(&row.multiplier) {
+        let i = (*t as usize).saturating_sub(1).min(n.saturating_sub(1));
+        if id & table::INEQ_BIT != 0 {
+            m.ineq[i].push((id & !table::INEQ_BIT, *v));
+        } else {
+            m.eq[i].push((*id, *v));
+        }
+    }
+    m
 }
 
 /// The path of a row, as states.
@@ -215,7 +244,7 @@ impl Stage for Lgp {
         "lgp"
     }
     fn version(&self) -> u32 {
-        1
+        2
     }
     fn params(&self) -> Vec<ParamSpec> {
         params()
