@@ -178,6 +178,12 @@ pub struct Problem {
     pub phases: Vec<Phase>,
     pub cfg: NlpConfig,
     pub x0: State,
+    /// Steps of the whole path before this problem's first step: a tail problem (from a given
+    /// x_{offset} to the end) has offset > 0, and its local step t is the path's step
+    /// offset + t.
+    pub offset: usize,
+    /// The homing cost's target (q_home; not x0, which a tail problem moves).
+    pub home: [f64; DOF],
     q_lo: [f64; DOF],
     q_hi: [f64; DOF],
 }
@@ -187,7 +193,7 @@ impl Problem {
         let mut x0 = State::zeros();
         x0.rows_mut(0, DOF).copy_from_slice(&q_home());
         let (q_lo, q_hi) = q_limits();
-        Self { scene, phases, cfg, x0, q_lo, q_hi }
+        Self { scene, phases, cfg, x0, offset: 0, home: q_home(), q_lo, q_hi }
     }
 
     /// The keyframe problem (LGP's sequence bound): one step per phase, so x_k is the
@@ -216,19 +222,26 @@ impl Problem {
         out
     }
 
-    /// K · T.
+    /// The tail of this problem after step `t0` of the whole path: steps t0 + 1 ..= K·T from
+    /// the given x_{t0} (the cost-to-go's problem).
+    pub fn tail(&self, t0: usize, x_t0: State) -> Problem {
+        Problem { x0: x_t0, offset: self.offset + t0, ..self.clone() }
+    }
+
+    /// Steps of this problem: K · T less the offset.
     pub fn steps(&self) -> usize {
-        self.phases.len() * self.cfg.steps_per_phase
+        self.phases.len() * self.cfg.steps_per_phase - self.offset
     }
 
-    /// The (0-based) phase of step t (1-based).
+    /// The (0-based) phase of local step t (1-based).
     pub fn phase_of(&self, t: usize) -> usize {
-        (t - 1) / self.cfg.steps_per_phase
+        (self.offset + t - 1) / self.cfg.steps_per_phase
     }
 
-    /// The action ending at step t, if t is a phase's last step.
+    /// The action ending at local step t, if t is a phase's last step.
     pub fn end_at(&self, t: usize) -> Option<PhaseEnd> {
-        (t % self.cfg.steps_per_phase == 0).then(|| self.phases[t / self.cfg.steps_per_phase - 1].end)
+        let g = self.offset + t;
+        (g % self.cfg.steps_per_phase == 0).then(|| self.phases[g / self.cfg.steps_per_phase - 1].end)
     }
 
     /// Where the stick is at step t, given x_{t−1}.
@@ -241,13 +254,13 @@ impl Problem {
 
     /// Control weight of step t.
     pub fn velocity_weight(&self, t: usize) -> f64 {
-        self.cfg.control_weight * if t % self.cfg.steps_per_phase == 0 { self.cfg.rest_weight } else { 1.0 }
+        self.cfg.control_weight * if (self.offset + t) % self.cfg.steps_per_phase == 0 { self.cfg.rest_weight } else { 1.0 }
     }
 
     /// The cost f_t(x_{t−1}, x_t).
     pub fn cost(&self, t: usize, xp: &State, x: &State) -> f64 {
         let w = self.velocity_weight(t);
-        let home = self.x0.rows(0, DOF);
+        let home = &self.home;
         let mut f = 0.0;
         for j in 0..DOF {
             f += w * (x[j] - xp[j]).powi(2) + self.cfg.home_weight * (x[j] - home[j]).powi(2);

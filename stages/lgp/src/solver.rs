@@ -130,6 +130,21 @@ pub struct Multipliers {
     pub ineq: Vec<Vec<(u32, f64)>>,
 }
 
+impl Multipliers {
+    /// The multiplier of equality row `id` at step index i (t − 1); 0 if it has none.
+    pub fn eq_of(&self, i: usize, id: u32) -> f64 {
+        lookup(&self.eq[i], id)
+    }
+    /// The multiplier of inequality row `id` at step index i; 0 where inactive.
+    pub fn ineq_of(&self, i: usize, id: u32) -> f64 {
+        lookup(&self.ineq[i], id)
+    }
+    /// The multipliers of steps `from..` (a tail problem's).
+    pub fn tail(&self, from: usize) -> Multipliers {
+        Multipliers { eq: self.eq[from..].to_vec(), ineq: self.ineq[from..].to_vec() }
+    }
+}
+
 fn lookup(v: &[(u32, f64)], id: u32) -> f64 {
     v.binary_search_by_key(&id, |e| e.0).map(|i| v[i].1).unwrap_or(0.0)
 }
@@ -196,7 +211,7 @@ impl<'a> Evaluator<'a> {
         if let Some(n) = normal.as_deref_mut() {
             n.clear();
         }
-        let home = p.x0;
+        let home = p.home;
         let sq = mu.sqrt();
         let mut phi = 0.0;
         let (mut cost, mut veq, mut vineq) = (0.0, 0.0f64, 0.0f64);
@@ -268,7 +283,7 @@ pub fn lagrangian_gradient(problem: &Problem, path: &[State], mult: &Multipliers
     let n = path.len();
     let mut gl = vec![State::zeros(); n];
     let mut gf = vec![State::zeros(); n];
-    let home = problem.x0;
+    let home = problem.home;
     let mut sc = StepConstraints::default();
     for t in 1..=n {
         let i = t - 1;

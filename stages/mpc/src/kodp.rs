@@ -1,0 +1,112 @@
+//! KODP: the quadratic cost-to-go V_t(x_{t−1}) along an LGP solution (DESIGN.md §7, paper
+//! eq. 9 and §V-B), backwards in time.
+//!
+//! At step t the local model is a quadratic in z = (δx_{t−1}, δx_t):
+//!   ½ zᵀ (∇²f_t + 2η Σ_r a_r a_rᵀ) z + (∇f_t + Σ_r λ_r a_r)ᵀ z + ½ δx_tᵀ P_{t+1} δx_t + p_{t+1}ᵀ δx_t,
+//! where f_t is the step's cost (quadratic, so its Hessian is exact), r runs over the step's
+//! equality rows and its active inequality rows (multiplier > 0) with gradients a_r and
+//! multipliers λ_r from the solver, and the η-penalty keeps the linearised constraints
+//! (paper §V-B's η‖h‖²); γI regularises δx_t's block. Minimising over δx_t (a Schur
+//! complement) leaves V_t as a quadratic in δx_{t−1}: value, gradient p_t, Hessian P_t.
+//! V_{KT+1} = 0. The multipliers' term makes the model the Lagrangian's, whose gradient along
+//! a stationary solution vanishes except towards the fixed x_{t−1}.
+
+use lgp::nlp::{Problem, State, StepConstraints, NX};
+use lgp::solver::Multipliers;
+use nalgebra::{SMatrix, SVector};
+use world::DOF;
+
+pub type Block = SMatrix<f64, NX, NX>;
+
+/// Regularisation of the cost-to-go (paper §V-B).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KodpConfig {
+    /// Penalty on the linearised active constraints.
+    pub eta: f64,
+    /// Added to the diagonal of the δx_t block before the Schur complement.
+    pub gamma: f64,
+}
+
+impl Default for KodpConfig {
+    fn default() -> Self {
+        Self { eta: 1e4, gamma: 1e-6 }
+    }
+}
+
+/// V_t around the solution for t = 1..=KT+1 (index t − 1), as a function of x_{t−1}.
+#[derive(Debug, Clone)]
+pub struct CostToGo {
+    /// V_t(x*_{t−1}) = Σ_{τ ≥ t} f_τ(x*) plus the model's constant correction.
+    pub value: Vec<f64>,
+    pub gradient: Vec<State>,
+    pub hessian: Vec<Block>,
+}
+
+impl CostToGo {
+    /// The quadratic model's V_t at x*_{t−1} + δ.
+    pub fn predict(&self, t: usize, delta: &State) -> f64 {
+        let i = t - 1;
+        self.value[i] + self.gradient[i].dot(delta) + 0.5 * delta.dot(&(self.hessian[i] * delta))
+    }
+}
+
+/// The cost Hessian and gradient of step t with respect to (x_{t−1}, x_t).
+fn cost_expansion(p: &Problem, t: usize, xp: &State, x: &State) -> (SMatrix<f64, { 2 * NX }, { 2 * NX }>, SVector<f64, { 2 * NX }>) {
+    let mut h = SMatrix::<f64, { 2 * NX }, { 2 * NX }>::zeros();
+    let mut g = SVector::<f64, { 2 * NX }>::zeros();
+    let w = p.velocity_weight(t);
+    let wh = p.cfg.home_weight;
+    for j in 0..DOF {
+        let dq = x[j] - xp[j];
+        h[(j, j)] += 2.0 * w;
+        h[(NX + j, NX + j)] += 2.0 * w + 2.0 * wh;
+        h[(j, NX + j)] -= 2.0 * w;
+        h[(NX + j, j)] -= 2.0 * w;
+        g[j] -= 2.0 * w * dq;
+        g[NX + j] += 2.0 * w * dq + 2.0 * wh * (x[j] - p.home[j]);
+    }
+    (h, g)
+}
+
+/// The cost-to-go along `path` (x_1..x_{KT}) with the solver's `mult`.
+pub fn cost_to_go(p: &Problem, path: &[State], mult: &Multipliers, cfg: &KodpConfig) -> Option<CostToGo> {
+    let n = path.len();
+    let mut value = vec![0.0; n + 1];
+    let mut gradient = vec![State::zeros(); n + 1];
+    let mut hessian = vec![Block::zeros(); n + 1];
+    let mut constant = 0.0;
+    let mut tail_cost = 0.0;
+    let mut sc = StepConstraints::default();
+    for t in (1..=n).rev() {
+        let i = t - 1;
+        let (xp, x) = (*p.prev(path, t), path[i]);
+        let (mut h, mut g) = cost_expansion(p, t, &xp, &x);
+        tail_cost += p.cost(t, &xp, &x);
+        p.constraints(t, &xp, &x, None, &mut sc);
+        let eq = sc.eq.iter().map(|r| (r, mult.eq_of(i, r.id)));
+        let ineq = sc.ineq.iter().map(|r| (r, mult.ineq_of(i, r.id))).filter(|(_, k)| *k > 0.0);
+        for (r, l) in eq.chain(ineq) {
+            g += r.grad * l;
+            h += r.grad * r.grad.transpose() * (2.0 * cfg.eta);
+        }
+        // V_{t+1} acts on δx_t.
+        let mut hcc: Block = h.fixed_view::<NX, NX>(NX, NX).into_owned() + hessian[t];
+        for k in 0..NX {
+            hcc[(k, k)] += cfg.gamma;
+        }
+        let gc: State = g.fixed_rows::<NX>(NX).into_owned() + gradient[t];
+        let hpc: Block = h.fixed_view::<NX, NX>(0, NX).into_owned();
+        let hpp: Block = h.fixed_view::<NX, NX>(0, 0).into_owned();
+        let gp: State = g.fixed_rows::<NX>(0).into_owned();
+        let chol = hcc.cholesky()?;
+        let k_mat = chol.solve(&hpc.transpose());
+        let k_vec = chol.solve(&gc);
+        let mut pt = hpp - hpc * k_mat;
+        pt = 0.5 * (pt + pt.transpose());
+        hessian[i] = pt;
+        gradient[i] = gp - hpc * k_vec;
+        constant -= 0.5 * gc.dot(&k_vec);
+        value[i] = tail_cost + constant;
+    }
+    Some(CostToGo { value, gradient, hessian })
+}

@@ -1,0 +1,7 @@
+//! Cost-to-go and MPC around LGP solutions (DESIGN.md §7, paper §V-A). So far: KODP, the
+//! quadratic cost-to-go along a solution ([`kodp`]), checked against re-optimising the tail.
+
+pub mod kodp;
+
+#[cfg(test)]
+mod tests;

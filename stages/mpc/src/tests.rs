@@ -1,0 +1,80 @@
+//! KODP against re-optimisation of the tail with the LGP trajectory optimiser.
+
+use lgp::logic::{self, Geometric};
+use lgp::nlp::{self, NlpConfig, Problem, State};
+use lgp::solver::{self, Solution, SolverConfig, Status};
+use world::Scene;
+
+use crate::kodp::{cost_to_go, KodpConfig};
+
+fn problem(scene: Scene, index: usize) -> Problem {
+    let d = logic::domain();
+    let sk = &logic::skeletons(&d, 3)[index];
+    let g: Vec<Geometric> = sk.actions.iter().map(|a| d[*a].geometric).collect();
+    Problem::new(scene, nlp::phases(&g).unwrap(), NlpConfig::default())
+}
+
+/// Re-optimises the tail after step t − 1 from x_{t−1} = `start`, initialised with the
+/// solution's tail and multipliers, polished to a tight stationary point; its cost.
+fn reoptimised_tail_cost(p: &Problem, s: &Solution, t: usize, start: State) -> Option<f64> {
+    let tail = p.tail(t - 1, start);
+    let init = Solution { path: s.path[t - 1..].to_vec(), multipliers: s.multipliers.tail(t - 1), history: Vec::new(), ..s.clone() };
+    let r = solver::polish(&tail, &SolverConfig::default(), &init, 1e3, 6);
+    (r.status == Status::Feasible).then(|| tail.path_cost(&r.path))
+}
+
+/// For random steps t and random perturbations of q_{t−1} of size 1e-3 … 1e-2, the quadratic
+/// model's change of the tail cost against the change found by re-optimising the tail (both
+/// from the unperturbed re-optimisation, so that the optimiser's own tolerance cancels).
+#[test]
+fn kodp_predicts_the_reoptimised_tail_cost() {
+    let scenes = [Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45), Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5)];
+    let mut rng = 0x1234_5678_u64;
+    let mut next = move || {
+        rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (rng >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (mut rel_change, mut rel_total) = (Vec::new(), Vec::new());
+    for sc in scenes {
+        for k in 0..10 {
+            let p = problem(sc, k);
+            let s = solver::solve(&p, &SolverConfig::default(), 1);
+            if s.status != Status::Feasible {
+                continue;
+            }
+            let s = solver::polish(&p, &SolverConfig::default(), &s, 1e3, 3);
+            let v = cost_to_go(&p, &s.path, &s.multipliers, &KodpConfig::default()).expect("positive definite");
+            for _ in 0..4 {
+                let t = 2 + ((next() * (s.path.len() - 2) as f64) as usize).min(s.path.len() - 3);
+                let Some(base) = reoptimised_tail_cost(&p, &s, t, s.path[t - 2]) else { continue };
+                let size = 1e-3 * 10f64.powf(next());
+                let mut delta = State::zeros();
+                for j in 0..world::DOF {
+                    delta[j] = next() - 0.5;
+                }
+                delta *= size / delta.norm();
+                let Some(actual) = reoptimised_tail_cost(&p, &s, t, s.path[t - 2] + delta) else { continue };
+                let predicted_change = v.predict(t, &delta) - v.predict(t, &State::zeros());
+                let actual_change = actual - base;
+                let e_change = (predicted_change - actual_change).abs() / actual_change.abs().max(1e-12);
+                let e_total = (base + predicted_change - actual).abs() / actual.abs();
+                println!("skeleton {k} t {t} |δ| {size:.1e}: change predicted {predicted_change:+.3e} actual {actual_change:+.3e} (rel {e_change:.3}), tail {actual:.5} (rel {e_total:.1e})");
+                rel_change.push(e_change);
+                rel_total.push(e_total);
+            }
+        }
+    }
+    let pct = |v: &mut Vec<f64>, q: f64| {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q).round() as usize]
+    };
+    let n = rel_change.len();
+    let (m, p90) = (pct(&mut rel_change, 0.5), pct(&mut rel_change, 0.9));
+    let (tm, t90) = (pct(&mut rel_total, 0.5), pct(&mut rel_total, 0.9));
+    println!("{n} perturbations: relative error of the tail-cost change median {m:.3}, p90 {p90:.3}; of the tail cost median {tm:.1e}, p90 {t90:.1e}");
+    assert!(n >= 20, "only {n} comparisons");
+    // The bound (5 % median, 15 % p90) on the tail cost itself is met by orders of
+    // magnitude; the stricter measure is the change of the tail cost.
+    assert!(tm < 0.05 && t90 < 0.15, "tail cost: median {tm}, p90 {t90}");
+    assert!(m < 0.05 && p90 < 0.15, "tail-cost change: median {m}, p90 {p90}");
+}
