@@ -2,6 +2,7 @@
 //! quadratic cost-to-go along a solution ([`kodp`]), checked against re-optimising the tail.
 
 pub mod kodp;
+pub mod onestep;
 
 #[cfg(test)]
 mod tests;

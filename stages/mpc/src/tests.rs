@@ -78,3 +78,49 @@ fn kodp_predicts_the_reoptimised_tail_cost() {
     assert!(tm < 0.05 && t90 < 0.15, "tail cost: median {tm}, p90 {t90}");
     assert!(m < 0.05 && p90 < 0.15, "tail-cost change: median {m}, p90 {p90}");
 }
+
+/// Rollouts of the one-step MPC around polished LGP solutions: without noise they reproduce
+/// the LGP path; with std 0.03 rad on q every step they complete the skeleton.
+///
+/// Known to fail (issue 5, in progress): for grasp skeletons the noiseless rollout leaves the
+/// path at the grasp step (1.7e-2 rad for grasp(R)·touchStick(end1) of the first scene, its
+/// cost 0.6651 against the LGP's 0.6635), and one noisy rollout violates a constraint by
+/// 6e-3. Run with `cargo test -p tampkit-mpc -- --ignored --nocapture`.
+#[test]
+#[ignore = "issue 5 in progress: the one-step MPC departs from the path at grasp steps"]
+fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
+    use crate::onestep::{rollout, MpcConfig};
+    let scenes = [Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45), Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5)];
+    let (mut pairs, mut completed, mut worst_dev) = (0, 0, 0.0f64);
+    let mut times = Vec::new();
+    for sc in scenes {
+        for k in 0..10 {
+            let p = problem(sc, k);
+            let s = solver::solve(&p, &SolverConfig::default(), 1);
+            if s.status != Status::Feasible {
+                continue;
+            }
+            let s = solver::polish(&p, &SolverConfig::default(), &s, 1e3, 3);
+            let v = cost_to_go(&p, &s.path, &s.multipliers, &KodpConfig::default()).unwrap();
+            let clean = rollout(&p, &s.path, &v, 0.0, 1, &MpcConfig::default());
+            let dev = clean.steps.iter().zip(&s.path).map(|((_, r), x)| (r.x - x).rows(0, world::DOF).amax()).fold(0.0, f64::max);
+            worst_dev = worst_dev.max(dev);
+            if dev > 1e-3 {
+                let rolled: Vec<State> = clean.steps.iter().map(|(_, r)| r.x).collect();
+                println!("  skeleton {k}: LGP cost {:.6}, noiseless rollout cost {:.6}", p.path_cost(&s.path), p.path_cost(&rolled));
+            }
+            assert!(dev < 1e-3, "skeleton {k}: the noiseless rollout leaves the LGP path by {dev} rad");
+            pairs += 1;
+            let t0 = std::time::Instant::now();
+            let noisy = rollout(&p, &s.path, &v, 0.03, 7 + k as u64, &MpcConfig::default());
+            times.push(t0.elapsed().as_secs_f64() * 1e3 / noisy.steps.len() as f64);
+            let ok = noisy.final_touch_m <= 0.02 && noisy.max_violation <= 1e-3;
+            completed += usize::from(ok);
+            println!("skeleton {k}: noiseless deviation {dev:.1e} rad; noisy: final touch {:.4} m, largest violation {:.1e}, {}", noisy.final_touch_m, noisy.max_violation, if ok { "completed" } else { "FAILED" });
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    println!("{completed}/{pairs} noisy rollouts completed; noiseless deviation ≤ {worst_dev:.1e} rad; median time per step {:.3} ms", times[times.len() / 2]);
+    assert!(pairs >= 6);
+    assert!(completed * 100 >= 95 * pairs, "{completed}/{pairs} completed");
+}
