@@ -22,11 +22,13 @@ pub struct MpcConfig {
     pub trust: f64,
     /// Added to the QP Hessian's diagonal.
     pub gamma: f64,
+    /// Cost per unit of the elastic relaxation σ of the inequalities.
+    pub elastic: f64,
 }
 
 impl Default for MpcConfig {
     fn default() -> Self {
-        Self { max_sqp: 8, tol: 1e-7, trust: 0.2, gamma: 1e-8 }
+        Self { max_sqp: 25, tol: 1e-7, trust: 0.2, gamma: 1e-8, elastic: 1e3 }
     }
 }
 
@@ -38,6 +40,8 @@ pub struct StepResult {
     /// Largest |h| and max(0, g) of the step's constraints at x.
     pub eq_violation: f64,
     pub ineq_violation: f64,
+    /// Largest violation of the step's interior collision points.
+    pub interior_violation: f64,
     /// clarabel said the last QP was solved.
     pub qp_solved: bool,
 }
@@ -102,27 +106,35 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
             hess[(k, k)] += cfg.gamma;
         }
         p.constraints(t, x_prev, &x, None, &mut sc);
-        // Rows: equalities (zero cone), then inequalities and the trust box (non-negative).
+        // Variables (δ, σ): σ ≥ 0 relaxes every inequality (elastic mode, cost ρσ), so that a
+        // noisy x_{t−1} that itself violates a constraint (a collision at an interior point
+        // next to it) still gives a solvable QP. Rows: equalities (zero cone), then
+        // inequalities − σ, σ ≥ 0 and the trust box (non-negative cone).
         let (ne, ni) = (sc.eq.len(), sc.ineq.len());
-        let m = ne + ni + 2 * NX;
+        let nv = NX + 1;
+        let m = ne + ni + 1 + 2 * NX;
         let row = |r: usize, c: usize| -> f64 {
             if r < ne {
-                sc.eq[r].grad[NX + c]
+                if c < NX { sc.eq[r].grad[NX + c] } else { 0.0 }
             } else if r < ne + ni {
-                sc.ineq[r - ne].grad[NX + c]
+                if c < NX { sc.ineq[r - ne].grad[NX + c] } else { -1.0 }
+            } else if r == ne + ni {
+                if c == NX { -1.0 } else { 0.0 }
             } else {
-                let k = r - ne - ni;
-                if k % NX == c { if k < NX { 1.0 } else { -1.0 } } else { 0.0 }
+                let k = r - ne - ni - 1;
+                if c < NX && k % NX == c { if k < NX { 1.0 } else { -1.0 } } else { 0.0 }
             }
         };
-        let a = csc(m, NX, row, false);
+        let a = csc(m, nv, row, false);
         let mut b = Vec::with_capacity(m);
         b.extend(sc.eq.iter().map(|r| -r.value));
         b.extend(sc.ineq.iter().map(|r| -r.value));
+        b.push(0.0);
         b.extend(std::iter::repeat_n(cfg.trust, 2 * NX));
-        let pm = csc(NX, NX, |i, j| hess[(i, j)], true);
-        let q: Vec<f64> = grad.iter().copied().collect();
-        let cones = [SupportedConeT::ZeroConeT(ne), SupportedConeT::NonnegativeConeT(ni + 2 * NX)];
+        let pm = csc(nv, nv, |i, j| if i < NX && j < NX { hess[(i, j)] } else { 0.0 }, true);
+        let mut q: Vec<f64> = grad.iter().copied().collect();
+        q.push(cfg.elastic);
+        let cones = [SupportedConeT::ZeroConeT(ne), SupportedConeT::NonnegativeConeT(ni + 1 + 2 * NX)];
         let Ok(mut solver) = DefaultSolver::new(&pm, &q, &a, &b, &cones, settings.clone()) else {
             qp_solved = false;
             break;
@@ -132,16 +144,37 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
         if !qp_solved {
             break;
         }
-        let delta = State::from_iterator(solver.solution.x.iter().copied());
-        x += delta;
-        if delta.amax() < cfg.tol {
+        let delta = State::from_iterator(solver.solution.x.iter().take(NX).copied());
+        // Backtracking on the ℓ1 merit f + V + ρ(Σ|h| + Σ max(0, g)) so that conflicting
+        // linearisations cannot make the iteration cycle.
+        let merit = |x: &State, sc: &mut StepConstraints| {
+            p.constraints(t, x_prev, x, None, sc);
+            let viol: f64 = sc.eq.iter().map(|r| r.value.abs()).sum::<f64>() + sc.ineq.iter().map(|r| r.value.max(0.0)).sum::<f64>();
+            p.cost(t, x_prev, x) + tail.eval(x) + cfg.elastic * viol
+        };
+        let m0 = merit(&x, &mut sc);
+        let mut alpha = 1.0;
+        let mut moved = false;
+        for _ in 0..10 {
+            let trial = x + delta * alpha;
+            if merit(&trial, &mut sc) <= m0 - 1e-12 {
+                x = trial;
+                moved = true;
+                break;
+            }
+            alpha *= 0.5;
+        }
+        if !moved || (delta * alpha).amax() < cfg.tol {
             break;
         }
     }
     p.constraints(t, x_prev, &x, None, &mut sc);
     let eq_violation = sc.eq.iter().fold(0.0f64, |m, r| m.max(r.value.abs()));
-    let ineq_violation = sc.ineq.iter().fold(0.0f64, |m, r| m.max(r.value));
-    StepResult { x, sqp_iterations: iterations, eq_violation, ineq_violation, qp_solved }
+    // Interior collision points of the step are reported apart: the one next to a noisy
+    // x_{t−1} inherits its collisions, which no choice of x_t undoes.
+    let ineq_violation = sc.ineq.iter().filter(|r| r.id < lgp::nlp::ID_COLLISION_MID).fold(0.0f64, |m, r| m.max(r.value));
+    let interior_violation = sc.ineq.iter().filter(|r| r.id >= lgp::nlp::ID_COLLISION_MID).fold(0.0f64, |m, r| m.max(r.value));
+    StepResult { x, sqp_iterations: iterations, eq_violation, ineq_violation, interior_violation, qp_solved }
 }
 
 /// One rollout: from x_0, Gaussian noise of `noise_std` on q before every step, then the

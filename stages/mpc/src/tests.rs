@@ -42,7 +42,7 @@ fn kodp_predicts_the_reoptimised_tail_cost() {
             if s.status != Status::Feasible {
                 continue;
             }
-            let s = solver::polish(&p, &SolverConfig::default(), &s, 1e3, 3);
+            let s = solver::polish(&p, &SolverConfig::default(), &s, 1e5, 6);
             let v = cost_to_go(&p, &s.path, &s.multipliers, &KodpConfig::default()).expect("positive definite");
             for _ in 0..4 {
                 let t = 2 + ((next() * (s.path.len() - 2) as f64) as usize).min(s.path.len() - 3);
@@ -82,10 +82,11 @@ fn kodp_predicts_the_reoptimised_tail_cost() {
 /// Rollouts of the one-step MPC around polished LGP solutions: without noise they reproduce
 /// the LGP path; with std 0.03 rad on q every step they complete the skeleton.
 ///
-/// Known to fail (issue 5, in progress): for grasp skeletons the noiseless rollout leaves the
-/// path at the grasp step (1.7e-2 rad for grasp(R)·touchStick(end1) of the first scene, its
-/// cost 0.6651 against the LGP's 0.6635), and one noisy rollout violates a constraint by
-/// 6e-3. Run with `cargo test -p tampkit-mpc -- --ignored --nocapture`.
+/// Known to fail (issue 5, in progress). Noiseless: within 2.6e-5 rad for 4 of the first
+/// scene's feasible skeletons, 1.7e-3 rad for graspL·graspR·touchStick(end2) (skeleton 7).
+/// Noisy: at phase ends the SQP does not reach the grasp/touch and collision constraints
+/// when the noise asks for a large correction (violations 2–5e-2). Run with
+/// `cargo test -p tampkit-mpc -- --ignored --nocapture`.
 #[test]
 #[ignore = "issue 5 in progress: the one-step MPC departs from the path at grasp steps"]
 fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
@@ -100,7 +101,7 @@ fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
             if s.status != Status::Feasible {
                 continue;
             }
-            let s = solver::polish(&p, &SolverConfig::default(), &s, 1e3, 3);
+            let s = solver::polish(&p, &SolverConfig::default(), &s, 1e5, 6);
             let v = cost_to_go(&p, &s.path, &s.multipliers, &KodpConfig::default()).unwrap();
             let clean = rollout(&p, &s.path, &v, 0.0, 1, &MpcConfig::default());
             let dev = clean.steps.iter().zip(&s.path).map(|((_, r), x)| (r.x - x).rows(0, world::DOF).amax()).fold(0.0, f64::max);
@@ -123,4 +124,41 @@ fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
     println!("{completed}/{pairs} noisy rollouts completed; noiseless deviation ≤ {worst_dev:.1e} rad; median time per step {:.3} ms", times[times.len() / 2]);
     assert!(pairs >= 6);
     assert!(completed * 100 >= 95 * pairs, "{completed}/{pairs} completed");
+}
+
+/// Diagnosis: each one-step problem from the exact x*_{t−1} (no closed loop) against x*_t.
+#[test]
+#[ignore = "diagnosis for issue 5"]
+fn one_step_from_the_exact_state_stays_on_the_path() {
+    use crate::onestep::{one_step, MpcConfig, Tail};
+    let sc = Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45);
+    for k in [3, 4] {
+        let p = problem(sc, k);
+        let s = solver::solve(&p, &SolverConfig::default(), 1);
+        assert_eq!(s.status, Status::Feasible);
+        let s = solver::polish(&p, &SolverConfig::default(), &s, 1e5, 6);
+        let v = cost_to_go(&p, &s.path, &s.multipliers, &KodpConfig::default()).unwrap();
+        for t in 1..=s.path.len() {
+            let xp = *p.prev(&s.path, t);
+            let r = one_step(&p, t, &xp, &s.path[t - 1], &Tail::of(&v, &s.path, t), &MpcConfig::default());
+            let d = r.x - s.path[t - 1];
+            let (gl, _) = solver::lagrangian_gradient(&p, &s.path, &s.multipliers);
+            if d.amax() > 1e-5 {
+                let one = one_step(&p, t, &xp, &s.path[t - 1], &Tail::of(&v, &s.path, t), &MpcConfig { max_sqp: 1, ..MpcConfig::default() });
+                println!("  first QP step {:.2e}, qp solved {}", (one.x - s.path[t - 1]).amax(), one.qp_solved);
+                let mut sc = nlp::StepConstraints::default();
+                p.constraints(t, &xp, &s.path[t - 1], None, &mut sc);
+                for r in &sc.ineq {
+                    let k = s.multipliers.ineq_of(t - 1, r.id);
+                    if r.value > -1e-3 || k > 0.0 {
+                        println!("    ineq row {} value {:.2e} κ {:.2e}", r.id, r.value, k);
+                    }
+                }
+                for r in &sc.eq {
+                    println!("    eq row {} value {:.2e} λ {:.2e}", r.id, r.value, s.multipliers.eq_of(t - 1, r.id));
+                }
+                println!("skeleton {k} t {t}: |x − x*| {:.2e} (q {:.2e}, s {:+.2e}), sqp {}, |∇L_t| {:.1e}", d.amax(), d.rows(0, world::DOF).amax(), d[nlp::S], r.sqp_iterations, gl[t - 1].amax());
+            }
+        }
+    }
 }
