@@ -239,14 +239,18 @@ fn print_record(rec: &RunRecord) {
     }
 }
 
+/// The experiment's plan, or the exit code after printing why it has none.
+fn plan_of(exp: &ExpArgs) -> Result<pipeline::plan::Plan, u8> {
+    run::prepare(&catalog::registry(), &exp.experiment, &exp.overrides).map(|(_, plan)| plan).map_err(|e| {
+        eprintln!("error: {e}");
+        e.exit_code() as u8
+    })
+}
+
 fn status(exp: &ExpArgs, store: &Path) -> u8 {
-    let registry = catalog::registry();
-    let (_, plan) = match run::prepare(&registry, &exp.experiment, &exp.overrides) {
+    let plan = match plan_of(exp) {
         Ok(p) => p,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return e.exit_code() as u8;
-        }
+        Err(code) => return code,
     };
     for s in pipeline::plan::status(&plan, &Store::at(store)) {
         let partial = if s.committed_shards > 0 { format!(" ({} shards committed, will resume)", s.committed_shards) } else { String::new() };
@@ -420,13 +424,9 @@ fn bench_world(size: usize) -> u8 {
 }
 
 fn bench_lgp(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
-    let registry = catalog::registry();
-    let (_, plan) = match run::prepare(&registry, &exp.experiment, &exp.overrides) {
+    let plan = match plan_of(exp) {
         Ok(p) => p,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return e.exit_code() as u8;
-        }
+        Err(code) => return code,
     };
     let config = |name: &str| plan.stages.iter().find(|s| s.name() == name).map(|s| s.config.clone());
     let (Some(sc), Some(lc), Some(kc)) = (config("scenes"), config("lgp"), config("skeletons")) else {
@@ -513,13 +513,9 @@ fn bench_lgp(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
 }
 
 fn check_lgp(store: &Path, exp: &ExpArgs, substeps: usize) -> u8 {
-    let registry = catalog::registry();
-    let (_, plan) = match run::prepare(&registry, &exp.experiment, &exp.overrides) {
+    let plan = match plan_of(exp) {
         Ok(p) => p,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return e.exit_code() as u8;
-        }
+        Err(code) => return code,
     };
     let store = Store::at(store);
     let artifact = |name: &str| -> Result<(pipeline::store::Artifact, pipeline::StageConfig), String> {

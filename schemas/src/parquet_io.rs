@@ -5,7 +5,9 @@ use std::fs::File;
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow::datatypes::{Field, Schema, SchemaRef};
+use arrow::array::{Array, ListArray};
+use arrow::buffer::OffsetBuffer;
+use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use arrow::record_batch::RecordBatch;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ArrowWriter;
@@ -118,4 +120,19 @@ pub fn read_batches(path: &Path, def: &SchemaDef) -> Result<Vec<RecordBatch>> {
 
 fn pq_err(path: &str, e: impl std::fmt::Display) -> SchemaError {
     SchemaError::Parquet { path: path.into(), message: e.to_string() }
+}
+
+/// Concatenates per-row slices into one list column.
+pub fn list_array<'a, T: Copy + 'a>(
+    items: impl Iterator<Item = &'a [T]>,
+    item_type: DataType,
+    values: impl Fn(Vec<T>) -> Arc<dyn Array>,
+) -> ListArray {
+    let mut lengths = Vec::new();
+    let mut flat = Vec::new();
+    for it in items {
+        lengths.push(it.len());
+        flat.extend_from_slice(it);
+    }
+    ListArray::new(Arc::new(Field::new("item", item_type, false)), OffsetBuffer::from_lengths(lengths), values(flat), None)
 }

@@ -22,9 +22,9 @@
 use std::sync::Arc;
 
 use arrow::array::{Array, BooleanArray, Float32Array, Float64Array, ListArray, RecordBatch, StringArray, UInt32Array, UInt64Array};
-use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Field};
 
+use crate::parquet_io::list_array;
 use crate::{Result, SchemaDef, SchemaError};
 
 pub const NAME: &str = "scenes";
@@ -110,21 +110,6 @@ pub fn to_batch(rows: &[SceneRow]) -> Result<RecordBatch> {
     }
     RecordBatch::try_new(def.arrow_schema(), columns)
         .map_err(|e| SchemaError::Build { table: NAME.into(), message: e.to_string() })
-}
-
-/// Concatenates per-row slices into one list column.
-fn list_array<'a, T: Copy + 'a>(
-    items: impl Iterator<Item = &'a [T]>,
-    item_type: DataType,
-    values: impl Fn(Vec<T>) -> Arc<dyn Array>,
-) -> ListArray {
-    let mut lengths = Vec::new();
-    let mut flat = Vec::new();
-    for it in items {
-        lengths.push(it.len());
-        flat.extend_from_slice(it);
-    }
-    ListArray::new(Arc::new(Field::new("item", item_type, false)), OffsetBuffer::from_lengths(lengths), values(flat), None)
 }
 
 /// Row `i` of a list column as a vector.

@@ -33,9 +33,9 @@
 use std::sync::Arc;
 
 use arrow::array::{Array, BooleanArray, Float64Array, ListArray, RecordBatch, StringArray, UInt32Array};
-use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Field};
 
+use crate::parquet_io::list_array;
 use crate::{Result, SchemaDef, SchemaError};
 
 pub const NAME: &str = "solutions";
@@ -92,15 +92,6 @@ fn u32_list() -> DataType {
     DataType::List(Arc::new(Field::new("item", DataType::UInt32, false)))
 }
 
-fn u32_list_array<'a>(items: impl Iterator<Item = &'a [u32]>) -> ListArray {
-    let mut lengths = Vec::new();
-    let mut flat = Vec::new();
-    for it in items {
-        lengths.push(it.len());
-        flat.extend_from_slice(it);
-    }
-    ListArray::new(Arc::new(Field::new("item", DataType::UInt32, false)), OffsetBuffer::from_lengths(lengths), Arc::new(UInt32Array::from(flat)), None)
-}
 
 pub fn schema() -> SchemaDef {
     let mut fields = vec![
@@ -133,15 +124,6 @@ pub fn times_schema() -> SchemaDef {
     }
 }
 
-fn f64_list_array<'a>(items: impl Iterator<Item = &'a [f64]>) -> ListArray {
-    let mut lengths = Vec::new();
-    let mut flat = Vec::new();
-    for it in items {
-        lengths.push(it.len());
-        flat.extend_from_slice(it);
-    }
-    ListArray::new(Arc::new(Field::new("item", DataType::Float64, false)), OffsetBuffer::from_lengths(lengths), Arc::new(Float64Array::from(flat)), None)
-}
 
 fn build(def: &SchemaDef, columns: Vec<Arc<dyn Array>>) -> Result<RecordBatch> {
     RecordBatch::try_new(def.arrow_schema(), columns).map_err(|e| SchemaError::Build { table: def.name.into(), message: e.to_string() })
@@ -150,7 +132,8 @@ fn build(def: &SchemaDef, columns: Vec<Arc<dyn Array>>) -> Result<RecordBatch> {
 pub fn to_batch(rows: &[SolutionRow]) -> Result<RecordBatch> {
     let u = |get: fn(&SolutionRow) -> u32| Arc::new(UInt32Array::from_iter_values(rows.iter().map(get))) as Arc<dyn Array>;
     let f = |get: fn(&SolutionRow) -> f64| Arc::new(Float64Array::from_iter_values(rows.iter().map(get))) as Arc<dyn Array>;
-    let l = |get: fn(&SolutionRow) -> &[f64]| Arc::new(f64_list_array(rows.iter().map(get))) as Arc<dyn Array>;
+    let u32s = |get: fn(&SolutionRow) -> &[u32]| Arc::new(list_array(rows.iter().map(get), DataType::UInt32, |v: Vec<u32>| Arc::new(UInt32Array::from(v)))) as Arc<dyn Array>;
+    let l = |get: fn(&SolutionRow) -> &[f64]| Arc::new(list_array(rows.iter().map(get), DataType::Float64, |v: Vec<f64>| Arc::new(Float64Array::from(v)))) as Arc<dyn Array>;
     let columns: Vec<Arc<dyn Array>> = vec![
         Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.split.as_str()))),
         u(|r| r.scene),
@@ -170,8 +153,8 @@ pub fn to_batch(rows: &[SolutionRow]) -> Result<RecordBatch> {
         l(|r| &r.q),
         l(|r| &r.s),
         l(|r| &r.grasp_s),
-        Arc::new(u32_list_array(rows.iter().map(|r| r.multiplier_step.as_slice()))),
-        Arc::new(u32_list_array(rows.iter().map(|r| r.multiplier_row.as_slice()))),
+        u32s(|r| &r.multiplier_step),
+        u32s(|r| &r.multiplier_row),
         l(|r| &r.multiplier),
     ];
     build(&schema(), columns)

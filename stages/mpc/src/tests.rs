@@ -14,6 +14,17 @@ fn problem(scene: Scene, index: usize) -> Problem {
     Problem::new(scene, nlp::phases(&g).unwrap(), NlpConfig::default())
 }
 
+/// The problem's LGP solution, polished, with its cost-to-go; None if it is infeasible.
+fn polished_with_cost_to_go(p: &Problem) -> Option<(Solution, crate::kodp::CostToGo)> {
+    let s = solver::solve(p, &SolverConfig::default(), 1);
+    if s.status != Status::Feasible {
+        return None;
+    }
+    let s = solver::polish(p, &SolverConfig::default(), &s, 1e5, 6);
+    let v = cost_to_go(p, &s.path, &s.multipliers, &KodpConfig::default()).expect("the cost-to-go's blocks are positive definite");
+    Some((s, v))
+}
+
 /// Re-optimises the tail after step t − 1 from x_{t−1} = `start`, initialised with the
 /// solution's tail and multipliers, polished to a tight stationary point; its cost.
 fn reoptimised_tail_cost(p: &Problem, s: &Solution, t: usize, start: State) -> Option<f64> {
@@ -38,12 +49,7 @@ fn kodp_predicts_the_reoptimised_tail_cost() {
     for sc in scenes {
         for k in 0..10 {
             let p = problem(sc, k);
-            let s = solver::solve(&p, &SolverConfig::default(), 1);
-            if s.status != Status::Feasible {
-                continue;
-            }
-            let s = solver::polish(&p, &SolverConfig::default(), &s, 1e5, 6);
-            let v = cost_to_go(&p, &s.path, &s.multipliers, &KodpConfig::default()).expect("positive definite");
+            let Some((s, v)) = polished_with_cost_to_go(&p) else { continue };
             for _ in 0..4 {
                 let t = 2 + ((next() * (s.path.len() - 2) as f64) as usize).min(s.path.len() - 3);
                 let Some(base) = reoptimised_tail_cost(&p, &s, t, s.path[t - 2]) else { continue };
@@ -97,12 +103,7 @@ fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
     for sc in scenes {
         for k in 0..10 {
             let p = problem(sc, k);
-            let s = solver::solve(&p, &SolverConfig::default(), 1);
-            if s.status != Status::Feasible {
-                continue;
-            }
-            let s = solver::polish(&p, &SolverConfig::default(), &s, 1e5, 6);
-            let v = cost_to_go(&p, &s.path, &s.multipliers, &KodpConfig::default()).unwrap();
+            let Some((s, v)) = polished_with_cost_to_go(&p) else { continue };
             let clean = rollout(&p, &s.path, &v, 0.0, 1, &MpcConfig::default());
             let dev = clean.steps.iter().zip(&s.path).map(|((_, r), x)| (r.x - x).rows(0, world::DOF).amax()).fold(0.0, f64::max);
             worst_dev = worst_dev.max(dev);
@@ -134,10 +135,7 @@ fn one_step_from_the_exact_state_stays_on_the_path() {
     let sc = Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45);
     for k in [3, 4] {
         let p = problem(sc, k);
-        let s = solver::solve(&p, &SolverConfig::default(), 1);
-        assert_eq!(s.status, Status::Feasible);
-        let s = solver::polish(&p, &SolverConfig::default(), &s, 1e5, 6);
-        let v = cost_to_go(&p, &s.path, &s.multipliers, &KodpConfig::default()).unwrap();
+        let (s, v) = polished_with_cost_to_go(&p).expect("feasible");
         for t in 1..=s.path.len() {
             let xp = *p.prev(&s.path, t);
             let r = one_step(&p, t, &xp, &s.path[t - 1], &Tail::of(&v, &s.path, t), &MpcConfig::default());
