@@ -8,7 +8,7 @@
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
-use lgp::nlp::{Problem, State, StepConstraints, NX};
+use lgp::nlp::{Problem, State, StepConstraints, ID_COLLISION, ID_COLLISION_MID, NX};
 use world::DOF;
 
 use crate::kodp::{Block, CostToGo};
@@ -24,11 +24,13 @@ pub struct MpcConfig {
     pub gamma: f64,
     /// Cost per unit of the elastic relaxation σ of the inequalities.
     pub elastic: f64,
+    /// Cost per unit of the elastic relaxation of the equalities (touch, grasp, attachment).
+    pub elastic_eq: f64,
 }
 
 impl Default for MpcConfig {
     fn default() -> Self {
-        Self { max_sqp: 25, tol: 1e-7, trust: 0.2, gamma: 1e-8, elastic: 1e3 }
+        Self { max_sqp: 60, tol: 1e-7, trust: 0.2, gamma: 1e-8, elastic: 1e3, elastic_eq: 1e5 }
     }
 }
 
@@ -48,6 +50,8 @@ pub struct StepResult {
 
 /// The cost-to-go term of step t's objective: V_{t+1}(x) = v + pᵀ(x − x*_t) + ½(x − x*_t)ᵀP(x − x*_t).
 pub struct Tail<'a> {
+    /// The nominal x*_{t−1} that step t starts from on the LGP path.
+    pub x_prev_star: &'a State,
     pub x_star: &'a State,
     pub value: f64,
     pub gradient: &'a State,
@@ -56,8 +60,8 @@ pub struct Tail<'a> {
 
 impl<'a> Tail<'a> {
     /// V_{t+1} for step t (1-based) of a path with `ctg` (V_{N+1} = 0 at the end).
-    pub fn of(ctg: &'a CostToGo, path: &'a [State], t: usize) -> Self {
-        Tail { x_star: &path[t - 1], value: ctg.value[t], gradient: &ctg.gradient[t], hessian: &ctg.hessian[t] }
+    pub fn of(p: &'a Problem, ctg: &'a CostToGo, path: &'a [State], t: usize) -> Self {
+        Tail { x_prev_star: p.prev(path, t), x_star: &path[t - 1], value: ctg.value[t], gradient: &ctg.gradient[t], hessian: &ctg.hessian[t] }
     }
     pub fn eval(&self, x: &State) -> f64 {
         let d = x - self.x_star;
@@ -65,23 +69,114 @@ impl<'a> Tail<'a> {
     }
 }
 
-/// Dense column-major matrix → CSC, dropping exact zeros; `upper` keeps the upper triangle.
-fn csc(rows: usize, cols: usize, at: impl Fn(usize, usize) -> f64, upper: bool) -> CscMatrix<f64> {
+/// The upper triangle of the δ-block `h` as an nv × nv CSC matrix (σ's columns empty).
+fn csc_upper(nv: usize, h: &Block) -> CscMatrix<f64> {
     let (mut colptr, mut rowval, mut nzval) = (vec![0usize], Vec::new(), Vec::new());
-    for j in 0..cols {
-        for i in 0..rows {
-            if upper && i > j {
-                break;
-            }
-            let v = at(i, j);
-            if v != 0.0 {
+    for j in 0..nv {
+        for i in 0..=j.min(NX - 1) {
+            if j < NX && h[(i, j)] != 0.0 {
                 rowval.push(i);
-                nzval.push(v);
+                nzval.push(h[(i, j)]);
             }
         }
         colptr.push(rowval.len());
     }
-    CscMatrix::new(rows, cols, colptr, rowval, nzval)
+    CscMatrix::new(nv, nv, colptr, rowval, nzval)
+}
+
+/// The constraint rows of the elastic (ℓ1) QP in clarabel's form A·(δ, σ) + s = b, s ∈ K.
+/// Variables: δ (NX), σ_i ≥ 0 per inequality, σ⁺_e, σ⁻_e ≥ 0 per equality. Rows: the
+/// equalities a_e·δ − σ⁺_e + σ⁻_e = −h_e (zero cone), then (non-negative cone) the
+/// inequalities a_i·δ − σ_i ≤ −g_i, σ ≥ 0, and the trust box |δ| ≤ trust. The QP is feasible
+/// whatever the linearisation: a noisy x_{t−1} never makes it fail.
+struct ElasticQp {
+    ne: usize,
+    ni: usize,
+    nv: usize,
+    a: CscMatrix<f64>,
+    b: Vec<f64>,
+}
+
+impl ElasticQp {
+    fn new(sc: &StepConstraints, trust: f64) -> Self {
+        let (ne, ni) = (sc.eq.len(), sc.ineq.len());
+        let nv = NX + ni + 2 * ne;
+        let m = ne + 2 * ni + 2 * ne + 2 * NX;
+        let (box_hi, box_lo) = (ne + 2 * ni + 2 * ne, ne + 2 * ni + 2 * ne + NX);
+        let (mut colptr, mut rowval, mut nzval) = (vec![0usize], Vec::new(), Vec::new());
+        let mut put = |r: usize, v: f64, rowval: &mut Vec<usize>| {
+            rowval.push(r);
+            nzval.push(v);
+        };
+        for j in 0..NX {
+            for (r, row) in sc.eq.iter().enumerate().chain(sc.ineq.iter().enumerate().map(|(i, row)| (ne + i, row))) {
+                let v = row.grad[NX + j];
+                if v != 0.0 {
+                    put(r, v, &mut rowval);
+                }
+            }
+            put(box_hi + j, 1.0, &mut rowval);
+            put(box_lo + j, -1.0, &mut rowval);
+            colptr.push(rowval.len());
+        }
+        for i in 0..ni {
+            put(ne + i, -1.0, &mut rowval);
+            put(ne + ni + i, -1.0, &mut rowval);
+            colptr.push(rowval.len());
+        }
+        for (sign, first) in [(-1.0, ne + 2 * ni), (1.0, ne + 2 * ni + ne)] {
+            for e in 0..ne {
+                put(e, sign, &mut rowval);
+                put(first + e, -1.0, &mut rowval);
+                colptr.push(rowval.len());
+            }
+        }
+        let a = CscMatrix::new(m, nv, colptr, rowval, nzval);
+        let mut b = Vec::with_capacity(m);
+        b.extend(sc.eq.iter().map(|r| -r.value));
+        b.extend(sc.ineq.iter().map(|r| -r.value));
+        b.extend(std::iter::repeat_n(0.0, ni + 2 * ne));
+        b.extend(std::iter::repeat_n(trust, 2 * NX));
+        ElasticQp { ne, ni, nv, a, b }
+    }
+}
+
+/// The collision penetration, max(0, margin − d) per body pair, that the noise added to
+/// x_{t−1} over the nominal x*_{t−1} (which may itself sit at d < margin: a stick resting on the
+/// table at the step that lifts it): (pair, extra penetration).
+fn inherited_penetrations(p: &Problem, t: usize, x_prev: &State, x_prev_star: &State) -> Vec<(u32, f64)> {
+    let penetrations = |x: &State| {
+        let mut sc = StepConstraints::default();
+        p.constraints_with(t, x, x, None, false, &mut sc);
+        sc.ineq.retain(|r| (ID_COLLISION..ID_COLLISION_MID).contains(&r.id) && r.value > 0.0);
+        sc.ineq.iter().map(|r| (r.id - ID_COLLISION, r.value)).collect::<Vec<_>>()
+    };
+    let nominal = penetrations(x_prev_star);
+    let mut noisy = penetrations(x_prev);
+    for (pair, pen) in &mut noisy {
+        *pen -= nominal.iter().find(|(q, _)| q == pair).map_or(0.0, |n| n.1);
+    }
+    noisy.retain(|(_, pen)| *pen > 0.0);
+    noisy
+}
+
+/// The step's constraints at x with every interior collision row shifted by the share of
+/// x_{t−1}'s own penetration of that pair that the straight joint-space interpolation carries
+/// to it (weight w on x_{t−1}): noise that put a finger 2 cm into the stick leaves the interior
+/// points next to x_{t−1} inside it whatever x_t is, and no x_t may be asked to undo that. The
+/// rows then bound the penetration the step adds.
+fn step_constraints(p: &Problem, t: usize, x_prev: &State, x: &State, inherited: &[(u32, f64)], sc: &mut StepConstraints) {
+    p.constraints(t, x_prev, x, None, sc);
+    if inherited.is_empty() {
+        return;
+    }
+    let n = p.cfg.collision_substeps as f64;
+    for r in sc.ineq.iter_mut().filter(|r| r.id >= ID_COLLISION_MID) {
+        let (k, pair) = (r.id / ID_COLLISION_MID, r.id % ID_COLLISION_MID);
+        if let Some(&(_, pen)) = inherited.iter().find(|(q, _)| *q == pair) {
+            r.value -= (1.0 - k as f64 / (n + 1.0)) * pen;
+        }
+    }
 }
 
 /// Solves step t from `x_prev`, starting at `x_init`.
@@ -93,6 +188,8 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
     let wh = p.cfg.home_weight;
     let mut iterations = 0;
     let mut qp_solved = true;
+    let mut trust = cfg.trust;
+    let inherited = inherited_penetrations(p, t, x_prev, tail.x_prev_star);
     for _ in 0..cfg.max_sqp {
         iterations += 1;
         // The objective's gradient and Hessian at x (the cost is quadratic in x_t).
@@ -105,37 +202,14 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
         for k in 0..NX {
             hess[(k, k)] += cfg.gamma;
         }
-        p.constraints(t, x_prev, &x, None, &mut sc);
-        // Variables (δ, σ): σ ≥ 0 relaxes every inequality (elastic mode, cost ρσ), so that a
-        // noisy x_{t−1} that itself violates a constraint (a collision at an interior point
-        // next to it) still gives a solvable QP. Rows: equalities (zero cone), then
-        // inequalities − σ, σ ≥ 0 and the trust box (non-negative cone).
-        let (ne, ni) = (sc.eq.len(), sc.ineq.len());
-        let nv = NX + 1;
-        let m = ne + ni + 1 + 2 * NX;
-        let row = |r: usize, c: usize| -> f64 {
-            if r < ne {
-                if c < NX { sc.eq[r].grad[NX + c] } else { 0.0 }
-            } else if r < ne + ni {
-                if c < NX { sc.ineq[r - ne].grad[NX + c] } else { -1.0 }
-            } else if r == ne + ni {
-                if c == NX { -1.0 } else { 0.0 }
-            } else {
-                let k = r - ne - ni - 1;
-                if c < NX && k % NX == c { if k < NX { 1.0 } else { -1.0 } } else { 0.0 }
-            }
-        };
-        let a = csc(m, nv, row, false);
-        let mut b = Vec::with_capacity(m);
-        b.extend(sc.eq.iter().map(|r| -r.value));
-        b.extend(sc.ineq.iter().map(|r| -r.value));
-        b.push(0.0);
-        b.extend(std::iter::repeat_n(cfg.trust, 2 * NX));
-        let pm = csc(nv, nv, |i, j| if i < NX && j < NX { hess[(i, j)] } else { 0.0 }, true);
+        step_constraints(p, t, x_prev, &x, &inherited, &mut sc);
+        let qp = ElasticQp::new(&sc, trust);
+        let pm = csc_upper(qp.nv, &hess);
         let mut q: Vec<f64> = grad.iter().copied().collect();
-        q.push(cfg.elastic);
-        let cones = [SupportedConeT::ZeroConeT(ne), SupportedConeT::NonnegativeConeT(ni + 1 + 2 * NX)];
-        let Ok(mut solver) = DefaultSolver::new(&pm, &q, &a, &b, &cones, settings.clone()) else {
+        q.extend(std::iter::repeat_n(cfg.elastic, qp.ni));
+        q.extend(std::iter::repeat_n(cfg.elastic_eq, 2 * qp.ne));
+        let cones = [SupportedConeT::ZeroConeT(qp.ne), SupportedConeT::NonnegativeConeT(2 * qp.ni + 2 * qp.ne + 2 * NX)];
+        let Ok(mut solver) = DefaultSolver::new(&pm, &q, &qp.a, &qp.b, &cones, settings.clone()) else {
             qp_solved = false;
             break;
         };
@@ -145,12 +219,14 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
             break;
         }
         let delta = State::from_iterator(solver.solution.x.iter().take(NX).copied());
-        // Backtracking on the ℓ1 merit f + V + ρ(Σ|h| + Σ max(0, g)) so that conflicting
-        // linearisations cannot make the iteration cycle.
+        // Backtracking on the ℓ1 merit f + V + ρ_h Σ|h| + ρ Σ max(0, g), the QP's own elastic
+        // weights (its multipliers are bounded by them, so the merit is exact), so that
+        // conflicting linearisations cannot make the iteration cycle.
         let merit = |x: &State, sc: &mut StepConstraints| {
-            p.constraints(t, x_prev, x, None, sc);
-            let viol: f64 = sc.eq.iter().map(|r| r.value.abs()).sum::<f64>() + sc.ineq.iter().map(|r| r.value.max(0.0)).sum::<f64>();
-            p.cost(t, x_prev, x) + tail.eval(x) + cfg.elastic * viol
+            step_constraints(p, t, x_prev, x, &inherited, sc);
+            let eq: f64 = sc.eq.iter().map(|r| r.value.abs()).sum();
+            let ineq: f64 = sc.ineq.iter().map(|r| r.value.max(0.0)).sum();
+            p.cost(t, x_prev, x) + tail.eval(x) + cfg.elastic_eq * eq + cfg.elastic * ineq
         };
         let m0 = merit(&x, &mut sc);
         let mut alpha = 1.0;
@@ -164,16 +240,23 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
             }
             alpha *= 0.5;
         }
-        if !moved || (delta * alpha).amax() < cfg.tol {
+        if !moved {
+            // The linearisation is poor this far out: a smaller trust region.
+            trust = 0.25 * delta.amax().min(trust);
+            if trust < cfg.tol {
+                break;
+            }
+            continue;
+        }
+        if (delta * alpha).amax() < cfg.tol {
             break;
         }
     }
-    p.constraints(t, x_prev, &x, None, &mut sc);
+    step_constraints(p, t, x_prev, &x, &inherited, &mut sc);
     let eq_violation = sc.eq.iter().fold(0.0f64, |m, r| m.max(r.value.abs()));
-    // Interior collision points of the step are reported apart: the one next to a noisy
-    // x_{t−1} inherits its collisions, which no choice of x_t undoes.
-    let ineq_violation = sc.ineq.iter().filter(|r| r.id < lgp::nlp::ID_COLLISION_MID).fold(0.0f64, |m, r| m.max(r.value));
-    let interior_violation = sc.ineq.iter().filter(|r| r.id >= lgp::nlp::ID_COLLISION_MID).fold(0.0f64, |m, r| m.max(r.value));
+    // Interior collision points of the step are reported apart (beyond their inherited share).
+    let ineq_violation = sc.ineq.iter().filter(|r| r.id < ID_COLLISION_MID).fold(0.0f64, |m, r| m.max(r.value));
+    let interior_violation = sc.ineq.iter().filter(|r| r.id >= ID_COLLISION_MID).fold(0.0f64, |m, r| m.max(r.value));
     StepResult { x, sqp_iterations: iterations, eq_violation, ineq_violation, interior_violation, qp_solved }
 }
 
@@ -225,7 +308,7 @@ pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, noise_std: f64, seed
         // Warm start: the nominal motion of this step applied to the (noisy) state.
         let nominal = path[t - 1] - p.prev(path, t);
         let init = xp + nominal;
-        let r = one_step(p, t, &xp, &init, &Tail::of(ctg, path, t), cfg);
+        let r = one_step(p, t, &xp, &init, &Tail::of(p, ctg, path, t), cfg);
         max_violation = max_violation.max(r.eq_violation).max(r.ineq_violation);
         if t == path.len() {
             p.constraints(t, &xp, &r.x, None, &mut sc);

@@ -20,7 +20,7 @@ fn polished_with_cost_to_go(p: &Problem) -> Option<(Solution, crate::kodp::CostT
     if s.status != Status::Feasible {
         return None;
     }
-    let s = solver::polish(p, &SolverConfig::default(), &s, 1e5, 6);
+    let s = crate::kodp::refine(p, &s, &SolverConfig::default());
     let v = cost_to_go(p, &s.path, &s.multipliers, &KodpConfig::default()).expect("the cost-to-go's blocks are positive definite");
     Some((s, v))
 }
@@ -87,14 +87,8 @@ fn kodp_predicts_the_reoptimised_tail_cost() {
 
 /// Rollouts of the one-step MPC around polished LGP solutions: without noise they reproduce
 /// the LGP path; with std 0.03 rad on q every step they complete the skeleton.
-///
-/// Known to fail (issue 5, in progress). Noiseless: within 2.6e-5 rad for 4 of the first
-/// scene's feasible skeletons, 1.7e-3 rad for graspL·graspR·touchStick(end2) (skeleton 7).
-/// Noisy: at phase ends the SQP does not reach the grasp/touch and collision constraints
-/// when the noise asks for a large correction (violations 2–5e-2). Run with
-/// `cargo test -p tampkit-mpc -- --ignored --nocapture`.
+/// A failed rollout prints the rows it violates per step.
 #[test]
-#[ignore = "issue 5 in progress: the one-step MPC departs from the path at grasp steps"]
 fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
     use crate::onestep::{rollout, MpcConfig};
     let scenes = [Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45), Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5)];
@@ -110,6 +104,12 @@ fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
             if dev > 1e-3 {
                 let rolled: Vec<State> = clean.steps.iter().map(|(_, r)| r.x).collect();
                 println!("  skeleton {k}: LGP cost {:.6}, noiseless rollout cost {:.6}", p.path_cost(&s.path), p.path_cost(&rolled));
+                for (t, ((_, r), x)) in clean.steps.iter().zip(&s.path).enumerate() {
+                    let d = r.x - x;
+                    if d.amax() > 1e-4 {
+                        println!("    t {} deviation {:.1e} (joint {}), sqp {}, eq {:.1e}, ineq {:.1e}, interior {:.1e}", t + 1, d.amax(), d.iamax(), r.sqp_iterations, r.eq_violation, r.ineq_violation, r.interior_violation);
+                    }
+                }
             }
             assert!(dev < 1e-3, "skeleton {k}: the noiseless rollout leaves the LGP path by {dev} rad");
             pairs += 1;
@@ -118,6 +118,16 @@ fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
             times.push(t0.elapsed().as_secs_f64() * 1e3 / noisy.steps.len() as f64);
             let ok = noisy.final_touch_m <= 0.02 && noisy.max_violation <= 1e-3;
             completed += usize::from(ok);
+            if !ok {
+                let mut c = nlp::StepConstraints::default();
+                for (t, (xp, r)) in noisy.steps.iter().enumerate() {
+                    if r.eq_violation.max(r.ineq_violation) > 1e-4 {
+                        p.constraints(t + 1, xp, &r.x, None, &mut c);
+                        let rows: Vec<String> = c.eq.iter().filter(|w| w.value.abs() > 1e-4).map(|w| format!("eq{}={:.1e}", w.id, w.value)).chain(c.ineq.iter().filter(|w| w.value > 1e-4).map(|w| format!("in{}={:.1e}", w.id, w.value))).collect();
+                        println!("    t {} sqp {} qp {} interior {:.1e}: {}", t + 1, r.sqp_iterations, r.qp_solved, r.interior_violation, rows.join(" "));
+                    }
+                }
+            }
             println!("skeleton {k}: noiseless deviation {dev:.1e} rad; noisy: final touch {:.4} m, largest violation {:.1e}, {}", noisy.final_touch_m, noisy.max_violation, if ok { "completed" } else { "FAILED" });
         }
     }
@@ -125,38 +135,4 @@ fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
     println!("{completed}/{pairs} noisy rollouts completed; noiseless deviation ≤ {worst_dev:.1e} rad; median time per step {:.3} ms", times[times.len() / 2]);
     assert!(pairs >= 6);
     assert!(completed * 100 >= 95 * pairs, "{completed}/{pairs} completed");
-}
-
-/// Diagnosis: each one-step problem from the exact x*_{t−1} (no closed loop) against x*_t.
-#[test]
-#[ignore = "diagnosis for issue 5"]
-fn one_step_from_the_exact_state_stays_on_the_path() {
-    use crate::onestep::{one_step, MpcConfig, Tail};
-    let sc = Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45);
-    for k in [3, 4] {
-        let p = problem(sc, k);
-        let (s, v) = polished_with_cost_to_go(&p).expect("feasible");
-        for t in 1..=s.path.len() {
-            let xp = *p.prev(&s.path, t);
-            let r = one_step(&p, t, &xp, &s.path[t - 1], &Tail::of(&v, &s.path, t), &MpcConfig::default());
-            let d = r.x - s.path[t - 1];
-            let (gl, _) = solver::lagrangian_gradient(&p, &s.path, &s.multipliers);
-            if d.amax() > 1e-5 {
-                let one = one_step(&p, t, &xp, &s.path[t - 1], &Tail::of(&v, &s.path, t), &MpcConfig { max_sqp: 1, ..MpcConfig::default() });
-                println!("  first QP step {:.2e}, qp solved {}", (one.x - s.path[t - 1]).amax(), one.qp_solved);
-                let mut sc = nlp::StepConstraints::default();
-                p.constraints(t, &xp, &s.path[t - 1], None, &mut sc);
-                for r in &sc.ineq {
-                    let k = s.multipliers.ineq_of(t - 1, r.id);
-                    if r.value > -1e-3 || k > 0.0 {
-                        println!("    ineq row {} value {:.2e} κ {:.2e}", r.id, r.value, k);
-                    }
-                }
-                for r in &sc.eq {
-                    println!("    eq row {} value {:.2e} λ {:.2e}", r.id, r.value, s.multipliers.eq_of(t - 1, r.id));
-                }
-                println!("skeleton {k} t {t}: |x − x*| {:.2e} (q {:.2e}, s {:+.2e}), sqp {}, |∇L_t| {:.1e}", d.amax(), d.rows(0, world::DOF).amax(), d[nlp::S], r.sqp_iterations, gl[t - 1].amax());
-            }
-        }
-    }
 }
