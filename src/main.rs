@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
+
+mod bench;
 use pipeline::exec::{Outcome, RunOptions};
 use pipeline::plan::StageState;
 use pipeline::registry::{self, RunRecord};
@@ -32,7 +34,7 @@ struct Cli {
 }
 
 #[derive(Args)]
-struct ExpArgs {
+pub(crate) struct ExpArgs {
     /// Experiment file (TOML).
     experiment: PathBuf,
     /// Override a key: --set section.key=value (validated like the file).
@@ -125,6 +127,35 @@ enum Bench {
         #[arg(long)]
         each: bool,
     },
+    /// The MPC on one thread: every feasible skeleton of N sampled scenes solved by LGP, then
+    /// refined, its cost-to-go computed and `mpc.rollouts` noisy rollouts run with the
+    /// experiment's `[mpc]` settings; medians of the one-step solve, of the preparation and of
+    /// a rollout, and the fraction of rollouts that complete their skeleton.
+    Mpc {
+        #[command(flatten)]
+        exp: ExpArgs,
+        #[arg(long, default_value_t = 10)]
+        scenes: u32,
+        #[arg(long, default_value = "test", value_parser = ["train", "val", "test"])]
+        split: String,
+        #[arg(long, default_value_t = 0)]
+        from: u32,
+        /// Also print one line per rollout.
+        #[arg(long)]
+        each: bool,
+    },
+    /// Data generation end to end: the experiment's scenes, skeletons, lgp and mpc stages run
+    /// in a fresh temporary store with `--jobs` threads; wall time per stage, scenes per
+    /// second and transitions per second.
+    Data {
+        #[command(flatten)]
+        exp: ExpArgs,
+        #[arg(short, long)]
+        jobs: Option<usize>,
+        /// Keep the temporary store (its path is printed).
+        #[arg(long)]
+        keep: bool,
+    },
     /// Wall time of a whole `tampkit run` process whose stages are all cached.
     CachedRun {
         experiment: PathBuf,
@@ -163,6 +194,11 @@ fn main() -> ExitCode {
         Command::Bench { what: Bench::CachedRun { experiment, n } } => bench_cached_run(&store_root, &experiment, n),
         Command::Bench { what: Bench::World { size } } => bench_world(size),
         Command::Bench { what: Bench::Lgp { exp, scenes, split, from, each } } => bench_lgp(&exp, from, scenes, &split, each),
+        Command::Bench { what: Bench::Mpc { exp, scenes, split, from, each } } => bench::mpc(&exp, from, scenes, &split, each),
+        Command::Bench { what: Bench::Data { exp, jobs, keep } } => {
+            let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+            bench::data(exp, jobs, keep)
+        }
     };
     ExitCode::from(code)
 }
@@ -240,7 +276,7 @@ fn print_record(rec: &RunRecord) {
 }
 
 /// The experiment's plan, or the exit code after printing why it has none.
-fn plan_of(exp: &ExpArgs) -> Result<pipeline::plan::Plan, u8> {
+pub(crate) fn plan_of(exp: &ExpArgs) -> Result<pipeline::plan::Plan, u8> {
     run::prepare(&catalog::registry(), &exp.experiment, &exp.overrides).map(|(_, plan)| plan).map_err(|e| {
         eprintln!("error: {e}");
         e.exit_code() as u8
@@ -423,15 +459,14 @@ fn bench_world(size: usize) -> u8 {
     0
 }
 
-fn bench_lgp(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
-    let plan = match plan_of(exp) {
-        Ok(p) => p,
-        Err(code) => return code,
-    };
+/// The scenes, skeletons and LGP settings of an experiment for the single-thread benchmarks:
+/// scenes `from..from + n` of `split` sampled from its distribution (not rendered).
+pub(crate) fn sampled_problems(exp: &ExpArgs, from: u32, n: u32, split: &str) -> Result<(pipeline::plan::Plan, lgp::stage::LgpConfig, Vec<schemas::skeletons::SkeletonRow>, Vec<schemas::scenes::SceneRow>), u8> {
+    let plan = plan_of(exp)?;
     let config = |name: &str| plan.stages.iter().find(|s| s.name() == name).map(|s| s.config.clone());
     let (Some(sc), Some(lc), Some(kc)) = (config("scenes"), config("lgp"), config("skeletons")) else {
         eprintln!("error: {}: the experiment needs [scenes], [skeletons] and [lgp] sections for this benchmark", exp.experiment.display());
-        return 2;
+        return Err(2);
     };
     let prepared = (|| -> Result<_, pipeline::StageError> {
         let boxes = scenes::SceneBoxes::from_config(&sc)?;
@@ -441,12 +476,19 @@ fn bench_lgp(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
         let rows = (from..from + n).map(|i| scenes::sample_scene(split, seed, i, &boxes)).collect::<Result<Vec<_>, _>>()?;
         Ok((cfg, skeletons, rows))
     })();
-    let (cfg, skeletons, rows) = match prepared {
-        Ok(v) => v,
+    match prepared {
+        Ok((cfg, skeletons, rows)) => Ok((plan, cfg, skeletons, rows)),
         Err(e) => {
             eprintln!("error: {e}");
-            return 2;
+            Err(2)
         }
+    }
+}
+
+fn bench_lgp(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
+    let (_, cfg, skeletons, rows) = match sampled_problems(exp, from, n, split) {
+        Ok(v) => v,
+        Err(code) => return code,
     };
     // Per length: times (ms), feasible count, iterations.
     let mut by_k: std::collections::BTreeMap<usize, (Vec<f64>, usize, Vec<u32>, Vec<u32>)> = Default::default();

@@ -239,7 +239,12 @@ fn spawn_slow_run(store: &Path, exp: &Path, jobs: &str, delay_ms: &str) -> std::
 
 /// Committed shards of the scenes stage's run in progress.
 fn committed(store: &Path) -> usize {
-    std::fs::read_dir(store.join("scenes"))
+    committed_in(store, "scenes")
+}
+
+/// Committed shards of `stage`'s run in progress.
+fn committed_in(store: &Path, stage: &str) -> usize {
+    std::fs::read_dir(store.join(stage))
         .into_iter()
         .flatten()
         .flatten()
@@ -254,6 +259,107 @@ fn wait_for_committed(store: &Path, n: usize) {
     while committed(store) < n {
         assert!(t0.elapsed() < Duration::from_secs(30), "fewer than {n} shards committed in 30 s");
         std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The mpc stage end to end: a run killed with SIGKILL during mpc resumes and ends with
+/// byte-identical shards; the transitions are read by polars, by pyarrow and by the training
+/// reader (projected, streaming), their row count is the sum of the rollouts' lengths, and
+/// every stored Hessian block of every shard is symmetric positive semi-definite.
+#[test]
+fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment(
+        "mpc.toml",
+        "[experiment]\nseed = 4\n\n[scenes]\ntrain = 2\nval = 0\ntest = 2\nshard_size = 1\n\n[skeletons]\n\n[lgp]\nrecord = 0\n\n[mpc]\nrecord = 1\n",
+    );
+    let reference = sb.path("reference");
+    ok(sb.tampkit_in(&reference, &["run", exp.to_str().unwrap(), "-j", "2"]));
+
+    let store = sb.store();
+    let mut child = spawn_slow_run(&store, &exp, "1", "300");
+    let t0 = Instant::now();
+    while committed_in(&store, "mpc") < 1 {
+        assert!(t0.elapsed() < Duration::from_secs(120), "no mpc shard committed in 120 s");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let before = committed_in(&store, "mpc");
+    assert!((1..4).contains(&before), "killed mid-stage: {before} of 4 mpc shards committed");
+    assert!(artifact_dirs(&store, "mpc").is_empty(), "no mpc artifact before the stage completes");
+    let out = ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    assert!(out.contains(&format!("+{before} resumed")), "{out}");
+    let dir = artifact_dirs(&reference, "mpc")[0].clone();
+    let files = data_files(&dir);
+    assert_eq!(files.len(), 8, "transitions and rollouts per shard: {files:?}");
+    assert_eq!(data_files(&artifact_dirs(&store, "mpc")[0]), files, "the resumed artifact's shards are byte-identical");
+
+    // polars: row count = Σ rollout lengths; the documented columns.
+    use polars::prelude::*;
+    let scan = |pattern: &str| LazyFrame::scan_parquet(PlRefPath::new(&format!("{}/{pattern}", dir.display())), Default::default()).unwrap().collect().unwrap();
+    let transitions = scan("*-0000?.parquet");
+    let rollouts = scan("*.rollouts.parquet");
+    let steps = rollouts.column("steps").unwrap().u32().unwrap().sum().unwrap() as u64;
+    assert!(rollouts.height() >= 8, "rollouts: {}", rollouts.height());
+    assert_eq!(transitions.height() as u64, steps, "transition rows = Σ rollout lengths");
+    for c in ["split", "scene", "skeleton", "rollout", "t", "phase", "q_prev", "s_prev", "dq", "s", "v", "step_cost", "z", "hess_v", "hess_f", "hess_h", "eq_violation", "ineq_violation", "interior_violation", "sqp_iterations"] {
+        assert!(transitions.column(c).is_ok(), "transitions: column {c} missing");
+    }
+    let completed = rollouts.column("completed").unwrap().bool().unwrap().num_trues();
+    println!("{completed}/{} rollouts completed, {steps} transitions", rollouts.height());
+
+    // pyarrow, from the .venv that `make test` installs.
+    let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python3");
+    let script = "import glob,sys,pyarrow.parquet as pq\nd=sys.argv[1]\nt=sum(pq.read_table(f).num_rows for f in glob.glob(d+'/*-0000?.parquet'))\nr=sum(sum(pq.read_table(f).column('steps').to_pylist()) for f in glob.glob(d+'/*.rollouts.parquet'))\nm=pq.read_metadata(glob.glob(d+'/*-0000?.parquet')[0]).metadata\nprint(t, r, m[b'tampkit.schema'].decode(), m[b'tampkit.schema_version'].decode())\n";
+    let py = Command::new(&python).args(["-c", script]).arg(&dir).output().expect("run the .venv python");
+    assert!(py.status.success(), "pyarrow: {}", text(&py));
+    assert_eq!(String::from_utf8_lossy(&py.stdout).trim(), format!("{steps} {steps} transitions 1"));
+
+    // Every Hessian block of every shard: symmetric by storage, PSD to 1e-6 of its largest eigenvalue.
+    let mut blocks = 0;
+    for f in files.keys().filter(|f| !f.ends_with(".rollouts.parquet")) {
+        for b in schemas::read_batches(&dir.join(f), &schemas::transitions::schema()).unwrap() {
+            for row in schemas::transitions::from_batch(&b).unwrap() {
+                for (name, packed) in [("hess_v", &row.hess_v), ("hess_f", &row.hess_f), ("hess_h", &row.hess_h)] {
+                    let m = nalgebra::DMatrix::from_row_slice(14, 14, &schemas::transitions::unpack_sym(packed));
+                    let eig = m.symmetric_eigen().eigenvalues;
+                    let (lo, hi) = (eig.min(), eig.max());
+                    assert!(lo >= -1e-6 * hi.abs().max(f64::MIN_POSITIVE), "{f} {} scene {} skeleton {} t {}: {name} has eigenvalues in [{lo:e}, {hi:e}]", row.split, row.scene, row.skeleton, row.t);
+                    blocks += 1;
+                }
+            }
+        }
+    }
+    assert_eq!(blocks as u64, 3 * steps);
+
+    // The training reader: trajectories in step order with their images, only the asked columns.
+    let artifact = |stage: &str| {
+        let d = artifact_dirs(&reference, stage)[0].clone();
+        let manifest = serde_json::from_slice(&std::fs::read(d.join("manifest.json")).unwrap()).unwrap();
+        pipeline::store::Artifact { dir: d, manifest }
+    };
+    let (mpc_art, scenes_art) = (artifact("mpc"), artifact("scenes"));
+    let reader = mpc::reader::TrajectoryReader::open(&mpc_art, &scenes_art, &["dq", "hess_v"], 7).unwrap();
+    let (mut trajectories, mut rows) = (0, 0);
+    for t in reader {
+        let t = t.unwrap();
+        trajectories += 1;
+        rows += t.rows.num_rows() as u64;
+        assert_eq!(t.rows.num_columns(), 7, "the five key columns, dq and hess_v");
+        assert_eq!(t.images.depth_m.len(), (t.images.width * t.images.height) as usize);
+    }
+    assert_eq!((trajectories, rows), (rollouts.height(), steps));
+    let err = mpc::reader::TrajectoryReader::open(&mpc_art, &scenes_art, &["dqq"], 7).err().expect("an unknown column is an error");
+    assert!(err.to_string().contains("dqq"), "{err}");
+
+    // A recording per feasible skeleton of scene 0 of each split, with both arms sets.
+    let rrds: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "rrd")).collect();
+    assert!(!rrds.is_empty());
+    let print = Command::new(rerun_cli()).args(["rrd", "print", "-v"]).arg(&rrds[0]).output().expect("run rerun rrd print");
+    let listing = String::from_utf8_lossy(&print.stdout);
+    for entity in ["/world/arms/left", "/world/nominal/arms/left", "/world/nominal/stick", "/plots/cost_to_go", "/plots/nominal_cost_to_go", "/rollout"] {
+        assert!(listing.contains(entity), "{}: no {entity} in the recording", rrds[0].display());
     }
 }
 

@@ -10,5 +10,6 @@ pub fn registry() -> Registry {
     r.register(scenes::stage());
     r.register(lgp::skeletons_stage());
     r.register(lgp::stage::stage());
+    r.register(mpc::stage::stage());
     r
 }

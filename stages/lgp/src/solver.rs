@@ -430,11 +430,11 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, path: Vec<State>, init:
 
 /// Refines a solution to a tight stationary point, from its path and multipliers: the same
 /// augmented Lagrangian with inner loops run until a full step lowers Φ by less than 1e-10
-/// relatively, at penalty `mu`, for at most `rounds` outer iterations. The LGP stage stops as
+/// relatively (or `max_inner` iterations), at penalty `mu`, for at most `rounds` outer iterations. The LGP stage stops as
 /// soon as a solution is feasible; the cost-to-go needs multipliers that make the
 /// Lagrangian stationary.
-pub fn polish(problem: &Problem, cfg: &SolverConfig, s: &Solution, mu: f64, rounds: usize) -> Solution {
-    let tight = SolverConfig { decrease_tol: 1e-10, step_tol: 1e-10, max_outer: rounds, max_inner: 50, ..cfg.clone() };
+pub fn polish(problem: &Problem, cfg: &SolverConfig, s: &Solution, mu: f64, rounds: usize, max_inner: usize) -> Solution {
+    let tight = SolverConfig { decrease_tol: 1e-10, step_tol: 1e-10, max_outer: rounds, max_inner, ..cfg.clone() };
     let mut out = solve_from_with(problem, &tight, s.path.clone(), s.init, s.multipliers.clone(), mu);
     out.iterations += s.iterations;
     out.evaluations += s.evaluations;
@@ -598,7 +598,7 @@ mod tests {
             let (l0, f0) = (norm(&gl), norm(&gf));
             // The LGP solver stops as soon as it is feasible; polished, the multipliers make
             // the Lagrangian stationary.
-            let polished = polish(&p, &SolverConfig::default(), &s, 1e3, 3);
+            let polished = polish(&p, &SolverConfig::default(), &s, 1e3, 3, 50);
             assert_eq!(polished.status, Status::Feasible, "skeleton {k}: polishing lost feasibility");
             let (gl, gf) = lagrangian_gradient(&p, &polished.path, &polished.multipliers);
             let (l, f) = (norm(&gl), norm(&gf));

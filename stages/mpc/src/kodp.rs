@@ -50,17 +50,35 @@ impl CostToGo {
     }
 }
 
+/// How an LGP solution is tightened before its cost-to-go is taken ([`refine`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefineConfig {
+    /// Augmented-Lagrangian polishes at μ = 1e5, each from the previous one's multipliers.
+    pub polishes: usize,
+    /// Rounds (multiplier updates) per polish.
+    pub rounds: usize,
+    /// Gauss–Newton iterations per round.
+    pub max_inner: usize,
+}
+
+impl Default for RefineConfig {
+    fn default() -> Self {
+        Self { polishes: 2, rounds: 6, max_inner: 5 }
+    }
+}
+
 /// Tightens an LGP solution to the stationary point that the cost-to-go linearises around:
-/// augmented-Lagrangian rounds at μ = 1e5 from the solver's multipliers, restarted twice
-/// (a restart resets μ and the Levenberg–Marquardt damping, which one long run lets grow
-/// until slow, flat directions stop moving). The LGP tolerance (1e-3) leaves multipliers and
-/// residuals that the one-step MPC, solved exactly, would otherwise move off: measured on 16
-/// scene × skeleton pairs, one 6-round polish left noiseless rollouts up to 5e-3 rad off the
-/// path, this sequence ≤ 2e-5 rad.
-pub fn refine(p: &Problem, s: &Solution, cfg: &SolverConfig) -> Solution {
-    let s = solver::polish(p, cfg, s, 1e5, 6);
-    let s = solver::polish(p, cfg, &s, 1e5, 6);
-    solver::polish(p, cfg, &s, 1e5, 20)
+/// `polishes` augmented-Lagrangian runs at μ = 1e5 from the solver's multipliers (a restart
+/// resets μ and the Levenberg–Marquardt damping, which one long run lets grow until slow,
+/// flat directions stop moving). The LGP tolerance (1e-3) leaves multipliers and residuals
+/// that the one-step MPC, solved exactly, would otherwise move off (ARCHITECTURE.md has the
+/// measurements).
+pub fn refine(p: &Problem, s: &Solution, cfg: &SolverConfig, r: &RefineConfig) -> Solution {
+    let mut s = s.clone();
+    for _ in 0..r.polishes {
+        s = solver::polish(p, cfg, &s, 1e5, r.rounds, r.max_inner);
+    }
+    s
 }
 
 /// The cost Hessian and gradient of step t with respect to (x_{t−1}, x_t).

@@ -30,7 +30,7 @@ pub struct MpcConfig {
 
 impl Default for MpcConfig {
     fn default() -> Self {
-        Self { max_sqp: 60, tol: 1e-7, trust: 0.2, gamma: 1e-8, elastic: 1e3, elastic_eq: 1e5 }
+        Self { max_sqp: 60, tol: 1e-6, trust: 0.2, gamma: 1e-8, elastic: 1e3, elastic_eq: 1e5 }
     }
 }
 
@@ -266,6 +266,8 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
 pub struct Rollout {
     /// (noisy x_{t−1}, x_t) per step.
     pub steps: Vec<(State, StepResult)>,
+    /// Wall time of each one-step solve (ms).
+    pub step_ms: Vec<f64>,
     pub final_touch_m: f64,
     pub max_violation: f64,
 }
@@ -295,6 +297,7 @@ pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, noise_std: f64, seed
     let mut noise = Noise::new(seed);
     let mut x = p.x0;
     let mut steps = Vec::with_capacity(path.len());
+    let mut step_ms = Vec::with_capacity(path.len());
     let mut max_violation = 0.0f64;
     let mut sc = StepConstraints::default();
     let mut final_touch_m = f64::NAN;
@@ -308,7 +311,9 @@ pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, noise_std: f64, seed
         // Warm start: the nominal motion of this step applied to the (noisy) state.
         let nominal = path[t - 1] - p.prev(path, t);
         let init = xp + nominal;
+        let started = std::time::Instant::now();
         let r = one_step(p, t, &xp, &init, &Tail::of(p, ctg, path, t), cfg);
+        step_ms.push(started.elapsed().as_secs_f64() * 1e3);
         max_violation = max_violation.max(r.eq_violation).max(r.ineq_violation);
         if t == path.len() {
             p.constraints(t, &xp, &r.x, None, &mut sc);
@@ -317,5 +322,5 @@ pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, noise_std: f64, seed
         x = r.x;
         steps.push((xp, r));
     }
-    Rollout { steps, final_touch_m, max_violation }
+    Rollout { steps, step_ms, final_touch_m, max_violation }
 }

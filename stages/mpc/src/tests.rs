@@ -20,7 +20,7 @@ fn polished_with_cost_to_go(p: &Problem) -> Option<(Solution, crate::kodp::CostT
     if s.status != Status::Feasible {
         return None;
     }
-    let s = crate::kodp::refine(p, &s, &SolverConfig::default());
+    let s = crate::kodp::refine(p, &s, &SolverConfig::default(), &crate::kodp::RefineConfig::default());
     let v = cost_to_go(p, &s.path, &s.multipliers, &KodpConfig::default()).expect("the cost-to-go's blocks are positive definite");
     Some((s, v))
 }
@@ -30,7 +30,7 @@ fn polished_with_cost_to_go(p: &Problem) -> Option<(Solution, crate::kodp::CostT
 fn reoptimised_tail_cost(p: &Problem, s: &Solution, t: usize, start: State) -> Option<f64> {
     let tail = p.tail(t - 1, start);
     let init = Solution { path: s.path[t - 1..].to_vec(), multipliers: s.multipliers.tail(t - 1), history: Vec::new(), ..s.clone() };
-    let r = solver::polish(&tail, &SolverConfig::default(), &init, 1e3, 6);
+    let r = solver::polish(&tail, &SolverConfig::default(), &init, 1e3, 6, 50);
     (r.status == Status::Feasible).then(|| tail.path_cost(&r.path))
 }
 

@@ -73,17 +73,10 @@ impl Recording {
 
     /// The arms (as their collision capsules), the stick and the goal, for one configuration.
     pub fn log_scene(&self, scene: &Scene, robot: &RobotState, stick: &StickPose) -> Result<(), VizError> {
+        let colours = [rerun::Color::from_rgb(200, 200, 230), rerun::Color::from_rgb(230, 210, 200), rerun::Color::from_rgb(40, 170, 60)];
+        self.log_bodies("world", scene, robot, stick, colours)?;
         let r = &self.stream;
-        let caps = arm_capsules(robot);
-        for arm in Arm::BOTH {
-            let mine: Vec<_> = caps.iter().filter(|c| matches!(c.body, Body::Link { arm: a, .. } if a == arm)).collect();
-            let path = format!("world/arms/{}", if arm == Arm::Left { "left" } else { "right" });
-            let colour = if arm == Arm::Left { rerun::Color::from_rgb(200, 200, 230) } else { rerun::Color::from_rgb(230, 210, 200) };
-            r.log(path.as_str(), &capsules(mine.iter().map(|c| (c.a, c.b, c.radius_m)), colour).with_labels(mine.iter().map(|c| c.name())))
-                .map_err(|e| self.err(e))?;
-        }
         let (e1, e2) = stick.ends(robot, scene);
-        r.log("world/stick", &capsules([(e2, e1, scene.stick_radius_m)], rerun::Color::from_rgb(40, 170, 60))).map_err(|e| self.err(e))?;
         r.log(
             "world/stick/ends",
             &rerun::Points3D::new([to_f32(&e1), to_f32(&e2)]).with_labels(["end 1", "end 2"]).with_radii([0.012]),
@@ -97,6 +90,27 @@ impl Recording {
                 .with_colors([rerun::Color::from_rgb(220, 30, 30)]),
         )
         .map_err(|e| self.err(e))
+    }
+
+    /// A second, translucent copy of the arms and the stick under `world/<name>` (a nominal
+    /// path beside the executed one).
+    pub fn log_ghost(&self, name: &str, scene: &Scene, robot: &RobotState, stick: &StickPose) -> Result<(), VizError> {
+        let grey = rerun::Color::from_unmultiplied_rgba(120, 120, 120, 90);
+        self.log_bodies(&format!("world/{name}"), scene, robot, stick, [grey, grey, rerun::Color::from_unmultiplied_rgba(40, 170, 60, 90)])
+    }
+
+    /// The arms' capsules under `<root>/arms/{left,right}` and the stick under `<root>/stick`.
+    fn log_bodies(&self, root: &str, scene: &Scene, robot: &RobotState, stick: &StickPose, colours: [rerun::Color; 3]) -> Result<(), VizError> {
+        let r = &self.stream;
+        let caps = arm_capsules(robot);
+        for (arm, colour) in Arm::BOTH.into_iter().zip(colours) {
+            let mine: Vec<_> = caps.iter().filter(|c| matches!(c.body, Body::Link { arm: a, .. } if a == arm)).collect();
+            let path = format!("{root}/arms/{}", if arm == Arm::Left { "left" } else { "right" });
+            r.log(path.as_str(), &capsules(mine.iter().map(|c| (c.a, c.b, c.radius_m)), colour).with_labels(mine.iter().map(|c| c.name())))
+                .map_err(|e| self.err(e))?;
+        }
+        let (e1, e2) = stick.ends(robot, scene);
+        r.log(format!("{root}/stick"), &capsules([(e2, e1, scene.stick_radius_m)], colours[2])).map_err(|e| self.err(e))
     }
 
     /// A text document at `path` (a title or a summary).
