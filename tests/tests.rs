@@ -188,9 +188,7 @@ fn lgp_solutions_are_identical_across_job_counts_and_complete() {
         let timelines = String::from_utf8_lossy(&timelines.stdout);
         assert!(timelines.contains("step") && timelines.contains("iteration"), "{f}: timelines step and iteration");
     }
-    use polars::prelude::*;
-    let glob = format!("{}/*-0000?.parquet", dir.display());
-    let df = LazyFrame::scan_parquet(PlRefPath::new(&glob), Default::default()).unwrap().collect().unwrap();
+    let df = polars_read(dir, |f| f.ends_with(".parquet") && !f.ends_with(".times.parquet"));
     assert_eq!(df.height(), 30, "3 scenes × 10 skeletons");
     for c in ["split", "scene", "skeleton", "length", "status", "feasible", "cost", "z", "eq_violation", "ineq_violation", "touch_distance_m", "min_distance_m", "iterations", "init", "steps", "q", "s", "grasp_s", "multiplier_step", "multiplier_row", "multiplier"] {
         assert!(df.column(c).is_ok(), "column {c} missing");
@@ -223,6 +221,21 @@ fn a_killed_run_resumes_from_committed_shards_with_identical_bytes() {
     assert!(hidden_entries(&store.join("scenes")).is_empty(), "partial directories left: {:?}", hidden_entries(&store.join("scenes")));
     let runs = ok(sb.tampkit(&["runs"]));
     assert!(runs.contains("died"), "the killed run is shown as died: {runs}");
+}
+
+/// The Parquet files of `dir` whose names pass `keep`, read by polars (eagerly, file by file,
+/// then stacked: the tests need polars' Parquet reader, not its query engine).
+fn polars_read(dir: &Path, keep: impl Fn(&str) -> bool) -> polars::prelude::DataFrame {
+    use polars::prelude::*;
+    let mut names: Vec<String> = std::fs::read_dir(dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).filter(|n| keep(n)).collect();
+    names.sort();
+    assert!(!names.is_empty(), "no matching Parquet file in {}", dir.display());
+    let mut frames = names.iter().map(|n| ParquetReader::new(std::fs::File::open(dir.join(n)).unwrap()).finish().unwrap());
+    let mut df = frames.next().unwrap();
+    for f in frames {
+        df.vstack_mut(&f).unwrap();
+    }
+    df
 }
 
 /// Starts `tampkit run` with every shard slowed down, so that a test can interrupt it.
@@ -296,11 +309,9 @@ fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
     assert_eq!(data_files(&artifact_dirs(&store, "mpc")[0]), files, "the resumed artifact's shards are byte-identical");
 
     // polars: row count = Σ rollout lengths; the documented columns.
-    use polars::prelude::*;
-    let scan = |pattern: &str| LazyFrame::scan_parquet(PlRefPath::new(&format!("{}/{pattern}", dir.display())), Default::default()).unwrap().collect().unwrap();
-    let transitions = scan("*-0000?.parquet");
-    let rollouts = scan("*.rollouts.parquet");
-    let steps = rollouts.column("steps").unwrap().u32().unwrap().sum().unwrap() as u64;
+    let transitions = polars_read(&dir, |f| f.ends_with(".parquet") && f.matches('.').count() == 1);
+    let rollouts = polars_read(&dir, |f| f.ends_with(".rollouts.parquet"));
+    let steps: u64 = rollouts.column("steps").unwrap().u32().unwrap().into_no_null_iter().map(u64::from).sum();
     assert!(rollouts.height() >= 8, "rollouts: {}", rollouts.height());
     assert_eq!(transitions.height() as u64, steps, "transition rows = Σ rollout lengths");
     for c in ["split", "scene", "skeleton", "rollout", "t", "phase", "q_prev", "s_prev", "dq", "s", "v", "step_cost", "z", "hess_v", "hess_f", "hess_h", "eq_violation", "ineq_violation", "interior_violation", "sqp_iterations"] {
@@ -461,13 +472,11 @@ fn force_recomputes_and_out_links_the_artifacts() {
 
 #[test]
 fn polars_reads_the_scenes_artifact_with_the_documented_columns() {
-    use polars::prelude::*;
     let sb = Sandbox::new();
     let exp = sb.experiment("small.toml", SMALL);
     ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
     let dir = artifact_dirs(&sb.store(), "scenes").remove(0);
-    let pattern = format!("{}/*.parquet", dir.display());
-    let df = LazyFrame::scan_parquet(PlRefPath::new(pattern.as_str()), ScanArgsParquet::default()).unwrap().collect().unwrap();
+    let df = polars_read(&dir, |f| f.ends_with(".parquet"));
     let names: Vec<String> = df.get_column_names().iter().map(|s| s.to_string()).collect();
     assert_eq!(
         names,
@@ -506,11 +515,14 @@ fn polars_reads_the_scenes_artifact_with_the_documented_columns() {
     let goal_pixels: Vec<usize> = (0..goal.len()).map(|i| goal.get_as_series(i).unwrap().bool().unwrap().sum().unwrap_or(0) as usize).collect();
     assert!(goal_pixels.iter().all(|n| *n > 0), "every goal is seen by the camera: {goal_pixels:?}");
     assert_eq!(df.height(), 56);
-    let per_split = df.clone().lazy().group_by([col("split")]).agg([len().alias("n")]).sort(["split"], Default::default()).collect().unwrap();
-    let n: Vec<u32> = per_split.column("n").unwrap().u32().unwrap().into_no_null_iter().collect();
-    assert_eq!(n, [8, 40, 8], "test, train, val");
+    let mut per_split: BTreeMap<String, usize> = BTreeMap::new();
+    let split = df.column("split").unwrap();
+    for i in 0..df.height() {
+        *per_split.entry(split.get(i).unwrap().str_value().to_string()).or_default() += 1;
+    }
+    assert_eq!(per_split.into_iter().collect::<Vec<_>>(), [("test".to_string(), 8), ("train".to_string(), 40), ("val".to_string(), 8)]);
     let x = df.column("goal_x_m").unwrap().f64().unwrap();
-    assert!(x.min().unwrap() >= -0.9 && x.max().unwrap() <= 0.9);
+    assert!(x.into_no_null_iter().all(|v| (-0.9..=0.9).contains(&v)));
 }
 
 #[test]
