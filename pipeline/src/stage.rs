@@ -228,13 +228,27 @@ pub fn read_table<T>(
     def: &schemas::SchemaDef,
     decode: impl Fn(&schemas::RecordBatch) -> schemas::Result<Vec<T>>,
 ) -> Result<Vec<T>, StageError> {
-    let err = |e: schemas::SchemaError| StageError::Input { artifact: artifact.manifest.stage.clone(), message: e.to_string() };
     let mut out = Vec::new();
     for f in artifact.files_ending(".parquet") {
-        let path = verified_input(artifact, f)?;
-        for b in schemas::read_batches(&path, def).map_err(err)? {
-            out.extend(decode(&b).map_err(err)?);
-        }
+        out.extend(read_file(artifact, &f.name, def, &decode)?);
+    }
+    Ok(out)
+}
+
+/// Reads the rows of the one file `name` of an input artifact, hash- and schema-checked.
+pub fn read_file<T>(
+    artifact: &Artifact,
+    name: &str,
+    def: &schemas::SchemaDef,
+    decode: impl Fn(&schemas::RecordBatch) -> schemas::Result<Vec<T>>,
+) -> Result<Vec<T>, StageError> {
+    let stage = &artifact.manifest.stage;
+    let err = |message: String| StageError::Input { artifact: stage.clone(), message };
+    let file = artifact.manifest.files.iter().find(|f| f.name == name).ok_or_else(|| err(format!("no file `{name}` in the {stage} artifact")))?;
+    let path = verified_input(artifact, file)?;
+    let mut out = Vec::new();
+    for b in schemas::read_batches(&path, def).map_err(|e| err(e.to_string()))? {
+        out.extend(decode(&b).map_err(|e| err(e.to_string()))?);
     }
     Ok(out)
 }

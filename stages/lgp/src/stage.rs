@@ -266,17 +266,7 @@ impl Stage for Lgp {
         let skeletons = crate::read_skeletons(ctx.inputs.get("skeletons")?)?;
         let scenes_art = ctx.inputs.get("scenes")?;
         let name = ctx.shard.params["file"].as_str().unwrap_or_default();
-        let file = scenes_art
-            .files_ending(".parquet")
-            .into_iter()
-            .find(|f| f.name == name)
-            .ok_or_else(|| StageError::Input { artifact: "scenes".into(), message: format!("no file `{name}` in the scenes artifact") })?;
-        let path = pipeline::stage::verified_input(scenes_art, file)?;
-        let bad = |e: schemas::SchemaError| StageError::Input { artifact: "scenes".into(), message: e.to_string() };
-        let mut scenes = Vec::new();
-        for b in schemas::read_batches(&path, &schemas::scenes::schema()).map_err(bad)? {
-            scenes.extend(schemas::scenes::from_batch(&b).map_err(bad)?);
-        }
+        let scenes = pipeline::stage::read_file(scenes_art, name, &schemas::scenes::schema(), schemas::scenes::from_batch)?;
         let mut rows = Vec::with_capacity(scenes.len() * skeletons.len());
         let mut times = Vec::with_capacity(rows.capacity());
         for scene in &scenes {
@@ -319,14 +309,9 @@ impl Stage for Lgp {
 
 /// Reads every solution of an `lgp` artifact (hash-checked, schema-checked), in shard order.
 pub fn read_solutions(artifact: &pipeline::store::Artifact) -> Result<Vec<SolutionRow>, StageError> {
-    let files: Vec<_> = artifact.files_ending(".parquet").into_iter().filter(|f| !f.name.ends_with(".times.parquet")).collect();
-    let err = |e: schemas::SchemaError| StageError::Input { artifact: "lgp".into(), message: e.to_string() };
     let mut out = Vec::new();
-    for f in files {
-        let path = pipeline::stage::verified_input(artifact, f)?;
-        for b in schemas::read_batches(&path, &table::schema()).map_err(err)? {
-            out.extend(table::from_batch(&b).map_err(err)?);
-        }
+    for f in artifact.files_ending(".parquet").into_iter().filter(|f| !f.name.ends_with(".times.parquet")) {
+        out.extend(pipeline::stage::read_file(artifact, &f.name, &table::schema(), table::from_batch)?);
     }
     Ok(out)
 }

@@ -99,21 +99,8 @@ impl<'a> TrajectoryReader<'a> {
         let mask = ProjectionMask::roots(builder.parquet_schema(), roots);
         self.reader = Some(builder.with_projection(mask).with_batch_size(self.batch_size).build().map_err(|e| input("mpc", format!("{p}: {e}")))?);
         // The scenes shard of the same name: only its images are kept.
-        let scenes_file = self
-            .scenes
-            .manifest
-            .files
-            .iter()
-            .find(|s| s.name == f.name)
-            .ok_or_else(|| input("scenes", format!("no file `{}` for the transitions shard of that name", f.name)))?;
-        let spath = pipeline::stage::verified_input(self.scenes, scenes_file)?;
-        let bad = |e: schemas::SchemaError| input("scenes", e.to_string());
-        self.images.clear();
-        for b in schemas::read_batches(&spath, &schemas::scenes::schema()).map_err(bad)? {
-            for row in schemas::scenes::from_batch(&b).map_err(bad)? {
-                self.images.insert((row.split, row.scene), Arc::new(row.images));
-            }
-        }
+        let scenes = pipeline::stage::read_file(self.scenes, &f.name, &schemas::scenes::schema(), schemas::scenes::from_batch)?;
+        self.images = scenes.into_iter().map(|row| ((row.split, row.scene), Arc::new(row.images))).collect();
         self.file_name = f.name;
         Ok(true)
     }

@@ -230,24 +230,6 @@ pub fn lgp_config_of(artifact: &pipeline::store::Artifact) -> Result<LgpConfig, 
     LgpConfig::from_config(&c).map_err(|e| StageError::Input { artifact: "lgp".into(), message: format!("its manifest's config: {e}") })
 }
 
-/// The rows of the one file `name` of an artifact, hash- and schema-checked.
-fn read_file<T>(artifact: &pipeline::store::Artifact, name: &str, def: &schemas::SchemaDef, rows: fn(&schemas::RecordBatch) -> schemas::Result<Vec<T>>) -> Result<Vec<T>, StageError> {
-    let stage = artifact.manifest.stage.clone();
-    let file = artifact
-        .manifest
-        .files
-        .iter()
-        .find(|f| f.name == name)
-        .ok_or_else(|| StageError::Input { artifact: stage.clone(), message: format!("no file `{name}`") })?;
-    let path = pipeline::stage::verified_input(artifact, file)?;
-    let bad = |e: schemas::SchemaError| StageError::Input { artifact: stage.clone(), message: e.to_string() };
-    let mut out = Vec::new();
-    for b in schemas::read_batches(&path, def).map_err(bad)? {
-        out.extend(rows(&b).map_err(bad)?);
-    }
-    Ok(out)
-}
-
 impl Stage for Mpc {
     fn name(&self) -> &'static str {
         "mpc"
@@ -276,9 +258,9 @@ impl Stage for Mpc {
         let lgp_cfg = lgp_config_of(lgp_art)?;
         let skeletons = lgp::read_skeletons(ctx.inputs.get("skeletons")?)?;
         let name = ctx.shard.params["file"].as_str().unwrap_or_default();
-        let solutions = read_file(lgp_art, name, &schemas::solutions::schema(), schemas::solutions::from_batch)?;
+        let solutions = pipeline::stage::read_file(lgp_art, name, &schemas::solutions::schema(), schemas::solutions::from_batch)?;
         // The scenes shard of the same id holds these solutions' scenes.
-        let scenes = read_file(ctx.inputs.get("scenes")?, name, &schemas::scenes::schema(), schemas::scenes::from_batch)?;
+        let scenes = pipeline::stage::read_file(ctx.inputs.get("scenes")?, name, &schemas::scenes::schema(), schemas::scenes::from_batch)?;
         let scene_of: BTreeMap<(&str, u32), &SceneRow> = scenes.iter().map(|s| ((s.split.as_str(), s.scene), s)).collect();
         let (mut transitions, mut summaries, mut times) = (Vec::new(), Vec::new(), Vec::new());
         for row in solutions.iter().filter(|r| r.feasible) {
