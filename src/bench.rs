@@ -66,6 +66,26 @@ pub fn mpc(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
                 }
             };
             prepare_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            // What the noiseless rollout leaves the path for: the refined solution's
+            // stationarity ‖∇L‖∞, and the largest one-step deviation from x*_t when started
+            // at the nominal x*_{t−1} (no accumulation).
+            let diagnosis = if each {
+                let (gl, _) = lgp::solver::lagrangian_gradient(&pre.problem, &pre.solution.path, &pre.solution.multipliers);
+                let grad_l = gl.iter().flat_map(|x| x.iter()).fold(0.0f64, |m, a| m.max(a.abs()));
+                let path = &pre.solution.path;
+                let (mut open_loop, mut worst_t) = (0.0f64, 0);
+                for t in 1..=path.len() {
+                    let tail = mpc::onestep::Tail::of(&pre.problem, &pre.ctg, path, t);
+                    let r = mpc::onestep::one_step(&pre.problem, t, pre.problem.prev(path, t), &path[t - 1], &tail, &mcfg.mpc);
+                    let d = (r.x - path[t - 1]).rows(0, world::DOF).amax();
+                    if d > open_loop {
+                        (open_loop, worst_t) = (d, t);
+                    }
+                }
+                format!(", |∇L| {grad_l:.1e}, tilt {:.1e}, open-loop step deviation {open_loop:.1e} rad (t {worst_t})", pre.ctg.tilt)
+            } else {
+                String::new()
+            };
             for k in 0..mcfg.rollouts as u32 {
                 let t0 = std::time::Instant::now();
                 let r = mpc::onestep::rollout(&pre.problem, &pre.solution.path, &pre.ctg, mcfg.noise_std, mpc::stage::rollout_seed(scene, sk.skeleton, k), &mcfg.mpc);
@@ -77,7 +97,7 @@ pub fn mpc(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
                 deviations.push(s.max_deviation_rad);
                 if each || !s.completed {
                     println!(
-                        "  scene {:>4} sk {:>2} {:<40} rollout {k}: {} final touch {:.2} mm, eq {:.1e}, ineq {:.1e}, interior {:.1e}, deviation {:.2e} rad, cost {:.4} (nominal {:.4})",
+                        "  scene {:>4} sk {:>2} {:<40} rollout {k}: {} final touch {:.2} mm, eq {:.1e}, ineq {:.1e}, interior {:.1e}, deviation {:.2e} rad, cost {:.4} (nominal {:.4}){diagnosis}",
                         scene.scene,
                         sk.skeleton,
                         sk.actions.join(" "),
@@ -106,7 +126,13 @@ pub fn mpc(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
     println!("  one-step solve: median {:.3} ms, p90 {:.3} ms, max {:.3} ms over {steps} steps", pct(&mut step_ms, 0.5), pct(&mut step_ms, 0.9), pct(&mut step_ms, 1.0));
     println!("  refine + cost-to-go per feasible pair: median {:.2} ms, p90 {:.2} ms", pct(&mut prepare_ms, 0.5), pct(&mut prepare_ms, 0.9));
     println!("  rollout: median {:.2} ms; lgp solve: median {:.2} ms", pct(&mut rollout_ms, 0.5), pct(&mut lgp_ms, 0.5));
-    println!("  largest deviation from the path per rollout: median {:.2e} rad, max {:.2e} rad", pct(&mut deviations, 0.5), pct(&mut deviations, 1.0));
+    let within = deviations.iter().filter(|d| **d <= 1e-3).count();
+    println!(
+        "  largest deviation from the path per rollout: median {:.2e} rad, max {:.2e} rad; within 1e-3 rad: {within} of {}",
+        pct(&mut deviations, 0.5),
+        pct(&mut deviations, 1.0),
+        deviations.len()
+    );
     let sum = |v: &[f64]| v.iter().sum::<f64>() / 1e3;
     let total = sum(&lgp_ms) + sum(&prepare_ms) + sum(&rollout_ms);
     println!("  totals: lgp {:.2} s, refine + cost-to-go {:.2} s, rollouts {:.2} s", sum(&lgp_ms), sum(&prepare_ms), sum(&rollout_ms));

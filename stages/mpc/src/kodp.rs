@@ -8,11 +8,13 @@
 //! multipliers λ_r from the solver, and the η-penalty keeps the linearised constraints
 //! (paper §V-B's η‖h‖²); γI regularises δx_t's block. Minimising over δx_t (a Schur
 //! complement) leaves V_t as a quadratic in δx_{t−1}: value, gradient p_t, Hessian P_t.
-//! V_{KT+1} = 0. The multipliers' term makes the model the Lagrangian's, whose gradient along
-//! a stationary solution vanishes except towards the fixed x_{t−1}.
+//! V_{KT+1} = 0 before its tilt. The multipliers' term makes the model the Lagrangian's, whose
+//! gradient along a stationary solution vanishes except towards the fixed x_{t−1}. A refined
+//! solution is stationary only up to a residual; each V_{t+1} takes it as a linear tilt (see
+//! [`cost_to_go`]), so that the path is the model's exact stationary point.
 
 use lgp::nlp::{Problem, State, StepConstraints, NX};
-use lgp::solver::{self, Multipliers, Solution, SolverConfig};
+use lgp::solver::{self, Multipliers, Solution, SolverConfig, Status};
 use nalgebra::{SMatrix, SVector};
 use world::DOF;
 
@@ -36,10 +38,13 @@ impl Default for KodpConfig {
 /// V_t around the solution for t = 1..=KT+1 (index t − 1), as a function of x_{t−1}.
 #[derive(Debug, Clone)]
 pub struct CostToGo {
-    /// V_t(x*_{t−1}) = Σ_{τ ≥ t} f_τ(x*) plus the model's constant correction.
+    /// V_t(x*_{t−1}) = Σ_{τ ≥ t} f_τ(x*).
     pub value: Vec<f64>,
     pub gradient: Vec<State>,
     pub hessian: Vec<Block>,
+    /// The largest entry of the stationarity residuals taken into the gradients (see
+    /// [`cost_to_go`]): how far the refined path is from an exact stationary point.
+    pub tilt: f64,
 }
 
 impl CostToGo {
@@ -76,10 +81,23 @@ impl Default for RefineConfig {
 pub fn refine(p: &Problem, s: &Solution, cfg: &SolverConfig, r: &RefineConfig) -> Solution {
     let mut s = s.clone();
     for _ in 0..r.polishes {
-        s = solver::polish(p, cfg, &s, 1e5, r.rounds, r.max_inner);
+        // A polish that ends its rounds before it is feasible again is set aside.
+        let polished = solver::polish(p, cfg, &s, 1e5, r.rounds, r.max_inner);
+        if polished.status != Status::Feasible {
+            break;
+        }
+        s = polished;
     }
-    s
+    let (path, v) = solver::project(p, &s.path, &s.multipliers, PROJECT_ITERATIONS, PROJECT_TOL);
+    let status = if v.eq <= cfg.eq_tol && v.ineq <= cfg.ineq_tol { Status::Feasible } else { Status::Infeasible };
+    Solution { status, cost: p.path_cost(&path), eq_violation: v.eq, ineq_violation: v.ineq, path, ..s }
 }
+
+/// The refined path's constraints are met to this (the LGP's 1e-3 would leave the one-step
+/// MPC, which meets them exactly, centimetres off the path along cost-flat directions) …
+pub const PROJECT_TOL: f64 = 1e-9;
+/// … within this many Gauss–Newton projection steps (evaluations).
+pub const PROJECT_ITERATIONS: usize = 8;
 
 /// The cost Hessian and gradient of step t with respect to (x_{t−1}, x_t).
 fn cost_expansion(p: &Problem, t: usize, xp: &State, x: &State) -> (SMatrix<f64, { 2 * NX }, { 2 * NX }>, SVector<f64, { 2 * NX }>) {
@@ -105,8 +123,8 @@ pub fn cost_to_go(p: &Problem, path: &[State], mult: &Multipliers, cfg: &KodpCon
     let mut value = vec![0.0; n + 1];
     let mut gradient = vec![State::zeros(); n + 1];
     let mut hessian = vec![Block::zeros(); n + 1];
-    let mut constant = 0.0;
     let mut tail_cost = 0.0;
+    let mut tilt = 0.0f64;
     let mut sc = StepConstraints::default();
     for t in (1..=n).rev() {
         let i = t - 1;
@@ -125,19 +143,24 @@ pub fn cost_to_go(p: &Problem, path: &[State], mult: &Multipliers, cfg: &KodpCon
         for k in 0..NX {
             hcc[(k, k)] += cfg.gamma;
         }
-        let gc: State = g.fixed_rows::<NX>(NX).into_owned() + gradient[t];
+        // gc is step t's stationarity residual at x*_t: ∇_{x_t}(f_t + λ_t·h_t) + ∇V_{t+1}. The
+        // refined path is stationary only up to it, and where the path has cost-flat
+        // directions (the arms' null space at a grasp, weighted by the homing cost alone) a
+        // residual of 1e-4 moves the one-step MPC by centimetres, which its feedback never
+        // takes back. So V_{t+1} takes the tilt −gcᵀ(x_t − x*_t): V is then the exact model of
+        // the problem whose costs are tilted by the path's residuals, the refined path is its
+        // stationary point (no feed-forward term: gc = 0), and the MPC has it as its fixed point.
+        let residual: State = g.fixed_rows::<NX>(NX).into_owned() + gradient[t];
+        tilt = tilt.max(residual.amax());
+        gradient[t] -= residual;
+        // With gc = 0 the minimiser over δx_t is −K δx_{t−1} and V_t(x*_{t−1}) is the tail's cost.
         let hpc: Block = h.fixed_view::<NX, NX>(0, NX).into_owned();
         let hpp: Block = h.fixed_view::<NX, NX>(0, 0).into_owned();
-        let gp: State = g.fixed_rows::<NX>(0).into_owned();
-        let chol = hcc.cholesky()?;
-        let k_mat = chol.solve(&hpc.transpose());
-        let k_vec = chol.solve(&gc);
-        let mut pt = hpp - hpc * k_mat;
-        pt = 0.5 * (pt + pt.transpose());
-        hessian[i] = pt;
-        gradient[i] = gp - hpc * k_vec;
-        constant -= 0.5 * gc.dot(&k_vec);
-        value[i] = tail_cost + constant;
+        let k_mat = hcc.cholesky()?.solve(&hpc.transpose());
+        let pt = hpp - hpc * k_mat;
+        hessian[i] = 0.5 * (pt + pt.transpose());
+        gradient[i] = g.fixed_rows::<NX>(0).into_owned();
+        value[i] = tail_cost;
     }
-    Some(CostToGo { value, gradient, hessian })
+    Some(CostToGo { value, gradient, hessian, tilt })
 }

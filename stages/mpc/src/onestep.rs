@@ -160,13 +160,39 @@ fn inherited_penetrations(p: &Problem, t: usize, x_prev: &State, x_prev_star: &S
     noisy
 }
 
+/// Equality rows' ids in the nominal slack (apart from the inequalities').
+const ID_EQ_SLACK: u32 = 1 << 30;
+
+/// The rows the nominal step (x*_{t−1}, x*_t) violates, with their values. The
+/// refined path meets its constraints to 1e-9 wherever they can be met; what is left is a
+/// row the path cannot meet and the LGP accepted within its tolerance (1e-3): the interior
+/// points of the step that lifts the stick, next to the grasp where it rests on the table
+/// closer than the stick–table margin, or a grasp equality the projection's steps could not
+/// take further without breaking that row. The one-step problem holds such a row to the
+/// nominal's own level, so that the nominal stays a feasible point of it.
+fn nominal_slack(p: &Problem, t: usize, x_prev_star: &State, x_star: &State) -> Vec<(u32, f64)> {
+    let mut sc = StepConstraints::default();
+    p.constraints_with(t, x_prev_star, x_star, None, false, &mut sc);
+    let eq = sc.eq.iter().filter(|r| r.value != 0.0).map(|r| (r.id + ID_EQ_SLACK, r.value));
+    sc.ineq.iter().filter(|r| r.value > 0.0).map(|r| (r.id, r.value)).chain(eq).collect()
+}
+
 /// The step's constraints at x with every interior collision row shifted by the share of
 /// x_{t−1}'s own penetration of that pair that the straight joint-space interpolation carries
 /// to it (weight w on x_{t−1}): noise that put a finger 2 cm into the stick leaves the interior
 /// points next to x_{t−1} inside it whatever x_t is, and no x_t may be asked to undo that. The
 /// rows then bound the penetration the step adds.
-fn step_constraints(p: &Problem, t: usize, x_prev: &State, x: &State, inherited: &[(u32, f64)], sc: &mut StepConstraints) {
-    p.constraints(t, x_prev, x, None, sc);
+/// `grad`: whether the rows' gradients are wanted (not for merit evaluations).
+/// `nominal`: the inequality rows that the nominal step (x*_{t−1}, x*_t) itself violates, by
+/// how much (see [`nominal_slack`]); they are held to that level.
+fn step_constraints(p: &Problem, t: usize, x_prev: &State, x: &State, inherited: &[(u32, f64)], nominal: &[(u32, f64)], grad: bool, sc: &mut StepConstraints) {
+    p.constraints_with(t, x_prev, x, None, grad, sc);
+    let eq = sc.eq.iter_mut().map(|r| (r.id + ID_EQ_SLACK, r));
+    for (id, r) in eq.chain(sc.ineq.iter_mut().map(|r| (r.id, r))) {
+        if let Some(&(_, v)) = nominal.iter().find(|(q, _)| *q == id) {
+            r.value -= v;
+        }
+    }
     if inherited.is_empty() {
         return;
     }
@@ -190,6 +216,7 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
     let mut qp_solved = true;
     let mut trust = cfg.trust;
     let inherited = inherited_penetrations(p, t, x_prev, tail.x_prev_star);
+    let nominal = nominal_slack(p, t, tail.x_prev_star, tail.x_star);
     for _ in 0..cfg.max_sqp {
         iterations += 1;
         // The objective's gradient and Hessian at x (the cost is quadratic in x_t).
@@ -202,7 +229,7 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
         for k in 0..NX {
             hess[(k, k)] += cfg.gamma;
         }
-        step_constraints(p, t, x_prev, &x, &inherited, &mut sc);
+        step_constraints(p, t, x_prev, &x, &inherited, &nominal, true, &mut sc);
         let qp = ElasticQp::new(&sc, trust);
         let pm = csc_upper(qp.nv, &hess);
         let mut q: Vec<f64> = grad.iter().copied().collect();
@@ -222,13 +249,17 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
         // Backtracking on the ℓ1 merit f + V + ρ_h Σ|h| + ρ Σ max(0, g), the QP's own elastic
         // weights (its multipliers are bounded by them, so the merit is exact), so that
         // conflicting linearisations cannot make the iteration cycle.
-        let merit = |x: &State, sc: &mut StepConstraints| {
-            step_constraints(p, t, x_prev, x, &inherited, sc);
+        let merit_of = |x: &State, sc: &StepConstraints| {
             let eq: f64 = sc.eq.iter().map(|r| r.value.abs()).sum();
             let ineq: f64 = sc.ineq.iter().map(|r| r.value.max(0.0)).sum();
             p.cost(t, x_prev, x) + tail.eval(x) + cfg.elastic_eq * eq + cfg.elastic * ineq
         };
-        let m0 = merit(&x, &mut sc);
+        // At x from the rows the QP was built from; trial points without gradients.
+        let m0 = merit_of(&x, &sc);
+        let merit = |x: &State, sc: &mut StepConstraints| {
+            step_constraints(p, t, x_prev, x, &inherited, &nominal, false, sc);
+            merit_of(x, sc)
+        };
         let mut alpha = 1.0;
         let mut moved = false;
         for _ in 0..10 {
@@ -252,7 +283,8 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
             break;
         }
     }
-    step_constraints(p, t, x_prev, &x, &inherited, &mut sc);
+    // Reported against the rows themselves, not the nominal's slack.
+    step_constraints(p, t, x_prev, &x, &inherited, &[], false, &mut sc);
     let eq_violation = sc.eq.iter().fold(0.0f64, |m, r| m.max(r.value.abs()));
     // Interior collision points of the step are reported apart (beyond their inherited share).
     let ineq_violation = sc.ineq.iter().filter(|r| r.id < ID_COLLISION_MID).fold(0.0f64, |m, r| m.max(r.value));
