@@ -76,7 +76,8 @@ pub fn mpc(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
                 let (mut open_loop, mut worst_t) = (0.0f64, 0);
                 for t in 1..=path.len() {
                     let tail = mpc::onestep::Tail::of(&pre.problem, &pre.ctg, path, t);
-                    let r = mpc::onestep::one_step(&pre.problem, t, pre.problem.prev(path, t), &path[t - 1], &tail, &mcfg.mpc);
+                    let nominal = mpc::onestep::NominalStep::of(&pre.problem, path, t);
+                    let r = mpc::onestep::one_step(&pre.problem, t, pre.problem.prev(path, t), &path[t - 1], &tail, &nominal, &mcfg.mpc);
                     let d = (r.x - path[t - 1]).rows(0, world::DOF).amax();
                     if d > open_loop {
                         (open_loop, worst_t) = (d, t);

@@ -68,16 +68,17 @@ pub struct RefineConfig {
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        Self { polishes: 2, rounds: 6, max_inner: 5 }
+        Self { polishes: 0, rounds: 6, max_inner: 5 }
     }
 }
 
-/// Tightens an LGP solution to the stationary point that the cost-to-go linearises around:
-/// `polishes` augmented-Lagrangian runs at μ = 1e5 from the solver's multipliers (a restart
-/// resets μ and the Levenberg–Marquardt damping, which one long run lets grow until slow,
-/// flat directions stop moving). The LGP tolerance (1e-3) leaves multipliers and residuals
-/// that the one-step MPC, solved exactly, would otherwise move off (ARCHITECTURE.md has the
-/// measurements).
+/// Makes an LGP solution the point the cost-to-go linearises around: `polishes`
+/// augmented-Lagrangian runs at μ = 1e5 from the solver's multipliers (none by default; a
+/// restart resets μ and the Levenberg–Marquardt damping, which one long run lets grow until
+/// slow, flat directions stop moving), then the projection onto the constraints
+/// ([`solver::project`]): the LGP tolerance (1e-3) leaves rows that the one-step MPC, which
+/// meets them exactly, would move centimetres off the path to meet. The stationarity that
+/// this leaves is the cost-to-go's tilt ([`cost_to_go`]). ARCHITECTURE.md has the measurements.
 pub fn refine(p: &Problem, s: &Solution, cfg: &SolverConfig, r: &RefineConfig) -> Solution {
     let mut s = s.clone();
     for _ in 0..r.polishes {

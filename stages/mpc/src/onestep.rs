@@ -141,20 +141,39 @@ impl ElasticQp {
     }
 }
 
-/// The collision penetration, max(0, margin − d) per body pair, that the noise added to
-/// x_{t−1} over the nominal x*_{t−1} (which may itself sit at d < margin: a stick resting on the
-/// table at the step that lifts it): (pair, extra penetration).
-fn inherited_penetrations(p: &Problem, t: usize, x_prev: &State, x_prev_star: &State) -> Vec<(u32, f64)> {
-    let penetrations = |x: &State| {
-        let mut sc = StepConstraints::default();
-        p.constraints_with(t, x, x, None, false, &mut sc);
-        sc.ineq.retain(|r| (ID_COLLISION..ID_COLLISION_MID).contains(&r.id) && r.value > 0.0);
-        sc.ineq.iter().map(|r| (r.id - ID_COLLISION, r.value)).collect::<Vec<_>>()
-    };
-    let nominal = penetrations(x_prev_star);
-    let mut noisy = penetrations(x_prev);
+/// The collision penetration, max(0, margin − d), per body pair at x_{t−1} under step t's
+/// mode: (pair, penetration).
+fn penetrations(p: &Problem, t: usize, x: &State) -> Vec<(u32, f64)> {
+    let mut sc = StepConstraints::default();
+    p.constraints_with(t, x, x, None, false, &mut sc);
+    sc.ineq.retain(|r| (ID_COLLISION..ID_COLLISION_MID).contains(&r.id) && r.value > 0.0);
+    sc.ineq.iter().map(|r| (r.id - ID_COLLISION, r.value)).collect()
+}
+
+/// What step t's one-step problem takes from the nominal path; a function of the path alone,
+/// computed once per rollout ([`rollout`]) outside the step's timer, like the cost-to-go.
+#[derive(Debug, Clone, Default)]
+pub struct NominalStep {
+    /// The penetrations of the nominal x*_{t−1} (which may itself sit at d < margin: a stick
+    /// resting on the table at the step that lifts it).
+    penetrations: Vec<(u32, f64)>,
+    /// See [`nominal_slack`].
+    slack: Vec<(u32, f64)>,
+}
+
+impl NominalStep {
+    pub fn of(p: &Problem, path: &[State], t: usize) -> Self {
+        let (xp, x) = (p.prev(path, t), &path[t - 1]);
+        NominalStep { penetrations: penetrations(p, t, xp), slack: nominal_slack(p, t, xp, x) }
+    }
+}
+
+/// The collision penetration per body pair that the noise added to x_{t−1} over the nominal
+/// x*_{t−1}: (pair, extra penetration).
+fn inherited_penetrations(p: &Problem, t: usize, x_prev: &State, nominal: &NominalStep) -> Vec<(u32, f64)> {
+    let mut noisy = penetrations(p, t, x_prev);
     for (pair, pen) in &mut noisy {
-        *pen -= nominal.iter().find(|(q, _)| q == pair).map_or(0.0, |n| n.1);
+        *pen -= nominal.penetrations.iter().find(|(q, _)| q == pair).map_or(0.0, |n| n.1);
     }
     noisy.retain(|(_, pen)| *pen > 0.0);
     noisy
@@ -206,7 +225,7 @@ fn step_constraints(p: &Problem, t: usize, x_prev: &State, x: &State, inherited:
 }
 
 /// Solves step t from `x_prev`, starting at `x_init`.
-pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Tail<'_>, cfg: &MpcConfig) -> StepResult {
+pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Tail<'_>, nominal_step: &NominalStep, cfg: &MpcConfig) -> StepResult {
     let mut x = *x_init;
     let mut sc = StepConstraints::default();
     let settings = DefaultSettingsBuilder::default().verbose(false).max_iter(100).build().expect("clarabel settings");
@@ -215,8 +234,8 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
     let mut iterations = 0;
     let mut qp_solved = true;
     let mut trust = cfg.trust;
-    let inherited = inherited_penetrations(p, t, x_prev, tail.x_prev_star);
-    let nominal = nominal_slack(p, t, tail.x_prev_star, tail.x_star);
+    let inherited = inherited_penetrations(p, t, x_prev, nominal_step);
+    let nominal = &nominal_step.slack;
     for _ in 0..cfg.max_sqp {
         iterations += 1;
         // The objective's gradient and Hessian at x (the cost is quadratic in x_t).
@@ -229,7 +248,7 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
         for k in 0..NX {
             hess[(k, k)] += cfg.gamma;
         }
-        step_constraints(p, t, x_prev, &x, &inherited, &nominal, true, &mut sc);
+        step_constraints(p, t, x_prev, &x, &inherited, nominal, true, &mut sc);
         let qp = ElasticQp::new(&sc, trust);
         let pm = csc_upper(qp.nv, &hess);
         let mut q: Vec<f64> = grad.iter().copied().collect();
@@ -257,7 +276,7 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
         // At x from the rows the QP was built from; trial points without gradients.
         let m0 = merit_of(&x, &sc);
         let merit = |x: &State, sc: &mut StepConstraints| {
-            step_constraints(p, t, x_prev, x, &inherited, &nominal, false, sc);
+            step_constraints(p, t, x_prev, x, &inherited, nominal, false, sc);
             merit_of(x, sc)
         };
         let mut alpha = 1.0;
@@ -333,6 +352,7 @@ pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, noise_std: f64, seed
     let mut max_violation = 0.0f64;
     let mut sc = StepConstraints::default();
     let mut final_touch_m = f64::NAN;
+    let nominal_steps: Vec<NominalStep> = (1..=path.len()).map(|t| NominalStep::of(p, path, t)).collect();
     for t in 1..=path.len() {
         let mut xp = x;
         if noise_std > 0.0 {
@@ -344,7 +364,7 @@ pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, noise_std: f64, seed
         let nominal = path[t - 1] - p.prev(path, t);
         let init = xp + nominal;
         let started = std::time::Instant::now();
-        let r = one_step(p, t, &xp, &init, &Tail::of(p, ctg, path, t), cfg);
+        let r = one_step(p, t, &xp, &init, &Tail::of(p, ctg, path, t), &nominal_steps[t - 1], cfg);
         step_ms.push(started.elapsed().as_secs_f64() * 1e3);
         max_violation = max_violation.max(r.eq_violation).max(r.ineq_violation);
         if t == path.len() {

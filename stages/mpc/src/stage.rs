@@ -120,11 +120,25 @@ pub fn prepare(scene: &SceneRow, skeleton: &schemas::skeletons::SkeletonRow, row
         history: Vec::new(),
         multipliers: row_multipliers(row),
     };
-    // A refinement that loses feasibility (not seen) falls back to the stored solution.
-    let refined = refine(&problem, &stored, &lgp_cfg.solver, &cfg.refine);
-    let solution = if refined.status == Status::Feasible { refined } else { stored };
-    Ok(cost_to_go(&problem, &solution.path, &solution.multipliers, &cfg.kodp).map(|ctg| Prepared { problem, solution, ctg }))
+    // A refinement that loses feasibility (not seen) falls back to the stored solution. Where
+    // the LGP's multipliers leave the path far from stationary (a tilt above MAX_TILT: about
+    // 1 % of pairs), one more polish.
+    let mut r = cfg.refine;
+    loop {
+        let refined = refine(&problem, &stored, &lgp_cfg.solver, &r);
+        let solution = if refined.status == Status::Feasible { refined } else { stored.clone() };
+        let Some(ctg) = cost_to_go(&problem, &solution.path, &solution.multipliers, &cfg.kodp) else { return Ok(None) };
+        if ctg.tilt <= MAX_TILT || r.polishes > cfg.refine.polishes {
+            return Ok(Some(Prepared { problem, solution, ctg }));
+        }
+        r.polishes += 1;
+    }
 }
+
+/// The largest stationarity residual ([`CostToGo::tilt`]) a cost-to-go is built with before
+/// the solution is polished once more: the LGP's multipliers leave a median of 0.1 and
+/// 1 % of pairs above 1 (up to 4e3, whose noiseless rollouts leave the path by radians).
+pub const MAX_TILT: f64 = 1.0;
 
 /// The transitions of one rollout.
 pub fn transition_rows(scene: &SceneRow, skeleton: u32, index: u32, z: f64, pre: &Prepared, r: &Rollout) -> Vec<TransitionRow> {
@@ -234,8 +248,10 @@ impl Stage for Mpc {
     fn name(&self) -> &'static str {
         "mpc"
     }
+    /// 2: refined paths projected onto their constraints, the cost-to-go tilted by their
+    /// stationarity residual, rows the nominal cannot meet held at its level.
     fn version(&self) -> u32 {
-        1
+        2
     }
     fn params(&self) -> Vec<ParamSpec> {
         params()

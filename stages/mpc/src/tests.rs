@@ -14,14 +14,14 @@ fn problem(scene: Scene, index: usize) -> Problem {
     Problem::new(scene, nlp::phases(&g).unwrap(), NlpConfig::default())
 }
 
-/// The problem's LGP solution, refined tighter than the stage's default (whose budget is the
-/// data-generation time), with its cost-to-go; None if it is infeasible.
+/// The problem's LGP solution, refined as the `mpc` stage refines it by default (projected
+/// onto its constraints), with its cost-to-go; None if it is infeasible.
 fn polished_with_cost_to_go(p: &Problem) -> Option<(Solution, crate::kodp::CostToGo)> {
     let s = solver::solve(p, &SolverConfig::default(), 1);
     if s.status != Status::Feasible {
         return None;
     }
-    let s = crate::kodp::refine(p, &s, &SolverConfig::default(), &crate::kodp::RefineConfig { polishes: 3, rounds: 10, max_inner: 20 });
+    let s = crate::kodp::refine(p, &s, &SolverConfig::default(), &crate::kodp::RefineConfig::default());
     let v = cost_to_go(p, &s.path, &s.multipliers, &KodpConfig::default()).expect("the cost-to-go's blocks are positive definite");
     Some((s, v))
 }
