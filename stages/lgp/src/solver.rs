@@ -445,35 +445,38 @@ pub fn polish(problem: &Problem, cfg: &SolverConfig, s: &Solution, mu: f64, roun
 /// path feasible to far below the solver's tolerance: the rows held at zero are the
 /// equalities, the violated inequalities and the inequalities with a positive multiplier in
 /// `mult` (complementarity). Each iteration takes the damped least-change step
-/// (JᵀJ + λI) δ = −Jᵀc of the banded normal equations; a step that does not lower the largest
-/// held row is undone and λ grows (Levenberg–Marquardt). Stops when that row is below `tol`
+/// (JᵀJ + λI) δ = −Jᵀc of the banded normal equations; a step that does not lower the sum of
+/// squares of the held rows is undone and λ grows (Levenberg–Marquardt). Stops when the largest
+/// held row is below `tol`
 /// or after `iterations` evaluations; returns the best path and its violations.
 pub fn project(problem: &Problem, path: &[State], mult: &Multipliers, iterations: usize, tol: f64) -> (Vec<State>, Violations) {
     let n = path.len();
     let mut sc = StepConstraints::default();
     let mut evaluate = |path: &[State], normal: &mut Normal| {
         normal.clear();
-        let (mut held, mut v) = (0.0f64, Violations::default());
+        let (mut held, mut squares, mut v) = (0.0f64, 0.0, Violations::default());
         for t in 1..=n {
             let i = t - 1;
             let (xp, x) = (*problem.prev(path, t), path[i]);
             problem.constraints(t, &xp, &x, None, &mut sc);
             for r in &sc.eq {
                 v.eq = v.eq.max(r.value.abs());
+                squares += r.value * r.value;
                 normal.add_row(i, r.value, &r.grad, r.prev);
             }
             for r in &sc.ineq {
                 v.ineq = v.ineq.max(r.value);
                 if r.value > 0.0 || lookup(&mult.ineq[i], r.id) > 0.0 {
                     held = held.max(r.value.abs());
+                    squares += r.value * r.value;
                     normal.add_row(i, r.value, &r.grad, r.prev);
                 }
             }
         }
-        (held.max(v.eq), v)
+        (held.max(v.eq), squares, v)
     };
     let (mut best, mut normal, mut trial_normal) = (path.to_vec(), Normal::new(n), Normal::new(n));
-    let (mut held, mut v) = evaluate(&best, &mut normal);
+    let (mut held, mut squares, mut v) = evaluate(&best, &mut normal);
     let mut lambda = 1e-6;
     for _ in 0..iterations {
         if held < tol {
@@ -481,9 +484,11 @@ pub fn project(problem: &Problem, path: &[State], mult: &Multipliers, iterations
         }
         let Some(delta) = normal.h.cholesky_damped(lambda).and_then(|c| c.solve(&normal.g)) else { break };
         let trial: Vec<State> = best.iter().zip(&delta).map(|(x, d)| x - d).collect();
-        let (h, tv) = evaluate(&trial, &mut trial_normal);
-        if h < held {
-            (best, held, v) = (trial, h, tv);
+        let (h, sq, tv) = evaluate(&trial, &mut trial_normal);
+        // Gauss–Newton's own measure, the sum of squares of the held rows (rows that cannot
+        // all be met leave their least-squares compromise).
+        if sq < squares {
+            (best, held, squares, v) = (trial, h, sq, tv);
             std::mem::swap(&mut normal, &mut trial_normal);
             lambda = (lambda * 0.1).max(1e-9);
         } else {

@@ -196,6 +196,19 @@ fn nominal_slack(p: &Problem, t: usize, x_prev_star: &State, x_star: &State) -> 
     sc.ineq.iter().filter(|r| r.value > 0.0).map(|r| (r.id, r.value)).chain(eq).collect()
 }
 
+/// Adds `sign` × the nominal slack to the rows it names.
+fn shift_by_slack(sc: &mut StepConstraints, nominal: &[(u32, f64)], sign: f64) {
+    if nominal.is_empty() {
+        return;
+    }
+    let eq = sc.eq.iter_mut().map(|r| (r.id + ID_EQ_SLACK, r));
+    for (id, r) in eq.chain(sc.ineq.iter_mut().map(|r| (r.id, r))) {
+        if let Some(&(_, v)) = nominal.iter().find(|(q, _)| *q == id) {
+            r.value += sign * v;
+        }
+    }
+}
+
 /// The step's constraints at x with every interior collision row shifted by the share of
 /// x_{t−1}'s own penetration of that pair that the straight joint-space interpolation carries
 /// to it (weight w on x_{t−1}): noise that put a finger 2 cm into the stick leaves the interior
@@ -206,12 +219,7 @@ fn nominal_slack(p: &Problem, t: usize, x_prev_star: &State, x_star: &State) -> 
 /// how much (see [`nominal_slack`]); they are held to that level.
 fn step_constraints(p: &Problem, t: usize, x_prev: &State, x: &State, inherited: &[(u32, f64)], nominal: &[(u32, f64)], grad: bool, sc: &mut StepConstraints) {
     p.constraints_with(t, x_prev, x, None, grad, sc);
-    let eq = sc.eq.iter_mut().map(|r| (r.id + ID_EQ_SLACK, r));
-    for (id, r) in eq.chain(sc.ineq.iter_mut().map(|r| (r.id, r))) {
-        if let Some(&(_, v)) = nominal.iter().find(|(q, _)| *q == id) {
-            r.value -= v;
-        }
-    }
+    shift_by_slack(sc, nominal, -1.0);
     if inherited.is_empty() {
         return;
     }
@@ -236,6 +244,8 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
     let mut trust = cfg.trust;
     let inherited = inherited_penetrations(p, t, x_prev, nominal_step);
     let nominal = &nominal_step.slack;
+    // Whether `sc` holds the rows at x (so that the report below needs no evaluation).
+    let mut rows_at_x = false;
     for _ in 0..cfg.max_sqp {
         iterations += 1;
         // The objective's gradient and Hessian at x (the cost is quadratic in x_t).
@@ -249,6 +259,7 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
             hess[(k, k)] += cfg.gamma;
         }
         step_constraints(p, t, x_prev, &x, &inherited, nominal, true, &mut sc);
+        rows_at_x = true;
         let qp = ElasticQp::new(&sc, trust);
         let pm = csc_upper(qp.nv, &hess);
         let mut q: Vec<f64> = grad.iter().copied().collect();
@@ -283,7 +294,9 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
         let mut moved = false;
         for _ in 0..10 {
             let trial = x + delta * alpha;
-            if merit(&trial, &mut sc) <= m0 - 1e-12 {
+            let accepted = merit(&trial, &mut sc) <= m0 - 1e-12;
+            rows_at_x = accepted;
+            if accepted {
                 x = trial;
                 moved = true;
                 break;
@@ -303,7 +316,11 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
         }
     }
     // Reported against the rows themselves, not the nominal's slack.
-    step_constraints(p, t, x_prev, &x, &inherited, &[], false, &mut sc);
+    if rows_at_x {
+        shift_by_slack(&mut sc, nominal, 1.0);
+    } else {
+        step_constraints(p, t, x_prev, &x, &inherited, &[], false, &mut sc);
+    }
     let eq_violation = sc.eq.iter().fold(0.0f64, |m, r| m.max(r.value.abs()));
     // Interior collision points of the step are reported apart (beyond their inherited share).
     let ineq_violation = sc.ineq.iter().filter(|r| r.id < ID_COLLISION_MID).fold(0.0f64, |m, r| m.max(r.value));

@@ -137,3 +137,32 @@ fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
     assert!(pairs >= 6);
     assert!(completed * 100 >= 95 * pairs, "{completed}/{pairs} completed");
 }
+
+/// The refinement's projection meets the equalities to 1e-6 (the LGP: 1e-3) on the feasible
+/// skeletons of a scene, checked by the path checker (every pair, no cull) rather than the
+/// projection's own bookkeeping, and never leaves a row worse than the LGP left it. Known gap:
+/// on some paths the damped Gauss–Newton steps are all rejected and the rows stay at the LGP's
+/// level (skeleton 5 of this scene: 5.7e-4); the one-step problem's nominal slack covers them.
+#[test]
+fn refinement_projects_the_path_onto_its_constraints() {
+    let scene = Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5);
+    let (mut checked, mut met) = (0, 0);
+    for k in 0..10 {
+        let p = problem(scene, k);
+        let s = solver::solve(&p, &SolverConfig::default(), 1);
+        if s.status != Status::Feasible {
+            continue;
+        }
+        let r = crate::kodp::refine(&p, &s, &SolverConfig::default(), &crate::kodp::RefineConfig::default());
+        let (before, after) = (p.check_path(&s.path, 1), p.check_path(&r.path, 1));
+        println!("skeleton {k}: eq {:.1e} → {:.1e}, ineq {:.1e} → {:.1e}, cost {:.6} → {:.6}", before.eq_violation, after.eq_violation, before.ineq_violation, after.ineq_violation, s.cost, r.cost);
+        assert_eq!(r.status, Status::Feasible);
+        assert!(after.eq_violation <= before.eq_violation, "skeleton {k}: equalities {} → {}", before.eq_violation, after.eq_violation);
+        assert!(after.ineq_violation <= before.ineq_violation.max(1e-8), "skeleton {k}: inequalities {} → {}", before.ineq_violation, after.ineq_violation);
+        checked += 1;
+        met += usize::from(after.eq_violation <= 1e-6);
+    }
+    println!("{met} of {checked} projected paths meet their equalities to 1e-6");
+    assert!(checked >= 5, "only {checked} feasible skeletons");
+    assert!(met + 1 >= checked, "only {met} of {checked} projected paths meet their equalities to 1e-6");
+}
