@@ -75,7 +75,7 @@ pub fn mpc(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
                 let path = &pre.solution.path;
                 let (mut open_loop, mut worst_t) = (0.0f64, 0);
                 for t in 1..=path.len() {
-                    let tail = mpc::onestep::Tail::of(&pre.problem, &pre.ctg, path, t);
+                    let tail = mpc::onestep::Tail::of(&pre.ctg, path, t);
                     let nominal = mpc::onestep::NominalStep::of(&pre.problem, path, t);
                     let r = mpc::onestep::one_step(&pre.problem, t, pre.problem.prev(path, t), &path[t - 1], &tail, &nominal, &mcfg.mpc);
                     let d = (r.x - path[t - 1]).rows(0, world::DOF).amax();

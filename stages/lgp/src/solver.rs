@@ -447,8 +447,8 @@ pub fn polish(problem: &Problem, cfg: &SolverConfig, s: &Solution, mu: f64, roun
 /// `mult` (complementarity). Each iteration takes the damped least-change step
 /// (JᵀJ + λI) δ = −Jᵀc of the banded normal equations; a step that does not lower the sum of
 /// squares of the held rows is undone and λ grows (Levenberg–Marquardt). Stops when the largest
-/// held row is below `tol`
-/// or after `iterations` evaluations; returns the best path and its violations.
+/// held row is below `tol` or after `iterations` steps; returns the best path and its
+/// violations.
 pub fn project(problem: &Problem, path: &[State], mult: &Multipliers, iterations: usize, tol: f64) -> (Vec<State>, Violations) {
     let n = path.len();
     let mut sc = StepConstraints::default();

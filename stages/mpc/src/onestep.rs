@@ -50,8 +50,6 @@ pub struct StepResult {
 
 /// The cost-to-go term of step t's objective: V_{t+1}(x) = v + pᵀ(x − x*_t) + ½(x − x*_t)ᵀP(x − x*_t).
 pub struct Tail<'a> {
-    /// The nominal x*_{t−1} that step t starts from on the LGP path.
-    pub x_prev_star: &'a State,
     pub x_star: &'a State,
     pub value: f64,
     pub gradient: &'a State,
@@ -60,8 +58,8 @@ pub struct Tail<'a> {
 
 impl<'a> Tail<'a> {
     /// V_{t+1} for step t (1-based) of a path with `ctg` (V_{N+1} = 0 at the end).
-    pub fn of(p: &'a Problem, ctg: &'a CostToGo, path: &'a [State], t: usize) -> Self {
-        Tail { x_prev_star: p.prev(path, t), x_star: &path[t - 1], value: ctg.value[t], gradient: &ctg.gradient[t], hessian: &ctg.hessian[t] }
+    pub fn of(ctg: &'a CostToGo, path: &'a [State], t: usize) -> Self {
+        Tail { x_star: &path[t - 1], value: ctg.value[t], gradient: &ctg.gradient[t], hessian: &ctg.hessian[t] }
     }
     pub fn eval(&self, x: &State) -> f64 {
         let d = x - self.x_star;
@@ -215,8 +213,8 @@ fn shift_by_slack(sc: &mut StepConstraints, nominal: &[(u32, f64)], sign: f64) {
 /// points next to x_{t−1} inside it whatever x_t is, and no x_t may be asked to undo that. The
 /// rows then bound the penetration the step adds.
 /// `grad`: whether the rows' gradients are wanted (not for merit evaluations).
-/// `nominal`: the inequality rows that the nominal step (x*_{t−1}, x*_t) itself violates, by
-/// how much (see [`nominal_slack`]); they are held to that level.
+/// `nominal`: the rows that the nominal step (x*_{t−1}, x*_t) itself violates, by how much
+/// (see [`nominal_slack`]); they are held to that level.
 fn step_constraints(p: &Problem, t: usize, x_prev: &State, x: &State, inherited: &[(u32, f64)], nominal: &[(u32, f64)], grad: bool, sc: &mut StepConstraints) {
     p.constraints_with(t, x_prev, x, None, grad, sc);
     shift_by_slack(sc, nominal, -1.0);
@@ -381,7 +379,7 @@ pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, noise_std: f64, seed
         let nominal = path[t - 1] - p.prev(path, t);
         let init = xp + nominal;
         let started = std::time::Instant::now();
-        let r = one_step(p, t, &xp, &init, &Tail::of(p, ctg, path, t), &nominal_steps[t - 1], cfg);
+        let r = one_step(p, t, &xp, &init, &Tail::of(ctg, path, t), &nominal_steps[t - 1], cfg);
         step_ms.push(started.elapsed().as_secs_f64() * 1e3);
         max_violation = max_violation.max(r.eq_violation).max(r.ineq_violation);
         if t == path.len() {

@@ -151,7 +151,7 @@ pub fn transition_rows(scene: &SceneRow, skeleton: u32, index: u32, z: f64, pre:
         .map(|(i, (xp, step))| {
             let t = i + 1;
             let x = &step.x;
-            let tail = Tail::of(p, &pre.ctg, path, t);
+            let tail = Tail::of(&pre.ctg, path, t);
             let hv = &pre.ctg.hessian[t];
             let wf = 2.0 * (p.velocity_weight(t) + p.cfg.home_weight);
             p.constraints(t, xp, x, None, &mut sc);
@@ -228,7 +228,7 @@ pub fn record_rollout(path: &std::path::Path, id: &str, pre: &Prepared, r: &Roll
         rec.log_ghost("nominal", &p.scene, &robot_of(&xn), &stick_n)?;
         if t >= 1 {
             let (xp, step) = &r.steps[t - 1];
-            rec.log_scalar("plots/cost_to_go", Tail::of(p, &pre.ctg, nominal, t).eval(&step.x))?;
+            rec.log_scalar("plots/cost_to_go", Tail::of(&pre.ctg, nominal, t).eval(&step.x))?;
             rec.log_scalar("plots/nominal_cost_to_go", pre.ctg.value[t])?;
             rec.log_scalar("plots/step_cost", p.cost(t, xp, &step.x))?;
             rec.log_scalar("plots/deviation_rad", (step.x - xn).rows(0, DOF).amax())?;
