@@ -143,6 +143,10 @@ enum Bench {
         /// Also print one line per rollout.
         #[arg(long)]
         each: bool,
+        /// A second configuration (mpc.KEY=VALUE, repeatable) run on the same pairs, the two
+        /// interleaved in one process; both summaries are printed.
+        #[arg(long, value_name = "KEY=VALUE")]
+        against: Vec<String>,
     },
     /// Data generation end to end: the experiment's scenes, skeletons, lgp and mpc stages run
     /// in a fresh temporary store with `--jobs` threads; wall time per stage, scenes per
@@ -194,7 +198,7 @@ fn main() -> ExitCode {
         Command::Bench { what: Bench::CachedRun { experiment, n } } => bench_cached_run(&store_root, &experiment, n),
         Command::Bench { what: Bench::World { size } } => bench_world(size),
         Command::Bench { what: Bench::Lgp { exp, scenes, split, from, each } } => bench_lgp(&exp, from, scenes, &split, each),
-        Command::Bench { what: Bench::Mpc { exp, scenes, split, from, each } } => bench::mpc(&exp, from, scenes, &split, each),
+        Command::Bench { what: Bench::Mpc { exp, scenes, split, from, each, against } } => bench::mpc(&exp, from, scenes, &split, each, &against),
         Command::Bench { what: Bench::Data { exp, jobs, keep } } => {
             let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
             bench::data(exp, jobs, keep)

@@ -4,11 +4,13 @@
 //! programming: each QP (the cost's exact Hessian plus ∇²V_{t+1}, the constraints linearised
 //! at the iterate, a box trust region) is solved by clarabel; the iterate starts from the
 //! previous step's motion applied to x_{t−1} (warm start) and stops when the step is below
-//! `tol`.
+//! `tol`, or after a full step that only linear rows bind (that QP was exact: most steps
+//! inside a phase take one QP).
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
-use lgp::nlp::{Problem, State, StepConstraints, ID_COLLISION, ID_COLLISION_MID, NX};
+use lgp::nlp::{Problem, State, StepConstraints, ID_COLLISION, ID_COLLISION_MID, ID_GRASP, NX};
+use lgp::solver::Multipliers;
 use world::DOF;
 
 use crate::kodp::{Block, CostToGo};
@@ -26,11 +28,15 @@ pub struct MpcConfig {
     pub elastic: f64,
     /// Cost per unit of the elastic relaxation of the equalities (touch, grasp, attachment).
     pub elastic_eq: f64,
+    /// An inequality row has an elastic σ in the QP when its value at the iterate is above
+    /// −this (violated or nearly active); the others are hard rows (see [`ElasticQp`]). The
+    /// default, 1e9, relaxes every row.
+    pub elastic_band: f64,
 }
 
 impl Default for MpcConfig {
     fn default() -> Self {
-        Self { max_sqp: 60, tol: 1e-6, trust: 0.2, gamma: 1e-8, elastic: 1e3, elastic_eq: 1e5 }
+        Self { max_sqp: 60, tol: 1e-6, trust: 0.2, gamma: 1e-8, elastic: 1e3, elastic_eq: 1e5, elastic_band: 1e9 }
     }
 }
 
@@ -82,25 +88,34 @@ fn csc_upper(nv: usize, h: &Block) -> CscMatrix<f64> {
     CscMatrix::new(nv, nv, colptr, rowval, nzval)
 }
 
-/// The constraint rows of the elastic (ℓ1) QP in clarabel's form A·(δ, σ) + s = b, s ∈ K.
-/// Variables: δ (NX), σ_i ≥ 0 per inequality, σ⁺_e, σ⁻_e ≥ 0 per equality. Rows: the
+/// The elastic (ℓ1) QP in clarabel's form: min ½δᵀHδ + gᵀδ + ρ Σσ_i + ρ_h Σ(σ⁺_e + σ⁻_e)
+/// s.t. A·(δ, σ) + s = b, s ∈ K. Variables: δ (NX), σ_i ≥ 0 per inequality within
+/// `elastic_band` of active (by default every one), σ⁺_e, σ⁻_e ≥ 0 per equality. Rows: the
 /// equalities a_e·δ − σ⁺_e + σ⁻_e = −h_e (zero cone), then (non-negative cone) the
-/// inequalities a_i·δ − σ_i ≤ −g_i, σ ≥ 0, and the trust box |δ| ≤ trust. The QP is feasible
-/// whatever the linearisation: a noisy x_{t−1} never makes it fail.
+/// inequalities a_i·δ [− σ_i] ≤ −g_i, σ ≥ 0, and the trust box |δ| ≤ trust. δ = 0 with σ = the
+/// violations is feasible, so the QP is feasible whatever the linearisation (a noisy x_{t−1}
+/// never makes it fail) as long as every violated row has its σ; a row the iterate meets
+/// needs none for that, and keeping it hard leaves the step a descent direction of the ℓ1
+/// merit. A narrow band makes a smaller QP but lets a satisfied row's linearisation block the
+/// step that other rows need: on 200 test scenes σ on the violated rows only completes
+/// 96.1 % of the rollouts, a 3 mm band 97.9 % (7 % faster), every row 98.3 %.
 struct ElasticQp {
-    ne: usize,
-    ni: usize,
+    /// Variables: NX + σ's.
     nv: usize,
     a: CscMatrix<f64>,
     b: Vec<f64>,
+    q: Vec<f64>,
+    cones: [SupportedConeT<f64>; 2],
 }
 
 impl ElasticQp {
-    fn new(sc: &StepConstraints, trust: f64) -> Self {
+    fn new(sc: &StepConstraints, grad: &State, trust: f64, cfg: &MpcConfig) -> Self {
         let (ne, ni) = (sc.eq.len(), sc.ineq.len());
-        let nv = NX + ni + 2 * ne;
-        let m = ne + 2 * ni + 2 * ne + 2 * NX;
-        let (box_hi, box_lo) = (ne + 2 * ni + 2 * ne, ne + 2 * ni + 2 * ne + NX);
+        let elastic: Vec<usize> = (0..ni).filter(|&i| sc.ineq[i].value > -cfg.elastic_band).collect();
+        let ns = elastic.len();
+        let nv = NX + ns + 2 * ne;
+        let m = ne + ni + ns + 2 * ne + 2 * NX;
+        let (box_hi, box_lo) = (ne + ni + ns + 2 * ne, ne + ni + ns + 2 * ne + NX);
         let (mut colptr, mut rowval, mut nzval) = (vec![0usize], Vec::new(), Vec::new());
         let mut put = |r: usize, v: f64, rowval: &mut Vec<usize>| {
             rowval.push(r);
@@ -117,12 +132,12 @@ impl ElasticQp {
             put(box_lo + j, -1.0, &mut rowval);
             colptr.push(rowval.len());
         }
-        for i in 0..ni {
+        for (k, &i) in elastic.iter().enumerate() {
             put(ne + i, -1.0, &mut rowval);
-            put(ne + ni + i, -1.0, &mut rowval);
+            put(ne + ni + k, -1.0, &mut rowval);
             colptr.push(rowval.len());
         }
-        for (sign, first) in [(-1.0, ne + 2 * ni), (1.0, ne + 2 * ni + ne)] {
+        for (sign, first) in [(-1.0, ne + ni + ns), (1.0, ne + ni + ns + ne)] {
             for e in 0..ne {
                 put(e, sign, &mut rowval);
                 put(first + e, -1.0, &mut rowval);
@@ -133,9 +148,13 @@ impl ElasticQp {
         let mut b = Vec::with_capacity(m);
         b.extend(sc.eq.iter().map(|r| -r.value));
         b.extend(sc.ineq.iter().map(|r| -r.value));
-        b.extend(std::iter::repeat_n(0.0, ni + 2 * ne));
+        b.extend(std::iter::repeat_n(0.0, ns + 2 * ne));
         b.extend(std::iter::repeat_n(trust, 2 * NX));
-        ElasticQp { ne, ni, nv, a, b }
+        let mut q: Vec<f64> = grad.iter().copied().collect();
+        q.extend(std::iter::repeat_n(cfg.elastic, ns));
+        q.extend(std::iter::repeat_n(cfg.elastic_eq, 2 * ne));
+        let cones = [SupportedConeT::ZeroConeT(ne), SupportedConeT::NonnegativeConeT(ni + ns + 2 * ne + 2 * NX)];
+        ElasticQp { nv, a, b, q, cones }
     }
 }
 
@@ -148,8 +167,8 @@ fn penetrations(p: &Problem, t: usize, x: &State) -> Vec<(u32, f64)> {
     sc.ineq.iter().map(|r| (r.id - ID_COLLISION, r.value)).collect()
 }
 
-/// What step t's one-step problem takes from the nominal path; a function of the path alone,
-/// computed once per rollout ([`rollout`]) outside the step's timer, like the cost-to-go.
+/// What step t's one-step problem takes from the nominal path; a function of the path and its
+/// multipliers alone, computed once per solution (with its cost-to-go, `stage::prepare`).
 #[derive(Debug, Clone, Default)]
 pub struct NominalStep {
     /// The penetrations of the nominal x*_{t−1} (which may itself sit at d < margin: a stick
@@ -160,9 +179,14 @@ pub struct NominalStep {
 }
 
 impl NominalStep {
-    pub fn of(p: &Problem, path: &[State], t: usize) -> Self {
+    /// Step t's, with the solution's multipliers `mult`.
+    pub fn of(p: &Problem, path: &[State], mult: &Multipliers, t: usize) -> Self {
         let (xp, x) = (p.prev(path, t), &path[t - 1]);
-        NominalStep { penetrations: penetrations(p, t, xp), slack: nominal_slack(p, t, xp, x) }
+        NominalStep { penetrations: penetrations(p, t, xp), slack: nominal_slack(p, t, xp, x, mult) }
+    }
+    /// Every step's of a path.
+    pub fn all(p: &Problem, path: &[State], mult: &Multipliers) -> Vec<Self> {
+        (1..=path.len()).map(|t| NominalStep::of(p, path, mult, t)).collect()
     }
 }
 
@@ -180,18 +204,24 @@ fn inherited_penetrations(p: &Problem, t: usize, x_prev: &State, nominal: &Nomin
 /// Equality rows' ids in the nominal slack (apart from the inequalities').
 const ID_EQ_SLACK: u32 = 1 << 30;
 
-/// The rows the nominal step (x*_{t−1}, x*_t) violates, with their values. The
-/// refined path meets its constraints to 1e-9 wherever they can be met; what is left is a
-/// row the path cannot meet and the LGP accepted within its tolerance (1e-3): the interior
-/// points of the step that lifts the stick, next to the grasp where it rests on the table
-/// closer than the stick–table margin, or a grasp equality the projection's steps could not
-/// take further without breaking that row. The one-step problem holds such a row to the
-/// nominal's own level, so that the nominal stays a feasible point of it.
-fn nominal_slack(p: &Problem, t: usize, x_prev_star: &State, x_star: &State) -> Vec<(u32, f64)> {
+/// The rows the nominal step (x*_{t−1}, x*_t) does not meet as the cost-to-go has them, with
+/// their values: the rows it violates, and the inequalities with a multiplier (active in the
+/// cost-to-go, whose tilt counts on their force) that it leaves inactive. The refined path
+/// meets its rows to 1e-9 wherever they can be met; what is left is a row the path cannot
+/// meet and the LGP accepted within its tolerance (1e-3): the interior points of the step
+/// that lifts the stick, next to the grasp where it rests on the table closer than the
+/// stick–table margin, a grasp equality the projection's steps could not take further without
+/// breaking that row, or two interior points of one step the projection cannot bring to zero
+/// together. The one-step problem holds such a row at the nominal's own level, so that the
+/// nominal is a KKT point of it with the cost-to-go's multipliers: a violated row is loosened
+/// to it, an inactive one with a multiplier tightened to it (otherwise its share of the tilt
+/// pushes the step along the row's flat side, 1e-3 rad at a grasp).
+fn nominal_slack(p: &Problem, t: usize, x_prev_star: &State, x_star: &State, mult: &Multipliers) -> Vec<(u32, f64)> {
     let mut sc = StepConstraints::default();
     p.constraints_with(t, x_prev_star, x_star, None, false, &mut sc);
     let eq = sc.eq.iter().filter(|r| r.value != 0.0).map(|r| (r.id + ID_EQ_SLACK, r.value));
-    sc.ineq.iter().filter(|r| r.value > 0.0).map(|r| (r.id, r.value)).chain(eq).collect()
+    let held = |r: &&lgp::nlp::Row| r.value > 0.0 || (r.value != 0.0 && mult.ineq_of(t - 1, r.id) > 0.0);
+    sc.ineq.iter().filter(held).map(|r| (r.id, r.value)).chain(eq).collect()
 }
 
 /// Adds `sign` × the nominal slack to the rows it names.
@@ -230,6 +260,19 @@ fn step_constraints(p: &Problem, t: usize, x_prev: &State, x: &State, inherited:
     }
 }
 
+/// Rows that are linear in x_t: the stick's continuity (equality 0) and the joint limits
+/// (inequalities below `ID_GRASP`).
+fn linear_row(id: u32, equality: bool) -> bool {
+    if equality {
+        id == 0
+    } else {
+        id < ID_GRASP
+    }
+}
+
+/// A nonlinear row counts as inactive in the QP when its linearisation at δ is below −this.
+const EXACT_MARGIN: f64 = 1e-9;
+
 /// Solves step t from `x_prev`, starting at `x_init`.
 pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Tail<'_>, nominal_step: &NominalStep, cfg: &MpcConfig) -> StepResult {
     let mut x = *x_init;
@@ -258,13 +301,9 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
         }
         step_constraints(p, t, x_prev, &x, &inherited, nominal, true, &mut sc);
         rows_at_x = true;
-        let qp = ElasticQp::new(&sc, trust);
+        let qp = ElasticQp::new(&sc, &grad, trust, cfg);
         let pm = csc_upper(qp.nv, &hess);
-        let mut q: Vec<f64> = grad.iter().copied().collect();
-        q.extend(std::iter::repeat_n(cfg.elastic, qp.ni));
-        q.extend(std::iter::repeat_n(cfg.elastic_eq, 2 * qp.ne));
-        let cones = [SupportedConeT::ZeroConeT(qp.ne), SupportedConeT::NonnegativeConeT(2 * qp.ni + 2 * qp.ne + 2 * NX)];
-        let Ok(mut solver) = DefaultSolver::new(&pm, &q, &qp.a, &qp.b, &cones, settings.clone()) else {
+        let Ok(mut solver) = DefaultSolver::new(&pm, &qp.q, &qp.a, &qp.b, &qp.cones, settings.clone()) else {
             qp_solved = false;
             break;
         };
@@ -274,6 +313,12 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
             break;
         }
         let delta = State::from_iterator(solver.solution.x.iter().take(NX).copied());
+        // Whether the QP's solution is the step's exact minimiser: its nonlinear rows all
+        // strictly inactive at δ, nothing relaxed, the trust box not reached (the stop below).
+        let exact = sc.eq.iter().all(|r| linear_row(r.id, true))
+            && sc.ineq.iter().all(|r| linear_row(r.id, false) || r.value + r.grad.fixed_rows::<NX>(NX).dot(&delta) < -EXACT_MARGIN)
+            && solver.solution.x[NX..].iter().all(|s| *s <= 1e-10)
+            && delta.amax() < 0.999 * trust;
         // Backtracking on the ℓ1 merit f + V + ρ_h Σ|h| + ρ Σ max(0, g), the QP's own elastic
         // weights (its multipliers are bounded by them, so the merit is exact), so that
         // conflicting linearisations cannot make the iteration cycle.
@@ -310,6 +355,13 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
             continue;
         }
         if (delta * alpha).amax() < cfg.tol {
+            break;
+        }
+        // A full step of an exact QP that leaves the nonlinear rows inactive at the new point
+        // (`sc` holds its rows) is the solution: the cost is quadratic and the QP has its exact
+        // Hessian, so the point is a KKT point of the step with the linear rows' multipliers.
+        // Another QP would only confirm it (most steps inside a phase end here, after one).
+        if exact && alpha == 1.0 && sc.ineq.iter().all(|r| linear_row(r.id, false) || r.value < 0.0) {
             break;
         }
     }
@@ -359,7 +411,8 @@ impl Noise {
     }
 }
 
-pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, noise_std: f64, seed: u64, cfg: &MpcConfig) -> Rollout {
+/// `nominal_steps`: [`NominalStep::all`] of the path.
+pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, nominal_steps: &[NominalStep], noise_std: f64, seed: u64, cfg: &MpcConfig) -> Rollout {
     let mut noise = Noise::new(seed);
     let mut x = p.x0;
     let mut steps = Vec::with_capacity(path.len());
@@ -367,7 +420,6 @@ pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, noise_std: f64, seed
     let mut max_violation = 0.0f64;
     let mut sc = StepConstraints::default();
     let mut final_touch_m = f64::NAN;
-    let nominal_steps: Vec<NominalStep> = (1..=path.len()).map(|t| NominalStep::of(p, path, t)).collect();
     for t in 1..=path.len() {
         let mut xp = x;
         if noise_std > 0.0 {

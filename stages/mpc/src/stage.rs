@@ -26,7 +26,7 @@ use schemas::transitions::{self as table, pack_sym, RolloutRow, RolloutTimeRow, 
 use world::kinematics::{fk, DOF};
 
 use crate::kodp::{cost_to_go, refine, CostToGo, KodpConfig, RefineConfig};
-use crate::onestep::{rollout, MpcConfig, Rollout, Tail};
+use crate::onestep::{rollout, MpcConfig, NominalStep, Rollout, Tail};
 
 pub struct Mpc;
 
@@ -60,6 +60,7 @@ impl MpcStageConfig {
                 gamma: c.float("qp_gamma")?,
                 elastic: c.float("elastic")?,
                 elastic_eq: c.float("elastic_eq")?,
+                elastic_band: c.float("elastic_band")?,
             },
             kodp: KodpConfig { eta: c.float("eta")?, gamma: c.float("kodp_gamma")? },
             refine: RefineConfig { polishes: c.usize("refine_polishes")?, rounds: c.usize("refine_rounds")?, max_inner: c.usize("refine_inner")? },
@@ -79,6 +80,7 @@ fn params() -> Vec<ParamSpec> {
         ParamSpec::float("qp_gamma", 0.0, 1.0, m.gamma, "added to the QP Hessian's diagonal"),
         ParamSpec::float("elastic", 1.0, 1e9, m.elastic, "cost per unit of an inequality's elastic relaxation"),
         ParamSpec::float("elastic_eq", 1.0, 1e12, m.elastic_eq, "cost per unit of an equality's elastic relaxation"),
+        ParamSpec::float("elastic_band", 0.0, 1e9, m.elastic_band, "an inequality row gets an elastic relaxation when its value is above −this (the others are hard rows of the QP)"),
         ParamSpec::float("eta", 0.0, 1e9, k.eta, "KODP: penalty η on the linearised active constraints"),
         ParamSpec::float("kodp_gamma", 0.0, 1.0, k.gamma, "KODP: γ added to the δx_t block's diagonal"),
         ParamSpec::int("refine_polishes", 0, 100, r.polishes as i64, "augmented-Lagrangian polishes (μ = 1e5) of an LGP solution before its cost-to-go"),
@@ -102,6 +104,8 @@ pub struct Prepared {
     pub problem: Problem,
     pub solution: Solution,
     pub ctg: CostToGo,
+    /// What each step's one-step problem takes from the path ([`NominalStep::all`]).
+    pub steps: Vec<NominalStep>,
 }
 
 /// Rebuilds a `solutions` row's problem and path, refines it and computes its cost-to-go.
@@ -129,7 +133,8 @@ pub fn prepare(scene: &SceneRow, skeleton: &schemas::skeletons::SkeletonRow, row
         let solution = if refined.status == Status::Feasible { refined } else { stored.clone() };
         let Some(ctg) = cost_to_go(&problem, &solution.path, &solution.multipliers, &cfg.kodp) else { return Ok(None) };
         if ctg.tilt <= MAX_TILT || r.polishes > cfg.refine.polishes {
-            return Ok(Some(Prepared { problem, solution, ctg }));
+            let steps = NominalStep::all(&problem, &solution.path, &solution.multipliers);
+            return Ok(Some(Prepared { problem, solution, ctg, steps }));
         }
         r.polishes += 1;
     }
@@ -250,8 +255,9 @@ impl Stage for Mpc {
     }
     /// 2: refined paths projected onto their constraints, the cost-to-go tilted by their
     /// stationarity residual, rows the nominal cannot meet held at its level.
+    /// 3: inactive rows with a multiplier held at the nominal's level too.
     fn version(&self) -> u32 {
-        2
+        3
     }
     fn params(&self) -> Vec<ParamSpec> {
         params()
@@ -294,7 +300,7 @@ impl Stage for Mpc {
                 return Err(StageError::failed("mpc", format!("{} scene {} skeleton {}: the cost-to-go is not positive definite", row.split, row.scene, row.skeleton)));
             };
             for k in 0..cfg.rollouts as u32 {
-                let r = rollout(&pre.problem, &pre.solution.path, &pre.ctg, cfg.noise_std, rollout_seed(scene, row.skeleton, k), &cfg.mpc);
+                let r = rollout(&pre.problem, &pre.solution.path, &pre.ctg, &pre.steps, cfg.noise_std, rollout_seed(scene, row.skeleton, k), &cfg.mpc);
                 let summary = rollout_row(scene, row.skeleton, k, cfg.noise_std, &pre, &r);
                 if k == 0 && scene.scene < cfg.record {
                     let file = ctx.out_dir.join(format!("{}-{}-{:05}-sk{:02}.rrd", ctx.shard.id, scene.split, scene.scene, row.skeleton));

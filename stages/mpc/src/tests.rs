@@ -91,7 +91,7 @@ fn kodp_predicts_the_reoptimised_tail_cost() {
 /// A failed rollout prints the rows it violates per step.
 #[test]
 fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
-    use crate::onestep::{rollout, MpcConfig};
+    use crate::onestep::{rollout, MpcConfig, NominalStep};
     let scenes = [Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45), Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5)];
     let (mut pairs, mut completed, mut worst_dev) = (0, 0, 0.0f64);
     let mut times = Vec::new();
@@ -99,7 +99,8 @@ fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
         for k in 0..10 {
             let p = problem(sc, k);
             let Some((s, v)) = polished_with_cost_to_go(&p) else { continue };
-            let clean = rollout(&p, &s.path, &v, 0.0, 1, &MpcConfig::default());
+            let steps = NominalStep::all(&p, &s.path, &s.multipliers);
+            let clean = rollout(&p, &s.path, &v, &steps, 0.0, 1, &MpcConfig::default());
             let dev = clean.steps.iter().zip(&s.path).map(|((_, r), x)| (r.x - x).rows(0, world::DOF).amax()).fold(0.0, f64::max);
             worst_dev = worst_dev.max(dev);
             if dev > 1e-3 {
@@ -115,7 +116,7 @@ fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
             assert!(dev < 1e-3, "skeleton {k}: the noiseless rollout leaves the LGP path by {dev} rad");
             pairs += 1;
             let t0 = std::time::Instant::now();
-            let noisy = rollout(&p, &s.path, &v, 0.03, 7 + k as u64, &MpcConfig::default());
+            let noisy = rollout(&p, &s.path, &v, &steps, 0.03, 7 + k as u64, &MpcConfig::default());
             times.push(t0.elapsed().as_secs_f64() * 1e3 / noisy.steps.len() as f64);
             let ok = noisy.final_touch_m <= 0.02 && noisy.max_violation <= 1e-3;
             completed += usize::from(ok);
