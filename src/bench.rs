@@ -5,7 +5,7 @@ use pipeline::exec::RunOptions;
 use pipeline::run::{self, RunRequest};
 use pipeline::CancelFlag;
 
-use crate::{print_record, project_version, sampled_problems, ExpArgs};
+use crate::{print_record, project_version, sampled_problems, solve_pair, ExpArgs, SampleArgs};
 
 fn pct(v: &mut [f64], q: f64) -> f64 {
     if v.is_empty() {
@@ -146,7 +146,8 @@ fn mpc_config(exp: &ExpArgs, plan: &pipeline::plan::Plan) -> Result<mpc::stage::
 /// `against`: `mpc.KEY=VALUE` overrides of a second configuration, run on the same pairs in
 /// the same process, the two interleaved (alternating which goes first), so that the
 /// machine's drift (±20 % between runs here) falls on both alike.
-pub fn mpc(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool, against: &[String]) -> u8 {
+pub fn mpc(exp: &ExpArgs, sample: &SampleArgs, against: &[String]) -> u8 {
+    let SampleArgs { scenes: n, ref split, from, each } = *sample;
     let (plan, cfg, skeletons, rows) = match sampled_problems(exp, from, n, split) {
         Ok(v) => v,
         Err(code) => return code,
@@ -164,7 +165,10 @@ pub fn mpc(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool, against: &
         let alt_exp = ExpArgs { experiment: exp.experiment.clone(), overrides: exp.overrides.iter().chain(against).cloned().collect() };
         let alt = match crate::plan_of(&alt_exp).and_then(|plan| mpc_config(&alt_exp, &plan)) {
             Ok(c) => c,
-            Err(code) => return code,
+            Err(code) => {
+                eprintln!("  (in the --against configuration: {})", against.join(" "));
+                return code;
+            }
         };
         arms.push(Arm::new(against.join(" "), alt));
     }
@@ -174,16 +178,11 @@ pub fn mpc(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool, against: &
     for scene in &rows {
         for sk in &skeletons {
             pairs += 1;
-            let p = match lgp::stage::problem(scene, sk, &cfg) {
-                Ok(p) => p,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return 2;
-                }
+            let (p, sol, ms) = match solve_pair(scene, sk, &cfg) {
+                Ok(v) => v,
+                Err(code) => return code,
             };
-            let t0 = std::time::Instant::now();
-            let sol = lgp::solver::solve(&p, &cfg.solver, lgp::stage::solve_seed(scene, sk.skeleton));
-            lgp_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            lgp_ms.push(ms);
             if sol.status != lgp::solver::Status::Feasible {
                 continue;
             }

@@ -42,6 +42,22 @@ pub(crate) struct ExpArgs {
     overrides: Vec<String>,
 }
 
+/// The sampled scenes of `bench lgp` and `bench mpc`.
+#[derive(Args)]
+pub(crate) struct SampleArgs {
+    /// Scenes (from index `--from` of the split).
+    #[arg(long, default_value_t = 20)]
+    scenes: u32,
+    #[arg(long, default_value = "test", value_parser = ["train", "val", "test"])]
+    split: String,
+    /// Index of the first scene.
+    #[arg(long, default_value_t = 0)]
+    from: u32,
+    /// Also print one line per solve (lgp) or rollout (mpc).
+    #[arg(long)]
+    each: bool,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run an experiment: compute every stage that is not cached.
@@ -115,17 +131,8 @@ enum Bench {
     Lgp {
         #[command(flatten)]
         exp: ExpArgs,
-        /// Scenes (from index 0 of the split).
-        #[arg(long, default_value_t = 20)]
-        scenes: u32,
-        #[arg(long, default_value = "test", value_parser = ["train", "val", "test"])]
-        split: String,
-        /// Index of the first scene.
-        #[arg(long, default_value_t = 0)]
-        from: u32,
-        /// Also print one line per solve.
-        #[arg(long)]
-        each: bool,
+        #[command(flatten)]
+        sample: SampleArgs,
     },
     /// The MPC on one thread: every feasible skeleton of N sampled scenes solved by LGP, then
     /// refined, its cost-to-go computed and `mpc.rollouts` noisy rollouts run with the
@@ -134,15 +141,8 @@ enum Bench {
     Mpc {
         #[command(flatten)]
         exp: ExpArgs,
-        #[arg(long, default_value_t = 10)]
-        scenes: u32,
-        #[arg(long, default_value = "test", value_parser = ["train", "val", "test"])]
-        split: String,
-        #[arg(long, default_value_t = 0)]
-        from: u32,
-        /// Also print one line per rollout.
-        #[arg(long)]
-        each: bool,
+        #[command(flatten)]
+        sample: SampleArgs,
         /// A second configuration (mpc.KEY=VALUE, repeatable) run on the same pairs, the two
         /// interleaved in one process; both summaries are printed.
         #[arg(long, value_name = "KEY=VALUE")]
@@ -197,8 +197,8 @@ fn main() -> ExitCode {
         Command::CheckLgp { exp, substeps } => check_lgp(&store_root, &exp, substeps),
         Command::Bench { what: Bench::CachedRun { experiment, n } } => bench_cached_run(&store_root, &experiment, n),
         Command::Bench { what: Bench::World { size } } => bench_world(size),
-        Command::Bench { what: Bench::Lgp { exp, scenes, split, from, each } } => bench_lgp(&exp, from, scenes, &split, each),
-        Command::Bench { what: Bench::Mpc { exp, scenes, split, from, each, against } } => bench::mpc(&exp, from, scenes, &split, each, &against),
+        Command::Bench { what: Bench::Lgp { exp, sample } } => bench_lgp(&exp, &sample),
+        Command::Bench { what: Bench::Mpc { exp, sample, against } } => bench::mpc(&exp, &sample, &against),
         Command::Bench { what: Bench::Data { exp, jobs, keep } } => {
             let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
             bench::data(exp, jobs, keep)
@@ -489,7 +489,20 @@ pub(crate) fn sampled_problems(exp: &ExpArgs, from: u32, n: u32, split: &str) ->
     }
 }
 
-fn bench_lgp(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
+/// LGP-solves one scene × skeleton pair of a benchmark: its problem, the solution and the
+/// solve's wall time (ms); Err is the exit code after printing why.
+pub(crate) fn solve_pair(scene: &schemas::scenes::SceneRow, sk: &schemas::skeletons::SkeletonRow, cfg: &lgp::stage::LgpConfig) -> Result<(lgp::nlp::Problem, lgp::solver::Solution, f64), u8> {
+    let p = lgp::stage::problem(scene, sk, cfg).map_err(|e| {
+        eprintln!("error: {e}");
+        2u8
+    })?;
+    let t0 = std::time::Instant::now();
+    let sol = lgp::solver::solve(&p, &cfg.solver, lgp::stage::solve_seed(scene, sk.skeleton));
+    Ok((p, sol, t0.elapsed().as_secs_f64() * 1e3))
+}
+
+fn bench_lgp(exp: &ExpArgs, sample: &SampleArgs) -> u8 {
+    let SampleArgs { scenes: n, ref split, from, each } = *sample;
     let (_, cfg, skeletons, rows) = match sampled_problems(exp, from, n, split) {
         Ok(v) => v,
         Err(code) => return code,
@@ -498,16 +511,10 @@ fn bench_lgp(exp: &ExpArgs, from: u32, n: u32, split: &str, each: bool) -> u8 {
     let mut by_k: std::collections::BTreeMap<usize, (Vec<f64>, usize, Vec<u32>, Vec<u32>)> = Default::default();
     for scene in &rows {
         for sk in &skeletons {
-            let p = match lgp::stage::problem(scene, sk, &cfg) {
-                Ok(p) => p,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return 2;
-                }
+            let (p, sol, ms) = match solve_pair(scene, sk, &cfg) {
+                Ok(v) => v,
+                Err(code) => return code,
             };
-            let t0 = std::time::Instant::now();
-            let sol = lgp::solver::solve(&p, &cfg.solver, lgp::stage::solve_seed(scene, sk.skeleton));
-            let ms = t0.elapsed().as_secs_f64() * 1e3;
             let e = by_k.entry(sk.actions.len()).or_default();
             e.0.push(ms);
             e.1 += usize::from(sol.status == lgp::solver::Status::Feasible);
