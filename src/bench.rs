@@ -86,6 +86,11 @@ impl Arm {
 
     fn summary(&mut self) {
         let steps = self.step_ms.len();
+        // The steps that ran out of SQP iterations and their share of the time (before sorting).
+        let max_sqp = self.cfg.mpc.max_sqp as f64;
+        let capped: f64 = self.sqp_iterations.iter().zip(&self.step_ms).filter(|(k, _)| **k >= max_sqp).map(|(_, ms)| ms).sum();
+        let n_capped = self.sqp_iterations.iter().filter(|k| **k >= max_sqp).count();
+        let all_ms: f64 = self.step_ms.iter().sum();
         if !self.label.is_empty() {
             println!(" {}:", self.label);
         }
@@ -93,6 +98,7 @@ impl Arm {
         println!("  one-step solve: median {:.3} ms, p90 {:.3} ms, max {:.3} ms over {steps} steps", pct(&mut self.step_ms, 0.5), pct(&mut self.step_ms, 0.9), pct(&mut self.step_ms, 1.0));
         let mean_sqp = self.sqp_iterations.iter().sum::<f64>() / steps.max(1) as f64;
         println!("  SQP iterations per step: median {}, p90 {}, mean {mean_sqp:.2}, max {}", pct(&mut self.sqp_iterations, 0.5), pct(&mut self.sqp_iterations, 0.9), pct(&mut self.sqp_iterations, 1.0));
+        println!("  steps at max_sqp ({max_sqp}): {n_capped}, {:.1}% of the one-step time", 100.0 * capped / all_ms.max(1e-300));
         println!("  refine + cost-to-go per feasible pair: median {:.2} ms, p90 {:.2} ms", pct(&mut self.prepare_ms, 0.5), pct(&mut self.prepare_ms, 0.9));
         println!("  rollout: median {:.2} ms", pct(&mut self.rollout_ms, 0.5));
         let within = self.deviations.iter().filter(|d| **d <= 1e-3).count();
