@@ -139,7 +139,7 @@ fn diagnosis(pre: &mpc::stage::Prepared, cfg: &mpc::onestep::MpcConfig) -> Strin
 
 /// The resolved `[mpc]` settings of an experiment's plan.
 fn mpc_config(exp: &ExpArgs, plan: &pipeline::plan::Plan) -> Result<mpc::stage::MpcStageConfig, u8> {
-    let Some(mc) = plan.stages.iter().find(|s| s.name() == "mpc").map(|s| s.config.clone()) else {
+    let Some(mc) = plan.index("mpc").map(|i| plan.stages[i].config.clone()) else {
         eprintln!("error: {}: the experiment needs an [mpc] section for this benchmark", exp.experiment.display());
         return Err(2);
     };
@@ -151,7 +151,7 @@ fn mpc_config(exp: &ExpArgs, plan: &pipeline::plan::Plan) -> Result<mpc::stage::
 
 /// `against`: `mpc.KEY=VALUE` overrides of a second configuration, run on the same pairs in
 /// the same process, the two interleaved (alternating which goes first), so that the
-/// machine's drift (±20 % between runs here) falls on both alike.
+/// machine's drift (20 % to 2× between runs here) falls on both alike.
 pub fn mpc(exp: &ExpArgs, sample: &SampleArgs, against: &[String]) -> u8 {
     let SampleArgs { scenes: n, ref split, from, each } = *sample;
     let (plan, cfg, skeletons, rows) = match sampled_problems(exp, from, n, split) {

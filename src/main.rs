@@ -467,7 +467,7 @@ fn bench_world(size: usize) -> u8 {
 /// scenes `from..from + n` of `split` sampled from its distribution (not rendered).
 pub(crate) fn sampled_problems(exp: &ExpArgs, from: u32, n: u32, split: &str) -> Result<(pipeline::plan::Plan, lgp::stage::LgpConfig, Vec<schemas::skeletons::SkeletonRow>, Vec<schemas::scenes::SceneRow>), u8> {
     let plan = plan_of(exp)?;
-    let config = |name: &str| plan.stages.iter().find(|s| s.name() == name).map(|s| s.config.clone());
+    let config = |name: &str| plan.index(name).map(|i| plan.stages[i].config.clone());
     let (Some(sc), Some(lc), Some(kc)) = (config("scenes"), config("lgp"), config("skeletons")) else {
         eprintln!("error: {}: the experiment needs [scenes], [skeletons] and [lgp] sections for this benchmark", exp.experiment.display());
         return Err(2);

@@ -243,8 +243,9 @@ fn shift_by_slack(sc: &mut StepConstraints, nominal: &[(u32, f64)], sign: f64) {
 /// points next to x_{t−1} inside it whatever x_t is, and no x_t may be asked to undo that. The
 /// rows then bound the penetration the step adds.
 /// `grad`: whether the rows' gradients are wanted (not for merit evaluations).
-/// `nominal`: the rows that the nominal step (x*_{t−1}, x*_t) itself violates, by how much
-/// (see [`nominal_slack`]); they are held to that level.
+/// `nominal`: the rows that the nominal step (x*_{t−1}, x*_t) does not meet as the cost-to-go
+/// has them (violated, or inactive with a multiplier), with their values there (see
+/// [`nominal_slack`]); they are held to that level.
 fn step_constraints(p: &Problem, t: usize, x_prev: &State, x: &State, inherited: &[(u32, f64)], nominal: &[(u32, f64)], grad: bool, sc: &mut StepConstraints) {
     p.constraints_with(t, x_prev, x, None, grad, sc);
     shift_by_slack(sc, nominal, -1.0);
