@@ -12,7 +12,7 @@ RERUN_STAMP := $(VENV)/.rerun-$(RERUN_VERSION)
 export PATH := $(VENV)/bin:$(PATH)
 CARGO ?= cargo
 
-.PHONY: demo test build venv bench clean-store
+.PHONY: demo test build lint venv bench clean-store
 
 demo: build
 	./target/debug/tampkit run experiments/smoke.toml --out out/smoke
@@ -23,10 +23,17 @@ demo: build
 test: build
 	$(CARGO) test --workspace --no-fail-fast 2>&1 | tee target/test.log; exit $${PIPESTATUS[0]}
 
+# What CI checks beyond the tests: the dependency rule of ARCHITECTURE.md, formatting, and
+# clippy with warnings as errors.
+lint: venv
+	python3 scripts/check_deps.py
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --workspace --all-targets -- -D warnings
+
 # Bins and tests in one invocation: one feature resolution, so `make test` after `make demo`
 # (or the reverse) rebuilds nothing.
 build: venv
-	$(CARGO) build --workspace --bins --tests
+	$(CARGO) build --workspace --bins --tests $(BUILD_FLAGS)
 
 venv: $(TORCH_STAMP) $(RERUN_STAMP)
 

@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
 
+use pipeline::store::file_table;
+
 const TAMPKIT: &str = env!("CARGO_BIN_EXE_tampkit");
 
 fn worker_exe() -> PathBuf {
@@ -18,7 +20,9 @@ struct Sandbox {
 
 impl Sandbox {
     fn new() -> Self {
-        Self { dir: tempfile::tempdir().expect("tempdir") }
+        Self {
+            dir: tempfile::tempdir().expect("tempdir"),
+        }
     }
     fn path(&self, p: &str) -> PathBuf {
         self.dir.path().join(p)
@@ -48,7 +52,11 @@ impl Sandbox {
 }
 
 fn text(o: &Output) -> String {
-    format!("stdout:\n{}\nstderr:\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+    format!(
+        "stdout:\n{}\nstderr:\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
 }
 
 fn ok(o: Output) -> String {
@@ -61,7 +69,12 @@ const SMALL: &str = "[experiment]\nseed = 1\n\n[scenes]\ntrain = 40\nval = 8\nte
 /// The scenes artifact directories of a store (one per key).
 fn artifact_dirs(store: &Path, stage: &str) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(store.join(stage))
-        .map(|d| d.flatten().map(|e| e.path()).filter(|p| !p.file_name().unwrap().to_string_lossy().starts_with('.')).collect())
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.path())
+                .filter(|p| !p.file_name().unwrap().to_string_lossy().starts_with('.'))
+                .collect()
+        })
         .unwrap_or_default();
     v.sort();
     v
@@ -75,19 +88,27 @@ fn data_files(dir: &Path) -> BTreeMap<String, (usize, u64)> {
         .unwrap()
         .flatten()
         // Solve times are wall clock, the one output that is not a function of the inputs.
-        .filter(|e| e.file_name().to_string_lossy().ends_with(".parquet") && !e.file_name().to_string_lossy().ends_with(".times.parquet"))
+        .filter(|e| file_table(&e.file_name().to_string_lossy()).is_some_and(|t| t != "times"))
         .map(|e| {
             let bytes = std::fs::read(e.path()).unwrap();
             let mut h = std::collections::hash_map::DefaultHasher::new();
             bytes.hash(&mut h);
-            (e.file_name().to_string_lossy().to_string(), (bytes.len(), h.finish()))
+            (
+                e.file_name().to_string_lossy().to_string(),
+                (bytes.len(), h.finish()),
+            )
         })
         .collect()
 }
 
 fn hidden_entries(dir: &Path) -> Vec<String> {
     std::fs::read_dir(dir)
-        .map(|d| d.flatten().map(|e| e.file_name().to_string_lossy().to_string()).filter(|n| n.starts_with('.')).collect())
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().to_string())
+                .filter(|n| n.starts_with('.'))
+                .collect()
+        })
         .unwrap_or_default()
 }
 
@@ -96,11 +117,21 @@ fn second_run_is_all_cached_and_recorded() {
     let sb = Sandbox::new();
     let exp = sb.experiment("small.toml", SMALL);
     let first = ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
-    assert!(first.contains("scenes") && first.contains(" ran "), "{first}");
+    assert!(
+        first.contains("scenes") && first.contains(" ran "),
+        "{first}"
+    );
     let second = ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
-    assert!(second.contains("every stage is cached; nothing ran"), "{second}");
+    assert!(
+        second.contains("every stage is cached; nothing ran"),
+        "{second}"
+    );
     let runs = ok(sb.tampkit(&["runs"]));
-    assert_eq!(runs.lines().filter(|l| l.contains("succeeded")).count(), 2, "{runs}");
+    assert_eq!(
+        runs.lines().filter(|l| l.contains("succeeded")).count(),
+        2,
+        "{runs}"
+    );
     let json = ok(sb.tampkit(&["show", "latest", "--json"]));
     let rec: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(rec["status"], "succeeded");
@@ -121,24 +152,46 @@ fn an_override_changes_the_scenes_key_and_status_names_it() {
     let exp = sb.experiment("small.toml", SMALL);
     ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
     let keys = |o: &str| -> BTreeMap<String, String> {
-        o.lines().filter_map(|l| {
-            let f: Vec<&str> = l.split_whitespace().collect();
-            (f.len() >= 3 && (f[0] == "scenes" || f[0] == "skeletons")).then(|| (f[0].to_string(), f[1].to_string()))
-        }).collect()
+        o.lines()
+            .filter_map(|l| {
+                let f: Vec<&str> = l.split_whitespace().collect();
+                (f.len() >= 3 && (f[0] == "scenes" || f[0] == "skeletons"))
+                    .then(|| (f[0].to_string(), f[1].to_string()))
+            })
+            .collect()
     };
     let before = keys(&ok(sb.tampkit(&["status", exp.to_str().unwrap()])));
     let status = ok(sb.tampkit(&["status", exp.to_str().unwrap(), "--set", "scenes.train=41"]));
     assert!(status.contains("stale: scenes.train: 40 → 41"), "{status}");
-    assert!(status.lines().any(|l| l.starts_with("skeletons") && l.ends_with("cached")), "{status}");
+    assert!(
+        status
+            .lines()
+            .any(|l| l.starts_with("skeletons") && l.ends_with("cached")),
+        "{status}"
+    );
     let after = keys(&status);
     assert_ne!(before["scenes"], after["scenes"]);
-    assert_eq!(before["skeletons"], after["skeletons"], "an unrelated stage keeps its key");
+    assert_eq!(
+        before["skeletons"], after["skeletons"],
+        "an unrelated stage keeps its key"
+    );
     let out = ok(sb.tampkit(&["run", exp.to_str().unwrap(), "--set", "scenes.train=41"]));
-    assert!(out.lines().any(|l| l.starts_with("scenes") && l.contains(" ran ")), "{out}");
-    assert!(out.lines().any(|l| l.starts_with("skeletons") && l.contains(" cached ")), "{out}");
+    assert!(
+        out.lines()
+            .any(|l| l.starts_with("scenes") && l.contains(" ran ")),
+        "{out}"
+    );
+    assert!(
+        out.lines()
+            .any(|l| l.starts_with("skeletons") && l.contains(" cached ")),
+        "{out}"
+    );
     assert_eq!(artifact_dirs(&sb.store(), "scenes").len(), 2);
     let status = ok(sb.tampkit(&["status", exp.to_str().unwrap()]));
-    assert!(status.contains("cached"), "the first key is still there: {status}");
+    assert!(
+        status.contains("cached"),
+        "the first key is still there: {status}"
+    );
 }
 
 #[test]
@@ -148,7 +201,17 @@ fn jobs_do_not_change_the_bytes_nor_does_a_worker_process() {
     let (s1, s2, s3) = (sb.path("j1"), sb.path("j2"), sb.path("iso"));
     ok(sb.tampkit_in(&s1, &["run", exp.to_str().unwrap(), "-j", "1"]));
     ok(sb.tampkit_in(&s2, &["run", exp.to_str().unwrap(), "-j", "2"]));
-    ok(sb.tampkit_in(&s3, &["run", exp.to_str().unwrap(), "-j", "2", "--isolate", "scenes"]));
+    ok(sb.tampkit_in(
+        &s3,
+        &[
+            "run",
+            exp.to_str().unwrap(),
+            "-j",
+            "2",
+            "--isolate",
+            "scenes",
+        ],
+    ));
     let a = data_files(&artifact_dirs(&s1, "scenes")[0]);
     assert_eq!(a.len(), 7, "5 train + 1 val + 1 test shards");
     assert_eq!(a, data_files(&artifact_dirs(&s2, "scenes")[0]));
@@ -171,26 +234,89 @@ fn lgp_solutions_are_identical_across_job_counts_and_complete() {
     let a = data_files(dir);
     assert_eq!(a.len(), 3, "one solutions file per scenes shard: {a:?}");
     assert_eq!(a, data_files(&artifact_dirs(&s2, "lgp")[0]));
-    let files: Vec<String> = std::fs::read_dir(dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).collect();
-    assert_eq!(files.iter().filter(|f| f.ends_with(".times.parquet")).count(), 3);
+    let files: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .collect();
+    assert_eq!(
+        files
+            .iter()
+            .filter(|f| file_table(f) == Some("times"))
+            .count(),
+        3
+    );
     let rrds: Vec<&String> = files.iter().filter(|f| f.ends_with(".rrd")).collect();
-    assert_eq!(rrds.len(), 20, "every skeleton of scene 0 of val and test: {files:?}");
+    assert_eq!(
+        rrds.len(),
+        20,
+        "every skeleton of scene 0 of val and test: {files:?}"
+    );
     for f in rrds.iter().take(3) {
         let path = dir.join(f);
-        let verify = Command::new(rerun_cli()).args(["rrd", "verify"]).arg(&path).output().expect("run rerun rrd verify");
+        let verify = Command::new(rerun_cli())
+            .args(["rrd", "verify"])
+            .arg(&path)
+            .output()
+            .expect("run rerun rrd verify");
         assert!(verify.status.success(), "{f}: {}", text(&verify));
-        let print = Command::new(rerun_cli()).args(["rrd", "print", "-v"]).arg(&path).output().expect("run rerun rrd print");
+        let print = Command::new(rerun_cli())
+            .args(["rrd", "print", "-v"])
+            .arg(&path)
+            .output()
+            .expect("run rerun rrd print");
         let listing = String::from_utf8_lossy(&print.stdout);
-        for entity in ["/world/arms/left", "/world/arms/right", "/world/stick", "/world/goal", "/plots/cost", "/plots/eq_violation", "/plots/ineq_violation", "/solution"] {
-            assert!(listing.contains(entity), "{f}: no {entity} in the recording");
+        for entity in [
+            "/world/arms/left",
+            "/world/arms/right",
+            "/world/stick",
+            "/world/goal",
+            "/plots/cost",
+            "/plots/eq_violation",
+            "/plots/ineq_violation",
+            "/solution",
+        ] {
+            assert!(
+                listing.contains(entity),
+                "{f}: no {entity} in the recording"
+            );
         }
-        let timelines = Command::new(rerun_cli()).args(["rrd", "print", "-vv"]).arg(&path).output().expect("run rerun rrd print -vv");
+        let timelines = Command::new(rerun_cli())
+            .args(["rrd", "print", "-vv"])
+            .arg(&path)
+            .output()
+            .expect("run rerun rrd print -vv");
         let timelines = String::from_utf8_lossy(&timelines.stdout);
-        assert!(timelines.contains("step") && timelines.contains("iteration"), "{f}: timelines step and iteration");
+        assert!(
+            timelines.contains("step") && timelines.contains("iteration"),
+            "{f}: timelines step and iteration"
+        );
     }
-    let df = polars_read(dir, |f| f.ends_with(".parquet") && !f.ends_with(".times.parquet"));
+    let df = polars_read(dir, |f| file_table(f) == Some(""));
     assert_eq!(df.height(), 30, "3 scenes × 10 skeletons");
-    for c in ["split", "scene", "skeleton", "length", "status", "feasible", "cost", "z", "eq_violation", "ineq_violation", "touch_distance_m", "min_distance_m", "iterations", "init", "steps", "q", "s", "grasp_s", "multiplier_step", "multiplier_row", "multiplier"] {
+    for c in [
+        "split",
+        "scene",
+        "skeleton",
+        "length",
+        "status",
+        "feasible",
+        "cost",
+        "z",
+        "eq_violation",
+        "ineq_violation",
+        "touch_distance_m",
+        "min_distance_m",
+        "iterations",
+        "init",
+        "steps",
+        "q",
+        "s",
+        "grasp_s",
+        "multiplier_step",
+        "multiplier_row",
+        "multiplier",
+    ] {
         assert!(df.column(c).is_ok(), "column {c} missing");
     }
 }
@@ -198,7 +324,10 @@ fn lgp_solutions_are_identical_across_job_counts_and_complete() {
 #[test]
 fn a_killed_run_resumes_from_committed_shards_with_identical_bytes() {
     let sb = Sandbox::new();
-    let exp = sb.experiment("kill.toml", "[scenes]\ntrain = 64\nval = 0\ntest = 0\nshard_size = 4\n");
+    let exp = sb.experiment(
+        "kill.toml",
+        "[scenes]\ntrain = 64\nval = 0\ntest = 0\nshard_size = 4\n",
+    );
     let reference = sb.path("reference");
     ok(sb.tampkit_in(&reference, &["run", exp.to_str().unwrap()]));
 
@@ -208,8 +337,14 @@ fn a_killed_run_resumes_from_committed_shards_with_identical_bytes() {
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let before = committed(&store);
-    assert!((3..16).contains(&before), "killed mid-stage: {before} of 16 shards committed");
-    assert!(artifact_dirs(&store, "scenes").is_empty(), "no artifact before the stage completes");
+    assert!(
+        (3..16).contains(&before),
+        "killed mid-stage: {before} of 16 shards committed"
+    );
+    assert!(
+        artifact_dirs(&store, "scenes").is_empty(),
+        "no artifact before the stage completes"
+    );
 
     let status = ok(sb.tampkit(&["status", exp.to_str().unwrap()]));
     assert!(status.contains("shards committed, will resume"), "{status}");
@@ -217,20 +352,43 @@ fn a_killed_run_resumes_from_committed_shards_with_identical_bytes() {
     assert!(out.contains(&format!("+{before} resumed")), "{out}");
     let dirs = artifact_dirs(&store, "scenes");
     assert_eq!(dirs.len(), 1);
-    assert_eq!(data_files(&dirs[0]), data_files(&artifact_dirs(&reference, "scenes")[0]));
-    assert!(hidden_entries(&store.join("scenes")).is_empty(), "partial directories left: {:?}", hidden_entries(&store.join("scenes")));
+    assert_eq!(
+        data_files(&dirs[0]),
+        data_files(&artifact_dirs(&reference, "scenes")[0])
+    );
+    assert!(
+        hidden_entries(&store.join("scenes")).is_empty(),
+        "partial directories left: {:?}",
+        hidden_entries(&store.join("scenes"))
+    );
     let runs = ok(sb.tampkit(&["runs"]));
-    assert!(runs.contains("died"), "the killed run is shown as died: {runs}");
+    assert!(
+        runs.contains("died"),
+        "the killed run is shown as died: {runs}"
+    );
 }
 
 /// The Parquet files of `dir` whose names pass `keep`, read by polars (eagerly, file by file,
 /// then stacked: the tests need polars' Parquet reader, not its query engine).
 fn polars_read(dir: &Path, keep: impl Fn(&str) -> bool) -> polars::prelude::DataFrame {
     use polars::prelude::*;
-    let mut names: Vec<String> = std::fs::read_dir(dir).unwrap().flatten().map(|e| e.file_name().to_string_lossy().to_string()).filter(|n| keep(n)).collect();
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .filter(|n| keep(n))
+        .collect();
     names.sort();
-    assert!(!names.is_empty(), "no matching Parquet file in {}", dir.display());
-    let mut frames = names.iter().map(|n| ParquetReader::new(std::fs::File::open(dir.join(n)).unwrap()).finish().unwrap());
+    assert!(
+        !names.is_empty(),
+        "no matching Parquet file in {}",
+        dir.display()
+    );
+    let mut frames = names.iter().map(|n| {
+        ParquetReader::new(std::fs::File::open(dir.join(n)).unwrap())
+            .finish()
+            .unwrap()
+    });
     let mut df = frames.next().unwrap();
     for f in frames {
         df.vstack_mut(&f).unwrap();
@@ -270,7 +428,10 @@ fn committed_in(store: &Path, stage: &str) -> usize {
 fn wait_for_committed(store: &Path, n: usize) {
     let t0 = Instant::now();
     while committed(store) < n {
-        assert!(t0.elapsed() < Duration::from_secs(30), "fewer than {n} shards committed in 30 s");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "fewer than {n} shards committed in 30 s"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
 }
@@ -293,50 +454,132 @@ fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
     let mut child = spawn_slow_run(&store, &exp, "1", "300");
     let t0 = Instant::now();
     while committed_in(&store, "mpc") < 1 {
-        assert!(t0.elapsed() < Duration::from_secs(120), "no mpc shard committed in 120 s");
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no mpc shard committed in 120 s"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let before = committed_in(&store, "mpc");
-    assert!((1..4).contains(&before), "killed mid-stage: {before} of 4 mpc shards committed");
-    assert!(artifact_dirs(&store, "mpc").is_empty(), "no mpc artifact before the stage completes");
+    assert!(
+        (1..4).contains(&before),
+        "killed mid-stage: {before} of 4 mpc shards committed"
+    );
+    assert!(
+        artifact_dirs(&store, "mpc").is_empty(),
+        "no mpc artifact before the stage completes"
+    );
     let out = ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
     assert!(out.contains(&format!("+{before} resumed")), "{out}");
     let dir = artifact_dirs(&reference, "mpc")[0].clone();
     let files = data_files(&dir);
-    assert_eq!(files.len(), 8, "transitions and rollouts per shard: {files:?}");
-    assert_eq!(data_files(&artifact_dirs(&store, "mpc")[0]), files, "the resumed artifact's shards are byte-identical");
+    assert_eq!(
+        files.len(),
+        8,
+        "transitions and rollouts per shard: {files:?}"
+    );
+    assert_eq!(
+        data_files(&artifact_dirs(&store, "mpc")[0]),
+        files,
+        "the resumed artifact's shards are byte-identical"
+    );
 
     // polars: row count = Σ rollout lengths; the documented columns.
-    let transitions = polars_read(&dir, |f| f.ends_with(".parquet") && f.matches('.').count() == 1);
-    let rollouts = polars_read(&dir, |f| f.ends_with(".rollouts.parquet"));
-    let steps: u64 = rollouts.column("steps").unwrap().u32().unwrap().into_no_null_iter().map(u64::from).sum();
+    let transitions = polars_read(&dir, |f| file_table(f) == Some(""));
+    let rollouts = polars_read(&dir, |f| file_table(f) == Some("rollouts"));
+    let steps: u64 = rollouts
+        .column("steps")
+        .unwrap()
+        .u32()
+        .unwrap()
+        .into_no_null_iter()
+        .map(u64::from)
+        .sum();
     assert!(rollouts.height() >= 8, "rollouts: {}", rollouts.height());
-    assert_eq!(transitions.height() as u64, steps, "transition rows = Σ rollout lengths");
-    for c in ["split", "scene", "skeleton", "rollout", "t", "phase", "q_prev", "s_prev", "dq", "s", "v", "step_cost", "z", "hess_v", "hess_f", "hess_h", "eq_violation", "ineq_violation", "interior_violation", "sqp_iterations"] {
-        assert!(transitions.column(c).is_ok(), "transitions: column {c} missing");
+    assert_eq!(
+        transitions.height() as u64,
+        steps,
+        "transition rows = Σ rollout lengths"
+    );
+    for c in [
+        "split",
+        "scene",
+        "skeleton",
+        "rollout",
+        "t",
+        "phase",
+        "q_prev",
+        "s_prev",
+        "dq",
+        "s",
+        "v",
+        "step_cost",
+        "z",
+        "hess_v",
+        "hess_f",
+        "hess_h",
+        "eq_violation",
+        "ineq_violation",
+        "interior_violation",
+        "sqp_iterations",
+    ] {
+        assert!(
+            transitions.column(c).is_ok(),
+            "transitions: column {c} missing"
+        );
     }
-    let completed = rollouts.column("completed").unwrap().bool().unwrap().num_trues();
-    println!("{completed}/{} rollouts completed, {steps} transitions", rollouts.height());
+    let completed = rollouts
+        .column("completed")
+        .unwrap()
+        .bool()
+        .unwrap()
+        .num_trues();
+    println!(
+        "{completed}/{} rollouts completed, {steps} transitions",
+        rollouts.height()
+    );
 
     // pyarrow, from the .venv that `make test` installs.
     let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python3");
     let script = "import glob,sys,pyarrow.parquet as pq\nd=sys.argv[1]\nt=sum(pq.read_table(f).num_rows for f in glob.glob(d+'/*-0000?.parquet'))\nr=sum(sum(pq.read_table(f).column('steps').to_pylist()) for f in glob.glob(d+'/*.rollouts.parquet'))\nm=pq.read_metadata(glob.glob(d+'/*-0000?.parquet')[0]).metadata\nprint(t, r, m[b'tampkit.schema'].decode(), m[b'tampkit.schema_version'].decode())\n";
-    let py = Command::new(&python).args(["-c", script]).arg(&dir).output().expect("run the .venv python");
+    let py = Command::new(&python)
+        .args(["-c", script])
+        .arg(&dir)
+        .output()
+        .expect("run the .venv python");
     assert!(py.status.success(), "pyarrow: {}", text(&py));
-    assert_eq!(String::from_utf8_lossy(&py.stdout).trim(), format!("{steps} {steps} transitions 1"));
+    assert_eq!(
+        String::from_utf8_lossy(&py.stdout).trim(),
+        format!("{steps} {steps} transitions 1")
+    );
 
     // Every Hessian block of every shard: symmetric by storage, PSD to 1e-6 of its largest eigenvalue.
     let mut blocks = 0;
-    for f in files.keys().filter(|f| !f.ends_with(".rollouts.parquet")) {
+    for f in files.keys().filter(|f| file_table(f) == Some("")) {
         for b in schemas::read_batches(&dir.join(f), &schemas::transitions::schema()).unwrap() {
             for row in schemas::transitions::from_batch(&b).unwrap() {
-                for (name, packed) in [("hess_v", &row.hess_v), ("hess_f", &row.hess_f), ("hess_h", &row.hess_h)] {
-                    let m = nalgebra::DMatrix::from_row_slice(14, 14, &schemas::transitions::unpack_sym(packed));
+                for (name, packed) in [
+                    ("hess_v", &row.hess_v),
+                    ("hess_f", &row.hess_f),
+                    ("hess_h", &row.hess_h),
+                ] {
+                    let m = nalgebra::DMatrix::from_row_slice(
+                        14,
+                        14,
+                        &schemas::transitions::unpack_sym(packed),
+                    );
                     let eig = m.symmetric_eigen().eigenvalues;
                     let (lo, hi) = (eig.min(), eig.max());
-                    assert!(lo >= -1e-6 * hi.abs().max(f64::MIN_POSITIVE), "{f} {} scene {} skeleton {} t {}: {name} has eigenvalues in [{lo:e}, {hi:e}]", row.split, row.scene, row.skeleton, row.t);
+                    assert!(
+                        lo >= -1e-6 * hi.abs().max(f64::MIN_POSITIVE),
+                        "{f} {} scene {} skeleton {} t {}: {name} has eigenvalues in [{lo:e}, {hi:e}]",
+                        row.split,
+                        row.scene,
+                        row.skeleton,
+                        row.t
+                    );
                     blocks += 1;
                 }
             }
@@ -347,37 +590,72 @@ fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
     // The training reader: trajectories in step order with their images, only the asked columns.
     let artifact = |stage: &str| {
         let d = artifact_dirs(&reference, stage)[0].clone();
-        let manifest = serde_json::from_slice(&std::fs::read(d.join("manifest.json")).unwrap()).unwrap();
+        let manifest =
+            serde_json::from_slice(&std::fs::read(d.join("manifest.json")).unwrap()).unwrap();
         pipeline::store::Artifact { dir: d, manifest }
     };
     let (mpc_art, scenes_art) = (artifact("mpc"), artifact("scenes"));
-    let reader = mpc::reader::TrajectoryReader::open(&mpc_art, &scenes_art, &["dq", "hess_v"], 7).unwrap();
+    let reader =
+        mpc_stage::reader::TrajectoryReader::open(&mpc_art, &scenes_art, &["dq", "hess_v"], 7)
+            .unwrap();
     let (mut trajectories, mut rows) = (0, 0);
     for t in reader {
         let t = t.unwrap();
         trajectories += 1;
         rows += t.rows.num_rows() as u64;
-        assert_eq!(t.rows.num_columns(), 7, "the five key columns, dq and hess_v");
-        assert_eq!(t.images.depth_m.len(), (t.images.width * t.images.height) as usize);
+        assert_eq!(
+            t.rows.num_columns(),
+            7,
+            "the five key columns, dq and hess_v"
+        );
+        assert_eq!(
+            t.images.depth_m.len(),
+            (t.images.width * t.images.height) as usize
+        );
     }
     assert_eq!((trajectories, rows), (rollouts.height(), steps));
-    let err = mpc::reader::TrajectoryReader::open(&mpc_art, &scenes_art, &["dqq"], 7).err().expect("an unknown column is an error");
+    let err = mpc_stage::reader::TrajectoryReader::open(&mpc_art, &scenes_art, &["dqq"], 7)
+        .err()
+        .expect("an unknown column is an error");
     assert!(err.to_string().contains("dqq"), "{err}");
 
     // A recording per feasible skeleton of scene 0 of each split, with both arms sets.
-    let rrds: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "rrd")).collect();
+    let rrds: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "rrd"))
+        .collect();
     assert!(!rrds.is_empty());
-    let print = Command::new(rerun_cli()).args(["rrd", "print", "-v"]).arg(&rrds[0]).output().expect("run rerun rrd print");
+    let print = Command::new(rerun_cli())
+        .args(["rrd", "print", "-v"])
+        .arg(&rrds[0])
+        .output()
+        .expect("run rerun rrd print");
     let listing = String::from_utf8_lossy(&print.stdout);
-    for entity in ["/world/arms/left", "/world/nominal/arms/left", "/world/nominal/stick", "/plots/cost_to_go", "/plots/nominal_cost_to_go", "/rollout"] {
-        assert!(listing.contains(entity), "{}: no {entity} in the recording", rrds[0].display());
+    for entity in [
+        "/world/arms/left",
+        "/world/nominal/arms/left",
+        "/world/nominal/stick",
+        "/plots/cost_to_go",
+        "/plots/nominal_cost_to_go",
+        "/rollout",
+    ] {
+        assert!(
+            listing.contains(entity),
+            "{}: no {entity} in the recording",
+            rrds[0].display()
+        );
     }
 }
 
 #[test]
 fn ctrl_c_stops_cleanly_and_the_next_run_resumes() {
     let sb = Sandbox::new();
-    let exp = sb.experiment("int.toml", "[scenes]\ntrain = 48\nval = 0\ntest = 0\nshard_size = 4\n");
+    let exp = sb.experiment(
+        "int.toml",
+        "[scenes]\ntrain = 48\nval = 0\ntest = 0\nshard_size = 4\n",
+    );
     let reference = sb.path("reference");
     ok(sb.tampkit_in(&reference, &["run", exp.to_str().unwrap()]));
     let store = sb.store();
@@ -389,12 +667,16 @@ fn ctrl_c_stops_cleanly_and_the_next_run_resumes() {
     assert_eq!(out.status.code(), Some(130), "{}", text(&out));
     let n = committed(&store);
     assert!((2..12).contains(&n), "{n} of 12 shards committed");
-    let rec: serde_json::Value = serde_json::from_str(&ok(sb.tampkit(&["show", "latest", "--json"]))).unwrap();
+    let rec: serde_json::Value =
+        serde_json::from_str(&ok(sb.tampkit(&["show", "latest", "--json"]))).unwrap();
     assert_eq!(rec["status"], "interrupted");
     assert_eq!(rec["stages"][0]["outcome"], "cancelled");
     let again = ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
     assert!(again.contains(&format!("+{n} resumed")), "{again}");
-    assert_eq!(data_files(&artifact_dirs(&store, "scenes")[0]), data_files(&artifact_dirs(&reference, "scenes")[0]));
+    assert_eq!(
+        data_files(&artifact_dirs(&store, "scenes")[0]),
+        data_files(&artifact_dirs(&reference, "scenes")[0])
+    );
 }
 
 fn assert_bad_input(sb: &Sandbox, args: &[&str], needles: &[&str]) {
@@ -411,22 +693,65 @@ fn assert_bad_input(sb: &Sandbox, args: &[&str], needles: &[&str]) {
 fn bad_inputs_are_exit_2_with_a_clear_message_and_write_nothing() {
     let sb = Sandbox::new();
     let unknown = sb.experiment("unknown.toml", "[scenes]\ntrain = 4\nshard_sise = 2\n");
-    assert_bad_input(&sb, &["run", unknown.to_str().unwrap()], &["unknown.toml:3", "scenes.shard_sise", "allowed keys", "shard_size"]);
+    assert_bad_input(
+        &sb,
+        &["run", unknown.to_str().unwrap()],
+        &[
+            "unknown.toml:3",
+            "scenes.shard_sise",
+            "allowed keys",
+            "shard_size",
+        ],
+    );
     let typed = sb.experiment("typed.toml", "[scenes]\ntrain = \"four\"\n");
-    assert_bad_input(&sb, &["run", typed.to_str().unwrap()], &["typed.toml:2", "scenes.train", "must be an integer", "0 ≤ train ≤ 10000000"]);
+    assert_bad_input(
+        &sb,
+        &["run", typed.to_str().unwrap()],
+        &[
+            "typed.toml:2",
+            "scenes.train",
+            "must be an integer",
+            "0 ≤ train ≤ 10000000",
+        ],
+    );
     let range = sb.experiment("range.toml", "[scenes]\ngoal_x = [-2.0, 0.5]\n");
-    assert_bad_input(&sb, &["run", range.to_str().unwrap()], &["range.toml:2", "scenes.goal_x", "out of range", "-1.15 ≤ lo ≤ hi ≤ 1.15"]);
-    assert_bad_input(&sb, &["run", "missing.toml"], &["missing.toml", "not found"]);
+    assert_bad_input(
+        &sb,
+        &["run", range.to_str().unwrap()],
+        &[
+            "range.toml:2",
+            "scenes.goal_x",
+            "out of range",
+            "-1.15 ≤ lo ≤ hi ≤ 1.15",
+        ],
+    );
+    assert_bad_input(
+        &sb,
+        &["run", "missing.toml"],
+        &["missing.toml", "not found"],
+    );
     let good = sb.experiment("good.toml", SMALL);
-    assert_bad_input(&sb, &["run", good.to_str().unwrap(), "--set", "scenes.test=-1"], &["--set scenes.test=-1", "out of range"]);
-    assert_bad_input(&sb, &["run", good.to_str().unwrap(), "--force", "lgp"], &["unknown stage `lgp`", "--force"]);
+    assert_bad_input(
+        &sb,
+        &["run", good.to_str().unwrap(), "--set", "scenes.test=-1"],
+        &["--set scenes.test=-1", "out of range"],
+    );
+    assert_bad_input(
+        &sb,
+        &["run", good.to_str().unwrap(), "--force", "lgp"],
+        &["unknown stage `lgp`", "--force"],
+    );
 
     let file = sb.path("a-file");
     std::fs::write(&file, "not a directory").unwrap();
     let store = file.join("store");
     let o = sb.tampkit_in(&store, &["run", good.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("cannot create it"), "{}", text(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("cannot create it"),
+        "{}",
+        text(&o)
+    );
     assert_eq!(std::fs::read_to_string(&file).unwrap(), "not a directory");
 }
 
@@ -441,7 +766,12 @@ fn a_corrupt_manifest_or_truncated_parquet_is_recomputed_with_a_warning() {
     std::fs::write(dir.join("manifest.json"), "{ \"format\": 1, \"stage\": ").unwrap();
     let o = sb.tampkit(&["run", exp.to_str().unwrap()]);
     let all = text(&o);
-    assert!(o.status.success() && all.contains("corrupt") && all.contains("manifest.json does not parse"), "{all}");
+    assert!(
+        o.status.success()
+            && all.contains("corrupt")
+            && all.contains("manifest.json does not parse"),
+        "{all}"
+    );
     assert!(all.contains(" ran "), "{all}");
     assert_eq!(data_files(&dir), good);
 
@@ -450,7 +780,10 @@ fn a_corrupt_manifest_or_truncated_parquet_is_recomputed_with_a_warning() {
     std::fs::write(&victim, &bytes[..bytes.len() / 2]).unwrap();
     let o = sb.tampkit(&["run", exp.to_str().unwrap()]);
     let all = text(&o);
-    assert!(o.status.success() && all.contains("train-00002.parquet has") && all.contains("recovered"), "{all}");
+    assert!(
+        o.status.success() && all.contains("train-00002.parquet has") && all.contains("recovered"),
+        "{all}"
+    );
     assert_eq!(data_files(&dir), good);
     assert!(ok(sb.tampkit(&["run", exp.to_str().unwrap()])).contains("every stage is cached"));
 }
@@ -461,12 +794,20 @@ fn force_recomputes_and_out_links_the_artifacts() {
     let exp = sb.experiment("small.toml", SMALL);
     ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
     let out_dir = sb.path("out");
-    let out = ok(sb.tampkit(&["run", exp.to_str().unwrap(), "--force", "scenes", "--out", out_dir.to_str().unwrap()]));
+    let out = ok(sb.tampkit(&[
+        "run",
+        exp.to_str().unwrap(),
+        "--force",
+        "scenes",
+        "--out",
+        out_dir.to_str().unwrap(),
+    ]));
     assert!(out.contains(" ran ") && out.contains("outputs:"), "{out}");
     let link = out_dir.join("scenes").join("test-00000.parquet");
     assert!(link.symlink_metadata().unwrap().file_type().is_symlink());
     assert!(std::fs::metadata(&link).unwrap().len() > 0);
-    let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out_dir.join("run.json")).unwrap()).unwrap();
+    let run: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out_dir.join("run.json")).unwrap()).unwrap();
     assert_eq!(run["forced"][0], "scenes");
 }
 
@@ -476,8 +817,12 @@ fn polars_reads_the_scenes_artifact_with_the_documented_columns() {
     let exp = sb.experiment("small.toml", SMALL);
     ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
     let dir = artifact_dirs(&sb.store(), "scenes").remove(0);
-    let df = polars_read(&dir, |f| f.ends_with(".parquet"));
-    let names: Vec<String> = df.get_column_names().iter().map(|s| s.to_string()).collect();
+    let df = polars_read(&dir, |f| file_table(f) == Some(""));
+    let names: Vec<String> = df
+        .get_column_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     assert_eq!(
         names,
         [
@@ -501,33 +846,79 @@ fn polars_reads_the_scenes_artifact_with_the_documented_columns() {
         ]
     );
     let depth = df.column("depth_m").unwrap().list().unwrap();
-    assert!((0..depth.len()).all(|i| depth.get_as_series(i).map(|s| s.len()) == Some(64 * 64)), "every depth image has 64 × 64 pixels");
-    for m in ["mask_goal", "mask_stick", "mask_stick_end1", "mask_stick_end2"] {
+    assert!(
+        (0..depth.len()).all(|i| depth.get_as_series(i).map(|s| s.len()) == Some(64 * 64)),
+        "every depth image has 64 × 64 pixels"
+    );
+    for m in [
+        "mask_goal",
+        "mask_stick",
+        "mask_stick_end1",
+        "mask_stick_end2",
+    ] {
         let l = df.column(m).unwrap().list().unwrap();
-        assert!((0..l.len()).all(|i| l.get_as_series(i).map(|s| s.len()) == Some(64 * 64)), "{m}");
+        assert!(
+            (0..l.len()).all(|i| l.get_as_series(i).map(|s| s.len()) == Some(64 * 64)),
+            "{m}"
+        );
     }
     let stick = df.column("mask_stick").unwrap().list().unwrap();
     let stick_pixels: Vec<usize> = (0..stick.len())
-        .map(|i| stick.get_as_series(i).unwrap().bool().unwrap().sum().unwrap_or(0) as usize)
+        .map(|i| {
+            stick
+                .get_as_series(i)
+                .unwrap()
+                .bool()
+                .unwrap()
+                .sum()
+                .unwrap_or(0) as usize
+        })
         .collect();
-    assert!(stick_pixels.iter().all(|n| *n > 0), "every stick is seen by the camera: {stick_pixels:?}");
+    assert!(
+        stick_pixels.iter().all(|n| *n > 0),
+        "every stick is seen by the camera: {stick_pixels:?}"
+    );
     let goal = df.column("mask_goal").unwrap().list().unwrap();
-    let goal_pixels: Vec<usize> = (0..goal.len()).map(|i| goal.get_as_series(i).unwrap().bool().unwrap().sum().unwrap_or(0) as usize).collect();
-    assert!(goal_pixels.iter().all(|n| *n > 0), "every goal is seen by the camera: {goal_pixels:?}");
+    let goal_pixels: Vec<usize> = (0..goal.len())
+        .map(|i| {
+            goal.get_as_series(i)
+                .unwrap()
+                .bool()
+                .unwrap()
+                .sum()
+                .unwrap_or(0) as usize
+        })
+        .collect();
+    assert!(
+        goal_pixels.iter().all(|n| *n > 0),
+        "every goal is seen by the camera: {goal_pixels:?}"
+    );
     assert_eq!(df.height(), 56);
     let mut per_split: BTreeMap<String, usize> = BTreeMap::new();
     let split = df.column("split").unwrap();
     for i in 0..df.height() {
-        *per_split.entry(split.get(i).unwrap().str_value().to_string()).or_default() += 1;
+        *per_split
+            .entry(split.get(i).unwrap().str_value().to_string())
+            .or_default() += 1;
     }
-    assert_eq!(per_split.into_iter().collect::<Vec<_>>(), [("test".to_string(), 8), ("train".to_string(), 40), ("val".to_string(), 8)]);
+    assert_eq!(
+        per_split.into_iter().collect::<Vec<_>>(),
+        [
+            ("test".to_string(), 8),
+            ("train".to_string(), 40),
+            ("val".to_string(), 8)
+        ]
+    );
     let x = df.column("goal_x_m").unwrap().f64().unwrap();
     assert!(x.into_no_null_iter().all(|v| (-0.9..=0.9).contains(&v)));
 }
 
 #[test]
 fn the_worker_links_libtorch_and_runs_it() {
-    let o = Command::new(worker_exe()).arg("info").output().expect("run tampkit-worker");
+    let o = Command::new(worker_exe())
+        .arg("info")
+        .output()
+        .expect("run tampkit-worker");
     let out = text(&o);
     assert!(o.status.success(), "{out}");
     assert!(out.contains("libtorch probe: 30"), "{out}");
@@ -541,7 +932,10 @@ fn rerun_cli() -> PathBuf {
 #[test]
 fn scene_recordings_are_decoded_by_rerun_itself_with_the_expected_entities() {
     let sb = Sandbox::new();
-    let exp = sb.experiment("rec.toml", "[scenes]\ntrain = 12\nval = 2\ntest = 0\nshard_size = 4\nrecord = 3\n");
+    let exp = sb.experiment(
+        "rec.toml",
+        "[scenes]\ntrain = 12\nval = 2\ntest = 0\nshard_size = 4\nrecord = 3\n",
+    );
     ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
     let dir = artifact_dirs(&sb.store(), "scenes").remove(0);
     let mut rrds: Vec<String> = std::fs::read_dir(&dir)
@@ -552,12 +946,28 @@ fn scene_recordings_are_decoded_by_rerun_itself_with_the_expected_entities() {
         .collect();
     rrds.sort();
     // train scenes 0, 4, 8 (every 4th of 12) fall in shards 0, 1, 2; val has both scenes in shard 0.
-    assert_eq!(rrds, ["train-00000.rrd", "train-00001.rrd", "train-00002.rrd", "val-00000.rrd"]);
+    assert_eq!(
+        rrds,
+        [
+            "train-00000.rrd",
+            "train-00001.rrd",
+            "train-00002.rrd",
+            "val-00000.rrd"
+        ]
+    );
     for f in &rrds {
         let path = dir.join(f);
-        let verify = Command::new(rerun_cli()).args(["rrd", "verify"]).arg(&path).output().expect("run rerun rrd verify");
+        let verify = Command::new(rerun_cli())
+            .args(["rrd", "verify"])
+            .arg(&path)
+            .output()
+            .expect("run rerun rrd verify");
         assert!(verify.status.success(), "{f}: {}", text(&verify));
-        let print = Command::new(rerun_cli()).args(["rrd", "print", "-v"]).arg(&path).output().expect("run rerun rrd print");
+        let print = Command::new(rerun_cli())
+            .args(["rrd", "print", "-v"])
+            .arg(&path)
+            .output()
+            .expect("run rerun rrd print");
         assert!(print.status.success(), "{f}: {}", text(&print));
         let listing = String::from_utf8_lossy(&print.stdout);
         for entity in [

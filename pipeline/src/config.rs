@@ -39,10 +39,19 @@ impl fmt::Display for Value {
 #[derive(Debug, Clone)]
 pub enum ParamKind {
     Bool,
-    Int { min: i64, max: i64 },
-    Float { min: f64, max: f64 },
+    Int {
+        min: i64,
+        max: i64,
+    },
+    Float {
+        min: f64,
+        max: f64,
+    },
     /// `[lo, hi]` with `min ≤ lo ≤ hi ≤ max`: a sampling box edge.
-    Range { min: f64, max: f64 },
+    Range {
+        min: f64,
+        max: f64,
+    },
     Choice(&'static [&'static str]),
     Str,
 }
@@ -65,7 +74,13 @@ impl ParamKind {
             ParamKind::Int { min, max } => format!("an integer with {min} ≤ {key} ≤ {max}"),
             ParamKind::Float { min, max } => format!("a number with {min} ≤ {key} ≤ {max}"),
             ParamKind::Range { min, max } => format!("[lo, hi] with {min} ≤ lo ≤ hi ≤ {max}"),
-            ParamKind::Choice(c) => format!("one of {}", c.iter().map(|s| format!("{s:?}")).collect::<Vec<_>>().join(", ")),
+            ParamKind::Choice(c) => format!(
+                "one of {}",
+                c.iter()
+                    .map(|s| format!("{s:?}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
             ParamKind::Str => "any string".into(),
         }
     }
@@ -82,22 +97,63 @@ pub struct ParamSpec {
 
 impl ParamSpec {
     pub fn int(key: &'static str, min: i64, max: i64, default: i64, doc: &'static str) -> Self {
-        Self { key, kind: ParamKind::Int { min, max }, default: Value::Int(default), doc }
+        Self {
+            key,
+            kind: ParamKind::Int { min, max },
+            default: Value::Int(default),
+            doc,
+        }
     }
     pub fn float(key: &'static str, min: f64, max: f64, default: f64, doc: &'static str) -> Self {
-        Self { key, kind: ParamKind::Float { min, max }, default: Value::Float(default), doc }
+        Self {
+            key,
+            kind: ParamKind::Float { min, max },
+            default: Value::Float(default),
+            doc,
+        }
     }
-    pub fn range(key: &'static str, min: f64, max: f64, default: [f64; 2], doc: &'static str) -> Self {
-        Self { key, kind: ParamKind::Range { min, max }, default: Value::Range(default), doc }
+    pub fn range(
+        key: &'static str,
+        min: f64,
+        max: f64,
+        default: [f64; 2],
+        doc: &'static str,
+    ) -> Self {
+        Self {
+            key,
+            kind: ParamKind::Range { min, max },
+            default: Value::Range(default),
+            doc,
+        }
     }
-    pub fn choice(key: &'static str, choices: &'static [&'static str], default: &'static str, doc: &'static str) -> Self {
-        Self { key, kind: ParamKind::Choice(choices), default: Value::Str(default.into()), doc }
+    pub fn choice(
+        key: &'static str,
+        choices: &'static [&'static str],
+        default: &'static str,
+        doc: &'static str,
+    ) -> Self {
+        Self {
+            key,
+            kind: ParamKind::Choice(choices),
+            default: Value::Str(default.into()),
+            doc,
+        }
     }
     pub fn string(key: &'static str, default: &str, doc: &'static str) -> Self {
-        Self { key, kind: ParamKind::Str, default: Value::Str(default.into()), doc }
+        Self {
+            key,
+            kind: ParamKind::Str,
+            default: Value::Str(default.into()),
+            doc,
+        }
     }
     pub fn boolean(key: &'static str, default: bool, doc: &'static str) -> Self {
-        Self { key, kind: ParamKind::Bool, default: Value::Bool(default), doc }
+        Self {
+            key,
+            kind: ParamKind::Bool,
+            default: Value::Bool(default),
+            doc,
+        }
     }
 }
 
@@ -164,13 +220,35 @@ pub enum ConfigError {
     #[error("{origin}: {message}")]
     Syntax { origin: Origin, message: String },
     #[error("{origin}: unknown section [{section}]; allowed sections: {allowed}")]
-    UnknownSection { origin: Origin, section: String, allowed: String },
+    UnknownSection {
+        origin: Origin,
+        section: String,
+        allowed: String,
+    },
     #[error("{origin}: unknown key `{section}.{key}`; allowed keys in [{section}]: {allowed}")]
-    UnknownKey { origin: Origin, section: String, key: String, allowed: String },
+    UnknownKey {
+        origin: Origin,
+        section: String,
+        key: String,
+        allowed: String,
+    },
     #[error("{origin}: `{section}.{key}` must be {expected}, found {found}; allowed: {allowed}")]
-    WrongType { origin: Origin, section: String, key: String, expected: &'static str, found: String, allowed: String },
+    WrongType {
+        origin: Origin,
+        section: String,
+        key: String,
+        expected: &'static str,
+        found: String,
+        allowed: String,
+    },
     #[error("{origin}: `{section}.{key}` = {found} is out of range; allowed: {allowed}")]
-    OutOfRange { origin: Origin, section: String, key: String, found: String, allowed: String },
+    OutOfRange {
+        origin: Origin,
+        section: String,
+        key: String,
+        found: String,
+        allowed: String,
+    },
     #[error("{origin}: {message}")]
     Invalid { origin: Origin, message: String },
 }
@@ -186,7 +264,13 @@ pub fn experiment_params() -> Vec<ParamSpec> {
     vec![
         ParamSpec::string("name", "", "a short name; defaults to the file stem"),
         ParamSpec::string("description", "", "free text"),
-        ParamSpec::int("seed", 0, (1 << 53) - 1, 0, "experiment seed; stage seeds derive from it"),
+        ParamSpec::int(
+            "seed",
+            0,
+            (1 << 53) - 1,
+            0,
+            "experiment seed; stage seeds derive from it",
+        ),
     ]
 }
 
@@ -206,13 +290,23 @@ pub struct Experiment {
 
 impl Experiment {
     /// Reads, parses and validates an experiment file and its overrides against `specs`.
-    pub fn load(path: &Path, overrides: &[String], specs: &[SectionSpec<'_>]) -> Result<Self, ConfigError> {
+    pub fn load(
+        path: &Path,
+        overrides: &[String],
+        specs: &[SectionSpec<'_>],
+    ) -> Result<Self, ConfigError> {
         let bytes = std::fs::read(path).map_err(|e| ConfigError::File {
             path: path.to_path_buf(),
-            message: if e.kind() == std::io::ErrorKind::NotFound { "not found".into() } else { e.to_string() },
+            message: if e.kind() == std::io::ErrorKind::NotFound {
+                "not found".into()
+            } else {
+                e.to_string()
+            },
         })?;
-        let text = String::from_utf8(bytes.clone())
-            .map_err(|_| ConfigError::File { path: path.to_path_buf(), message: "not valid UTF-8".into() })?;
+        let text = String::from_utf8(bytes.clone()).map_err(|_| ConfigError::File {
+            path: path.to_path_buf(),
+            message: "not valid UTF-8".into(),
+        })?;
         let file_hash = blake3::hash(&bytes).to_hex().to_string();
         let mut exp = Self::parse(path, &text, specs)?;
         exp.file_hash = file_hash;
@@ -221,22 +315,32 @@ impl Experiment {
         }
         exp.overrides = overrides.to_vec();
         if exp.get_str("experiment", "name").is_some_and(str::is_empty) {
-            let stem = path.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+            let stem = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().to_string())
+                .unwrap_or_default();
             exp.set("experiment", "name", Value::Str(stem));
         }
         Ok(exp)
     }
 
     fn parse(path: &Path, text: &str, specs: &[SectionSpec<'_>]) -> Result<Self, ConfigError> {
-        let line_of = |offset: usize| text[..offset.min(text.len())].bytes().filter(|b| *b == b'\n').count() + 1;
+        let line_of = |offset: usize| {
+            text[..offset.min(text.len())]
+                .bytes()
+                .filter(|b| *b == b'\n')
+                .count()
+                + 1
+        };
         let origin_at = |span: Option<std::ops::Range<usize>>| Origin::File {
             path: path.to_path_buf(),
             line: span.map(|s| line_of(s.start)).unwrap_or(1),
         };
-        let doc = toml_edit::Document::parse(text.to_string()).map_err(|e| ConfigError::Syntax {
-            origin: origin_at(e.span()),
-            message: e.message().trim().to_string(),
-        })?;
+        let doc =
+            toml_edit::Document::parse(text.to_string()).map_err(|e| ConfigError::Syntax {
+                origin: origin_at(e.span()),
+                message: e.message().trim().to_string(),
+            })?;
         let mut exp = Self::defaults(path, specs);
         for (section, item) in doc.as_table().iter() {
             let key_span = doc.as_table().key(section).and_then(|k| k.span());
@@ -257,11 +361,16 @@ impl Experiment {
                 exp.named_sections.push(section.to_string());
             }
             for (key, value) in table.iter() {
-                let span = table.key(key).and_then(|k| k.span()).or_else(|| value.span());
+                let span = table
+                    .key(key)
+                    .and_then(|k| k.span())
+                    .or_else(|| value.span());
                 let origin = origin_at(span);
                 let raw = match value {
                     toml_edit::Item::Value(v) => Raw::from_toml(v),
-                    toml_edit::Item::Table(_) | toml_edit::Item::ArrayOfTables(_) => Raw::Other("a table"),
+                    toml_edit::Item::Table(_) | toml_edit::Item::ArrayOfTables(_) => {
+                        Raw::Other("a table")
+                    }
                     toml_edit::Item::None => continue,
                 };
                 let v = check(spec, key, &raw, &origin)?;
@@ -275,7 +384,15 @@ impl Experiment {
     fn defaults(path: &Path, specs: &[SectionSpec<'_>]) -> Self {
         let sections = specs
             .iter()
-            .map(|s| (s.name.to_string(), s.params.iter().map(|p| (p.key.to_string(), p.default.clone())).collect()))
+            .map(|s| {
+                (
+                    s.name.to_string(),
+                    s.params
+                        .iter()
+                        .map(|p| (p.key.to_string(), p.default.clone()))
+                        .collect(),
+                )
+            })
             .collect();
         Self {
             path: path.to_path_buf(),
@@ -289,11 +406,23 @@ impl Experiment {
 
     /// Applies one `section.key=value` override; the value is TOML (`3`, `0.5`, `[0, 1]`,
     /// `"x"`), and a bare word is taken as a string.
-    pub fn apply_override(&mut self, text: &str, specs: &[SectionSpec<'_>]) -> Result<(), ConfigError> {
+    pub fn apply_override(
+        &mut self,
+        text: &str,
+        specs: &[SectionSpec<'_>],
+    ) -> Result<(), ConfigError> {
         let origin = Origin::Override(text.to_string());
-        let bad = |message: String| ConfigError::Invalid { origin: origin.clone(), message };
-        let (path, value) = text.split_once('=').ok_or_else(|| bad("expected section.key=value".into()))?;
-        let (section, key) = path.trim().split_once('.').ok_or_else(|| bad(format!("`{path}` must be section.key")))?;
+        let bad = |message: String| ConfigError::Invalid {
+            origin: origin.clone(),
+            message,
+        };
+        let (path, value) = text
+            .split_once('=')
+            .ok_or_else(|| bad("expected section.key=value".into()))?;
+        let (section, key) = path
+            .trim()
+            .split_once('.')
+            .ok_or_else(|| bad(format!("`{path}` must be section.key")))?;
         let Some(spec) = specs.iter().find(|s| s.name == section) else {
             return Err(ConfigError::UnknownSection {
                 origin,
@@ -319,7 +448,10 @@ impl Experiment {
     }
 
     fn set(&mut self, section: &str, key: &str, v: Value) {
-        self.sections.entry(section.to_string()).or_default().insert(key.to_string(), v);
+        self.sections
+            .entry(section.to_string())
+            .or_default()
+            .insert(key.to_string(), v);
     }
 
     pub fn section(&self, name: &str) -> Option<&BTreeMap<String, Value>> {
@@ -346,14 +478,24 @@ impl Experiment {
 }
 
 /// Checks one raw value against its section's spec.
-fn check(spec: &SectionSpec<'_>, key: &str, raw: &Raw, origin: &Origin) -> Result<Value, ConfigError> {
+fn check(
+    spec: &SectionSpec<'_>,
+    key: &str,
+    raw: &Raw,
+    origin: &Origin,
+) -> Result<Value, ConfigError> {
     let section = spec.name;
     let Some(p) = spec.params.iter().find(|p| p.key == key) else {
         return Err(ConfigError::UnknownKey {
             origin: origin.clone(),
             section: section.into(),
             key: key.into(),
-            allowed: spec.params.iter().map(|p| p.key).collect::<Vec<_>>().join(", "),
+            allowed: spec
+                .params
+                .iter()
+                .map(|p| p.key)
+                .collect::<Vec<_>>()
+                .join(", "),
         });
     };
     let allowed = p.kind.allowed(key);
@@ -399,7 +541,11 @@ fn check(spec: &SectionSpec<'_>, key: &str, raw: &Raw, origin: &Origin) -> Resul
             match xs.as_deref() {
                 Some([lo, hi]) => {
                     let ok = lo.is_finite() && hi.is_finite() && lo <= hi && lo >= min && hi <= max;
-                    if ok { Ok(Value::Range([*lo, *hi])) } else { Err(out_of_range(format!("[{lo}, {hi}]"))) }
+                    if ok {
+                        Ok(Value::Range([*lo, *hi]))
+                    } else {
+                        Err(out_of_range(format!("[{lo}, {hi}]")))
+                    }
                 }
                 _ => Err(wrong_type()),
             }
@@ -434,7 +580,16 @@ mod tests {
         std::fs::write(&path, text).unwrap();
         let exp = experiment_params();
         let st = specs();
-        let sp = [SectionSpec { name: "experiment", params: &exp }, SectionSpec { name: "scenes", params: &st }];
+        let sp = [
+            SectionSpec {
+                name: "experiment",
+                params: &exp,
+            },
+            SectionSpec {
+                name: "scenes",
+                params: &st,
+            },
+        ];
         let o: Vec<String> = overrides.iter().map(|s| s.to_string()).collect();
         Experiment::load(&path, &o, &sp)
     }
@@ -450,27 +605,58 @@ mod tests {
 
     #[test]
     fn errors_name_line_key_and_allowed_values() {
-        let msg = load("[scenes]\n\ntrian = 3\n", &[]).unwrap_err().to_string();
-        assert!(msg.contains("e.toml:3") && msg.contains("scenes.trian") && msg.contains("train, goal_x, device"), "{msg}");
-        let msg = load("[scenes]\ntrain = \"many\"\n", &[]).unwrap_err().to_string();
-        assert!(msg.contains(":2") && msg.contains("must be an integer") && msg.contains("0 ≤ train ≤ 100"), "{msg}");
-        let msg = load("[scenes]\ngoal_x = [0.9, 0.1]\n", &[]).unwrap_err().to_string();
-        assert!(msg.contains("out of range") && msg.contains("lo ≤ hi"), "{msg}");
-        let msg = load("[scenes]\ndevice = \"tpu\"\n", &[]).unwrap_err().to_string();
+        let msg = load("[scenes]\n\ntrian = 3\n", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("e.toml:3")
+                && msg.contains("scenes.trian")
+                && msg.contains("train, goal_x, device"),
+            "{msg}"
+        );
+        let msg = load("[scenes]\ntrain = \"many\"\n", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains(":2")
+                && msg.contains("must be an integer")
+                && msg.contains("0 ≤ train ≤ 100"),
+            "{msg}"
+        );
+        let msg = load("[scenes]\ngoal_x = [0.9, 0.1]\n", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("out of range") && msg.contains("lo ≤ hi"),
+            "{msg}"
+        );
+        let msg = load("[scenes]\ndevice = \"tpu\"\n", &[])
+            .unwrap_err()
+            .to_string();
         assert!(msg.contains("\"cpu\", \"cuda\""), "{msg}");
         let msg = load("[scens]\n", &[]).unwrap_err().to_string();
-        assert!(msg.contains("unknown section [scens]") && msg.contains("experiment, scenes"), "{msg}");
+        assert!(
+            msg.contains("unknown section [scens]") && msg.contains("experiment, scenes"),
+            "{msg}"
+        );
         let msg = load("[scenes\n", &[]).unwrap_err().to_string();
         assert!(msg.contains("e.toml:1"), "{msg}");
     }
 
     #[test]
     fn overrides_are_validated_the_same_way() {
-        let e = load("[scenes]\ntrain = 3\n", &["scenes.train=7", "scenes.device=cuda"]).unwrap();
+        let e = load(
+            "[scenes]\ntrain = 3\n",
+            &["scenes.train=7", "scenes.device=cuda"],
+        )
+        .unwrap();
         assert_eq!(e.sections["scenes"]["train"], Value::Int(7));
         assert_eq!(e.sections["scenes"]["device"], Value::Str("cuda".into()));
         let msg = load("", &["scenes.train=700"]).unwrap_err().to_string();
-        assert!(msg.contains("--set scenes.train=700") && msg.contains("out of range"), "{msg}");
+        assert!(
+            msg.contains("--set scenes.train=700") && msg.contains("out of range"),
+            "{msg}"
+        );
         let msg = load("", &["scenes.nope=1"]).unwrap_err().to_string();
         assert!(msg.contains("unknown key `scenes.nope`"), "{msg}");
     }

@@ -15,7 +15,9 @@ use std::time::Instant;
 use crate::plan::{Plan, PlannedStage};
 use crate::progress::Progress;
 use crate::stage::{CancelFlag, Inputs, ShardCtx, ShardSpec, Stage, StageConfig, StageError};
-use crate::store::{Artifact, Lookup, Manifest, ShardRecord, Staging, Store, Timings, MANIFEST_FORMAT};
+use crate::store::{
+    Artifact, Lookup, MANIFEST_FORMAT, Manifest, ShardRecord, Staging, Store, Timings,
+};
 use crate::time::utc_now;
 use crate::worker::{self, WorkerTask};
 
@@ -93,7 +95,13 @@ struct TaskResult {
 }
 
 /// Runs every stage of `plan`; never panics on a stage's failure, which is reported.
-pub fn execute(plan: &Plan, store: &Store, opts: &RunOptions, cancel: &CancelFlag, progress: &dyn Progress) -> Vec<StageReport> {
+pub fn execute(
+    plan: &Plan,
+    store: &Store,
+    opts: &RunOptions,
+    cancel: &CancelFlag,
+    progress: &dyn Progress,
+) -> Vec<StageReport> {
     let n = plan.stages.len();
     let mut forced = vec![false; n];
     for f in &opts.force {
@@ -134,31 +142,60 @@ pub fn execute(plan: &Plan, store: &Store, opts: &RunOptions, cancel: &CancelFla
             let tx_done = tx_done.clone();
             let store = store.clone();
             let worker_exe = worker_exe.clone();
-            scope.spawn(move || loop {
-                // One token per queued task; a closed channel ends the thread.
-                let token = rx_work.lock().map(|rx| rx.recv());
-                if !matches!(token, Ok(Ok(()))) {
-                    return;
-                }
-                let Some(task) = queue.lock().ok().and_then(|mut q| q.pop_front()) else { continue };
-                // A panicking stage must not take its pool thread (and the result the
-                // scheduler waits for) with it: it becomes a failed shard.
-                let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    if cancel.is_cancelled() {
-                        Err("cancelled".to_string())
-                    } else if task.in_worker {
-                        worker::run_in_worker(&store, &task.planned, &task.inputs, &task.shard, &task.staging_dir, worker_exe.as_deref())
-                    } else {
-                        let p = &task.planned;
-                        run_shard(p.stage.as_ref(), &p.key, &p.config, &task.inputs, &task.shard, &task.staging_dir, cancel)
-                            .map_err(|e| e.to_string())
+            scope.spawn(move || {
+                loop {
+                    // One token per queued task; a closed channel ends the thread.
+                    let token = rx_work.lock().map(|rx| rx.recv());
+                    if !matches!(token, Ok(Ok(()))) {
+                        return;
                     }
-                }))
-                .unwrap_or_else(|panic| {
-                    let what = panic.downcast_ref::<&str>().map(|s| s.to_string()).or_else(|| panic.downcast_ref::<String>().cloned());
-                    Err(format!("panicked: {}", what.unwrap_or_else(|| "(no message)".into())))
-                });
-                let _ = tx_done.send(TaskResult { stage: task.stage, shard: task.shard.id.clone(), result });
+                    let Some(task) = queue.lock().ok().and_then(|mut q| q.pop_front()) else {
+                        continue;
+                    };
+                    // A panicking stage must not take its pool thread (and the result the
+                    // scheduler waits for) with it: it becomes a failed shard.
+                    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        if cancel.is_cancelled() {
+                            Err("cancelled".to_string())
+                        } else if task.in_worker {
+                            worker::run_in_worker(
+                                &store,
+                                &task.planned,
+                                &task.inputs,
+                                &task.shard,
+                                &task.staging_dir,
+                                worker_exe.as_deref(),
+                            )
+                        } else {
+                            let p = &task.planned;
+                            run_shard(
+                                p.stage.as_ref(),
+                                &p.key,
+                                &p.config,
+                                &task.inputs,
+                                &task.shard,
+                                &task.staging_dir,
+                                cancel,
+                            )
+                            .map_err(|e| e.to_string())
+                        }
+                    }))
+                    .unwrap_or_else(|panic| {
+                        let what = panic
+                            .downcast_ref::<&str>()
+                            .map(|s| s.to_string())
+                            .or_else(|| panic.downcast_ref::<String>().cloned());
+                        Err(format!(
+                            "panicked: {}",
+                            what.unwrap_or_else(|| "(no message)".into())
+                        ))
+                    });
+                    let _ = tx_done.send(TaskResult {
+                        stage: task.stage,
+                        shard: task.shard.id.clone(),
+                        result,
+                    });
+                }
             });
         }
         drop(tx_done);
@@ -171,7 +208,10 @@ pub fn execute(plan: &Plan, store: &Store, opts: &RunOptions, cancel: &CancelFla
                     continue;
                 }
                 let deps: Vec<usize> = planned[i].inputs.values().copied().collect();
-                if deps.iter().any(|d| matches!(states[*d], State::Finished) && !matches!(reports[*d].outcome, Outcome::Cached | Outcome::Ran)) {
+                if deps.iter().any(|d| {
+                    matches!(states[*d], State::Finished)
+                        && !matches!(reports[*d].outcome, Outcome::Cached | Outcome::Ran)
+                }) {
                     states[i] = State::Finished; // upstream failed: stays Skipped
                     continue;
                 }
@@ -192,7 +232,14 @@ pub fn execute(plan: &Plan, store: &Store, opts: &RunOptions, cancel: &CancelFla
                         })
                         .collect(),
                 };
-                let (state, shards) = activate(&planned[i], store, inputs, forced[i], progress, &mut reports[i]);
+                let (state, shards) = activate(
+                    &planned[i],
+                    store,
+                    inputs,
+                    forced[i],
+                    progress,
+                    &mut reports[i],
+                );
                 states[i] = state;
                 if let State::Running(active) = &states[i] {
                     let tasks = queued_tasks(i, &planned[i], active, shards, opts);
@@ -209,7 +256,8 @@ pub fn execute(plan: &Plan, store: &Store, opts: &RunOptions, cancel: &CancelFla
                 if let State::Running(active) = &states[i] {
                     if active.outstanding == 0 {
                         let s = std::mem::replace(&mut states[i], State::Finished);
-                        states[i] = finish(&planned[i], plan, store, s, opts, progress, &mut reports[i]);
+                        states[i] =
+                            finish(&planned[i], plan, store, s, opts, progress, &mut reports[i]);
                     }
                 }
             }
@@ -235,7 +283,8 @@ pub fn execute(plan: &Plan, store: &Store, opts: &RunOptions, cancel: &CancelFla
                 }
                 if active.outstanding == 0 {
                     let s = std::mem::replace(&mut states[i], State::Finished);
-                    states[i] = finish(&planned[i], plan, store, s, opts, progress, &mut reports[i]);
+                    states[i] =
+                        finish(&planned[i], plan, store, s, opts, progress, &mut reports[i]);
                 }
             }
         }
@@ -273,10 +322,16 @@ fn activate(
             }
             Lookup::Corrupt(why) => {
                 tracing::warn!(stage = name, key = %p.key, reason = %why, "cached artifact is corrupt; recomputing");
-                progress.message(&format!("warning: {name} ({}) is corrupt: {why}; recomputing", p.key));
+                progress.message(&format!(
+                    "warning: {name} ({}) is corrupt: {why}; recomputing",
+                    p.key
+                ));
                 report.recovered = Some(why);
                 if let Err(e) = store.discard(name, &p.key) {
-                    return (fail(report, format!("cannot remove corrupt artifact: {e}")), Vec::new());
+                    return (
+                        fail(report, format!("cannot remove corrupt artifact: {e}")),
+                        Vec::new(),
+                    );
                 }
             }
             Lookup::Missing => {}
@@ -295,7 +350,10 @@ fn activate(
         Ok(s) => s,
         Err(e) => return fail_now(report, e.to_string()),
     };
-    let resumed: Vec<&ShardSpec> = shards.iter().filter(|s| staging.committed.contains_key(&s.id)).collect();
+    let resumed: Vec<&ShardSpec> = shards
+        .iter()
+        .filter(|s| staging.committed.contains_key(&s.id))
+        .collect();
     let total_items: u64 = shards.iter().map(|s| s.items).sum();
     let resumed_items: u64 = resumed.iter().map(|s| s.items).sum();
     report.shards_total = shards.len();
@@ -317,7 +375,13 @@ fn activate(
 }
 
 /// The tasks for the shards of an activated stage that are not committed yet.
-fn queued_tasks(i: usize, p: &Arc<PlannedStage>, active: &Active, shards: Vec<ShardSpec>, opts: &RunOptions) -> Vec<Task> {
+fn queued_tasks(
+    i: usize,
+    p: &Arc<PlannedStage>,
+    active: &Active,
+    shards: Vec<ShardSpec>,
+    opts: &RunOptions,
+) -> Vec<Task> {
     let in_worker = p.stage.needs_worker() || opts.isolate.iter().any(|s| s == p.name());
     shards
         .into_iter()
@@ -350,7 +414,9 @@ fn finish(
     progress: &dyn Progress,
     report: &mut StageReport,
 ) -> State {
-    let State::Running(active) = state else { return state };
+    let State::Running(active) = state else {
+        return state;
+    };
     let active = *active;
     report.shards_run = active.shards_run;
     report.wall_secs = active.started.elapsed().as_secs_f64();
@@ -375,7 +441,11 @@ fn finish(
         files: Vec::new(),
         rows: BTreeMap::new(),
         shards: 0,
-        timings: Timings { started_at: active.started_at.clone(), wall_secs: report.wall_secs, ..Default::default() },
+        timings: Timings {
+            started_at: active.started_at.clone(),
+            wall_secs: report.wall_secs,
+            ..Default::default()
+        },
         project_version: opts.project_version.clone(),
     };
     match active.staging.finalize(store, manifest, &active.order) {
@@ -404,8 +474,16 @@ pub fn run_shard(
     cancel: &CancelFlag,
 ) -> Result<ShardRecord, StageError> {
     let t0 = Instant::now();
-    let out_dir = Staging::begin_shard(staging_dir, &shard.id).map_err(|e| StageError::failed(stage.name(), e))?;
-    let ctx = ShardCtx { key, config, inputs, shard, out_dir: &out_dir, cancel };
+    let out_dir = Staging::begin_shard(staging_dir, &shard.id)
+        .map_err(|e| StageError::failed(stage.name(), e))?;
+    let ctx = ShardCtx {
+        key,
+        config,
+        inputs,
+        shard,
+        out_dir: &out_dir,
+        cancel,
+    };
     let outcome = match stage.run_shard(&ctx) {
         Ok(o) => o,
         Err(e) => {
@@ -415,27 +493,55 @@ pub fn run_shard(
     };
     test_delay();
     cancel.check()?;
-    Staging::commit_shard(staging_dir, &shard.id, shard.items, outcome.rows, t0.elapsed().as_secs_f64())
-        .map_err(|e| StageError::failed(stage.name(), e))
+    Staging::commit_shard(
+        staging_dir,
+        &shard.id,
+        shard.items,
+        outcome.rows,
+        t0.elapsed().as_secs_f64(),
+    )
+    .map_err(|e| StageError::failed(stage.name(), e))
 }
 
 /// `TAMPKIT_TEST_SHARD_DELAY_MS` slows every shard down before it commits, so that tests
 /// can kill a run in the middle of a real stage. It changes no output.
 fn test_delay() {
-    if let Some(ms) = std::env::var("TAMPKIT_TEST_SHARD_DELAY_MS").ok().and_then(|v| v.parse::<u64>().ok()) {
+    if let Some(ms) = std::env::var("TAMPKIT_TEST_SHARD_DELAY_MS")
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok())
+    {
         std::thread::sleep(std::time::Duration::from_millis(ms));
     }
 }
 
 /// Builds the worker task for a shard (also used by cluster backends later).
-pub fn worker_task(store: &Store, p: &PlannedStage, inputs: &Inputs, shard: &ShardSpec, staging_dir: &std::path::Path) -> WorkerTask {
+pub fn worker_task(
+    store: &Store,
+    p: &PlannedStage,
+    inputs: &Inputs,
+    shard: &ShardSpec,
+    staging_dir: &std::path::Path,
+) -> WorkerTask {
     WorkerTask {
         store: store.root.clone(),
         stage: p.name().into(),
         version: p.stage.version(),
         key: p.key.clone(),
         config: p.config.clone(),
-        inputs: inputs.artifacts.iter().map(|(a, art)| (a.clone(), (art.manifest.stage.clone(), art.manifest.key.clone(), art.manifest.version))).collect(),
+        inputs: inputs
+            .artifacts
+            .iter()
+            .map(|(a, art)| {
+                (
+                    a.clone(),
+                    (
+                        art.manifest.stage.clone(),
+                        art.manifest.key.clone(),
+                        art.manifest.version,
+                    ),
+                )
+            })
+            .collect(),
         shard: shard.clone(),
         staging_dir: staging_dir.to_path_buf(),
     }

@@ -19,7 +19,9 @@ pub mod time;
 pub mod worker;
 
 pub use config::{ParamSpec, Value};
-pub use stage::{CancelFlag, Inputs, Registry, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError};
+pub use stage::{
+    CancelFlag, Inputs, Registry, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError,
+};
 
 /// A seed derived from a parent seed and a path of labels, stable across platforms and
 /// releases: the first 8 bytes of BLAKE3 over the parent and the labels.
@@ -40,10 +42,19 @@ pub fn derive_seed(parent: u64, labels: &[&str]) -> u64 {
 /// `RUST_LOG` overrides `default_level`.
 pub fn init_logging(json: bool, default_level: &str) {
     use tracing_subscriber::EnvFilter;
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default_level));
+    let filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default_level));
     let ansi = std::io::IsTerminal::is_terminal(&std::io::stderr());
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).with_target(false).with_ansi(ansi);
-    let _ = if json { builder.json().try_init() } else { builder.compact().try_init() };
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_ansi(ansi);
+    let _ = if json {
+        builder.json().try_init()
+    } else {
+        builder.compact().try_init()
+    };
 }
 
 #[cfg(test)]
@@ -54,6 +65,9 @@ mod tests {
         assert_eq!(a, super::derive_seed(1, &["train", "7"]));
         assert_ne!(a, super::derive_seed(1, &["train", "8"]));
         assert_ne!(a, super::derive_seed(2, &["train", "7"]));
-        assert_ne!(super::derive_seed(1, &["ab", "c"]), super::derive_seed(1, &["a", "bc"]));
+        assert_ne!(
+            super::derive_seed(1, &["ab", "c"]),
+            super::derive_seed(1, &["a", "bc"])
+        );
     }
 }

@@ -9,7 +9,9 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use crate::config::{experiment_params, ConfigError, Experiment, Origin, ParamSpec, SectionSpec, Value};
+use crate::config::{
+    ConfigError, Experiment, Origin, ParamSpec, SectionSpec, Value, experiment_params,
+};
 use crate::stage::{Registry, Stage, StageConfig};
 use crate::store::{Lookup, Manifest, Store};
 
@@ -19,7 +21,11 @@ pub const KEY_HEX_LEN: usize = 20;
 #[derive(Debug, thiserror::Error)]
 pub enum PlanError {
     #[error("artifact `{artifact}` is produced by both stage `{first}` and stage `{second}`")]
-    DuplicateOutput { artifact: String, first: String, second: String },
+    DuplicateOutput {
+        artifact: String,
+        first: String,
+        second: String,
+    },
     #[error("stage `{stage}` reads artifact `{artifact}`, which no stage produces")]
     MissingProducer { stage: String, artifact: String },
     #[error("the stages form a cycle: {0}")]
@@ -27,7 +33,11 @@ pub enum PlanError {
     #[error("the experiment names no stage; add a section for one of: {0}")]
     NoStages(String),
     #[error("unknown stage `{stage}` (in {context}); stages in this plan: {allowed}")]
-    UnknownStage { stage: String, context: String, allowed: String },
+    UnknownStage {
+        stage: String,
+        context: String,
+        allowed: String,
+    },
     #[error(transparent)]
     Config(#[from] ConfigError),
 }
@@ -48,7 +58,10 @@ impl PlannedStage {
     }
     /// Input artifact name → key, as recorded in the manifest.
     pub fn input_keys(&self, plan: &Plan) -> BTreeMap<String, String> {
-        self.inputs.iter().map(|(a, i)| (a.clone(), plan.stages[*i].key.clone())).collect()
+        self.inputs
+            .iter()
+            .map(|(a, i)| (a.clone(), plan.stages[*i].key.clone()))
+            .collect()
     }
 }
 
@@ -61,14 +74,26 @@ pub struct Plan {
 /// The config sections a registry declares, plus `[experiment]`.
 pub fn section_specs(registry: &Registry) -> Vec<(String, Vec<ParamSpec>)> {
     let mut v = vec![("experiment".to_string(), experiment_params())];
-    v.extend(registry.stages().iter().map(|s| (s.name().to_string(), s.params())));
+    v.extend(
+        registry
+            .stages()
+            .iter()
+            .map(|s| (s.name().to_string(), s.params())),
+    );
     v
 }
 
 /// Loads an experiment with the registry's specs.
-pub fn load_experiment(registry: &Registry, path: &std::path::Path, overrides: &[String]) -> Result<Experiment, ConfigError> {
+pub fn load_experiment(
+    registry: &Registry,
+    path: &std::path::Path,
+    overrides: &[String],
+) -> Result<Experiment, ConfigError> {
     let specs = section_specs(registry);
-    let refs: Vec<SectionSpec<'_>> = specs.iter().map(|(n, p)| SectionSpec { name: n, params: p }).collect();
+    let refs: Vec<SectionSpec<'_>> = specs
+        .iter()
+        .map(|(n, p)| SectionSpec { name: n, params: p })
+        .collect();
     Experiment::load(path, overrides, &refs)
 }
 
@@ -78,13 +103,24 @@ impl Plan {
         for s in registry.stages() {
             for a in s.outputs() {
                 if let Some(first) = producer.insert(a, s) {
-                    return Err(PlanError::DuplicateOutput { artifact: a.into(), first: first.name().into(), second: s.name().into() });
+                    return Err(PlanError::DuplicateOutput {
+                        artifact: a.into(),
+                        first: first.name().into(),
+                        second: s.name().into(),
+                    });
                 }
             }
         }
         let targets: Vec<&str> = exp.named_sections.iter().map(String::as_str).collect();
         if targets.is_empty() {
-            return Err(PlanError::NoStages(registry.stages().iter().map(|s| s.name()).collect::<Vec<_>>().join(", ")));
+            return Err(PlanError::NoStages(
+                registry
+                    .stages()
+                    .iter()
+                    .map(|s| s.name())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            ));
         }
         // Depth-first from the targets, upstream first; colours catch cycles.
         let mut order: Vec<Arc<dyn Stage>> = Vec::new();
@@ -109,7 +145,10 @@ impl Plan {
             state.insert(s.name(), 1);
             stack.push(s.name());
             for a in s.inputs() {
-                let p = producer.get(a).ok_or_else(|| PlanError::MissingProducer { stage: s.name().into(), artifact: a.into() })?;
+                let p = producer.get(a).ok_or_else(|| PlanError::MissingProducer {
+                    stage: s.name().into(),
+                    artifact: a.into(),
+                })?;
                 visit(p, producer, state, stack, order)?;
             }
             stack.pop();
@@ -121,7 +160,12 @@ impl Plan {
             let s = registry.get(t).ok_or_else(|| PlanError::UnknownStage {
                 stage: t.to_string(),
                 context: "the experiment".into(),
-                allowed: registry.stages().iter().map(|s| s.name()).collect::<Vec<_>>().join(", "),
+                allowed: registry
+                    .stages()
+                    .iter()
+                    .map(|s| s.name())
+                    .collect::<Vec<_>>()
+                    .join(", "),
             })?;
             visit(s, &producer, &mut state, &mut Vec::new(), &mut order)?;
         }
@@ -138,19 +182,37 @@ impl Plan {
                     .iter()
                     .find(|(k, _)| k.starts_with(&format!("{}.", s.name())))
                     .map(|(_, o)| o.clone())
-                    .unwrap_or(Origin::File { path: exp.path.clone(), line: 1 });
-                PlanError::Config(ConfigError::Invalid { origin, message: e.to_string() })
+                    .unwrap_or(Origin::File {
+                        path: exp.path.clone(),
+                        line: 1,
+                    });
+                PlanError::Config(ConfigError::Invalid {
+                    origin,
+                    message: e.to_string(),
+                })
             })?;
             let mut inputs = BTreeMap::new();
             for a in s.inputs() {
-                let i = stages.iter().position(|p| p.stage.outputs().contains(&a)).ok_or_else(|| {
-                    PlanError::MissingProducer { stage: s.name().into(), artifact: a.into() }
-                })?;
+                let i = stages
+                    .iter()
+                    .position(|p| p.stage.outputs().contains(&a))
+                    .ok_or_else(|| PlanError::MissingProducer {
+                        stage: s.name().into(),
+                        artifact: a.into(),
+                    })?;
                 inputs.insert(a.to_string(), i);
             }
-            let input_keys: BTreeMap<String, String> = inputs.iter().map(|(a, i)| (a.clone(), stages[*i].key.clone())).collect();
+            let input_keys: BTreeMap<String, String> = inputs
+                .iter()
+                .map(|(a, i)| (a.clone(), stages[*i].key.clone()))
+                .collect();
             let key = cache_key(s.name(), s.version(), &config, s.uses_seed(), &input_keys);
-            stages.push(PlannedStage { stage: s, config, inputs, key });
+            stages.push(PlannedStage {
+                stage: s,
+                config,
+                inputs,
+                key,
+            });
         }
         Ok(Self { stages })
     }
@@ -164,7 +226,12 @@ impl Plan {
         let start = self.index(name).ok_or_else(|| PlanError::UnknownStage {
             stage: name.into(),
             context: "--force".into(),
-            allowed: self.stages.iter().map(|s| s.name()).collect::<Vec<_>>().join(", "),
+            allowed: self
+                .stages
+                .iter()
+                .map(|s| s.name())
+                .collect::<Vec<_>>()
+                .join(", "),
         })?;
         let mut hit = vec![false; self.stages.len()];
         hit[start] = true;
@@ -178,7 +245,13 @@ impl Plan {
 }
 
 /// BLAKE3 over the canonical JSON of what determines a stage's output.
-pub fn cache_key(stage: &str, version: u32, config: &StageConfig, uses_seed: bool, inputs: &BTreeMap<String, String>) -> String {
+pub fn cache_key(
+    stage: &str,
+    version: u32,
+    config: &StageConfig,
+    uses_seed: bool,
+    inputs: &BTreeMap<String, String>,
+) -> String {
     let canonical = serde_json::json!({
         "stage": stage,
         "version": version,
@@ -216,7 +289,11 @@ pub fn status(plan: &Plan, store: &Store) -> Vec<StageStatus> {
     for p in &plan.stages {
         let name = p.name();
         let committed_shards = std::fs::read_dir(store.staging_dir(name, &p.key))
-            .map(|d| d.flatten().filter(|e| e.file_name().to_string_lossy().starts_with("shard-")).count())
+            .map(|d| {
+                d.flatten()
+                    .filter(|e| e.file_name().to_string_lossy().starts_with("shard-"))
+                    .count()
+            })
             .unwrap_or(0);
         let state = match store.lookup(name, &p.key, p.stage.version()) {
             Lookup::Complete(_) => StageState::Cached,
@@ -226,16 +303,30 @@ pub fn status(plan: &Plan, store: &Store) -> Vec<StageStatus> {
                 None => StageState::Missing,
             },
         };
-        out.push(StageStatus { name: name.into(), key: p.key.clone(), state, committed_shards });
+        out.push(StageStatus {
+            name: name.into(),
+            key: p.key.clone(),
+            state,
+            committed_shards,
+        });
     }
     out
 }
 
 /// Why the newest earlier artifact of a stage does not match the plan.
-fn stale_reasons(p: &PlannedStage, plan: &Plan, prev: &Manifest, upstream: &[StageStatus]) -> Vec<String> {
+fn stale_reasons(
+    p: &PlannedStage,
+    plan: &Plan,
+    prev: &Manifest,
+    upstream: &[StageStatus],
+) -> Vec<String> {
     let mut reasons = Vec::new();
     if prev.version != p.stage.version() {
-        reasons.push(format!("stage version {} → {}", prev.version, p.stage.version()));
+        reasons.push(format!(
+            "stage version {} → {}",
+            prev.version,
+            p.stage.version()
+        ));
     }
     let keys: Vec<&String> = prev.config.keys().chain(p.config.values.keys()).collect();
     let mut seen = std::collections::BTreeSet::new();
@@ -245,12 +336,17 @@ fn stale_reasons(p: &PlannedStage, plan: &Plan, prev: &Manifest, upstream: &[Sta
         }
         let (a, b) = (prev.config.get(k), p.config.values.get(k));
         if a != b {
-            let show = |v: Option<&Value>| v.map(|v| v.to_string()).unwrap_or_else(|| "(unset)".into());
+            let show =
+                |v: Option<&Value>| v.map(|v| v.to_string()).unwrap_or_else(|| "(unset)".into());
             reasons.push(format!("{}.{k}: {} → {}", p.name(), show(a), show(b)));
         }
     }
     if p.stage.uses_seed() && prev.seed != Some(p.config.seed) {
-        reasons.push(format!("experiment.seed: {} → {}", prev.seed.map(|s| s.to_string()).unwrap_or("(unset)".into()), p.config.seed));
+        reasons.push(format!(
+            "experiment.seed: {} → {}",
+            prev.seed.map(|s| s.to_string()).unwrap_or("(unset)".into()),
+            p.config.seed
+        ));
     }
     for (artifact, key) in p.input_keys(plan) {
         if prev.inputs.get(&artifact) != Some(&key) {
@@ -323,10 +419,26 @@ mod tests {
 
     fn chain() -> Registry {
         reg(vec![
-            Fake { name: "a", inputs: vec![], outputs: vec!["a"] },
-            Fake { name: "b", inputs: vec!["a"], outputs: vec!["b"] },
-            Fake { name: "c", inputs: vec![], outputs: vec!["c"] },
-            Fake { name: "d", inputs: vec!["b", "c"], outputs: vec!["d"] },
+            Fake {
+                name: "a",
+                inputs: vec![],
+                outputs: vec!["a"],
+            },
+            Fake {
+                name: "b",
+                inputs: vec!["a"],
+                outputs: vec!["b"],
+            },
+            Fake {
+                name: "c",
+                inputs: vec![],
+                outputs: vec!["c"],
+            },
+            Fake {
+                name: "d",
+                inputs: vec!["b", "c"],
+                outputs: vec!["d"],
+            },
         ])
     }
 
@@ -337,7 +449,13 @@ mod tests {
         let p1 = Plan::build(&r, &exp(&r, "[d]\n", &["a.n=2"])).unwrap();
         let names: Vec<&str> = p0.stages.iter().map(|s| s.name()).collect();
         assert_eq!(names, ["a", "b", "c", "d"]);
-        let changed: Vec<&str> = p0.stages.iter().zip(&p1.stages).filter(|(x, y)| x.key != y.key).map(|(x, _)| x.name()).collect();
+        let changed: Vec<&str> = p0
+            .stages
+            .iter()
+            .zip(&p1.stages)
+            .filter(|(x, y)| x.key != y.key)
+            .map(|(x, _)| x.name())
+            .collect();
         assert_eq!(changed, ["a", "b", "d"]);
         assert_eq!(p0.downstream_of("b").unwrap(), vec![1, 3]);
     }
@@ -345,7 +463,11 @@ mod tests {
     #[test]
     fn keys_are_stable_and_depend_on_every_parameter() {
         let r = chain();
-        let k = |o: &[&str]| Plan::build(&r, &exp(&r, "[c]\n", o)).unwrap().stages[0].key.clone();
+        let k = |o: &[&str]| {
+            Plan::build(&r, &exp(&r, "[c]\n", o)).unwrap().stages[0]
+                .key
+                .clone()
+        };
         assert_eq!(k(&[]), k(&[]));
         assert_eq!(k(&[]), k(&["c.n=1"]), "an explicit default is the default");
         assert_ne!(k(&[]), k(&["c.n=3"]));
@@ -355,14 +477,33 @@ mod tests {
     #[test]
     fn duplicate_outputs_and_cycles_are_errors() {
         let r = reg(vec![
-            Fake { name: "a", inputs: vec![], outputs: vec!["x"] },
-            Fake { name: "b", inputs: vec![], outputs: vec!["x"] },
+            Fake {
+                name: "a",
+                inputs: vec![],
+                outputs: vec!["x"],
+            },
+            Fake {
+                name: "b",
+                inputs: vec![],
+                outputs: vec!["x"],
+            },
         ]);
         let e = exp(&r, "[a]\n", &[]);
-        assert!(matches!(Plan::build(&r, &e), Err(PlanError::DuplicateOutput { .. })));
+        assert!(matches!(
+            Plan::build(&r, &e),
+            Err(PlanError::DuplicateOutput { .. })
+        ));
         let r = reg(vec![
-            Fake { name: "a", inputs: vec!["b"], outputs: vec!["a"] },
-            Fake { name: "b", inputs: vec!["a"], outputs: vec!["b"] },
+            Fake {
+                name: "a",
+                inputs: vec!["b"],
+                outputs: vec!["a"],
+            },
+            Fake {
+                name: "b",
+                inputs: vec!["a"],
+                outputs: vec!["b"],
+            },
         ]);
         let e = exp(&r, "[a]\n", &[]);
         match Plan::build(&r, &e) {

@@ -10,7 +10,14 @@ use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 /// What the executor tells the user while it works.
 pub trait Progress: Sync {
     fn stage_cached(&self, stage: &str, key: &str);
-    fn stage_started(&self, stage: &str, key: &str, total_items: u64, resumed_items: u64, resumed_shards: usize);
+    fn stage_started(
+        &self,
+        stage: &str,
+        key: &str,
+        total_items: u64,
+        resumed_items: u64,
+        resumed_shards: usize,
+    );
     fn shard_done(&self, stage: &str, items: u64);
     fn stage_finished(&self, stage: &str, ok: bool);
     fn message(&self, text: &str);
@@ -18,7 +25,11 @@ pub trait Progress: Sync {
 
 /// Bars if stderr is a terminal, log lines otherwise.
 pub fn for_stderr() -> Box<dyn Progress> {
-    if std::io::stderr().is_terminal() { Box::new(Bars::default()) } else { Box::new(Lines::default()) }
+    if std::io::stderr().is_terminal() {
+        Box::new(Bars::default())
+    } else {
+        Box::new(Lines::default())
+    }
 }
 
 #[derive(Default)]
@@ -31,12 +42,21 @@ impl Progress for Bars {
     fn stage_cached(&self, stage: &str, key: &str) {
         self.message(&format!("{stage:<10} cached ({key})"));
     }
-    fn stage_started(&self, stage: &str, key: &str, total: u64, resumed: u64, resumed_shards: usize) {
+    fn stage_started(
+        &self,
+        stage: &str,
+        key: &str,
+        total: u64,
+        resumed: u64,
+        resumed_shards: usize,
+    ) {
         let bar = self.multi.add(ProgressBar::new(total));
         bar.set_draw_target(ProgressDrawTarget::stderr());
-        let style = ProgressStyle::with_template("{prefix:<10} [{bar:30}] {pos}/{len} {per_sec} ETA {eta} {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> ");
+        let style = ProgressStyle::with_template(
+            "{prefix:<10} [{bar:30}] {pos}/{len} {per_sec} ETA {eta} {msg}",
+        )
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> ");
         bar.set_style(style);
         bar.set_prefix(stage.to_string());
         bar.set_position(resumed);
@@ -83,15 +103,40 @@ impl Progress for Lines {
     fn stage_cached(&self, stage: &str, key: &str) {
         tracing::info!(stage, key, "cached");
     }
-    fn stage_started(&self, stage: &str, key: &str, total: u64, resumed: u64, resumed_shards: usize) {
-        tracing::info!(stage, key, items = total, resumed_items = resumed, resumed_shards, "running");
+    fn stage_started(
+        &self,
+        stage: &str,
+        key: &str,
+        total: u64,
+        resumed: u64,
+        resumed_shards: usize,
+    ) {
+        tracing::info!(
+            stage,
+            key,
+            items = total,
+            resumed_items = resumed,
+            resumed_shards,
+            "running"
+        );
         let now = Instant::now();
         if let Ok(mut s) = self.stages.lock() {
-            s.insert(stage.into(), LineState { total, done: resumed, at_start: resumed, started: now, last_line: now });
+            s.insert(
+                stage.into(),
+                LineState {
+                    total,
+                    done: resumed,
+                    at_start: resumed,
+                    started: now,
+                    last_line: now,
+                },
+            );
         }
     }
     fn shard_done(&self, stage: &str, items: u64) {
-        let Ok(mut s) = self.stages.lock() else { return };
+        let Ok(mut s) = self.stages.lock() else {
+            return;
+        };
         let Some(st) = s.get_mut(stage) else { return };
         st.done += items;
         if st.last_line.elapsed() < Duration::from_secs(2) && st.done < st.total {
@@ -100,13 +145,33 @@ impl Progress for Lines {
         st.last_line = Instant::now();
         let secs = st.started.elapsed().as_secs_f64().max(1e-9);
         let rate = (st.done - st.at_start) as f64 / secs;
-        let eta = if rate > 0.0 { (st.total - st.done) as f64 / rate } else { f64::NAN };
-        tracing::info!(stage, done = st.done, total = st.total, rate_per_sec = format!("{rate:.1}"), eta_secs = format!("{eta:.0}"), "progress");
+        let eta = if rate > 0.0 {
+            (st.total - st.done) as f64 / rate
+        } else {
+            f64::NAN
+        };
+        tracing::info!(
+            stage,
+            done = st.done,
+            total = st.total,
+            rate_per_sec = format!("{rate:.1}"),
+            eta_secs = format!("{eta:.0}"),
+            "progress"
+        );
     }
     fn stage_finished(&self, stage: &str, ok: bool) {
-        let secs = self.stages.lock().ok().and_then(|mut s| s.remove(stage)).map(|s| s.started.elapsed().as_secs_f64());
+        let secs = self
+            .stages
+            .lock()
+            .ok()
+            .and_then(|mut s| s.remove(stage))
+            .map(|s| s.started.elapsed().as_secs_f64());
         if ok {
-            tracing::info!(stage, wall_secs = format!("{:.2}", secs.unwrap_or(0.0)), "done");
+            tracing::info!(
+                stage,
+                wall_secs = format!("{:.2}", secs.unwrap_or(0.0)),
+                "done"
+            );
         } else {
             tracing::warn!(stage, "stopped");
         }

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::exec::StageReport;
-use crate::store::{write_json_atomic, Store, StoreError};
+use crate::store::{Store, StoreError, write_json_atomic};
 use crate::time::{compact_now, rfc3339, unix_now};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -58,7 +58,10 @@ fn pid_alive(pid: u32) -> bool {
 /// A fresh run id: UTC time to the millisecond (so ids sort by start) plus a short suffix
 /// from the pid and the clock, so that concurrent runs do not collide.
 pub fn new_run_id() -> String {
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.subsec_nanos()).unwrap_or(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
     let h = blake3::hash(format!("{}-{nanos}", std::process::id()).as_bytes());
     format!("{}-{}", compact_now(), &h.to_hex()[..4])
 }
@@ -106,7 +109,10 @@ pub fn list(store: &Store) -> Vec<RunRecord> {
 pub fn find(store: &Store, id: &str) -> Result<RunRecord, String> {
     let runs = list(store);
     if id == "latest" {
-        return runs.into_iter().next().ok_or_else(|| "no runs recorded in this store".to_string());
+        return runs
+            .into_iter()
+            .next()
+            .ok_or_else(|| "no runs recorded in this store".to_string());
     }
     let hits: Vec<RunRecord> = runs.into_iter().filter(|r| r.id.starts_with(id)).collect();
     match hits.len() {

@@ -7,8 +7,8 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use crate::exec::{execute, Outcome, RunOptions};
-use crate::plan::{load_experiment, Plan, PlanError};
+use crate::exec::{Outcome, RunOptions, execute};
+use crate::plan::{Plan, PlanError, load_experiment};
 use crate::progress::Progress;
 use crate::registry::{self, RunRecord, RunStatus};
 use crate::stage::{CancelFlag, Registry};
@@ -53,14 +53,24 @@ impl From<PlanError> for RunError {
 }
 
 /// Loads the experiment and builds its plan (no writes).
-pub fn prepare(registry: &Registry, experiment: &Path, overrides: &[String]) -> Result<(crate::config::Experiment, Plan), RunError> {
-    let exp = load_experiment(registry, experiment, overrides).map_err(|e| RunError::Input(e.to_string()))?;
+pub fn prepare(
+    registry: &Registry,
+    experiment: &Path,
+    overrides: &[String],
+) -> Result<(crate::config::Experiment, Plan), RunError> {
+    let exp = load_experiment(registry, experiment, overrides)
+        .map_err(|e| RunError::Input(e.to_string()))?;
     let plan = Plan::build(registry, &exp)?;
     Ok((exp, plan))
 }
 
 /// Runs the request to the end (or to Ctrl-C) and returns the saved run record.
-pub fn run(registry: &Registry, req: &RunRequest, progress: &dyn Progress, cancel: &CancelFlag) -> Result<RunRecord, RunError> {
+pub fn run(
+    registry: &Registry,
+    req: &RunRequest,
+    progress: &dyn Progress,
+    cancel: &CancelFlag,
+) -> Result<RunRecord, RunError> {
     let t0 = Instant::now();
     let (exp, plan) = prepare(registry, &req.experiment, &req.overrides)?;
     for f in &req.options.force {
@@ -68,7 +78,9 @@ pub fn run(registry: &Registry, req: &RunRequest, progress: &dyn Progress, cance
     }
     for s in &req.options.isolate {
         if plan.index(s).is_none() {
-            return Err(RunError::Input(format!("--isolate {s}: no such stage in this plan")));
+            return Err(RunError::Input(format!(
+                "--isolate {s}: no such stage in this plan"
+            )));
         }
     }
     let store = Store::open_writable(&req.store).map_err(|e| RunError::Input(e.to_string()))?;
@@ -112,20 +124,28 @@ pub fn run(registry: &Registry, req: &RunRequest, progress: &dyn Progress, cance
     }
     match rec.status {
         RunStatus::Interrupted => Err(RunError::Interrupted),
-        RunStatus::Failed => Err(RunError::Failed(format!("run {} failed: {}", rec.id, failed.join("; ")))),
+        RunStatus::Failed => Err(RunError::Failed(format!(
+            "run {} failed: {}",
+            rec.id,
+            failed.join("; ")
+        ))),
         _ => Ok(rec),
     }
 }
 
 /// `--out DIR`: `DIR/<stage>/` holds links to the artifact's files, `DIR/run.json` the record.
 pub fn materialize(store: &Store, plan: &Plan, rec: &RunRecord, out: &Path) -> Result<(), String> {
-    let err = |p: &Path, e: std::io::Error| format!("--out {}: {}: {e}", out.display(), p.display());
+    let err =
+        |p: &Path, e: std::io::Error| format!("--out {}: {}: {e}", out.display(), p.display());
     std::fs::create_dir_all(out).map_err(|e| err(out, e))?;
     for p in &plan.stages {
-        let src = std::fs::canonicalize(store.artifact_dir(p.name(), &p.key)).map_err(|e| err(out, e))?;
+        let src =
+            std::fs::canonicalize(store.artifact_dir(p.name(), &p.key)).map_err(|e| err(out, e))?;
         let dst = out.join(p.name());
         if dst.symlink_metadata().is_ok() {
-            std::fs::remove_dir_all(&dst).or_else(|_| std::fs::remove_file(&dst)).map_err(|e| err(&dst, e))?;
+            std::fs::remove_dir_all(&dst)
+                .or_else(|_| std::fs::remove_file(&dst))
+                .map_err(|e| err(&dst, e))?;
         }
         std::fs::create_dir_all(&dst).map_err(|e| err(&dst, e))?;
         for entry in std::fs::read_dir(&src).map_err(|e| err(&src, e))?.flatten() {

@@ -7,8 +7,8 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use serde::{Deserialize, Serialize};
 
@@ -31,7 +31,10 @@ pub enum StageError {
 
 impl StageError {
     pub fn failed(stage: &str, e: impl std::fmt::Display) -> Self {
-        StageError::Failed { stage: stage.into(), message: e.to_string() }
+        StageError::Failed {
+            stage: stage.into(),
+            message: e.to_string(),
+        }
     }
 }
 
@@ -62,10 +65,16 @@ pub struct StageConfig {
 
 impl StageConfig {
     fn get(&self, key: &str) -> Result<&Value, StageError> {
-        self.values.get(key).ok_or_else(|| StageError::Config { stage: self.stage.clone(), message: format!("missing `{key}`") })
+        self.values.get(key).ok_or_else(|| StageError::Config {
+            stage: self.stage.clone(),
+            message: format!("missing `{key}`"),
+        })
     }
     fn mistyped(&self, key: &str, want: &str) -> StageError {
-        StageError::Config { stage: self.stage.clone(), message: format!("`{key}` is not {want}") }
+        StageError::Config {
+            stage: self.stage.clone(),
+            message: format!("`{key}` is not {want}"),
+        }
     }
     pub fn int(&self, key: &str) -> Result<i64, StageError> {
         match self.get(key)? {
@@ -111,9 +120,10 @@ pub struct Inputs {
 
 impl Inputs {
     pub fn get(&self, name: &str) -> Result<&Artifact, StageError> {
-        self.artifacts
-            .get(name)
-            .ok_or_else(|| StageError::Input { artifact: name.into(), message: "not among this stage's inputs".into() })
+        self.artifacts.get(name).ok_or_else(|| StageError::Input {
+            artifact: name.into(),
+            message: "not among this stage's inputs".into(),
+        })
     }
 }
 
@@ -137,11 +147,22 @@ impl ShardCtx<'_> {
 
     /// Writes the shard's table as `<shard id>.parquet` and reports its rows under the
     /// table's name.
-    pub fn write_table(&self, def: &schemas::SchemaDef, batch: schemas::RecordBatch) -> Result<ShardOutcome, StageError> {
+    pub fn write_table(
+        &self,
+        def: &schemas::SchemaDef,
+        batch: schemas::RecordBatch,
+    ) -> Result<ShardOutcome, StageError> {
         let rows = batch.num_rows() as u64;
-        schemas::write_batches(&self.file("parquet"), def, &[batch], schemas::parquet_io::DEFAULT_ROW_GROUP_ROWS)
-            .map_err(|e| StageError::failed(&self.config.stage, e))?;
-        Ok(ShardOutcome { rows: BTreeMap::from([(def.name.to_string(), rows)]) })
+        schemas::write_batches(
+            &self.file("parquet"),
+            def,
+            &[batch],
+            schemas::parquet_io::DEFAULT_ROW_GROUP_ROWS,
+        )
+        .map_err(|e| StageError::failed(&self.config.stage, e))?;
+        Ok(ShardOutcome {
+            rows: BTreeMap::from([(def.name.to_string(), rows)]),
+        })
     }
 }
 
@@ -157,7 +178,11 @@ impl CancelFlag {
         self.0.load(Ordering::SeqCst)
     }
     pub fn check(&self) -> Result<(), StageError> {
-        if self.is_cancelled() { Err(StageError::Cancelled) } else { Ok(()) }
+        if self.is_cancelled() {
+            Err(StageError::Cancelled)
+        } else {
+            Ok(())
+        }
     }
 }
 
@@ -218,7 +243,10 @@ impl Registry {
 
 /// Finds a file of an input artifact by name, checking its content hash first.
 pub fn verified_input(artifact: &Artifact, file: &FileEntry) -> Result<PathBuf, StageError> {
-    artifact.verify_file(file).map_err(|e| StageError::Input { artifact: artifact.manifest.stage.clone(), message: e.to_string() })
+    artifact.verify_file(file).map_err(|e| StageError::Input {
+        artifact: artifact.manifest.stage.clone(),
+        message: e.to_string(),
+    })
 }
 
 /// Reads every row of an input artifact's table: each `.parquet` file hash-checked against
@@ -243,8 +271,16 @@ pub fn read_file<T>(
     decode: impl Fn(&schemas::RecordBatch) -> schemas::Result<Vec<T>>,
 ) -> Result<Vec<T>, StageError> {
     let stage = &artifact.manifest.stage;
-    let err = |message: String| StageError::Input { artifact: stage.clone(), message };
-    let file = artifact.manifest.files.iter().find(|f| f.name == name).ok_or_else(|| err(format!("no file `{name}` in the {stage} artifact")))?;
+    let err = |message: String| StageError::Input {
+        artifact: stage.clone(),
+        message,
+    };
+    let file = artifact
+        .manifest
+        .files
+        .iter()
+        .find(|f| f.name == name)
+        .ok_or_else(|| err(format!("no file `{name}` in the {stage} artifact")))?;
     let path = verified_input(artifact, file)?;
     let mut out = Vec::new();
     for b in schemas::read_batches(&path, def).map_err(|e| err(e.to_string()))? {

@@ -36,7 +36,10 @@ pub enum StoreError {
 pub type Result<T, E = StoreError> = std::result::Result<T, E>;
 
 pub(crate) fn io_err(path: &Path) -> impl FnOnce(io::Error) -> StoreError + '_ {
-    move |source| StoreError::Io { path: path.to_path_buf(), source }
+    move |source| StoreError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 pub const MANIFEST_FORMAT: u32 = 1;
@@ -97,10 +100,31 @@ pub struct Artifact {
     pub manifest: Manifest,
 }
 
+/// The table a file of an artifact holds: "" for `<shard>.parquet`, `times` for
+/// `<shard>.times.parquet`; None for a file that is no Parquet table (a recording).
+pub fn file_table(name: &str) -> Option<&str> {
+    let stem = name.strip_suffix(".parquet")?;
+    Some(stem.split_once('.').map_or("", |(_, table)| table))
+}
+
 impl Artifact {
     /// The files whose names end with `suffix`, in manifest (shard) order.
     pub fn files_ending(&self, suffix: &str) -> Vec<&FileEntry> {
-        self.manifest.files.iter().filter(|f| f.name.ends_with(suffix)).collect()
+        self.manifest
+            .files
+            .iter()
+            .filter(|f| f.name.ends_with(suffix))
+            .collect()
+    }
+
+    /// The Parquet files of one table, in manifest (shard) order: a shard writes its main
+    /// table as `<shard>.parquet` (`table` = "") and sibling tables as `<shard>.<table>.parquet`.
+    pub fn table_files(&self, table: &str) -> Vec<&FileEntry> {
+        self.manifest
+            .files
+            .iter()
+            .filter(|f| file_table(&f.name) == Some(table))
+            .collect()
     }
 
     pub fn path(&self, file: &FileEntry) -> PathBuf {
@@ -119,7 +143,10 @@ impl Artifact {
         if bytes != file.bytes || hash != file.blake3 {
             return Err(StoreError::Corrupt {
                 path,
-                message: format!("content differs from the manifest ({bytes} bytes, expected {})", file.bytes),
+                message: format!(
+                    "content differs from the manifest ({bytes} bytes, expected {})",
+                    file.bytes
+                ),
             });
         }
         if let Ok(mut c) = cache.lock() {
@@ -149,7 +176,10 @@ pub fn hash_file(path: &Path) -> Result<(u64, String)> {
 /// Writes JSON to `path` atomically (temporary file, fsync, rename).
 pub fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     let tmp = path.with_extension("json.tmp");
-    let text = serde_json::to_string_pretty(value).map_err(|e| StoreError::Io { path: path.into(), source: e.into() })?;
+    let text = serde_json::to_string_pretty(value).map_err(|e| StoreError::Io {
+        path: path.into(),
+        source: e.into(),
+    })?;
     {
         let mut f = fs::File::create(&tmp).map_err(io_err(&tmp))?;
         f.write_all(text.as_bytes()).map_err(io_err(&tmp))?;
@@ -184,12 +214,17 @@ pub struct Store {
 impl Store {
     /// A handle without touching the disk (for read-only commands).
     pub fn at(root: &Path) -> Self {
-        Self { root: root.to_path_buf() }
+        Self {
+            root: root.to_path_buf(),
+        }
     }
 
     /// Creates the root if needed and proves it writable.
     pub fn open_writable(root: &Path) -> Result<Self> {
-        let unusable = |message: String| StoreError::Unusable { path: root.to_path_buf(), message };
+        let unusable = |message: String| StoreError::Unusable {
+            path: root.to_path_buf(),
+            message,
+        };
         fs::create_dir_all(root).map_err(|e| unusable(format!("cannot create it: {e}")))?;
         let probe = root.join(format!(".probe-{}", std::process::id()));
         fs::write(&probe, b"").map_err(|e| unusable(format!("not writable: {e}")))?;
@@ -217,7 +252,11 @@ impl Store {
         let text = match fs::read_to_string(&path) {
             Ok(t) => t,
             Err(e) if e.kind() == io::ErrorKind::NotFound => {
-                return if dir.exists() { Lookup::Corrupt("manifest.json missing".into()) } else { Lookup::Missing };
+                return if dir.exists() {
+                    Lookup::Corrupt("manifest.json missing".into())
+                } else {
+                    Lookup::Missing
+                };
             }
             Err(e) => return Lookup::Corrupt(format!("manifest.json unreadable: {e}")),
         };
@@ -225,7 +264,11 @@ impl Store {
             Ok(m) => m,
             Err(e) => return Lookup::Corrupt(format!("manifest.json does not parse: {e}")),
         };
-        if manifest.format != MANIFEST_FORMAT || manifest.stage != stage || manifest.key != key || manifest.version != version {
+        if manifest.format != MANIFEST_FORMAT
+            || manifest.stage != stage
+            || manifest.key != key
+            || manifest.version != version
+        {
             return Lookup::Corrupt(format!(
                 "manifest.json describes {} v{} key {} (format {})",
                 manifest.stage, manifest.version, manifest.key, manifest.format
@@ -234,7 +277,14 @@ impl Store {
         for f in &manifest.files {
             match fs::metadata(dir.join(&f.name)) {
                 Ok(m) if m.len() == f.bytes => {}
-                Ok(m) => return Lookup::Corrupt(format!("{} has {} bytes, manifest says {}", f.name, m.len(), f.bytes)),
+                Ok(m) => {
+                    return Lookup::Corrupt(format!(
+                        "{} has {} bytes, manifest says {}",
+                        f.name,
+                        m.len(),
+                        f.bytes
+                    ));
+                }
                 Err(_) => return Lookup::Corrupt(format!("{} is missing", f.name)),
             }
         }
@@ -248,7 +298,9 @@ impl Store {
         if !dir.exists() {
             return Ok(());
         }
-        let trash = self.stage_dir(stage).join(format!(".trash-{key}-{}", std::process::id()));
+        let trash = self
+            .stage_dir(stage)
+            .join(format!(".trash-{key}-{}", std::process::id()));
         fs::rename(&dir, &trash).map_err(io_err(&dir))?;
         fs::remove_dir_all(&trash).map_err(io_err(&trash))
     }
@@ -269,7 +321,11 @@ impl Store {
 
     /// Removes leftovers of killed runs that hold nothing worth keeping (`.trash-*`).
     pub fn sweep_trash(&self, stage: &str) {
-        for e in fs::read_dir(self.stage_dir(stage)).into_iter().flatten().flatten() {
+        for e in fs::read_dir(self.stage_dir(stage))
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
             if e.file_name().to_string_lossy().starts_with(".trash-") {
                 let _ = fs::remove_dir_all(e.path());
             }
@@ -324,7 +380,13 @@ impl Staging {
     }
 
     /// Hashes what the shard wrote, records it and commits the shard by rename.
-    pub fn commit_shard(dir: &Path, id: &str, items: u64, rows: BTreeMap<String, u64>, wall_secs: f64) -> Result<ShardRecord> {
+    pub fn commit_shard(
+        dir: &Path,
+        id: &str,
+        items: u64,
+        rows: BTreeMap<String, u64>,
+        wall_secs: f64,
+    ) -> Result<ShardRecord> {
         let tmp = dir.join(format!(".tmp-{id}"));
         let mut names: Vec<String> = fs::read_dir(&tmp)
             .map_err(io_err(&tmp))?
@@ -335,9 +397,20 @@ impl Staging {
         let mut files = Vec::with_capacity(names.len());
         for name in names {
             let (bytes, blake3) = hash_file(&tmp.join(&name))?;
-            files.push(FileEntry { name, shard: id.to_string(), bytes, blake3 });
+            files.push(FileEntry {
+                name,
+                shard: id.to_string(),
+                bytes,
+                blake3,
+            });
         }
-        let rec = ShardRecord { id: id.to_string(), items, files, rows, wall_secs };
+        let rec = ShardRecord {
+            id: id.to_string(),
+            items,
+            files,
+            rows,
+            wall_secs,
+        };
         write_json_atomic(&tmp.join("shard.json"), &rec)?;
         sync_dir(&tmp);
         let done = dir.join(format!("shard-{id}"));
@@ -347,7 +420,12 @@ impl Staging {
     }
 
     /// Assembles the committed shards into `<stage>/<key>/`, replacing what was there.
-    pub fn finalize(self, store: &Store, mut manifest: Manifest, order: &[String]) -> Result<Artifact> {
+    pub fn finalize(
+        self,
+        store: &Store,
+        mut manifest: Manifest,
+        order: &[String],
+    ) -> Result<Artifact> {
         let final_tmp = self.dir.join(".final");
         if final_tmp.exists() {
             fs::remove_dir_all(&final_tmp).map_err(io_err(&final_tmp))?;
@@ -364,7 +442,9 @@ impl Staging {
             let shard_dir = self.dir.join(format!("shard-{id}"));
             for f in &rec.files {
                 let dst = final_tmp.join(&f.name);
-                fs::hard_link(shard_dir.join(&f.name), &dst).or_else(|_| fs::copy(shard_dir.join(&f.name), &dst).map(|_| ())).map_err(io_err(&dst))?;
+                fs::hard_link(shard_dir.join(&f.name), &dst)
+                    .or_else(|_| fs::copy(shard_dir.join(&f.name), &dst).map(|_| ()))
+                    .map_err(io_err(&dst))?;
                 files.push(f.clone());
             }
             for (t, n) in &rec.rows {
@@ -393,12 +473,17 @@ impl Staging {
 fn read_shard(dir: &Path) -> Result<ShardRecord> {
     let path = dir.join("shard.json");
     let text = fs::read_to_string(&path).map_err(io_err(&path))?;
-    let rec: ShardRecord =
-        serde_json::from_str(&text).map_err(|e| StoreError::Corrupt { path: path.clone(), message: e.to_string() })?;
+    let rec: ShardRecord = serde_json::from_str(&text).map_err(|e| StoreError::Corrupt {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
     for f in &rec.files {
         let (bytes, hash) = hash_file(&dir.join(&f.name))?;
         if bytes != f.bytes || hash != f.blake3 {
-            return Err(StoreError::Corrupt { path: dir.join(&f.name), message: "differs from shard.json".into() });
+            return Err(StoreError::Corrupt {
+                path: dir.join(&f.name),
+                message: "differs from shard.json".into(),
+            });
         }
     }
     Ok(rec)

@@ -43,8 +43,11 @@ pub fn locate_worker(explicit: Option<&Path>) -> Result<PathBuf, String> {
     if let Some(p) = std::env::var_os("TAMPKIT_WORKER") {
         return Ok(PathBuf::from(p));
     }
-    let exe = std::env::current_exe().map_err(|e| format!("cannot locate the running executable: {e}"))?;
-    let dir = exe.parent().ok_or("the running executable has no directory")?;
+    let exe = std::env::current_exe()
+        .map_err(|e| format!("cannot locate the running executable: {e}"))?;
+    let dir = exe
+        .parent()
+        .ok_or("the running executable has no directory")?;
     // Test binaries live in target/<profile>/deps; the worker one level up.
     for d in [dir, dir.parent().unwrap_or(dir)] {
         let p = d.join(WORKER_BIN);
@@ -52,7 +55,10 @@ pub fn locate_worker(explicit: Option<&Path>) -> Result<PathBuf, String> {
             return Ok(p);
         }
     }
-    Err(format!("{WORKER_BIN} not found beside {} (build it with `make build`, or set TAMPKIT_WORKER)", exe.display()))
+    Err(format!(
+        "{WORKER_BIN} not found beside {} (build it with `make build`, or set TAMPKIT_WORKER)",
+        exe.display()
+    ))
 }
 
 /// Runs one shard in a worker process and returns its committed record.
@@ -77,21 +83,42 @@ pub fn run_in_worker(
     let output = output?;
     if !output.status.success() {
         let stderr = String::from_utf8_lossy(&output.stderr);
-        let last = stderr.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("").trim().to_string();
-        return Err(format!("{WORKER_BIN} exited with {}: {last}", output.status));
+        let last = stderr
+            .lines()
+            .rev()
+            .find(|l| !l.trim().is_empty())
+            .unwrap_or("")
+            .trim()
+            .to_string();
+        return Err(format!(
+            "{WORKER_BIN} exited with {}: {last}",
+            output.status
+        ));
     }
-    let rec_path = staging_dir.join(format!("shard-{}", shard.id)).join("shard.json");
-    let text = std::fs::read_to_string(&rec_path).map_err(|e| format!("{}: {e}", rec_path.display()))?;
+    let rec_path = staging_dir
+        .join(format!("shard-{}", shard.id))
+        .join("shard.json");
+    let text =
+        std::fs::read_to_string(&rec_path).map_err(|e| format!("{}: {e}", rec_path.display()))?;
     serde_json::from_str(&text).map_err(|e| format!("{}: {e}", rec_path.display()))
 }
 
 /// The worker side: reads a task file and runs its shard. Returns a message on failure.
 pub fn serve_task(registry: &Registry, task_path: &Path) -> Result<ShardRecord, String> {
-    let text = std::fs::read_to_string(task_path).map_err(|e| format!("{}: {e}", task_path.display()))?;
-    let task: WorkerTask = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", task_path.display()))?;
-    let stage = registry.get(&task.stage).ok_or_else(|| format!("this worker has no stage `{}`", task.stage))?;
+    let text =
+        std::fs::read_to_string(task_path).map_err(|e| format!("{}: {e}", task_path.display()))?;
+    let task: WorkerTask =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", task_path.display()))?;
+    let stage = registry
+        .get(&task.stage)
+        .ok_or_else(|| format!("this worker has no stage `{}`", task.stage))?;
     if stage.version() != task.version {
-        return Err(format!("stage {} is version {} here, the task wants {}", task.stage, stage.version(), task.version));
+        return Err(format!(
+            "stage {} is version {} here, the task wants {}",
+            task.stage,
+            stage.version(),
+            task.version
+        ));
     }
     let store = Store::at(&task.store);
     let mut inputs = Inputs::default();
@@ -100,10 +127,27 @@ pub fn serve_task(registry: &Registry, task_path: &Path) -> Result<ShardRecord, 
             Lookup::Complete(a) => {
                 inputs.artifacts.insert(artifact.clone(), a);
             }
-            Lookup::Missing => return Err(format!("input {artifact} ({stage_name}/{key}) is not in the store")),
-            Lookup::Corrupt(why) => return Err(format!("input {artifact} ({stage_name}/{key}) is corrupt: {why}")),
+            Lookup::Missing => {
+                return Err(format!(
+                    "input {artifact} ({stage_name}/{key}) is not in the store"
+                ));
+            }
+            Lookup::Corrupt(why) => {
+                return Err(format!(
+                    "input {artifact} ({stage_name}/{key}) is corrupt: {why}"
+                ));
+            }
         }
     }
     let cancel = CancelFlag::default();
-    crate::exec::run_shard(stage.as_ref(), &task.key, &task.config, &inputs, &task.shard, &task.staging_dir, &cancel).map_err(|e| e.to_string())
+    crate::exec::run_shard(
+        stage.as_ref(),
+        &task.key,
+        &task.config,
+        &inputs,
+        &task.shard,
+        &task.staging_dir,
+        &cancel,
+    )
+    .map_err(|e| e.to_string())
 }

@@ -17,15 +17,17 @@ const fn p(mean: f64, std: f64) -> Published {
 
 /// The paper's numbers (Driess et al., ICRA 2021, §VI-B).
 pub mod paper {
-    use super::{p, Published};
+    use super::{Published, p};
 
     /// LGP-feasible skeletons in the test set per length K = 1, 2, 3: (feasible, total).
     pub const TEST_FEASIBLE: [(u32, u32); 3] = [(1048, 2000), (1807, 4000), (1824, 4000)];
 
     /// Table I: true feasible rate per K = 1, 2, 3 and total.
-    pub const TRUE_FEASIBLE: [Published; 4] = [p(98.8, 0.3), p(92.9, 0.6), p(94.1, 0.4), p(94.7, 0.3)];
+    pub const TRUE_FEASIBLE: [Published; 4] =
+        [p(98.8, 0.3), p(92.9, 0.6), p(94.1, 0.4), p(94.7, 0.3)];
     /// Table I: true infeasible rate per K = 1, 2, 3 and total.
-    pub const TRUE_INFEASIBLE: [Published; 4] = [p(96.4, 0.2), p(84.8, 0.5), p(87.1, 0.4), p(87.8, 0.3)];
+    pub const TRUE_INFEASIBLE: [Published; 4] =
+        [p(96.4, 0.2), p(84.8, 0.5), p(87.1, 0.4), p(87.8, 0.3)];
 
     /// Ranking: top-ranked skeleton feasible; top-ranked is LGP's cheapest; random choice.
     pub const TOP_RANKED_FEASIBLE: Published = p(97.0, 0.4);
@@ -68,6 +70,11 @@ mod tests {
     #[test]
     fn feasible_fractions_match_the_design_doc() {
         let f = super::paper::test_feasible_percent();
-        assert!((f[0] - 52.4).abs() < 0.05 && (f[1] - 45.175).abs() < 0.05 && (f[2] - 45.6).abs() < 0.05, "{f:?}");
+        assert!(
+            (f[0] - 52.4).abs() < 0.05
+                && (f[1] - 45.175).abs() < 0.05
+                && (f[2] - 45.6).abs() < 0.05,
+            "{f:?}"
+        );
     }
 }

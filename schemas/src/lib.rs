@@ -18,7 +18,7 @@ pub mod solutions;
 pub mod transitions;
 
 pub use arrow::record_batch::RecordBatch;
-pub use parquet_io::{read_batches, write_batches, SchemaDef};
+pub use parquet_io::{SchemaDef, read_batches, write_batches};
 
 /// Metadata key holding the table name.
 pub const META_SCHEMA: &str = "tampkit.schema";
@@ -29,15 +29,43 @@ pub const META_VERSION: &str = "tampkit.schema_version";
 #[derive(Debug, thiserror::Error)]
 pub enum SchemaError {
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{path}: not a readable Parquet file: {message}")]
     Parquet { path: String, message: String },
     #[error("{path}: table is `{found}`, expected `{expected}`")]
-    WrongTable { path: String, expected: String, found: String },
-    #[error("{path}: table `{table}` has schema version {found}, this build reads version {expected}")]
-    WrongVersion { path: String, table: String, expected: u32, found: String },
+    WrongTable {
+        path: String,
+        expected: String,
+        found: String,
+    },
+    #[error(
+        "{path}: table `{table}` has schema version {found}, this build reads version {expected}"
+    )]
+    WrongVersion {
+        path: String,
+        table: String,
+        expected: u32,
+        found: String,
+    },
+    #[error(
+        "{path}: table `{table}` was written with {key} = \"{found}\", this build reads \"{expected}\" (its columns would be read with another meaning; recompute the artifact)"
+    )]
+    Metadata {
+        path: String,
+        table: String,
+        key: String,
+        expected: String,
+        found: String,
+    },
     #[error("{path}: column `{column}`: {message}")]
-    Column { path: String, column: String, message: String },
+    Column {
+        path: String,
+        column: String,
+        message: String,
+    },
     #[error("{table}: {message}")]
     Build { table: String, message: String },
 }

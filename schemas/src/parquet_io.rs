@@ -9,13 +9,13 @@ use arrow::array::{Array, ListArray};
 use arrow::buffer::OffsetBuffer;
 use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
 use arrow::record_batch::RecordBatch;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ArrowWriter;
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
-use crate::{Result, SchemaError, META_SCHEMA, META_VERSION};
+use crate::{META_SCHEMA, META_VERSION, Result, SchemaError};
 
 /// A named, versioned table layout.
 #[derive(Debug, Clone)]
@@ -23,27 +23,60 @@ pub struct SchemaDef {
     pub name: &'static str,
     pub version: u32,
     pub fields: Vec<Field>,
+    /// Further key-values that give the columns their meaning (written into the file and
+    /// required to be equal on read), such as the row catalogue of `solutions`.
+    pub metadata: Vec<(&'static str, String)>,
 }
 
 impl SchemaDef {
     /// The Arrow schema, with name and version in its metadata.
     pub fn arrow_schema(&self) -> SchemaRef {
-        let meta: HashMap<String, String> = [
+        let meta: HashMap<String, String> = self.key_values().into_iter().collect();
+        Arc::new(Schema::new_with_metadata(self.fields.clone(), meta))
+    }
+
+    /// A table without further metadata.
+    pub fn new(name: &'static str, version: u32, fields: Vec<Field>) -> Self {
+        Self {
+            name,
+            version,
+            fields,
+            metadata: Vec::new(),
+        }
+    }
+
+    /// Name, version and the further metadata, as the file's key-values.
+    fn key_values(&self) -> Vec<(String, String)> {
+        let mut kv = vec![
             (META_SCHEMA.to_string(), self.name.to_string()),
             (META_VERSION.to_string(), self.version.to_string()),
-        ]
-        .into();
-        Arc::new(Schema::new_with_metadata(self.fields.clone(), meta))
+        ];
+        kv.extend(
+            self.metadata
+                .iter()
+                .map(|(k, v)| (k.to_string(), v.clone())),
+        );
+        kv
     }
 
     /// Checks that `schema` is this table at this version with exactly these columns.
     pub fn check(&self, path: &str, schema: &Schema) -> Result<()> {
         let meta = schema.metadata();
-        let found = meta.get(META_SCHEMA).cloned().unwrap_or_else(|| "<none>".into());
+        let found = meta
+            .get(META_SCHEMA)
+            .cloned()
+            .unwrap_or_else(|| "<none>".into());
         if found != self.name {
-            return Err(SchemaError::WrongTable { path: path.into(), expected: self.name.into(), found });
+            return Err(SchemaError::WrongTable {
+                path: path.into(),
+                expected: self.name.into(),
+                found,
+            });
         }
-        let version = meta.get(META_VERSION).cloned().unwrap_or_else(|| "<none>".into());
+        let version = meta
+            .get(META_VERSION)
+            .cloned()
+            .unwrap_or_else(|| "<none>".into());
         if version != self.version.to_string() {
             return Err(SchemaError::WrongVersion {
                 path: path.into(),
@@ -52,11 +85,33 @@ impl SchemaDef {
                 found: version,
             });
         }
+        for (key, want) in &self.metadata {
+            let found = meta.get(*key).map(String::as_str).unwrap_or("<none>");
+            if found != want {
+                return Err(SchemaError::Metadata {
+                    path: path.into(),
+                    table: self.name.into(),
+                    key: key.to_string(),
+                    expected: want.clone(),
+                    found: found.into(),
+                });
+            }
+        }
         for want in &self.fields {
-            let col = |message: String| SchemaError::Column { path: path.into(), column: want.name().clone(), message };
-            let got = schema.field_with_name(want.name()).map_err(|_| col("missing".into()))?;
+            let col = |message: String| SchemaError::Column {
+                path: path.into(),
+                column: want.name().clone(),
+                message,
+            };
+            let got = schema
+                .field_with_name(want.name())
+                .map_err(|_| col("missing".into()))?;
             if got.data_type() != want.data_type() {
-                return Err(col(format!("type {} where {} is expected", got.data_type(), want.data_type())));
+                return Err(col(format!(
+                    "type {} where {} is expected",
+                    got.data_type(),
+                    want.data_type()
+                )));
             }
             if got.is_nullable() && !want.is_nullable() {
                 return Err(col("nullable where a non-null column is expected".into()));
@@ -83,35 +138,55 @@ impl SchemaDef {
 pub const DEFAULT_ROW_GROUP_ROWS: usize = 64 * 1024;
 
 /// Writes `batches` (already in `def`'s layout) to `path` as one zstd Parquet file.
-pub fn write_batches(path: &Path, def: &SchemaDef, batches: &[RecordBatch], row_group_rows: usize) -> Result<()> {
+pub fn write_batches(
+    path: &Path,
+    def: &SchemaDef,
+    batches: &[RecordBatch],
+    row_group_rows: usize,
+) -> Result<()> {
     let p = path.display().to_string();
     let schema = def.arrow_schema();
     let props = WriterProperties::builder()
-        .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).map_err(|e| pq_err(&p, e))?))
+        .set_compression(Compression::ZSTD(
+            ZstdLevel::try_new(3).map_err(|e| pq_err(&p, e))?,
+        ))
         .set_max_row_group_row_count(Some(row_group_rows.max(1)))
-        .set_key_value_metadata(Some(vec![
-            KeyValue::new(META_SCHEMA.to_string(), def.name.to_string()),
-            KeyValue::new(META_VERSION.to_string(), def.version.to_string()),
-        ]))
+        .set_key_value_metadata(Some(
+            def.key_values()
+                .into_iter()
+                .map(|(k, v)| KeyValue::new(k, v))
+                .collect(),
+        ))
         .build();
-    let file = File::create(path).map_err(|source| SchemaError::Io { path: p.clone(), source })?;
-    let mut writer = ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(|e| pq_err(&p, e))?;
+    let file = File::create(path).map_err(|source| SchemaError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    let mut writer =
+        ArrowWriter::try_new(file, schema.clone(), Some(props)).map_err(|e| pq_err(&p, e))?;
     for batch in batches {
-        let batch = RecordBatch::try_new(schema.clone(), batch.columns().to_vec()).map_err(|e| SchemaError::Build {
-            table: def.name.into(),
-            message: e.to_string(),
-        })?;
+        let batch =
+            RecordBatch::try_new(schema.clone(), batch.columns().to_vec()).map_err(|e| {
+                SchemaError::Build {
+                    table: def.name.into(),
+                    message: e.to_string(),
+                }
+            })?;
         writer.write(&batch).map_err(|e| pq_err(&p, e))?;
     }
     let file = writer.into_inner().map_err(|e| pq_err(&p, e))?;
-    file.sync_all().map_err(|source| SchemaError::Io { path: p, source })?;
+    file.sync_all()
+        .map_err(|source| SchemaError::Io { path: p, source })?;
     Ok(())
 }
 
 /// Reads a whole file after checking that it holds `def`'s table at `def`'s version.
 pub fn read_batches(path: &Path, def: &SchemaDef) -> Result<Vec<RecordBatch>> {
     let p = path.display().to_string();
-    let file = File::open(path).map_err(|source| SchemaError::Io { path: p.clone(), source })?;
+    let file = File::open(path).map_err(|source| SchemaError::Io {
+        path: p.clone(),
+        source,
+    })?;
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| pq_err(&p, e))?;
     def.check(&p, builder.schema())?;
     let reader = builder.build().map_err(|e| pq_err(&p, e))?;
@@ -119,11 +194,14 @@ pub fn read_batches(path: &Path, def: &SchemaDef) -> Result<Vec<RecordBatch>> {
 }
 
 fn pq_err(path: &str, e: impl std::fmt::Display) -> SchemaError {
-    SchemaError::Parquet { path: path.into(), message: e.to_string() }
+    SchemaError::Parquet {
+        path: path.into(),
+        message: e.to_string(),
+    }
 }
 
 /// Concatenates per-row slices into one list column.
-pub fn list_array<'a, T: Copy + 'a>(
+pub fn list_array<'a, T: Clone + 'a>(
     items: impl Iterator<Item = &'a [T]>,
     item_type: DataType,
     values: impl Fn(Vec<T>) -> Arc<dyn Array>,
@@ -134,5 +212,10 @@ pub fn list_array<'a, T: Copy + 'a>(
         lengths.push(it.len());
         flat.extend_from_slice(it);
     }
-    ListArray::new(Arc::new(Field::new("item", item_type, false)), OffsetBuffer::from_lengths(lengths), values(flat), None)
+    ListArray::new(
+        Arc::new(Field::new("item", item_type, false)),
+        OffsetBuffer::from_lengths(lengths),
+        values(flat),
+        None,
+    )
 }

@@ -21,7 +21,10 @@
 
 use std::sync::Arc;
 
-use arrow::array::{Array, BooleanArray, Float32Array, Float64Array, ListArray, RecordBatch, StringArray, UInt32Array, UInt64Array};
+use arrow::array::{
+    Array, BooleanArray, Float32Array, Float64Array, ListArray, RecordBatch, StringArray,
+    UInt32Array, UInt64Array,
+};
 use arrow::datatypes::{DataType, Field};
 
 use crate::parquet_io::list_array;
@@ -58,13 +61,25 @@ pub struct SceneImages {
     pub stick_end2: Vec<u8>,
 }
 
-const MASK_COLUMNS: [&str; 4] = ["mask_goal", "mask_stick", "mask_stick_end1", "mask_stick_end2"];
+const MASK_COLUMNS: [&str; 4] = [
+    "mask_goal",
+    "mask_stick",
+    "mask_stick_end1",
+    "mask_stick_end2",
+];
 
 fn list_of(item: DataType) -> DataType {
     DataType::List(Arc::new(Field::new("item", item, false)))
 }
 
-const F64_COLUMNS: [&str; 6] = ["goal_x_m", "goal_y_m", "stick_x_m", "stick_y_m", "stick_yaw_rad", "stick_length_m"];
+const F64_COLUMNS: [&str; 6] = [
+    "goal_x_m",
+    "goal_y_m",
+    "stick_x_m",
+    "stick_y_m",
+    "stick_yaw_rad",
+    "stick_length_m",
+];
 
 /// The table definition.
 pub fn schema() -> SchemaDef {
@@ -73,21 +88,33 @@ pub fn schema() -> SchemaDef {
         Field::new("scene", DataType::UInt32, false),
         Field::new("seed", DataType::UInt64, false),
     ];
-    fields.extend(F64_COLUMNS.iter().map(|c| Field::new(*c, DataType::Float64, false)));
+    fields.extend(
+        F64_COLUMNS
+            .iter()
+            .map(|c| Field::new(*c, DataType::Float64, false)),
+    );
     fields.push(Field::new("attempts", DataType::UInt32, false));
     fields.push(Field::new("image_width", DataType::UInt32, false));
     fields.push(Field::new("image_height", DataType::UInt32, false));
     fields.push(Field::new("depth_m", list_of(DataType::Float32), false));
-    fields.extend(MASK_COLUMNS.iter().map(|c| Field::new(*c, list_of(DataType::Boolean), false)));
-    SchemaDef { name: NAME, version: VERSION, fields }
+    fields.extend(
+        MASK_COLUMNS
+            .iter()
+            .map(|c| Field::new(*c, list_of(DataType::Boolean), false)),
+    );
+    SchemaDef::new(NAME, VERSION, fields)
 }
 
 /// Rows → one record batch in the table's layout.
 pub fn to_batch(rows: &[SceneRow]) -> Result<RecordBatch> {
     let def = schema();
-    let f = |get: fn(&SceneRow) -> f64| Arc::new(Float64Array::from_iter_values(rows.iter().map(get))) as Arc<dyn Array>;
+    let f = |get: fn(&SceneRow) -> f64| {
+        Arc::new(Float64Array::from_iter_values(rows.iter().map(get))) as Arc<dyn Array>
+    };
     let columns: Vec<Arc<dyn Array>> = vec![
-        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.split.as_str()))),
+        Arc::new(StringArray::from_iter_values(
+            rows.iter().map(|r| r.split.as_str()),
+        )),
         Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.scene))),
         Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.seed))),
         f(|r| r.goal_x_m),
@@ -96,24 +123,51 @@ pub fn to_batch(rows: &[SceneRow]) -> Result<RecordBatch> {
         f(|r| r.stick_y_m),
         f(|r| r.stick_yaw_rad),
         f(|r| r.stick_length_m),
-        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.attempts))),
-        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.images.width))),
-        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.images.height))),
-        Arc::new(list_array(rows.iter().map(|r| r.images.depth_m.as_slice()), DataType::Float32, |v: Vec<f32>| Arc::new(Float32Array::from(v)))),
+        Arc::new(UInt32Array::from_iter_values(
+            rows.iter().map(|r| r.attempts),
+        )),
+        Arc::new(UInt32Array::from_iter_values(
+            rows.iter().map(|r| r.images.width),
+        )),
+        Arc::new(UInt32Array::from_iter_values(
+            rows.iter().map(|r| r.images.height),
+        )),
+        Arc::new(list_array(
+            rows.iter().map(|r| r.images.depth_m.as_slice()),
+            DataType::Float32,
+            |v: Vec<f32>| Arc::new(Float32Array::from(v)),
+        )),
     ];
-    let masks: [fn(&SceneImages) -> &[u8]; 4] = [|i| &i.goal, |i| &i.stick, |i| &i.stick_end1, |i| &i.stick_end2];
+    let masks: [fn(&SceneImages) -> &[u8]; 4] = [
+        |i| &i.goal,
+        |i| &i.stick,
+        |i| &i.stick_end1,
+        |i| &i.stick_end2,
+    ];
     let mut columns = columns;
     for m in masks {
-        columns.push(Arc::new(list_array(rows.iter().map(|r| m(&r.images)), DataType::Boolean, |v: Vec<u8>| {
-            Arc::new(BooleanArray::from(v.into_iter().map(|x| x != 0).collect::<Vec<bool>>()))
-        })));
+        columns.push(Arc::new(list_array(
+            rows.iter().map(|r| m(&r.images)),
+            DataType::Boolean,
+            |v: Vec<u8>| {
+                Arc::new(BooleanArray::from(
+                    v.into_iter().map(|x| x != 0).collect::<Vec<bool>>(),
+                ))
+            },
+        )));
     }
-    RecordBatch::try_new(def.arrow_schema(), columns)
-        .map_err(|e| SchemaError::Build { table: NAME.into(), message: e.to_string() })
+    RecordBatch::try_new(def.arrow_schema(), columns).map_err(|e| SchemaError::Build {
+        table: NAME.into(),
+        message: e.to_string(),
+    })
 }
 
 /// Row `i` of a list column as a vector.
-fn list_row<A: Array + 'static, T>(list: &ListArray, i: usize, get: impl Fn(&A) -> Vec<T>) -> Option<Vec<T>> {
+fn list_row<A: Array + 'static, T>(
+    list: &ListArray,
+    i: usize,
+    get: impl Fn(&A) -> Vec<T>,
+) -> Option<Vec<T>> {
     let v = list.value(i);
     v.as_any().downcast_ref::<A>().map(get)
 }
@@ -121,26 +175,62 @@ fn list_row<A: Array + 'static, T>(list: &ListArray, i: usize, get: impl Fn(&A) 
 /// A validated batch → rows.
 pub fn from_batch(batch: &RecordBatch) -> Result<Vec<SceneRow>> {
     let col = |name: &str| {
-        batch.column_by_name(name).ok_or_else(|| SchemaError::Build {
-            table: NAME.into(),
-            message: format!("column `{name}` missing"),
-        })
+        batch
+            .column_by_name(name)
+            .ok_or_else(|| SchemaError::Build {
+                table: NAME.into(),
+                message: format!("column `{name}` missing"),
+            })
     };
-    let typed = |name: &str| SchemaError::Build { table: NAME.into(), message: format!("column `{name}` has the wrong type") };
-    let split = col("split")?.as_any().downcast_ref::<StringArray>().ok_or_else(|| typed("split"))?;
-    let scene = col("scene")?.as_any().downcast_ref::<UInt32Array>().ok_or_else(|| typed("scene"))?;
-    let seed = col("seed")?.as_any().downcast_ref::<UInt64Array>().ok_or_else(|| typed("seed"))?;
-    let attempts = col("attempts")?.as_any().downcast_ref::<UInt32Array>().ok_or_else(|| typed("attempts"))?;
-    let width = col("image_width")?.as_any().downcast_ref::<UInt32Array>().ok_or_else(|| typed("image_width"))?;
-    let height = col("image_height")?.as_any().downcast_ref::<UInt32Array>().ok_or_else(|| typed("image_height"))?;
-    let depth = col("depth_m")?.as_any().downcast_ref::<ListArray>().ok_or_else(|| typed("depth_m"))?;
+    let typed = |name: &str| SchemaError::Build {
+        table: NAME.into(),
+        message: format!("column `{name}` has the wrong type"),
+    };
+    let split = col("split")?
+        .as_any()
+        .downcast_ref::<StringArray>()
+        .ok_or_else(|| typed("split"))?;
+    let scene = col("scene")?
+        .as_any()
+        .downcast_ref::<UInt32Array>()
+        .ok_or_else(|| typed("scene"))?;
+    let seed = col("seed")?
+        .as_any()
+        .downcast_ref::<UInt64Array>()
+        .ok_or_else(|| typed("seed"))?;
+    let attempts = col("attempts")?
+        .as_any()
+        .downcast_ref::<UInt32Array>()
+        .ok_or_else(|| typed("attempts"))?;
+    let width = col("image_width")?
+        .as_any()
+        .downcast_ref::<UInt32Array>()
+        .ok_or_else(|| typed("image_width"))?;
+    let height = col("image_height")?
+        .as_any()
+        .downcast_ref::<UInt32Array>()
+        .ok_or_else(|| typed("image_height"))?;
+    let depth = col("depth_m")?
+        .as_any()
+        .downcast_ref::<ListArray>()
+        .ok_or_else(|| typed("depth_m"))?;
     let mut masks = Vec::with_capacity(4);
     for name in MASK_COLUMNS {
-        masks.push(col(name)?.as_any().downcast_ref::<ListArray>().ok_or_else(|| typed(name))?);
+        masks.push(
+            col(name)?
+                .as_any()
+                .downcast_ref::<ListArray>()
+                .ok_or_else(|| typed(name))?,
+        );
     }
     let mut f64s = Vec::with_capacity(F64_COLUMNS.len());
     for name in F64_COLUMNS {
-        f64s.push(col(name)?.as_any().downcast_ref::<Float64Array>().ok_or_else(|| typed(name))?);
+        f64s.push(
+            col(name)?
+                .as_any()
+                .downcast_ref::<Float64Array>()
+                .ok_or_else(|| typed(name))?,
+        );
     }
     let mut out = Vec::with_capacity(batch.num_rows());
     for i in 0..batch.num_rows() {
@@ -157,13 +247,22 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<SceneRow>> {
             stick_end2: mask(3)?,
         };
         let pixels = images.width as usize * images.height as usize;
-        if [images.depth_m.len(), images.goal.len(), images.stick.len(), images.stick_end1.len(), images.stick_end2.len()]
-            .iter()
-            .any(|n| *n != pixels)
+        if [
+            images.depth_m.len(),
+            images.goal.len(),
+            images.stick.len(),
+            images.stick_end1.len(),
+            images.stick_end2.len(),
+        ]
+        .iter()
+        .any(|n| *n != pixels)
         {
             return Err(SchemaError::Build {
                 table: NAME.into(),
-                message: format!("row {i}: image columns do not hold {} × {} pixels", images.width, images.height),
+                message: format!(
+                    "row {i}: image columns do not hold {} × {} pixels",
+                    images.width, images.height
+                ),
             });
         }
         out.push(SceneRow {
@@ -219,8 +318,11 @@ mod tests {
         let path = dir.join("s.parquet");
         let rows: Vec<SceneRow> = (0..5).map(row).collect();
         write_batches(&path, &schema(), &[to_batch(&rows).unwrap()], 2).unwrap();
-        let back: Vec<SceneRow> =
-            read_batches(&path, &schema()).unwrap().iter().flat_map(|b| from_batch(b).unwrap()).collect();
+        let back: Vec<SceneRow> = read_batches(&path, &schema())
+            .unwrap()
+            .iter()
+            .flat_map(|b| from_batch(b).unwrap())
+            .collect();
         assert_eq!(back, rows);
         std::fs::remove_dir_all(&dir).unwrap();
     }

@@ -39,37 +39,73 @@ pub fn schema() -> SchemaDef {
             Field::new("actions", utf8_list(), false),
             Field::new("objects", utf8_list(), false),
         ],
+        metadata: Vec::new(),
     }
 }
 
 fn strings(rows: &[SkeletonRow], get: fn(&SkeletonRow) -> &Vec<String>) -> ListArray {
     let lengths: Vec<usize> = rows.iter().map(|r| get(r).len()).collect();
-    let flat: Vec<&str> = rows.iter().flat_map(|r| get(r).iter().map(String::as_str)).collect();
+    let flat: Vec<&str> = rows
+        .iter()
+        .flat_map(|r| get(r).iter().map(String::as_str))
+        .collect();
     let values = StringArray::from(flat);
-    ListArray::new(Arc::new(Field::new("item", DataType::Utf8, false)), OffsetBuffer::from_lengths(lengths), Arc::new(values), None)
+    ListArray::new(
+        Arc::new(Field::new("item", DataType::Utf8, false)),
+        OffsetBuffer::from_lengths(lengths),
+        Arc::new(values),
+        None,
+    )
 }
 
 pub fn to_batch(rows: &[SkeletonRow]) -> Result<RecordBatch> {
     let columns: Vec<Arc<dyn Array>> = vec![
-        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.skeleton))),
-        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.actions.len() as u32))),
+        Arc::new(UInt32Array::from_iter_values(
+            rows.iter().map(|r| r.skeleton),
+        )),
+        Arc::new(UInt32Array::from_iter_values(
+            rows.iter().map(|r| r.actions.len() as u32),
+        )),
         Arc::new(strings(rows, |r| &r.actions)),
         Arc::new(strings(rows, |r| &r.objects)),
     ];
-    RecordBatch::try_new(schema().arrow_schema(), columns).map_err(|e| SchemaError::Build { table: NAME.into(), message: e.to_string() })
+    RecordBatch::try_new(schema().arrow_schema(), columns).map_err(|e| SchemaError::Build {
+        table: NAME.into(),
+        message: e.to_string(),
+    })
 }
 
 pub fn from_batch(batch: &RecordBatch) -> Result<Vec<SkeletonRow>> {
-    let bad = |c: &str| SchemaError::Build { table: NAME.into(), message: format!("column `{c}` missing or mistyped") };
-    let id = batch.column_by_name("skeleton").and_then(|c| c.as_any().downcast_ref::<UInt32Array>()).ok_or_else(|| bad("skeleton"))?;
-    let list = |c: &str| batch.column_by_name(c).and_then(|a| a.as_any().downcast_ref::<ListArray>()).ok_or_else(|| bad(c));
+    let bad = |c: &str| SchemaError::Build {
+        table: NAME.into(),
+        message: format!("column `{c}` missing or mistyped"),
+    };
+    let id = batch
+        .column_by_name("skeleton")
+        .and_then(|c| c.as_any().downcast_ref::<UInt32Array>())
+        .ok_or_else(|| bad("skeleton"))?;
+    let list = |c: &str| {
+        batch
+            .column_by_name(c)
+            .and_then(|a| a.as_any().downcast_ref::<ListArray>())
+            .ok_or_else(|| bad(c))
+    };
     let (actions, objects) = (list("actions")?, list("objects")?);
     let row_strings = |l: &ListArray, i: usize, c: &str| -> Result<Vec<String>> {
         let v = l.value(i);
-        let s = v.as_any().downcast_ref::<StringArray>().ok_or_else(|| bad(c))?;
+        let s = v
+            .as_any()
+            .downcast_ref::<StringArray>()
+            .ok_or_else(|| bad(c))?;
         Ok((0..s.len()).map(|k| s.value(k).to_string()).collect())
     };
     (0..batch.num_rows())
-        .map(|i| Ok(SkeletonRow { skeleton: id.value(i), actions: row_strings(actions, i, "actions")?, objects: row_strings(objects, i, "objects")? }))
+        .map(|i| {
+            Ok(SkeletonRow {
+                skeleton: id.value(i),
+                actions: row_strings(actions, i, "actions")?,
+                objects: row_strings(objects, i, "objects")?,
+            })
+        })
         .collect()
 }

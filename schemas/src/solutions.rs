@@ -22,24 +22,29 @@
 //! | `s` | list<f64> | the attachment parameter s_t per step (m along the stick from its centre) |
 //! | `grasp_s` | list<f64> | per grasp action in the skeleton, its grasp parameter (m) |
 //! | `multiplier_step` | list<u32> | step t (1-based) of each Lagrange multiplier at the path |
-//! | `multiplier_row` | list<u32> | its constraint row id at that step (`lgp::nlp` ids); inequality rows have bit 31 set |
+//! | `multiplier_row` | list<utf8> | its constraint row's label at that step (`lgp::rows`: `continuity`, `touch.x`, `grasp.eq3`, `limit.L.q4.upper`, `grasp.ineq1`, `collision.L.link3~stick`, `collision.L.palm~table@2` for interior point 2) |
 //! | `multiplier` | list<f64> | its value (L = f + λᵀh_eq + κᵀh_ineq, κ ≥ 0; only non-zero inequality multipliers) |
 //!
-//! Version 2 adds the multipliers (which the cost-to-go of the `mpc` stage needs).
+//! The file metadata `tampkit.row_catalogue` ([`META_ROW_CATALOGUE`]) describes the row layout
+//! the labels were written with (the collision model's bodies in order, the row kinds); a
+//! reader passes its own to [`schema`] and a file of another layout is an error, not
+//! multipliers attached to other rows.
 //!
 //! Solve times (wall clock, not a function of the inputs) live in the sibling table
 //! `solve_times` so that the solutions are byte-identical across runs and thread counts.
 
 use std::sync::Arc;
 
-use arrow::array::{Array, BooleanArray, Float64Array, ListArray, RecordBatch, StringArray, UInt32Array};
+use arrow::array::{
+    Array, BooleanArray, Float64Array, ListArray, RecordBatch, StringArray, UInt32Array,
+};
 use arrow::datatypes::{DataType, Field};
 
 use crate::parquet_io::list_array;
 use crate::{Result, SchemaDef, SchemaError};
 
 pub const NAME: &str = "solutions";
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 pub const TIMES_NAME: &str = "solve_times";
 pub const TIMES_VERSION: u32 = 1;
 
@@ -64,7 +69,7 @@ pub struct SolutionRow {
     pub s: Vec<f64>,
     pub grasp_s: Vec<f64>,
     pub multiplier_step: Vec<u32>,
-    pub multiplier_row: Vec<u32>,
+    pub multiplier_row: Vec<String>,
     pub multiplier: Vec<f64>,
 }
 
@@ -78,11 +83,17 @@ pub struct SolveTimeRow {
     pub solve_ms: f64,
 }
 
-const F64_COLUMNS: [&str; 6] = ["cost", "z", "eq_violation", "ineq_violation", "touch_distance_m", "min_distance_m"];
+const F64_COLUMNS: [&str; 6] = [
+    "cost",
+    "z",
+    "eq_violation",
+    "ineq_violation",
+    "touch_distance_m",
+    "min_distance_m",
+];
 const LIST_COLUMNS: [&str; 4] = ["q", "s", "grasp_s", "multiplier"];
-const U32_LIST_COLUMNS: [&str; 2] = ["multiplier_step", "multiplier_row"];
-/// Bit set in `multiplier_row` for an inequality row.
-pub const INEQ_BIT: u32 = 1 << 31;
+/// Metadata key of the row catalogue (`lgp::rows::catalogue`) the labels were written with.
+pub const META_ROW_CATALOGUE: &str = "tampkit.row_catalogue";
 
 fn f64_list() -> DataType {
     DataType::List(Arc::new(Field::new("item", DataType::Float64, false)))
@@ -92,8 +103,19 @@ fn u32_list() -> DataType {
     DataType::List(Arc::new(Field::new("item", DataType::UInt32, false)))
 }
 
+fn utf8_list() -> DataType {
+    DataType::List(Arc::new(Field::new("item", DataType::Utf8, false)))
+}
 
-pub fn schema() -> SchemaDef {
+/// The table whose multiplier labels follow `row_catalogue` (`lgp::rows::catalogue()`).
+pub fn schema(row_catalogue: &str) -> SchemaDef {
+    SchemaDef {
+        metadata: vec![(META_ROW_CATALOGUE, row_catalogue.to_string())],
+        ..layout()
+    }
+}
+
+fn layout() -> SchemaDef {
     let mut fields = vec![
         Field::new("split", DataType::Utf8, false),
         Field::new("scene", DataType::UInt32, false),
@@ -102,12 +124,25 @@ pub fn schema() -> SchemaDef {
         Field::new("status", DataType::Utf8, false),
         Field::new("feasible", DataType::Boolean, false),
     ];
-    fields.extend(F64_COLUMNS.iter().map(|c| Field::new(*c, DataType::Float64, false)));
-    fields.extend(["iterations", "init", "steps"].iter().map(|c| Field::new(*c, DataType::UInt32, false)));
-    fields.extend(LIST_COLUMNS[..3].iter().map(|c| Field::new(*c, f64_list(), false)));
-    fields.extend(U32_LIST_COLUMNS.iter().map(|c| Field::new(*c, u32_list(), false)));
+    fields.extend(
+        F64_COLUMNS
+            .iter()
+            .map(|c| Field::new(*c, DataType::Float64, false)),
+    );
+    fields.extend(
+        ["iterations", "init", "steps"]
+            .iter()
+            .map(|c| Field::new(*c, DataType::UInt32, false)),
+    );
+    fields.extend(
+        LIST_COLUMNS[..3]
+            .iter()
+            .map(|c| Field::new(*c, f64_list(), false)),
+    );
+    fields.push(Field::new("multiplier_step", u32_list(), false));
+    fields.push(Field::new("multiplier_row", utf8_list(), false));
     fields.push(Field::new(LIST_COLUMNS[3], f64_list(), false));
-    SchemaDef { name: NAME, version: VERSION, fields }
+    SchemaDef::new(NAME, VERSION, fields)
 }
 
 pub fn times_schema() -> SchemaDef {
@@ -121,26 +156,58 @@ pub fn times_schema() -> SchemaDef {
             Field::new("length", DataType::UInt32, false),
             Field::new("solve_ms", DataType::Float64, false),
         ],
+        metadata: Vec::new(),
     }
 }
 
-
 fn build(def: &SchemaDef, columns: Vec<Arc<dyn Array>>) -> Result<RecordBatch> {
-    RecordBatch::try_new(def.arrow_schema(), columns).map_err(|e| SchemaError::Build { table: def.name.into(), message: e.to_string() })
+    RecordBatch::try_new(def.arrow_schema(), columns).map_err(|e| SchemaError::Build {
+        table: def.name.into(),
+        message: e.to_string(),
+    })
 }
 
 pub fn to_batch(rows: &[SolutionRow]) -> Result<RecordBatch> {
-    let u = |get: fn(&SolutionRow) -> u32| Arc::new(UInt32Array::from_iter_values(rows.iter().map(get))) as Arc<dyn Array>;
-    let f = |get: fn(&SolutionRow) -> f64| Arc::new(Float64Array::from_iter_values(rows.iter().map(get))) as Arc<dyn Array>;
-    let u32s = |get: fn(&SolutionRow) -> &[u32]| Arc::new(list_array(rows.iter().map(get), DataType::UInt32, |v: Vec<u32>| Arc::new(UInt32Array::from(v)))) as Arc<dyn Array>;
-    let l = |get: fn(&SolutionRow) -> &[f64]| Arc::new(list_array(rows.iter().map(get), DataType::Float64, |v: Vec<f64>| Arc::new(Float64Array::from(v)))) as Arc<dyn Array>;
+    let u = |get: fn(&SolutionRow) -> u32| {
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(get))) as Arc<dyn Array>
+    };
+    let f = |get: fn(&SolutionRow) -> f64| {
+        Arc::new(Float64Array::from_iter_values(rows.iter().map(get))) as Arc<dyn Array>
+    };
+    let u32s = |get: fn(&SolutionRow) -> &[u32]| {
+        Arc::new(list_array(
+            rows.iter().map(get),
+            DataType::UInt32,
+            |v: Vec<u32>| Arc::new(UInt32Array::from(v)),
+        )) as Arc<dyn Array>
+    };
+    let strs = |get: fn(&SolutionRow) -> &[String]| {
+        Arc::new(list_array(
+            rows.iter().map(get),
+            DataType::Utf8,
+            |v: Vec<String>| Arc::new(StringArray::from(v)),
+        )) as Arc<dyn Array>
+    };
+    let l = |get: fn(&SolutionRow) -> &[f64]| {
+        Arc::new(list_array(
+            rows.iter().map(get),
+            DataType::Float64,
+            |v: Vec<f64>| Arc::new(Float64Array::from(v)),
+        )) as Arc<dyn Array>
+    };
     let columns: Vec<Arc<dyn Array>> = vec![
-        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.split.as_str()))),
+        Arc::new(StringArray::from_iter_values(
+            rows.iter().map(|r| r.split.as_str()),
+        )),
         u(|r| r.scene),
         u(|r| r.skeleton),
         u(|r| r.length),
-        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.status.as_str()))),
-        Arc::new(BooleanArray::from(rows.iter().map(|r| r.feasible).collect::<Vec<bool>>())),
+        Arc::new(StringArray::from_iter_values(
+            rows.iter().map(|r| r.status.as_str()),
+        )),
+        Arc::new(BooleanArray::from(
+            rows.iter().map(|r| r.feasible).collect::<Vec<bool>>(),
+        )),
         f(|r| r.cost),
         f(|r| r.z),
         f(|r| r.eq_violation),
@@ -154,28 +221,41 @@ pub fn to_batch(rows: &[SolutionRow]) -> Result<RecordBatch> {
         l(|r| &r.s),
         l(|r| &r.grasp_s),
         u32s(|r| &r.multiplier_step),
-        u32s(|r| &r.multiplier_row),
+        strs(|r| &r.multiplier_row),
         l(|r| &r.multiplier),
     ];
-    build(&schema(), columns)
+    build(&layout(), columns)
 }
 
 pub fn times_to_batch(rows: &[SolveTimeRow]) -> Result<RecordBatch> {
     let columns: Vec<Arc<dyn Array>> = vec![
-        Arc::new(StringArray::from_iter_values(rows.iter().map(|r| r.split.as_str()))),
+        Arc::new(StringArray::from_iter_values(
+            rows.iter().map(|r| r.split.as_str()),
+        )),
         Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.scene))),
-        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.skeleton))),
+        Arc::new(UInt32Array::from_iter_values(
+            rows.iter().map(|r| r.skeleton),
+        )),
         Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.length))),
-        Arc::new(Float64Array::from_iter_values(rows.iter().map(|r| r.solve_ms))),
+        Arc::new(Float64Array::from_iter_values(
+            rows.iter().map(|r| r.solve_ms),
+        )),
     ];
     build(&times_schema(), columns)
 }
 
-fn column<'a, A: Array + 'static>(batch: &'a RecordBatch, table: &str, name: &str) -> Result<&'a A> {
+fn column<'a, A: Array + 'static>(
+    batch: &'a RecordBatch,
+    table: &str,
+    name: &str,
+) -> Result<&'a A> {
     batch
         .column_by_name(name)
         .and_then(|c| c.as_any().downcast_ref::<A>())
-        .ok_or_else(|| SchemaError::Build { table: table.into(), message: format!("column `{name}` missing or mistyped") })
+        .ok_or_else(|| SchemaError::Build {
+            table: table.into(),
+            message: format!("column `{name}` missing or mistyped"),
+        })
 }
 
 pub fn from_batch(batch: &RecordBatch) -> Result<Vec<SolutionRow>> {
@@ -184,24 +264,51 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<SolutionRow>> {
     let f = |n: &str| column::<Float64Array>(batch, NAME, n);
     let l = |n: &str| column::<ListArray>(batch, NAME, n);
     let (split, status) = (s("split")?, s("status")?);
-    let (scene, skeleton, length, iterations, init, steps) = (u("scene")?, u("skeleton")?, u("length")?, u("iterations")?, u("init")?, u("steps")?);
+    let (scene, skeleton, length, iterations, init, steps) = (
+        u("scene")?,
+        u("skeleton")?,
+        u("length")?,
+        u("iterations")?,
+        u("init")?,
+        u("steps")?,
+    );
     let feasible = column::<BooleanArray>(batch, NAME, "feasible")?;
     let fs: Vec<&Float64Array> = F64_COLUMNS.iter().map(|c| f(c)).collect::<Result<_>>()?;
     let ls: Vec<&ListArray> = LIST_COLUMNS.iter().map(|c| l(c)).collect::<Result<_>>()?;
-    let us: Vec<&ListArray> = U32_LIST_COLUMNS.iter().map(|c| l(c)).collect::<Result<_>>()?;
-    let row_u32 = |k: usize, i: usize| -> Result<Vec<u32>> {
-        let v = us[k].value(i);
+    let (steps_list, rows_list) = (l("multiplier_step")?, l("multiplier_row")?);
+    let row_steps = |i: usize| -> Result<Vec<u32>> {
+        let v = steps_list.value(i);
         v.as_any()
             .downcast_ref::<UInt32Array>()
             .map(|a| a.values().to_vec())
-            .ok_or_else(|| SchemaError::Build { table: NAME.into(), message: format!("column `{}` items are not u32", U32_LIST_COLUMNS[k]) })
+            .ok_or_else(|| SchemaError::Build {
+                table: NAME.into(),
+                message: "column `multiplier_step` items are not u32".into(),
+            })
+    };
+    let row_labels = |i: usize| -> Result<Vec<String>> {
+        let v = rows_list.value(i);
+        v.as_any()
+            .downcast_ref::<StringArray>()
+            .map(|a| {
+                a.iter()
+                    .map(|s| s.unwrap_or_default().to_string())
+                    .collect()
+            })
+            .ok_or_else(|| SchemaError::Build {
+                table: NAME.into(),
+                message: "column `multiplier_row` items are not utf8".into(),
+            })
     };
     let row_list = |k: usize, i: usize| -> Result<Vec<f64>> {
         let v = ls[k].value(i);
         v.as_any()
             .downcast_ref::<Float64Array>()
             .map(|a| a.values().to_vec())
-            .ok_or_else(|| SchemaError::Build { table: NAME.into(), message: format!("column `{}` items are not f64", LIST_COLUMNS[k]) })
+            .ok_or_else(|| SchemaError::Build {
+                table: NAME.into(),
+                message: format!("column `{}` items are not f64", LIST_COLUMNS[k]),
+            })
     };
     (0..batch.num_rows())
         .map(|i| {
@@ -224,8 +331,8 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<SolutionRow>> {
                 q: row_list(0, i)?,
                 s: row_list(1, i)?,
                 grasp_s: row_list(2, i)?,
-                multiplier_step: row_u32(0, i)?,
-                multiplier_row: row_u32(1, i)?,
+                multiplier_step: row_steps(i)?,
+                multiplier_row: row_labels(i)?,
                 multiplier: row_list(3, i)?,
             })
         })
@@ -274,12 +381,27 @@ mod tests {
             s: vec![0.0, 0.1],
             grasp_s: vec![0.1],
             multiplier_step: vec![1, 2],
-            multiplier_row: vec![0, INEQ_BIT | 1003],
+            multiplier_row: vec!["continuity".into(), "collision.L.link3~stick".into()],
             multiplier: vec![0.5, 0.02],
         };
-        let rows = vec![row.clone(), SolutionRow { status: "infeasible".into(), feasible: false, z: 0.0, grasp_s: vec![], ..row }];
+        let rows = vec![
+            row.clone(),
+            SolutionRow {
+                status: "infeasible".into(),
+                feasible: false,
+                z: 0.0,
+                grasp_s: vec![],
+                ..row
+            },
+        ];
         assert_eq!(from_batch(&to_batch(&rows).unwrap()).unwrap(), rows);
-        let t = vec![SolveTimeRow { split: "val".into(), scene: 1, skeleton: 2, length: 2, solve_ms: 3.5 }];
+        let t = vec![SolveTimeRow {
+            split: "val".into(),
+            scene: 1,
+            skeleton: 2,
+            length: 2,
+            solve_ms: 3.5,
+        }];
         assert_eq!(times_from_batch(&times_to_batch(&t).unwrap()).unwrap(), t);
     }
 }

@@ -43,7 +43,9 @@
 
 use std::sync::Arc;
 
-use arrow::array::{Array, BooleanArray, Float64Array, ListArray, RecordBatch, StringArray, UInt32Array};
+use arrow::array::{
+    Array, BooleanArray, Float64Array, ListArray, RecordBatch, StringArray, UInt32Array,
+};
 use arrow::datatypes::{DataType, Field};
 
 use crate::parquet_io::list_array;
@@ -147,50 +149,107 @@ pub struct RolloutTimeRow {
 
 const KEY_COLUMNS: [&str; 4] = ["split", "scene", "skeleton", "rollout"];
 const TRANSITION_U32: [&str; 2] = ["t", "phase"];
-const TRANSITION_F64: [&str; 8] = ["s_prev", "s", "v", "step_cost", "z", "eq_violation", "ineq_violation", "interior_violation"];
+const TRANSITION_F64: [&str; 8] = [
+    "s_prev",
+    "s",
+    "v",
+    "step_cost",
+    "z",
+    "eq_violation",
+    "ineq_violation",
+    "interior_violation",
+];
 const TRANSITION_LISTS: [&str; 5] = ["q_prev", "dq", "hess_v", "hess_f", "hess_h"];
-const ROLLOUT_F64: [&str; 8] =
-    ["noise_std", "final_touch_m", "max_eq_violation", "max_ineq_violation", "max_interior_violation", "max_deviation_rad", "cost", "nominal_cost"];
+const ROLLOUT_F64: [&str; 8] = [
+    "noise_std",
+    "final_touch_m",
+    "max_eq_violation",
+    "max_ineq_violation",
+    "max_interior_violation",
+    "max_deviation_rad",
+    "cost",
+    "nominal_cost",
+];
 
 fn f64_list() -> DataType {
     DataType::List(Arc::new(Field::new("item", DataType::Float64, false)))
 }
 
 fn key_fields() -> Vec<Field> {
-    KEY_COLUMNS.iter().map(|c| Field::new(*c, if *c == "split" { DataType::Utf8 } else { DataType::UInt32 }, false)).collect()
+    KEY_COLUMNS
+        .iter()
+        .map(|c| {
+            Field::new(
+                *c,
+                if *c == "split" {
+                    DataType::Utf8
+                } else {
+                    DataType::UInt32
+                },
+                false,
+            )
+        })
+        .collect()
 }
 
 pub fn schema() -> SchemaDef {
     let mut fields = key_fields();
-    fields.extend(TRANSITION_U32.iter().map(|c| Field::new(*c, DataType::UInt32, false)));
+    fields.extend(
+        TRANSITION_U32
+            .iter()
+            .map(|c| Field::new(*c, DataType::UInt32, false)),
+    );
     fields.push(Field::new("q_prev", f64_list(), false));
     fields.push(Field::new("s_prev", DataType::Float64, false));
     fields.push(Field::new("dq", f64_list(), false));
-    fields.extend(["s", "v", "step_cost", "z"].iter().map(|c| Field::new(*c, DataType::Float64, false)));
-    fields.extend(TRANSITION_LISTS[2..].iter().map(|c| Field::new(*c, f64_list(), false)));
-    fields.extend(TRANSITION_F64[5..8].iter().map(|c| Field::new(*c, DataType::Float64, false)));
+    fields.extend(
+        ["s", "v", "step_cost", "z"]
+            .iter()
+            .map(|c| Field::new(*c, DataType::Float64, false)),
+    );
+    fields.extend(
+        TRANSITION_LISTS[2..]
+            .iter()
+            .map(|c| Field::new(*c, f64_list(), false)),
+    );
+    fields.extend(
+        TRANSITION_F64[5..8]
+            .iter()
+            .map(|c| Field::new(*c, DataType::Float64, false)),
+    );
     fields.push(Field::new("sqp_iterations", DataType::UInt32, false));
-    SchemaDef { name: NAME, version: VERSION, fields }
+    SchemaDef::new(NAME, VERSION, fields)
 }
 
 pub fn rollouts_schema() -> SchemaDef {
     let mut fields = key_fields();
     fields.push(Field::new("steps", DataType::UInt32, false));
-    fields.extend(ROLLOUT_F64[..5].iter().map(|c| Field::new(*c, DataType::Float64, false)));
+    fields.extend(
+        ROLLOUT_F64[..5]
+            .iter()
+            .map(|c| Field::new(*c, DataType::Float64, false)),
+    );
     fields.push(Field::new("completed", DataType::Boolean, false));
-    fields.extend(ROLLOUT_F64[5..].iter().map(|c| Field::new(*c, DataType::Float64, false)));
+    fields.extend(
+        ROLLOUT_F64[5..]
+            .iter()
+            .map(|c| Field::new(*c, DataType::Float64, false)),
+    );
     fields.push(Field::new("sqp_iterations", DataType::UInt32, false));
-    SchemaDef { name: ROLLOUTS_NAME, version: ROLLOUTS_VERSION, fields }
+    SchemaDef::new(ROLLOUTS_NAME, ROLLOUTS_VERSION, fields)
 }
 
 pub fn times_schema() -> SchemaDef {
     let mut fields = key_fields();
     fields.push(Field::new("step_ms", f64_list(), false));
-    SchemaDef { name: TIMES_NAME, version: TIMES_VERSION, fields }
+    SchemaDef::new(TIMES_NAME, TIMES_VERSION, fields)
 }
 
 fn build(def: &SchemaDef, columns: Vec<Arc<dyn Array>>) -> Result<RecordBatch> {
-    RecordBatch::try_new(def.arrow_schema(), columns).map_err(|e| SchemaError::Build { table: def.name.into(), message: e.to_string() })
+    RecordBatch::try_new(def.arrow_schema(), columns).map_err(|e| SchemaError::Build {
+        table: def.name.into(),
+        message: e.to_string(),
+    })
 }
 
 /// Column builders over rows of one type.
@@ -207,7 +266,11 @@ impl<'a, R> Cols<'a, R> {
         Arc::new(Float64Array::from_iter_values(self.0.iter().map(get)))
     }
     fn list(&self, get: fn(&R) -> &[f64]) -> Arc<dyn Array> {
-        Arc::new(list_array(self.0.iter().map(get), DataType::Float64, |v: Vec<f64>| Arc::new(Float64Array::from(v))))
+        Arc::new(list_array(
+            self.0.iter().map(get),
+            DataType::Float64,
+            |v: Vec<f64>| Arc::new(Float64Array::from(v)),
+        ))
     }
 }
 
@@ -251,7 +314,9 @@ pub fn rollouts_to_batch(rows: &[RolloutRow]) -> Result<RecordBatch> {
         c.f64(|r| r.max_eq_violation),
         c.f64(|r| r.max_ineq_violation),
         c.f64(|r| r.max_interior_violation),
-        Arc::new(BooleanArray::from(rows.iter().map(|r| r.completed).collect::<Vec<bool>>())),
+        Arc::new(BooleanArray::from(
+            rows.iter().map(|r| r.completed).collect::<Vec<bool>>(),
+        )),
         c.f64(|r| r.max_deviation_rad),
         c.f64(|r| r.cost),
         c.f64(|r| r.nominal_cost),
@@ -262,7 +327,13 @@ pub fn rollouts_to_batch(rows: &[RolloutRow]) -> Result<RecordBatch> {
 
 pub fn times_to_batch(rows: &[RolloutTimeRow]) -> Result<RecordBatch> {
     let c = Cols(rows);
-    let columns = vec![c.str(|r| &r.split), c.u32(|r| r.scene), c.u32(|r| r.skeleton), c.u32(|r| r.rollout), c.list(|r| &r.step_ms)];
+    let columns = vec![
+        c.str(|r| &r.split),
+        c.u32(|r| r.scene),
+        c.u32(|r| r.skeleton),
+        c.u32(|r| r.rollout),
+        c.list(|r| &r.step_ms),
+    ];
     build(&times_schema(), columns)
 }
 
@@ -280,7 +351,10 @@ impl<'a> Columns<'a> {
         self.batch
             .column_by_name(name)
             .and_then(|c| c.as_any().downcast_ref::<A>())
-            .ok_or_else(|| SchemaError::Build { table: self.table.into(), message: format!("column `{name}` missing or mistyped") })
+            .ok_or_else(|| SchemaError::Build {
+                table: self.table.into(),
+                message: format!("column `{name}` missing or mistyped"),
+            })
     }
     pub fn str(&self, name: &str) -> Result<&'a StringArray> {
         self.get(name)
@@ -301,7 +375,10 @@ impl<'a> Columns<'a> {
             .values()
             .as_any()
             .downcast_ref::<Float64Array>()
-            .ok_or_else(|| SchemaError::Build { table: self.table.into(), message: format!("column `{name}` items are not f64") })?;
+            .ok_or_else(|| SchemaError::Build {
+                table: self.table.into(),
+                message: format!("column `{name}` items are not f64"),
+            })?;
         Ok((values.values(), l.offsets().as_ref()))
     }
 }
@@ -312,9 +389,22 @@ fn slice<'a>(l: (&'a [f64], &'a [i32]), i: usize) -> &'a [f64] {
 
 pub fn from_batch(batch: &RecordBatch) -> Result<Vec<TransitionRow>> {
     let c = Columns::new(batch, NAME);
-    let (split, scene, skeleton, rollout, t, phase) = (c.str("split")?, c.u32("scene")?, c.u32("skeleton")?, c.u32("rollout")?, c.u32("t")?, c.u32("phase")?);
-    let lists: Vec<_> = TRANSITION_LISTS.iter().map(|n| c.list(n)).collect::<Result<_>>()?;
-    let fs: Vec<&Float64Array> = TRANSITION_F64.iter().map(|n| c.f64(n)).collect::<Result<_>>()?;
+    let (split, scene, skeleton, rollout, t, phase) = (
+        c.str("split")?,
+        c.u32("scene")?,
+        c.u32("skeleton")?,
+        c.u32("rollout")?,
+        c.u32("t")?,
+        c.u32("phase")?,
+    );
+    let lists: Vec<_> = TRANSITION_LISTS
+        .iter()
+        .map(|n| c.list(n))
+        .collect::<Result<_>>()?;
+    let fs: Vec<&Float64Array> = TRANSITION_F64
+        .iter()
+        .map(|n| c.f64(n))
+        .collect::<Result<_>>()?;
     let sqp = c.u32("sqp_iterations")?;
     Ok((0..batch.num_rows())
         .map(|i| TransitionRow {
@@ -344,8 +434,18 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<TransitionRow>> {
 
 pub fn rollouts_from_batch(batch: &RecordBatch) -> Result<Vec<RolloutRow>> {
     let c = Columns::new(batch, ROLLOUTS_NAME);
-    let (split, scene, skeleton, rollout, steps, sqp) = (c.str("split")?, c.u32("scene")?, c.u32("skeleton")?, c.u32("rollout")?, c.u32("steps")?, c.u32("sqp_iterations")?);
-    let fs: Vec<&Float64Array> = ROLLOUT_F64.iter().map(|n| c.f64(n)).collect::<Result<_>>()?;
+    let (split, scene, skeleton, rollout, steps, sqp) = (
+        c.str("split")?,
+        c.u32("scene")?,
+        c.u32("skeleton")?,
+        c.u32("rollout")?,
+        c.u32("steps")?,
+        c.u32("sqp_iterations")?,
+    );
+    let fs: Vec<&Float64Array> = ROLLOUT_F64
+        .iter()
+        .map(|n| c.f64(n))
+        .collect::<Result<_>>()?;
     let completed = c.bool("completed")?;
     Ok((0..batch.num_rows())
         .map(|i| RolloutRow {
@@ -370,7 +470,12 @@ pub fn rollouts_from_batch(batch: &RecordBatch) -> Result<Vec<RolloutRow>> {
 
 pub fn times_from_batch(batch: &RecordBatch) -> Result<Vec<RolloutTimeRow>> {
     let c = Columns::new(batch, TIMES_NAME);
-    let (split, scene, skeleton, rollout) = (c.str("split")?, c.u32("scene")?, c.u32("skeleton")?, c.u32("rollout")?);
+    let (split, scene, skeleton, rollout) = (
+        c.str("split")?,
+        c.u32("scene")?,
+        c.u32("skeleton")?,
+        c.u32("rollout")?,
+    );
     let ms = c.list("step_ms")?;
     Ok((0..batch.num_rows())
         .map(|i| RolloutTimeRow {
@@ -443,8 +548,17 @@ mod tests {
             nominal_cost: 0.4,
             sqp_iterations: 120,
         };
-        assert_eq!(rollouts_from_batch(&rollouts_to_batch(std::slice::from_ref(&r)).unwrap()).unwrap(), vec![r]);
-        let t = vec![RolloutTimeRow { split: "val".into(), scene: 1, skeleton: 2, rollout: 0, step_ms: vec![0.5, 0.7] }];
+        assert_eq!(
+            rollouts_from_batch(&rollouts_to_batch(std::slice::from_ref(&r)).unwrap()).unwrap(),
+            vec![r]
+        );
+        let t = vec![RolloutTimeRow {
+            split: "val".into(),
+            scene: 1,
+            skeleton: 2,
+            rollout: 0,
+            step_ms: vec![0.5, 0.7],
+        }];
         assert_eq!(times_from_batch(&times_to_batch(&t).unwrap()).unwrap(), t);
     }
 }

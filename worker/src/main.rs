@@ -8,7 +8,12 @@ use std::process::ExitCode;
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    match args.iter().map(String::as_str).collect::<Vec<_>>().as_slice() {
+    match args
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>()
+        .as_slice()
+    {
         ["shard", task] => {
             pipeline::init_logging(false, "warn");
             let registry = catalog::registry();
@@ -26,7 +31,10 @@ fn main() -> ExitCode {
         ["info"] => match learn::torch_info() {
             Ok(info) => {
                 println!("libtorch probe: {}", info.probe);
-                println!("cuda available: {} ({} devices)", info.cuda_available, info.cuda_devices);
+                println!(
+                    "cuda available: {} ({} devices)",
+                    info.cuda_available, info.cuda_devices
+                );
                 ExitCode::SUCCESS
             }
             Err(e) => {

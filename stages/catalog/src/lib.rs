@@ -8,8 +8,8 @@ use pipeline::Registry;
 pub fn registry() -> Registry {
     let mut r = Registry::new();
     r.register(scenes::stage());
-    r.register(lgp::skeletons_stage());
-    r.register(lgp::stage::stage());
-    r.register(mpc::stage::stage());
+    r.register(lgp_stage::skeletons::stage());
+    r.register(lgp_stage::stage());
+    r.register(mpc_stage::stage());
     r
 }

@@ -18,7 +18,9 @@ pub struct TorchInfo {
 /// ∂y/∂x = 4x, and the probe returns Σ ∂y/∂x = 24 plus y = 28 minus 22 = 30 — a value that only
 /// comes out if matmul, reduction and backward all work.
 pub fn probe(device: Device) -> Result<f64, tch::TchError> {
-    let x = Tensor::f_from_slice(&[1.0f64, 2.0, 3.0])?.to_device(device).set_requires_grad(true);
+    let x = Tensor::f_from_slice(&[1.0f64, 2.0, 3.0])?
+        .to_device(device)
+        .set_requires_grad(true);
     let w = Tensor::f_eye(3, (Kind::Double, device))?;
     let y = x.f_square()?.f_sum(Kind::Double)? + x.f_matmul(&w)?.f_dot(&x)?;
     y.f_backward()?;
@@ -27,7 +29,11 @@ pub fn probe(device: Device) -> Result<f64, tch::TchError> {
 }
 
 pub fn torch_info() -> Result<TorchInfo, tch::TchError> {
-    Ok(TorchInfo { cuda_available: tch::Cuda::is_available(), cuda_devices: tch::Cuda::device_count(), probe: probe(Device::Cpu)? })
+    Ok(TorchInfo {
+        cuda_available: tch::Cuda::is_available(),
+        cuda_devices: tch::Cuda::device_count(),
+        probe: probe(Device::Cpu)?,
+    })
 }
 
 #[cfg(test)]

@@ -15,12 +15,15 @@
 
 use std::sync::Arc;
 
-use pipeline::{derive_seed, Inputs, ParamSpec, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError};
+use pipeline::{
+    Inputs, ParamSpec, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError,
+    derive_seed,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use schemas::scenes::{self as table, SceneImages, SceneRow};
-use world::render::{render, Camera};
-use world::{fk, q_home, Scene};
+use world::render::{Camera, render};
+use world::{Scene, fk, q_home};
 
 use world::kinematics::BASE_M;
 use world::scene::{BUTTON_RADIUS_M, STICK_RADIUS_M, TABLE_X_M, TABLE_Y_M};
@@ -68,7 +71,12 @@ impl SceneBoxes {
 }
 
 /// Samples scene `index` of a split from its own seed.
-pub fn sample_scene(split: &str, split_seed: u64, index: u32, boxes: &SceneBoxes) -> Result<SceneRow, StageError> {
+pub fn sample_scene(
+    split: &str,
+    split_seed: u64,
+    index: u32,
+    boxes: &SceneBoxes,
+) -> Result<SceneRow, StageError> {
     let seed = derive_seed(split_seed, &["scenes", &index.to_string()]);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut draw = |r: [f64; 2]| r[0] + (r[1] - r[0]) * rng.random::<f64>();
@@ -92,13 +100,20 @@ pub fn sample_scene(split: &str, split_seed: u64, index: u32, boxes: &SceneBoxes
     }
     Err(StageError::Config {
         stage: "scenes".into(),
-        message: format!("no valid placement for {split} scene {index} in {MAX_ATTEMPTS} draws; widen the boxes"),
+        message: format!(
+            "no valid placement for {split} scene {index} in {MAX_ATTEMPTS} draws; widen the boxes"
+        ),
     })
 }
 
 /// The world-model view of a scene row.
 pub fn world_scene(row: &SceneRow) -> Scene {
-    Scene::new([row.goal_x_m, row.goal_y_m], [row.stick_x_m, row.stick_y_m], row.stick_yaw_rad, row.stick_length_m)
+    Scene::new(
+        [row.goal_x_m, row.goal_y_m],
+        [row.stick_x_m, row.stick_y_m],
+        row.stick_yaw_rad,
+        row.stick_length_m,
+    )
 }
 
 /// Renders a scene's initial view (arms at home, stick resting) into its row.
@@ -131,14 +146,21 @@ pub fn recorded(index: u32, n: u32, max: u32) -> bool {
 pub fn stick_ends(row: &SceneRow) -> ([f64; 2], [f64; 2]) {
     let (s, c) = row.stick_yaw_rad.sin_cos();
     let h = 0.5 * row.stick_length_m;
-    ([row.stick_x_m + h * c, row.stick_y_m + h * s], [row.stick_x_m - h * c, row.stick_y_m - h * s])
+    (
+        [row.stick_x_m + h * c, row.stick_y_m + h * s],
+        [row.stick_x_m - h * c, row.stick_y_m - h * s],
+    )
 }
 
 fn point_segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     let ab = [b[0] - a[0], b[1] - a[1]];
     let ap = [p[0] - a[0], p[1] - a[1]];
     let len2 = ab[0] * ab[0] + ab[1] * ab[1];
-    let t = if len2 > 0.0 { ((ap[0] * ab[0] + ap[1] * ab[1]) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    let t = if len2 > 0.0 {
+        ((ap[0] * ab[0] + ap[1] * ab[1]) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let d = [ap[0] - t * ab[0], ap[1] - t * ab[1]];
     (d[0] * d[0] + d[1] * d[1]).sqrt()
 }
@@ -148,7 +170,10 @@ pub fn placement_ok(row: &SceneRow) -> bool {
     let (e1, e2) = stick_ends(row);
     let margin = STICK_RADIUS_M + CLEARANCE_M;
     let on_table = |p: [f64; 2]| {
-        p[0] >= TABLE_X_M[0] + margin && p[0] <= TABLE_X_M[1] - margin && p[1] >= TABLE_Y_M[0] + margin && p[1] <= TABLE_Y_M[1] - margin
+        p[0] >= TABLE_X_M[0] + margin
+            && p[0] <= TABLE_X_M[1] - margin
+            && p[1] >= TABLE_Y_M[0] + margin
+            && p[1] <= TABLE_Y_M[1] - margin
     };
     let goal = [row.goal_x_m, row.goal_y_m];
     // Everything the policy must act on is in the camera's view: the goal and both stick
@@ -194,22 +219,70 @@ impl Stage for Scenes {
     fn params(&self) -> Vec<ParamSpec> {
         let pi = std::f64::consts::PI;
         vec![
-            ParamSpec::int("train", 0, 10_000_000, 100, "scenes in the train split (paper: 10,000)"),
-            ParamSpec::int("val", 0, 10_000_000, 20, "scenes in the val split (paper: 1,000)"),
-            ParamSpec::int("test", 0, 10_000_000, 20, "scenes in the test split (paper: 1,000)"),
+            ParamSpec::int(
+                "train",
+                0,
+                10_000_000,
+                100,
+                "scenes in the train split (paper: 10,000)",
+            ),
+            ParamSpec::int(
+                "val",
+                0,
+                10_000_000,
+                20,
+                "scenes in the val split (paper: 1,000)",
+            ),
+            ParamSpec::int(
+                "test",
+                0,
+                10_000_000,
+                20,
+                "scenes in the test split (paper: 1,000)",
+            ),
             ParamSpec::int("train_seed", 0, (1 << 53) - 1, 1, "seed of the train split"),
             ParamSpec::int("val_seed", 0, (1 << 53) - 1, 2, "seed of the val split"),
             ParamSpec::int("test_seed", 0, (1 << 53) - 1, 3, "seed of the test split"),
             ParamSpec::int("shard_size", 1, 1_000_000, 256, "scenes per shard"),
-            ParamSpec::range("goal_x", TABLE_X_M[0], TABLE_X_M[1], [-0.9, 0.9], "goal x box (m)"),
-            ParamSpec::range("goal_y", TABLE_Y_M[0], TABLE_Y_M[1], [0.0, 0.7], "goal y box (m)"),
-            ParamSpec::range("stick_x", TABLE_X_M[0], TABLE_X_M[1], [-1.0, 1.0], "stick centre x box (m); calibrated, see ARCHITECTURE.md"),
-            ParamSpec::range("stick_y", TABLE_Y_M[0], TABLE_Y_M[1], [0.0, 0.7], "stick centre y box (m); calibrated, see ARCHITECTURE.md"),
+            ParamSpec::range(
+                "goal_x",
+                TABLE_X_M[0],
+                TABLE_X_M[1],
+                [-0.9, 0.9],
+                "goal x box (m)",
+            ),
+            ParamSpec::range(
+                "goal_y",
+                TABLE_Y_M[0],
+                TABLE_Y_M[1],
+                [0.0, 0.7],
+                "goal y box (m)",
+            ),
+            ParamSpec::range(
+                "stick_x",
+                TABLE_X_M[0],
+                TABLE_X_M[1],
+                [-1.0, 1.0],
+                "stick centre x box (m); calibrated, see ARCHITECTURE.md",
+            ),
+            ParamSpec::range(
+                "stick_y",
+                TABLE_Y_M[0],
+                TABLE_Y_M[1],
+                [0.0, 0.7],
+                "stick centre y box (m); calibrated, see ARCHITECTURE.md",
+            ),
             ParamSpec::range("stick_yaw", -pi, pi, [-pi, pi], "stick yaw box (rad)"),
             ParamSpec::range("stick_length", 0.1, 1.5, [0.3, 0.6], "stick length box (m)"),
             ParamSpec::int("image_width", 8, 1024, 64, "depth image width (px)"),
             ParamSpec::int("image_height", 8, 1024, 64, "depth image height (px)"),
-            ParamSpec::int("record", 0, 1_000_000, 8, "scenes per split written to Rerun recordings"),
+            ParamSpec::int(
+                "record",
+                0,
+                1_000_000,
+                8,
+                "scenes per split written to Rerun recordings",
+            ),
         ]
     }
 
@@ -229,12 +302,18 @@ impl Stage for Scenes {
             let split_seed = config.int(&format!("{split}_seed"))? as u64;
             for (block, start) in (0..n).step_by(size).enumerate() {
                 let count = size.min(n - start);
-                let params =
-                    ShardParams { split: split.into(), split_seed, split_size: n as u32, start: start as u32, count: count as u32 };
+                let params = ShardParams {
+                    split: split.into(),
+                    split_seed,
+                    split_size: n as u32,
+                    start: start as u32,
+                    count: count as u32,
+                };
                 out.push(ShardSpec {
                     id: format!("{split}-{block:05}"),
                     items: count as u64,
-                    params: serde_json::to_value(params).map_err(|e| StageError::failed("scenes", e))?,
+                    params: serde_json::to_value(params)
+                        .map_err(|e| StageError::failed("scenes", e))?,
                 });
             }
         }
@@ -242,9 +321,13 @@ impl Stage for Scenes {
     }
 
     fn run_shard(&self, ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
-        let p: ShardParams = serde_json::from_value(ctx.shard.params.clone()).map_err(|e| StageError::failed("scenes", e))?;
+        let p: ShardParams = serde_json::from_value(ctx.shard.params.clone())
+            .map_err(|e| StageError::failed("scenes", e))?;
         let boxes = SceneBoxes::from_config(ctx.config)?;
-        let camera = Camera::new(ctx.config.usize("image_width")?, ctx.config.usize("image_height")?);
+        let camera = Camera::new(
+            ctx.config.usize("image_width")?,
+            ctx.config.usize("image_height")?,
+        );
         let record = ctx.config.int("record")? as u32;
         let mut rows = Vec::with_capacity(p.count as usize);
         let mut recording: Option<viz::Recording> = None;
@@ -254,15 +337,23 @@ impl Stage for Scenes {
             let img = render_scene(&mut row, &camera);
             if recorded(i, p.split_size, record) {
                 if recording.is_none() {
-                    let rec = viz::Recording::create("tampkit_scenes", &format!("scenes-{}-{}", ctx.key, ctx.shard.id), &ctx.file("rrd")).map_err(|e| StageError::failed("scenes", e))?;
-                    rec.log_static_world().map_err(|e| StageError::failed("scenes", e))?;
+                    let rec = viz::Recording::create(
+                        "tampkit_scenes",
+                        &format!("scenes-{}-{}", ctx.key, ctx.shard.id),
+                        &ctx.file("rrd"),
+                    )
+                    .map_err(|e| StageError::failed("scenes", e))?;
+                    rec.log_static_world()
+                        .map_err(|e| StageError::failed("scenes", e))?;
                     recording = Some(rec);
                 }
                 if let Some(rec) = &recording {
                     rec.stream.set_time_sequence("scene", i64::from(i));
                     let scene = world_scene(&row);
-                    rec.log_scene(&scene, &fk(&q_home()), &scene.stick_resting()).map_err(|e| StageError::failed("scenes", e))?;
-                    rec.log_camera(&camera, &img).map_err(|e| StageError::failed("scenes", e))?;
+                    rec.log_scene(&scene, &fk(&q_home()), &scene.stick_resting())
+                        .map_err(|e| StageError::failed("scenes", e))?;
+                    rec.log_camera(&camera, &img)
+                        .map_err(|e| StageError::failed("scenes", e))?;
                 }
             }
             rows.push(row);
@@ -287,7 +378,11 @@ mod tests {
     fn boxes() -> SceneBoxes {
         let c = StageConfig {
             stage: "scenes".into(),
-            values: Scenes.params().into_iter().map(|p| (p.key.to_string(), p.default)).collect(),
+            values: Scenes
+                .params()
+                .into_iter()
+                .map(|p| (p.key.to_string(), p.default))
+                .collect(),
             seed: 0,
         };
         SceneBoxes::from_config(&c).unwrap()
@@ -303,7 +398,10 @@ mod tests {
             assert!((b.goal_x[0]..=b.goal_x[1]).contains(&r.goal_x_m));
             assert!((b.stick_length[0]..=b.stick_length[1]).contains(&r.stick_length_m));
         }
-        assert_ne!(sample_scene("train", 1, 0, &b).unwrap().goal_x_m, sample_scene("train", 2, 0, &b).unwrap().goal_x_m);
+        assert_ne!(
+            sample_scene("train", 1, 0, &b).unwrap().goal_x_m,
+            sample_scene("train", 2, 0, &b).unwrap().goal_x_m
+        );
     }
 
     #[test]
@@ -320,7 +418,11 @@ mod tests {
     #[test]
     fn the_recorded_sample_spreads_over_the_split() {
         let all: Vec<u32> = (0..10).filter(|i| recorded(*i, 10, 16)).collect();
-        assert_eq!(all, (0..10).collect::<Vec<_>>(), "a small split is recorded whole");
+        assert_eq!(
+            all,
+            (0..10).collect::<Vec<_>>(),
+            "a small split is recorded whole"
+        );
         let some: Vec<u32> = (0..1000).filter(|i| recorded(*i, 1000, 8)).collect();
         assert_eq!(some, [0, 125, 250, 375, 500, 625, 750, 875]);
         assert!(!(0..100).any(|i| recorded(i, 100, 0)));

@@ -11,14 +11,17 @@
 
 use nalgebra::Vector3;
 
-use crate::kinematics::{Arm, RobotState, DOF};
+use crate::kinematics::{Arm, DOF, RobotState};
 use crate::scene::{Scene, StickPose};
 
 /// Which body a capsule moves with.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Body {
     /// Link group `group` of an arm (see [`ARM_CAPSULES`]).
-    Link { arm: Arm, group: u8 },
+    Link {
+        arm: Arm,
+        group: u8,
+    },
     Stick,
     Goal,
     Table,
@@ -42,19 +45,85 @@ pub const TABLE: usize = usize::MAX;
 
 /// The arm's collision capsules, in link frames (Craig DH frames = franka URDF link frames).
 pub const ARM_CAPSULES: [LinkCapsule; 11] = [
-    LinkCapsule { name: "link0", frame: BASE_FRAME, a: [-0.04, 0.0, 0.05], b: [0.0, 0.0, 0.2], radius_m: 0.1 },
-    LinkCapsule { name: "link1", frame: 0, a: [0.0, 0.0, -0.19], b: [0.0, 0.0, -0.05], radius_m: 0.08 },
-    LinkCapsule { name: "link2", frame: 1, a: [0.0, 0.0, 0.0], b: [0.0, -0.2, 0.0], radius_m: 0.08 },
-    LinkCapsule { name: "link3", frame: 2, a: [0.0, 0.0, -0.15], b: [0.0, 0.0, -0.02], radius_m: 0.07 },
-    LinkCapsule { name: "link4", frame: 3, a: [0.0, 0.0, 0.0], b: [-0.08, 0.1, 0.0], radius_m: 0.07 },
-    LinkCapsule { name: "link5", frame: 4, a: [0.0, 0.0, -0.26], b: [0.0, 0.0, -0.1], radius_m: 0.06 },
-    LinkCapsule { name: "link5b", frame: 4, a: [0.0, 0.07, -0.1], b: [0.0, 0.07, -0.02], radius_m: 0.045 },
-    LinkCapsule { name: "link6", frame: 5, a: [0.0, 0.0, -0.02], b: [0.088, 0.0, 0.0], radius_m: 0.06 },
-    LinkCapsule { name: "link7", frame: 6, a: [0.0, 0.0, -0.03], b: [0.0, 0.0, 0.08], radius_m: 0.05 },
+    LinkCapsule {
+        name: "link0",
+        frame: BASE_FRAME,
+        a: [-0.04, 0.0, 0.05],
+        b: [0.0, 0.0, 0.2],
+        radius_m: 0.1,
+    },
+    LinkCapsule {
+        name: "link1",
+        frame: 0,
+        a: [0.0, 0.0, -0.19],
+        b: [0.0, 0.0, -0.05],
+        radius_m: 0.08,
+    },
+    LinkCapsule {
+        name: "link2",
+        frame: 1,
+        a: [0.0, 0.0, 0.0],
+        b: [0.0, -0.2, 0.0],
+        radius_m: 0.08,
+    },
+    LinkCapsule {
+        name: "link3",
+        frame: 2,
+        a: [0.0, 0.0, -0.15],
+        b: [0.0, 0.0, -0.02],
+        radius_m: 0.07,
+    },
+    LinkCapsule {
+        name: "link4",
+        frame: 3,
+        a: [0.0, 0.0, 0.0],
+        b: [-0.08, 0.1, 0.0],
+        radius_m: 0.07,
+    },
+    LinkCapsule {
+        name: "link5",
+        frame: 4,
+        a: [0.0, 0.0, -0.26],
+        b: [0.0, 0.0, -0.1],
+        radius_m: 0.06,
+    },
+    LinkCapsule {
+        name: "link5b",
+        frame: 4,
+        a: [0.0, 0.07, -0.1],
+        b: [0.0, 0.07, -0.02],
+        radius_m: 0.045,
+    },
+    LinkCapsule {
+        name: "link6",
+        frame: 5,
+        a: [0.0, 0.0, -0.02],
+        b: [0.088, 0.0, 0.0],
+        radius_m: 0.06,
+    },
+    LinkCapsule {
+        name: "link7",
+        frame: 6,
+        a: [0.0, 0.0, -0.03],
+        b: [0.0, 0.0, 0.08],
+        radius_m: 0.05,
+    },
     // In the TCP frame (z along the approach, fingers close along y); the TCP is 0.1035 m
     // past the hand flange.
-    LinkCapsule { name: "palm", frame: 7, a: [0.0, -0.075, -0.07], b: [0.0, 0.075, -0.07], radius_m: 0.03 },
-    LinkCapsule { name: "fingers", frame: 7, a: [0.0, -0.035, -0.035], b: [0.0, 0.035, -0.035], radius_m: 0.012 },
+    LinkCapsule {
+        name: "palm",
+        frame: 7,
+        a: [0.0, -0.075, -0.07],
+        b: [0.0, 0.075, -0.07],
+        radius_m: 0.03,
+    },
+    LinkCapsule {
+        name: "fingers",
+        frame: 7,
+        a: [0.0, -0.035, -0.035],
+        b: [0.0, 0.035, -0.035],
+        radius_m: 0.012,
+    },
 ];
 
 /// Link groups that are adjacent (or share a joint) and so never collide with each other.
@@ -96,9 +165,16 @@ pub fn arm_capsules(robot: &RobotState) -> Vec<WorldCapsule> {
     for arm in Arm::BOTH {
         let base = crate::kinematics::base_pose(arm);
         for (g, c) in ARM_CAPSULES.iter().enumerate() {
-            let pose = if c.frame == BASE_FRAME { base } else { robot.arm(arm).frames[c.frame as usize] };
+            let pose = if c.frame == BASE_FRAME {
+                base
+            } else {
+                robot.arm(arm).frames[c.frame as usize]
+            };
             out.push(WorldCapsule {
-                body: Body::Link { arm, group: g as u8 },
+                body: Body::Link {
+                    arm,
+                    group: g as u8,
+                },
                 a: pose.transform(&Vector3::from(c.a)),
                 b: pose.transform(&Vector3::from(c.b)),
                 radius_m: c.radius_m,
@@ -123,7 +199,12 @@ pub struct PairDistance {
 }
 
 /// Closest points between segments [p1, q1] and [p2, q2]: parameters (s, t) in [0, 1].
-pub fn segment_segment(p1: &Vector3<f64>, q1: &Vector3<f64>, p2: &Vector3<f64>, q2: &Vector3<f64>) -> (f64, f64) {
+pub fn segment_segment(
+    p1: &Vector3<f64>,
+    q1: &Vector3<f64>,
+    p2: &Vector3<f64>,
+    q2: &Vector3<f64>,
+) -> (f64, f64) {
     let d1 = q1 - p1;
     let d2 = q2 - p2;
     let r = p1 - p2;
@@ -143,7 +224,11 @@ pub fn segment_segment(p1: &Vector3<f64>, q1: &Vector3<f64>, p2: &Vector3<f64>, 
     }
     let b = d1.dot(&d2);
     let denom = a * e - b * b;
-    let mut s = if denom > EPS * a * e { ((b * f - c * e) / denom).clamp(0.0, 1.0) } else { 0.0 };
+    let mut s = if denom > EPS * a * e {
+        ((b * f - c * e) / denom).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let mut t = (b * s + f) / e;
     if t < 0.0 {
         t = 0.0;
@@ -166,10 +251,26 @@ impl<'a> CollisionWorld<'a> {
     pub fn new(scene: &Scene, robot: &'a RobotState, stick: StickPose) -> Self {
         let mut capsules = arm_capsules(robot);
         let (e1, e2) = stick.ends(robot, scene);
-        capsules.push(WorldCapsule { body: Body::Stick, a: e1, b: e2, radius_m: scene.stick_radius_m, frame: 7 });
+        capsules.push(WorldCapsule {
+            body: Body::Stick,
+            a: e1,
+            b: e2,
+            radius_m: scene.stick_radius_m,
+            frame: 7,
+        });
         let g = scene.goal_button_axis();
-        capsules.push(WorldCapsule { body: Body::Goal, a: g.0, b: g.1, radius_m: crate::scene::BUTTON_RADIUS_M, frame: 0 });
-        Self { robot, stick, capsules }
+        capsules.push(WorldCapsule {
+            body: Body::Goal,
+            a: g.0,
+            b: g.1,
+            radius_m: crate::scene::BUTTON_RADIUS_M,
+            frame: 0,
+        });
+        Self {
+            robot,
+            stick,
+            capsules,
+        }
     }
 
     /// The pairs that can collide in this configuration, in a fixed order.
@@ -208,7 +309,11 @@ impl<'a> CollisionWorld<'a> {
     /// Signed distances (with gradients) of every candidate pair closer than `cull_m`, plus
     /// the table distance of every arm capsule past the shoulder and of a held stick.
     pub fn distances(&self, cull_m: f64) -> Vec<PairDistance> {
-        self.near_pairs(cull_m).into_iter().map(|(i, j)| self.pair_distance(i, j, true)).filter(|d| d.distance_m <= cull_m).collect()
+        self.near_pairs(cull_m)
+            .into_iter()
+            .map(|(i, j)| self.pair_distance(i, j, true))
+            .filter(|d| d.distance_m <= cull_m)
+            .collect()
     }
 
     /// The pairs (indices into `capsules`; `j = TABLE` for a capsule and the table) that may be
@@ -218,13 +323,18 @@ impl<'a> CollisionWorld<'a> {
         let mut out = Vec::new();
         let n = self.capsules.len();
         // Bounding spheres, once per capsule: centre and radius.
-        let spheres: Vec<(Vector3<f64>, f64)> =
-            self.capsules.iter().map(|c| (0.5 * (c.a + c.b), 0.5 * (c.b - c.a).norm() + c.radius_m)).collect();
+        let spheres: Vec<(Vector3<f64>, f64)> = self
+            .capsules
+            .iter()
+            .map(|c| (0.5 * (c.a + c.b), 0.5 * (c.b - c.a).norm() + c.radius_m))
+            .collect();
         for i in 0..n {
             for j in i + 1..n {
                 // Cull by bounding spheres (squared distances, no square root).
                 let reach = spheres[i].1 + spheres[j].1 + cull_m;
-                if (spheres[i].0 - spheres[j].0).norm_squared() <= reach * reach && self.pair_allowed(i, j) {
+                if (spheres[i].0 - spheres[j].0).norm_squared() <= reach * reach
+                    && self.pair_allowed(i, j)
+                {
                     out.push((i, j));
                 }
             }
@@ -249,7 +359,15 @@ impl<'a> CollisionWorld<'a> {
         if j == TABLE {
             let p = if ci.a.z <= ci.b.z { ci.a } else { ci.b };
             let tp = Vector3::new(p.x, p.y, 0.0);
-            let mut pd = PairDistance { a: ci.body, b: Body::Table, distance_m: p.z - ci.radius_m, grad_q: [0.0; DOF], grad_g: [0.0; 2], point_a: p, point_b: tp };
+            let mut pd = PairDistance {
+                a: ci.body,
+                b: Body::Table,
+                distance_m: p.z - ci.radius_m,
+                grad_q: [0.0; DOF],
+                grad_g: [0.0; 2],
+                point_a: p,
+                point_b: tp,
+            };
             if grad {
                 self.add_gradients(i, j, &mut pd);
             }
@@ -286,14 +404,25 @@ impl<'a> CollisionWorld<'a> {
         }
         let diff = pd.point_a - pd.point_b;
         let norm = diff.norm();
-        let nrm = if norm > 1e-12 { diff / norm } else { Vector3::z() };
+        let nrm = if norm > 1e-12 {
+            diff / norm
+        } else {
+            Vector3::z()
+        };
         let (pa, pb) = (pd.point_a, pd.point_b);
         self.add_point_gradient(ci, &pa, &nrm, 1.0, pd);
         self.add_point_gradient(&self.capsules[j], &pb, &nrm, -1.0, pd);
     }
 
     /// Adds sign · nᵀ ∂p/∂(q, g) for a world point p moving with capsule c.
-    fn add_point_gradient(&self, c: &WorldCapsule, p: &Vector3<f64>, n: &Vector3<f64>, sign: f64, pd: &mut PairDistance) {
+    fn add_point_gradient(
+        &self,
+        c: &WorldCapsule,
+        p: &Vector3<f64>,
+        n: &Vector3<f64>,
+        sign: f64,
+        pd: &mut PairDistance,
+    ) {
         match c.body {
             Body::Link { arm, .. } => {
                 if c.frame == BASE_FRAME {

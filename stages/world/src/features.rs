@@ -6,7 +6,7 @@
 
 use nalgebra::{SMatrix, SVector, Vector3};
 
-use crate::kinematics::{Arm, RobotState, DOF};
+use crate::kinematics::{Arm, DOF, RobotState};
 
 pub const N_FEATURES: usize = 18;
 /// The three points in the TCP frame.
@@ -26,7 +26,8 @@ pub fn phi(robot: &RobotState) -> (Phi, PhiJacobian) {
             let row = arm as usize * 9 + k * 3;
             f.fixed_rows_mut::<3>(row).copy_from(&p);
             for (c, col) in st.point_jacobian(7, &p).iter().enumerate() {
-                j.fixed_view_mut::<3, 1>(row, arm.offset() + c).copy_from(col);
+                j.fixed_view_mut::<3, 1>(row, arm.offset() + c)
+                    .copy_from(col);
             }
         }
     }

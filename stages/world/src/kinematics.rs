@@ -22,7 +22,9 @@ pub const TCP_M: f64 = 0.2105;
 /// The hand's turn about joint-7's z.
 pub const HAND_YAW_RAD: f64 = -std::f64::consts::FRAC_PI_4;
 
-pub const Q_MIN: [f64; 7] = [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973];
+pub const Q_MIN: [f64; 7] = [
+    -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
+];
 pub const Q_MAX: [f64; 7] = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
 pub const Q_HOME_ARM: [f64; 7] = [0.0, -0.5, 0.0, -2.0, 0.0, 2.0, -0.5];
 
@@ -73,13 +75,19 @@ pub struct Pose {
 
 impl Pose {
     pub fn identity() -> Self {
-        Self { rot: Matrix3::identity(), pos: Vector3::zeros() }
+        Self {
+            rot: Matrix3::identity(),
+            pos: Vector3::zeros(),
+        }
     }
     pub fn transform(&self, p_local: &Vector3<f64>) -> Vector3<f64> {
         self.rot * p_local + self.pos
     }
     pub fn compose(&self, other: &Pose) -> Pose {
-        Pose { rot: self.rot * other.rot, pos: self.rot * other.pos + self.pos }
+        Pose {
+            rot: self.rot * other.rot,
+            pos: self.rot * other.pos + self.pos,
+        }
     }
 }
 
@@ -130,7 +138,10 @@ impl ArmState {
 /// The base pose of an arm, `world_from_base`.
 pub fn base_pose(arm: Arm) -> Pose {
     let b = BASE_M[arm as usize];
-    Pose { rot: *Rotation3::from_axis_angle(&Vector3::z_axis(), BASE_YAW_RAD).matrix(), pos: Vector3::new(b[0], b[1], b[2]) }
+    Pose {
+        rot: *Rotation3::from_axis_angle(&Vector3::z_axis(), BASE_YAW_RAD).matrix(),
+        pos: Vector3::new(b[0], b[1], b[2]),
+    }
 }
 
 fn rot_x(c: f64, s: f64) -> Matrix3<f64> {
@@ -164,8 +175,15 @@ pub fn arm_fk(arm: Arm, q: &[f64]) -> ArmState {
     let (sh, ch) = HAND_YAW_RAD.sin_cos();
     let tcp_rot = rot * rot_z(ch, sh);
     let tcp_pos = pos + rot.column(2) * TCP_M;
-    frames[7] = Pose { rot: tcp_rot, pos: tcp_pos };
-    ArmState { frames, axes, origins }
+    frames[7] = Pose {
+        rot: tcp_rot,
+        pos: tcp_pos,
+    };
+    ArmState {
+        frames,
+        axes,
+        origins,
+    }
 }
 
 /// Both arms.
@@ -181,7 +199,9 @@ impl RobotState {
 }
 
 pub fn fk(q: &[f64; DOF]) -> RobotState {
-    RobotState { arms: [arm_fk(Arm::Left, &q[..7]), arm_fk(Arm::Right, &q[7..])] }
+    RobotState {
+        arms: [arm_fk(Arm::Left, &q[..7]), arm_fk(Arm::Right, &q[7..])],
+    }
 }
 
 /// All Jacobians of both arms: every link frame's position and rotation and the TCP's,
@@ -235,13 +255,28 @@ pub mod urdf {
     pub fn tcp(arm: Arm, q: &[f64]) -> Pose {
         let mut t = base_pose(arm);
         for (i, (xyz, r)) in JOINTS.iter().enumerate() {
-            let joint = Pose { rot: rpy(*r), pos: Vector3::from(*xyz) };
-            let turn = Pose { rot: *Rotation3::from_axis_angle(&Vector3::z_axis(), q[i]).matrix(), pos: Vector3::zeros() };
+            let joint = Pose {
+                rot: rpy(*r),
+                pos: Vector3::from(*xyz),
+            };
+            let turn = Pose {
+                rot: *Rotation3::from_axis_angle(&Vector3::z_axis(), q[i]).matrix(),
+                pos: Vector3::zeros(),
+            };
             t = t.compose(&joint).compose(&turn);
         }
-        let flange = Pose { rot: Matrix3::identity(), pos: Vector3::from(FLANGE_XYZ) };
-        let hand = Pose { rot: rpy([0.0, 0.0, HAND_YAW_RAD]), pos: Vector3::zeros() };
-        let tcp = Pose { rot: Matrix3::identity(), pos: Vector3::new(0.0, 0.0, HAND_TCP_Z) };
+        let flange = Pose {
+            rot: Matrix3::identity(),
+            pos: Vector3::from(FLANGE_XYZ),
+        };
+        let hand = Pose {
+            rot: rpy([0.0, 0.0, HAND_YAW_RAD]),
+            pos: Vector3::zeros(),
+        };
+        let tcp = Pose {
+            rot: Matrix3::identity(),
+            pos: Vector3::new(0.0, 0.0, HAND_TCP_Z),
+        };
         t.compose(&flange).compose(&hand).compose(&tcp)
     }
 }

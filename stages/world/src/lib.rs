@@ -1,7 +1,8 @@
 //! The physical world of DESIGN.md §4: the scene ([`scene`]), two-Panda kinematics with
 //! analytic Jacobians ([`kinematics`]), the collision model with signed distances and their
 //! gradients ([`collision`]), the end-effector features φ(q) ([`features`]) and the camera
-//! with its ray-casting depth and mask renderer ([`render`]).
+//! with its ray-casting depth and mask renderer ([`render`]); the seeded generator of the
+//! numerical crates ([`rng`]).
 //!
 //! Everything here is plain f64 numerics on nalgebra types with no I/O; the `scenes`, `lgp`,
 //! `mpc` and `sim` stages build on it.
@@ -10,9 +11,10 @@ pub mod collision;
 pub mod features;
 pub mod kinematics;
 pub mod render;
+pub mod rng;
 pub mod scene;
 
-pub use kinematics::{fk, q_home, Arm, RobotState, DOF};
+pub use kinematics::{Arm, DOF, RobotState, fk, q_home};
 pub use scene::{Scene, StickPose};
 
 #[cfg(test)]

@@ -10,7 +10,10 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::collision::arm_capsules;
 use crate::kinematics::RobotState;
-use crate::scene::{Scene, StickPose, BUTTON_RADIUS_M, FLOOR_Z_M, GOAL_HEIGHT_M, STICK_END_M, TABLE_THICKNESS_M, TABLE_X_M, TABLE_Y_M};
+use crate::scene::{
+    BUTTON_RADIUS_M, FLOOR_Z_M, GOAL_HEIGHT_M, STICK_END_M, Scene, StickPose, TABLE_THICKNESS_M,
+    TABLE_X_M, TABLE_Y_M,
+};
 
 /// Camera position and optical axis (world frame), from rai's scene.
 pub const CAMERA_POS_M: [f64; 3] = [-0.01, -0.2, 1.4];
@@ -33,7 +36,13 @@ impl Camera {
         let z = Vector3::from(CAMERA_AXIS).normalize();
         let x = z.cross(&Vector3::z()).normalize();
         let y = z.cross(&x);
-        Self { rot: Matrix3::from_columns(&[x, y, z]), pos: Vector3::from(CAMERA_POS_M), width, height, focal_px: FOCAL_PER_HEIGHT * height as f64 }
+        Self {
+            rot: Matrix3::from_columns(&[x, y, z]),
+            pos: Vector3::from(CAMERA_POS_M),
+            width,
+            height,
+            focal_px: FOCAL_PER_HEIGHT * height as f64,
+        }
     }
 
     /// Ray direction (world frame) through the centre of pixel (col, row), scaled so that its
@@ -47,7 +56,11 @@ impl Camera {
     /// Pixel coordinates (col, row, as floats) and depth of a world point.
     pub fn project(&self, p: &Vector3<f64>) -> (f64, f64, f64) {
         let c = self.rot.transpose() * (p - self.pos);
-        (c.x / c.z * self.focal_px + 0.5 * self.width as f64, c.y / c.z * self.focal_px + 0.5 * self.height as f64, c.z)
+        (
+            c.x / c.z * self.focal_px + 0.5 * self.width as f64,
+            c.y / c.z * self.focal_px + 0.5 * self.height as f64,
+            c.z,
+        )
     }
 
     pub fn vertical_fov_rad(&self) -> f64 {
@@ -83,13 +96,17 @@ impl Images {
     /// channel-major (3 × height × width); unused object slots are zero. At most two objects.
     pub fn action_object_image(&self, objects: &[&str]) -> Result<Vec<f32>, String> {
         if objects.len() > 2 {
-            return Err(format!("an action operates on at most two objects, got {objects:?}"));
+            return Err(format!(
+                "an action operates on at most two objects, got {objects:?}"
+            ));
         }
         let n = self.width * self.height;
         let mut out = vec![0.0f32; 3 * n];
         out[..n].copy_from_slice(&self.depth_m);
         for (slot, o) in objects.iter().enumerate() {
-            let m = self.mask(o).ok_or_else(|| format!("unknown object `{o}`; objects: goal, stick, stick_end1, stick_end2"))?;
+            let m = self.mask(o).ok_or_else(|| {
+                format!("unknown object `{o}`; objects: goal, stick, stick_end1, stick_end2")
+            })?;
             for (dst, v) in out[(slot + 1) * n..(slot + 2) * n].iter_mut().zip(m) {
                 *dst = f32::from(*v);
             }
@@ -99,7 +116,13 @@ impl Images {
 }
 
 /// Smallest t > 0 where the ray o + t·d meets the capsule, if any.
-pub fn ray_capsule(o: &Vector3<f64>, d: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>, r: f64) -> Option<f64> {
+pub fn ray_capsule(
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    a: &Vector3<f64>,
+    b: &Vector3<f64>,
+    r: f64,
+) -> Option<f64> {
     let ba = b - a;
     let oa = o - a;
     let baba = ba.dot(&ba);
@@ -139,7 +162,12 @@ pub fn ray_capsule(o: &Vector3<f64>, d: &Vector3<f64>, a: &Vector3<f64>, b: &Vec
 }
 
 /// Ray against an axis-aligned box: entry t > 0.
-pub fn ray_box(o: &Vector3<f64>, d: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>) -> Option<f64> {
+pub fn ray_box(
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    lo: &Vector3<f64>,
+    hi: &Vector3<f64>,
+) -> Option<f64> {
     let mut t0 = f64::NEG_INFINITY;
     let mut t1 = f64::INFINITY;
     for k in 0..3 {
@@ -158,7 +186,13 @@ pub fn ray_box(o: &Vector3<f64>, d: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vecto
 }
 
 /// Ray against a vertical, capped cylinder (centre xy, radius, z range).
-pub fn ray_cylinder_z(o: &Vector3<f64>, d: &Vector3<f64>, xy: [f64; 2], r: f64, z: [f64; 2]) -> Option<f64> {
+pub fn ray_cylinder_z(
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    xy: [f64; 2],
+    r: f64,
+    z: [f64; 2],
+) -> Option<f64> {
     let mut best: Option<f64> = None;
     let mut consider = |t: f64| {
         if t > 0.0 && best.is_none_or(|b| t < b) {
@@ -196,11 +230,26 @@ pub fn ray_cylinder_z(o: &Vector3<f64>, d: &Vector3<f64>, xy: [f64; 2], r: f64, 
 pub fn render(camera: &Camera, scene: &Scene, robot: &RobotState, stick: &StickPose) -> Images {
     let (w, h) = (camera.width, camera.height);
     let n = w * h;
-    let mut img = Images { width: w, height: h, depth_m: vec![0.0; n], goal: vec![0; n], stick: vec![0; n], stick_end1: vec![0; n], stick_end2: vec![0; n] };
+    let mut img = Images {
+        width: w,
+        height: h,
+        depth_m: vec![0.0; n],
+        goal: vec![0; n],
+        stick: vec![0; n],
+        stick_end1: vec![0; n],
+        stick_end2: vec![0; n],
+    };
     let arms = arm_capsules(robot);
     // Bounding spheres let most rays skip most capsules.
-    let spheres: Vec<(Vector3<f64>, f64)> =
-        arms.iter().map(|c| (0.5 * (c.a + c.b), (0.5 * (c.b - c.a).norm() + c.radius_m).powi(2))).collect();
+    let spheres: Vec<(Vector3<f64>, f64)> = arms
+        .iter()
+        .map(|c| {
+            (
+                0.5 * (c.a + c.b),
+                (0.5 * (c.b - c.a).norm() + c.radius_m).powi(2),
+            )
+        })
+        .collect();
     let (e1, e2) = stick.ends(robot, scene);
     let stick_axis = (e1 - e2).normalize();
     let stick_mid = 0.5 * (e1 + e2);
@@ -212,7 +261,11 @@ pub fn render(camera: &Camera, scene: &Scene, robot: &RobotState, stick: &StickP
         for col in 0..w {
             let d = camera.ray(col, row);
             let dd = d.dot(&d);
-            let mut t_min = if d.z < 0.0 { (FLOOR_Z_M - o.z) / d.z } else { f64::INFINITY };
+            let mut t_min = if d.z < 0.0 {
+                (FLOOR_Z_M - o.z) / d.z
+            } else {
+                f64::INFINITY
+            };
             if let Some(t) = ray_box(&o, &d, &table_lo, &table_hi) {
                 t_min = t_min.min(t);
             }
@@ -237,7 +290,13 @@ pub fn render(camera: &Camera, scene: &Scene, robot: &RobotState, stick: &StickP
                     img.stick_end2[i] = 1;
                 }
             }
-            if let Some(t) = ray_cylinder_z(&o, &d, scene.goal_xy_m, BUTTON_RADIUS_M, [0.0, GOAL_HEIGHT_M]) {
+            if let Some(t) = ray_cylinder_z(
+                &o,
+                &d,
+                scene.goal_xy_m,
+                BUTTON_RADIUS_M,
+                [0.0, GOAL_HEIGHT_M],
+            ) {
                 t_min = t_min.min(t);
                 img.goal[i] = 1;
             }

@@ -27,8 +27,19 @@ pub struct Scene {
 }
 
 impl Scene {
-    pub fn new(goal_xy_m: [f64; 2], stick_xy_m: [f64; 2], stick_yaw_rad: f64, stick_length_m: f64) -> Self {
-        Self { goal_xy_m, stick_xy_m, stick_yaw_rad, stick_length_m, stick_radius_m: STICK_RADIUS_M }
+    pub fn new(
+        goal_xy_m: [f64; 2],
+        stick_xy_m: [f64; 2],
+        stick_yaw_rad: f64,
+        stick_length_m: f64,
+    ) -> Self {
+        Self {
+            goal_xy_m,
+            stick_xy_m,
+            stick_yaw_rad,
+            stick_length_m,
+            stick_radius_m: STICK_RADIUS_M,
+        }
     }
 
     /// The goal point (top of the button).
@@ -44,7 +55,10 @@ impl Scene {
 
     /// The stick lying where the scene put it.
     pub fn stick_resting(&self) -> StickPose {
-        StickPose::Resting { xy_m: self.stick_xy_m, yaw_rad: self.stick_yaw_rad }
+        StickPose::Resting {
+            xy_m: self.stick_xy_m,
+            yaw_rad: self.stick_yaw_rad,
+        }
     }
 }
 
@@ -77,7 +91,10 @@ impl StickPose {
                 let tcp = robot.arm(arm).tcp();
                 let (s, c) = roll_rad.sin_cos();
                 let roll = Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c);
-                Pose { rot: tcp.rot * roll, pos: tcp.pos - tcp.rot.column(0) * s_m }
+                Pose {
+                    rot: tcp.rot * roll,
+                    pos: tcp.pos - tcp.rot.column(0) * s_m,
+                }
             }
         }
     }

@@ -8,8 +8,8 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::collision::{Body, CollisionWorld};
 use crate::features::phi;
-use crate::kinematics::{all_jacobians, arm_fk, fk, q_home, q_limits, urdf, Arm, DOF};
-use crate::render::{ray_capsule, render, Camera};
+use crate::kinematics::{Arm, DOF, all_jacobians, arm_fk, fk, q_home, q_limits, urdf};
+use crate::render::{Camera, ray_capsule, render};
 use crate::scene::{Scene, StickPose};
 
 fn random_q(rng: &mut ChaCha8Rng) -> [f64; DOF] {
@@ -34,7 +34,9 @@ fn tcp_matches_the_urdf_formulation_for_random_q() {
         for arm in Arm::BOTH {
             let a = arm_fk(arm, &q[arm.offset()..arm.offset() + 7]);
             let b = urdf::tcp(arm, &q[arm.offset()..arm.offset() + 7]);
-            worst = worst.max((a.tcp().pos - b.pos).norm()).max((a.tcp().rot - b.rot).abs().max());
+            worst = worst
+                .max((a.tcp().pos - b.pos).norm())
+                .max((a.tcp().rot - b.rot).abs().max());
         }
     }
     assert!(worst < 1e-9, "largest TCP difference {worst:e}");
@@ -52,7 +54,11 @@ fn tcp_at_zero_is_the_hand_computed_pose() {
     // The hand's −45° turn: joint 7's x is base x (world +y); TCP x is that turned by −45°
     // about the downward z, i.e. +45° about world z.
     let h = std::f64::consts::FRAC_1_SQRT_2;
-    assert!((s.tcp().rot.column(0) - Vector3::new(-h, h, 0.0)).norm() < 1e-12, "{:?}", s.tcp().rot.column(0));
+    assert!(
+        (s.tcp().rot.column(0) - Vector3::new(-h, h, 0.0)).norm() < 1e-12,
+        "{:?}",
+        s.tcp().rot.column(0)
+    );
 }
 
 #[test]
@@ -102,7 +108,15 @@ fn distance_gradients_match_central_differences() {
         let stick = if trial % 2 == 0 {
             sc.stick_resting()
         } else {
-            StickPose::Held { arm: if trial % 4 == 1 { Arm::Left } else { Arm::Right }, s_m: 0.1 * rng.random::<f64>(), roll_rad: 0.3 }
+            StickPose::Held {
+                arm: if trial % 4 == 1 {
+                    Arm::Left
+                } else {
+                    Arm::Right
+                },
+                s_m: 0.1 * rng.random::<f64>(),
+                roll_rad: 0.3,
+            }
         };
         let s = fk(&q);
         let world = CollisionWorld::new(&sc, &s, stick);
@@ -112,10 +126,18 @@ fn distance_gradients_match_central_differences() {
             CollisionWorld::new(&sc, &s, stick).distances(10.0)
         };
         let g_shift = |st: StickPose, ds: f64| match st {
-            StickPose::Held { arm, s_m, roll_rad } => StickPose::Held { arm, s_m: s_m + ds, roll_rad },
+            StickPose::Held { arm, s_m, roll_rad } => StickPose::Held {
+                arm,
+                s_m: s_m + ds,
+                roll_rad,
+            },
             other => other,
         };
-        let find = |v: &[crate::collision::PairDistance], a: Body, b: Body| v.iter().find(|p| p.a == a && p.b == b).map(|p| p.distance_m);
+        let find = |v: &[crate::collision::PairDistance], a: Body, b: Body| {
+            v.iter()
+                .find(|p| p.a == a && p.b == b)
+                .map(|p| p.distance_m)
+        };
         for (j, dim) in (0..DOF + 1).map(|j| (j, j)) {
             let (plus, minus) = if dim < DOF {
                 let (mut qp, mut qm) = (q, q);
@@ -123,16 +145,26 @@ fn distance_gradients_match_central_differences() {
                 qm[j] -= eps;
                 (eval(&qp, stick), eval(&qm, stick))
             } else {
-                (eval(&q, g_shift(stick, eps)), eval(&q, g_shift(stick, -eps)))
+                (
+                    eval(&q, g_shift(stick, eps)),
+                    eval(&q, g_shift(stick, -eps)),
+                )
             };
             for pd in &base {
                 // Only where the distance is smooth: well-separated, unique closest points.
                 if pd.distance_m < 0.01 || (pd.point_a - pd.point_b).norm() < 0.02 {
                     continue;
                 }
-                let (Some(dp), Some(dm)) = (find(&plus, pd.a, pd.b), find(&minus, pd.a, pd.b)) else { continue };
+                let (Some(dp), Some(dm)) = (find(&plus, pd.a, pd.b), find(&minus, pd.a, pd.b))
+                else {
+                    continue;
+                };
                 let fd = (dp - dm) / (2.0 * eps);
-                let an = if dim < DOF { pd.grad_q[j] } else { pd.grad_g[0] };
+                let an = if dim < DOF {
+                    pd.grad_q[j]
+                } else {
+                    pd.grad_g[0]
+                };
                 let err = (fd - an).abs();
                 // A kink (closest point switching end points) shows up as a large FD error
                 // at exactly one of the two sides; skip pairs whose one-sided slopes disagree.
@@ -155,11 +187,24 @@ fn held_stick_moves_with_the_hand_and_is_exempt_from_it() {
     let q = q_home();
     let s = fk(&q);
     let sc = scene();
-    let held = StickPose::Held { arm: Arm::Left, s_m: 0.0, roll_rad: 0.0 };
+    let held = StickPose::Held {
+        arm: Arm::Left,
+        s_m: 0.0,
+        roll_rad: 0.0,
+    };
     let (e1, e2) = held.ends(&s, &sc);
     assert!((0.5 * (e1 + e2) - s.arm(Arm::Left).tcp().pos).norm() < 1e-12);
     let d = CollisionWorld::new(&sc, &s, held).distances(1.0);
-    assert!(!d.iter().any(|p| matches!((p.a, p.b), (Body::Link { arm: Arm::Left, group: 9 | 10 }, Body::Stick))));
+    assert!(!d.iter().any(|p| matches!(
+        (p.a, p.b),
+        (
+            Body::Link {
+                arm: Arm::Left,
+                group: 9 | 10
+            },
+            Body::Stick
+        )
+    )));
 }
 
 #[test]
@@ -167,7 +212,11 @@ fn home_pose_is_collision_free_with_the_stick_on_the_table() {
     let s = fk(&q_home());
     let sc = scene();
     let d = CollisionWorld::new(&sc, &s, sc.stick_resting()).distances(0.05);
-    let bad: Vec<String> = d.iter().filter(|p| p.distance_m < 0.0).map(|p| format!("{:?}-{:?}: {:.3}", p.a, p.b, p.distance_m)).collect();
+    let bad: Vec<String> = d
+        .iter()
+        .filter(|p| p.distance_m < 0.0)
+        .map(|p| format!("{:?}-{:?}: {:.3}", p.a, p.b, p.distance_m))
+        .collect();
     assert!(bad.is_empty(), "{bad:?}");
 }
 
@@ -188,9 +237,15 @@ fn bare_table_pixels_have_the_analytic_depth() {
             let i = row * 64 + col;
             let on_table = p.x.abs() < 1.15 && p.y.abs() < 0.9;
             // A bare-table pixel: the ray meets no arm capsule, no stick and no button.
-            let arm_hit = capsules.iter().any(|c| ray_capsule(&cam.pos, &d, &c.a, &c.b, c.radius_m).is_some());
+            let arm_hit = capsules
+                .iter()
+                .any(|c| ray_capsule(&cam.pos, &d, &c.a, &c.b, c.radius_m).is_some());
             if on_table && !arm_hit && img.stick[i] == 0 && img.goal[i] == 0 {
-                assert!(((img.depth_m[i] as f64) - t).abs() < 1e-3, "pixel ({col}, {row}): {} vs {t}", img.depth_m[i]);
+                assert!(
+                    ((img.depth_m[i] as f64) - t).abs() < 1e-3,
+                    "pixel ({col}, {row}): {} vs {t}",
+                    img.depth_m[i]
+                );
                 checked += 1;
             }
         }
@@ -211,7 +266,10 @@ fn masks_are_consistent_and_amodal() {
     let count = |m: &[u8]| m.iter().filter(|v| **v == 1).count();
     assert!(count(&img.stick) > 20 && count(&img.stick_end1) > 0 && count(&img.stick_end2) > 0);
     for i in 0..img.stick.len() {
-        assert!(!(img.stick_end1[i] == 1 && img.stick_end2[i] == 1), "ends overlap at {i}");
+        assert!(
+            !(img.stick_end1[i] == 1 && img.stick_end2[i] == 1),
+            "ends overlap at {i}"
+        );
         assert!(img.stick_end1[i] <= img.stick[i] && img.stick_end2[i] <= img.stick[i]);
     }
     // Put the goal right behind an arm capsule, as seen from the camera: the left arm reaches
@@ -221,10 +279,16 @@ fn masks_are_consistent_and_amodal() {
     q[..7].copy_from_slice(&[-0.5, 0.6, 0.0, -1.6, 0.0, 2.2, -0.5]);
     let s = fk(&q);
     let capsules = crate::collision::arm_capsules(&s);
-    let forearm = capsules.iter().find(|c| c.name() == "link5" && matches!(c.body, Body::Link { arm: Arm::Left, .. })).unwrap();
+    let forearm = capsules
+        .iter()
+        .find(|c| c.name() == "link5" && matches!(c.body, Body::Link { arm: Arm::Left, .. }))
+        .unwrap();
     let m = 0.5 * (forearm.a + forearm.b);
     let (mu, mv, _) = cam.project(&m);
-    assert!((4.0..60.0).contains(&mu) && (4.0..60.0).contains(&mv), "forearm in view: ({mu}, {mv})");
+    assert!(
+        (4.0..60.0).contains(&mu) && (4.0..60.0).contains(&mv),
+        "forearm in view: ({mu}, {mv})"
+    );
     let dir = (m - cam.pos).normalize();
     let t = (0.02 - cam.pos.z) / dir.z;
     let hit = cam.pos + t * dir;
@@ -232,9 +296,18 @@ fn masks_are_consistent_and_amodal() {
     let img = render(&cam, &hidden, &s, &hidden.stick_resting());
     let (u, v, _) = cam.project(&hidden.goal());
     let i = (v as usize) * 64 + u as usize;
-    assert_eq!(img.goal[i], 1, "the goal is in its mask (pixel {u:.1}, {v:.1}; goal {:?})", hidden.goal());
+    assert_eq!(
+        img.goal[i],
+        1,
+        "the goal is in its mask (pixel {u:.1}, {v:.1}; goal {:?})",
+        hidden.goal()
+    );
     let goal_depth = cam.project(&hidden.goal()).2;
-    assert!((img.depth_m[i] as f64) < goal_depth - 0.2, "the arm occludes it: depth {} vs goal {goal_depth}", img.depth_m[i]);
+    assert!(
+        (img.depth_m[i] as f64) < goal_depth - 0.2,
+        "the arm occludes it: depth {} vs goal {goal_depth}",
+        img.depth_m[i]
+    );
 }
 
 #[test]
@@ -246,10 +319,27 @@ fn action_object_images_stack_depth_and_the_objects_masks() {
     let touch_stick = img.action_object_image(&["stick_end1", "goal"]).unwrap();
     assert_eq!(touch_stick.len(), 3 * n);
     assert_eq!(&touch_stick[..n], &img.depth_m[..]);
-    assert!(touch_stick[n..2 * n].iter().zip(&img.stick_end1).all(|(a, b)| *a == f32::from(*b)));
-    assert!(touch_stick[2 * n..].iter().zip(&img.goal).all(|(a, b)| *a == f32::from(*b)));
+    assert!(
+        touch_stick[n..2 * n]
+            .iter()
+            .zip(&img.stick_end1)
+            .all(|(a, b)| *a == f32::from(*b))
+    );
+    assert!(
+        touch_stick[2 * n..]
+            .iter()
+            .zip(&img.goal)
+            .all(|(a, b)| *a == f32::from(*b))
+    );
     let touch = img.action_object_image(&["goal"]).unwrap();
-    assert!(touch[2 * n..].iter().all(|v| *v == 0.0), "the unused slot is zero");
-    assert!(img.action_object_image(&["table"]).unwrap_err().contains("unknown object `table`"));
+    assert!(
+        touch[2 * n..].iter().all(|v| *v == 0.0),
+        "the unused slot is zero"
+    );
+    assert!(
+        img.action_object_image(&["table"])
+            .unwrap_err()
+            .contains("unknown object `table`")
+    );
     assert!(img.action_object_image(&["goal", "stick", "goal"]).is_err());
 }

@@ -13,10 +13,9 @@
 //! solution is stationary only up to a residual; each V_{t+1} takes it as a linear tilt (see
 //! [`cost_to_go`]), so that the path is the model's exact stationary point.
 
-use lgp::nlp::{Problem, State, StepConstraints, NX};
+use lgp::nlp::{NX, Problem, State, StepConstraints};
 use lgp::solver::{self, Multipliers, Solution, SolverConfig, Status};
-use nalgebra::{SMatrix, SVector};
-use world::DOF;
+use nalgebra::SMatrix;
 
 pub type Block = SMatrix<f64, NX, NX>;
 
@@ -31,7 +30,10 @@ pub struct KodpConfig {
 
 impl Default for KodpConfig {
     fn default() -> Self {
-        Self { eta: 1e4, gamma: 1e-6 }
+        Self {
+            eta: 1e4,
+            gamma: 1e-6,
+        }
     }
 }
 
@@ -68,7 +70,11 @@ pub struct RefineConfig {
 
 impl Default for RefineConfig {
     fn default() -> Self {
-        Self { polishes: 0, rounds: 6, max_inner: 5 }
+        Self {
+            polishes: 0,
+            rounds: 6,
+            max_inner: 5,
+        }
     }
 }
 
@@ -90,8 +96,19 @@ pub fn refine(p: &Problem, s: &Solution, cfg: &SolverConfig, r: &RefineConfig) -
         s = polished;
     }
     let (path, v) = solver::project(p, &s.path, &s.multipliers, PROJECT_ITERATIONS, PROJECT_TOL);
-    let status = if v.eq <= cfg.eq_tol && v.ineq <= cfg.ineq_tol { Status::Feasible } else { Status::Infeasible };
-    Solution { status, cost: p.path_cost(&path), eq_violation: v.eq, ineq_violation: v.ineq, path, ..s }
+    let status = if v.eq <= cfg.eq_tol && v.ineq <= cfg.ineq_tol {
+        Status::Feasible
+    } else {
+        Status::Infeasible
+    };
+    Solution {
+        status,
+        cost: p.path_cost(&path),
+        eq_violation: v.eq,
+        ineq_violation: v.ineq,
+        path,
+        ..s
+    }
 }
 
 /// The refined path's constraints are met to this (the LGP's 1e-3 would leave the one-step
@@ -100,26 +117,13 @@ pub const PROJECT_TOL: f64 = 1e-9;
 /// … within this many Gauss–Newton projection steps (evaluations).
 pub const PROJECT_ITERATIONS: usize = 8;
 
-/// The cost Hessian and gradient of step t with respect to (x_{t−1}, x_t).
-fn cost_expansion(p: &Problem, t: usize, xp: &State, x: &State) -> (SMatrix<f64, { 2 * NX }, { 2 * NX }>, SVector<f64, { 2 * NX }>) {
-    let mut h = SMatrix::<f64, { 2 * NX }, { 2 * NX }>::zeros();
-    let mut g = SVector::<f64, { 2 * NX }>::zeros();
-    let w = p.velocity_weight(t);
-    let wh = p.cfg.home_weight;
-    for j in 0..DOF {
-        let dq = x[j] - xp[j];
-        h[(j, j)] += 2.0 * w;
-        h[(NX + j, NX + j)] += 2.0 * w + 2.0 * wh;
-        h[(j, NX + j)] -= 2.0 * w;
-        h[(NX + j, j)] -= 2.0 * w;
-        g[j] -= 2.0 * w * dq;
-        g[NX + j] += 2.0 * w * dq + 2.0 * wh * (x[j] - p.home[j]);
-    }
-    (h, g)
-}
-
 /// The cost-to-go along `path` (x_1..x_{KT}) with the solver's `mult`.
-pub fn cost_to_go(p: &Problem, path: &[State], mult: &Multipliers, cfg: &KodpConfig) -> Option<CostToGo> {
+pub fn cost_to_go(
+    p: &Problem,
+    path: &[State],
+    mult: &Multipliers,
+    cfg: &KodpConfig,
+) -> Option<CostToGo> {
     let n = path.len();
     let mut value = vec![0.0; n + 1];
     let mut gradient = vec![State::zeros(); n + 1];
@@ -130,11 +134,16 @@ pub fn cost_to_go(p: &Problem, path: &[State], mult: &Multipliers, cfg: &KodpCon
     for t in (1..=n).rev() {
         let i = t - 1;
         let (xp, x) = (*p.prev(path, t), path[i]);
-        let (mut h, mut g) = cost_expansion(p, t, &xp, &x);
-        tail_cost += p.cost(t, &xp, &x);
+        let f = p.step_cost(t, &xp, &x);
+        let (mut h, mut g) = (f.hessian(), f.grad);
+        tail_cost += f.value;
         p.constraints(t, &xp, &x, None, &mut sc);
         let eq = sc.eq.iter().map(|r| (r, mult.eq_of(i, r.id)));
-        let ineq = sc.ineq.iter().map(|r| (r, mult.ineq_of(i, r.id))).filter(|(_, k)| *k > 0.0);
+        let ineq = sc
+            .ineq
+            .iter()
+            .map(|r| (r, mult.ineq_of(i, r.id)))
+            .filter(|(_, k)| *k > 0.0);
         for (r, l) in eq.chain(ineq) {
             g += r.grad * l;
             h += r.grad * r.grad.transpose() * (2.0 * cfg.eta);
@@ -163,5 +172,10 @@ pub fn cost_to_go(p: &Problem, path: &[State], mult: &Multipliers, cfg: &KodpCon
         gradient[i] = g.fixed_rows::<NX>(0).into_owned();
         value[i] = tail_cost;
     }
-    Some(CostToGo { value, gradient, hessian, tilt })
+    Some(CostToGo {
+        value,
+        gradient,
+        hessian,
+        tilt,
+    })
 }

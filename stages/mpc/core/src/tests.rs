@@ -1,17 +1,13 @@
 //! KODP against re-optimisation of the tail with the LGP trajectory optimiser.
 
-use lgp::logic::{self, Geometric};
 use lgp::nlp::{self, NlpConfig, Problem, State};
 use lgp::solver::{self, Solution, SolverConfig, Status};
 use world::Scene;
 
-use crate::kodp::{cost_to_go, KodpConfig};
+use crate::kodp::{KodpConfig, cost_to_go};
 
 fn problem(scene: Scene, index: usize) -> Problem {
-    let d = logic::domain();
-    let sk = &logic::skeletons(&d, 3)[index];
-    let g: Vec<Geometric> = sk.actions.iter().map(|a| d[*a].geometric).collect();
-    Problem::new(scene, nlp::phases(&g).unwrap(), NlpConfig::default())
+    Problem::of_skeleton(scene, index, NlpConfig::default())
 }
 
 /// The problem's LGP solution, refined as the `mpc` stage refines it by default (projected
@@ -21,8 +17,14 @@ fn polished_with_cost_to_go(p: &Problem) -> Option<(Solution, crate::kodp::CostT
     if s.status != Status::Feasible {
         return None;
     }
-    let s = crate::kodp::refine(p, &s, &SolverConfig::default(), &crate::kodp::RefineConfig::default());
-    let v = cost_to_go(p, &s.path, &s.multipliers, &KodpConfig::default()).expect("the cost-to-go's blocks are positive definite");
+    let s = crate::kodp::refine(
+        p,
+        &s,
+        &SolverConfig::default(),
+        &crate::kodp::RefineConfig::default(),
+    );
+    let v = cost_to_go(p, &s.path, &s.multipliers, &KodpConfig::default())
+        .expect("the cost-to-go's blocks are positive definite");
     Some((s, v))
 }
 
@@ -30,7 +32,12 @@ fn polished_with_cost_to_go(p: &Problem) -> Option<(Solution, crate::kodp::CostT
 /// solution's tail and multipliers, polished to a tight stationary point; its cost.
 fn reoptimised_tail_cost(p: &Problem, s: &Solution, t: usize, start: State) -> Option<f64> {
     let tail = p.tail(t - 1, start);
-    let init = Solution { path: s.path[t - 1..].to_vec(), multipliers: s.multipliers.tail(t - 1), history: Vec::new(), ..s.clone() };
+    let init = Solution {
+        path: s.path[t - 1..].to_vec(),
+        multipliers: s.multipliers.tail(t - 1),
+        history: Vec::new(),
+        ..s.clone()
+    };
     let r = solver::polish(&tail, &SolverConfig::default(), &init, 1e3, 6, 50);
     (r.status == Status::Feasible).then(|| tail.path_cost(&r.path))
 }
@@ -40,32 +47,46 @@ fn reoptimised_tail_cost(p: &Problem, s: &Solution, t: usize, start: State) -> O
 /// from the unperturbed re-optimisation, so that the optimiser's own tolerance cancels).
 #[test]
 fn kodp_predicts_the_reoptimised_tail_cost() {
-    let scenes = [Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45), Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5)];
+    let scenes = [
+        Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45),
+        Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5),
+    ];
     let mut rng = 0x1234_5678_u64;
     let mut next = move || {
-        rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        rng = rng
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         (rng >> 11) as f64 / (1u64 << 53) as f64
     };
     let (mut rel_change, mut rel_total) = (Vec::new(), Vec::new());
     for sc in scenes {
         for k in 0..10 {
             let p = problem(sc, k);
-            let Some((s, v)) = polished_with_cost_to_go(&p) else { continue };
+            let Some((s, v)) = polished_with_cost_to_go(&p) else {
+                continue;
+            };
             for _ in 0..4 {
                 let t = 2 + ((next() * (s.path.len() - 2) as f64) as usize).min(s.path.len() - 3);
-                let Some(base) = reoptimised_tail_cost(&p, &s, t, s.path[t - 2]) else { continue };
+                let Some(base) = reoptimised_tail_cost(&p, &s, t, s.path[t - 2]) else {
+                    continue;
+                };
                 let size = 1e-3 * 10f64.powf(next());
                 let mut delta = State::zeros();
                 for j in 0..world::DOF {
                     delta[j] = next() - 0.5;
                 }
                 delta *= size / delta.norm();
-                let Some(actual) = reoptimised_tail_cost(&p, &s, t, s.path[t - 2] + delta) else { continue };
+                let Some(actual) = reoptimised_tail_cost(&p, &s, t, s.path[t - 2] + delta) else {
+                    continue;
+                };
                 let predicted_change = v.predict(t, &delta) - v.predict(t, &State::zeros());
                 let actual_change = actual - base;
-                let e_change = (predicted_change - actual_change).abs() / actual_change.abs().max(1e-12);
+                let e_change =
+                    (predicted_change - actual_change).abs() / actual_change.abs().max(1e-12);
                 let e_total = (base + predicted_change - actual).abs() / actual.abs();
-                println!("skeleton {k} t {t} |δ| {size:.1e}: change predicted {predicted_change:+.3e} actual {actual_change:+.3e} (rel {e_change:.3}), tail {actual:.5} (rel {e_total:.1e})");
+                println!(
+                    "skeleton {k} t {t} |δ| {size:.1e}: change predicted {predicted_change:+.3e} actual {actual_change:+.3e} (rel {e_change:.3}), tail {actual:.5} (rel {e_total:.1e})"
+                );
                 rel_change.push(e_change);
                 rel_total.push(e_total);
             }
@@ -78,12 +99,17 @@ fn kodp_predicts_the_reoptimised_tail_cost() {
     let n = rel_change.len();
     let (m, p90) = (pct(&mut rel_change, 0.5), pct(&mut rel_change, 0.9));
     let (tm, t90) = (pct(&mut rel_total, 0.5), pct(&mut rel_total, 0.9));
-    println!("{n} perturbations: relative error of the tail-cost change median {m:.3}, p90 {p90:.3}; of the tail cost median {tm:.1e}, p90 {t90:.1e}");
+    println!(
+        "{n} perturbations: relative error of the tail-cost change median {m:.3}, p90 {p90:.3}; of the tail cost median {tm:.1e}, p90 {t90:.1e}"
+    );
     assert!(n >= 20, "only {n} comparisons");
     // The bound (5 % median, 15 % p90) on the tail cost itself is met by orders of
     // magnitude; the stricter measure is the change of the tail cost.
     assert!(tm < 0.05 && t90 < 0.15, "tail cost: median {tm}, p90 {t90}");
-    assert!(m < 0.05 && p90 < 0.15, "tail-cost change: median {m}, p90 {p90}");
+    assert!(
+        m < 0.05 && p90 < 0.15,
+        "tail-cost change: median {m}, p90 {p90}"
+    );
 }
 
 /// Rollouts of the one-step MPC around polished LGP solutions: without noise they reproduce
@@ -91,32 +117,66 @@ fn kodp_predicts_the_reoptimised_tail_cost() {
 /// A failed rollout prints the rows it violates per step.
 #[test]
 fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
-    use crate::onestep::{rollout, MpcConfig, NominalStep};
-    let scenes = [Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45), Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5)];
+    use crate::onestep::{MpcConfig, NominalStep, rollout};
+    let scenes = [
+        Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45),
+        Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5),
+    ];
     let (mut pairs, mut completed, mut worst_dev) = (0, 0, 0.0f64);
     let mut times = Vec::new();
     for sc in scenes {
         for k in 0..10 {
             let p = problem(sc, k);
-            let Some((s, v)) = polished_with_cost_to_go(&p) else { continue };
+            let Some((s, v)) = polished_with_cost_to_go(&p) else {
+                continue;
+            };
             let steps = NominalStep::all(&p, &s.path, &s.multipliers);
             let clean = rollout(&p, &s.path, &v, &steps, 0.0, 1, &MpcConfig::default());
-            let dev = clean.steps.iter().zip(&s.path).map(|((_, r), x)| (r.x - x).rows(0, world::DOF).amax()).fold(0.0, f64::max);
+            let dev = clean
+                .steps
+                .iter()
+                .zip(&s.path)
+                .map(|((_, r), x)| (r.x - x).rows(0, world::DOF).amax())
+                .fold(0.0, f64::max);
             worst_dev = worst_dev.max(dev);
             if dev > 1e-3 {
                 let rolled: Vec<State> = clean.steps.iter().map(|(_, r)| r.x).collect();
-                println!("  skeleton {k}: LGP cost {:.6}, noiseless rollout cost {:.6}", p.path_cost(&s.path), p.path_cost(&rolled));
+                println!(
+                    "  skeleton {k}: LGP cost {:.6}, noiseless rollout cost {:.6}",
+                    p.path_cost(&s.path),
+                    p.path_cost(&rolled)
+                );
                 for (t, ((_, r), x)) in clean.steps.iter().zip(&s.path).enumerate() {
                     let d = r.x - x;
                     if d.amax() > 1e-4 {
-                        println!("    t {} deviation {:.1e} (joint {}), sqp {}, eq {:.1e}, ineq {:.1e}, interior {:.1e}", t + 1, d.amax(), d.iamax(), r.sqp_iterations, r.eq_violation, r.ineq_violation, r.interior_violation);
+                        println!(
+                            "    t {} deviation {:.1e} (joint {}), sqp {}, eq {:.1e}, ineq {:.1e}, interior {:.1e}",
+                            t + 1,
+                            d.amax(),
+                            d.iamax(),
+                            r.sqp_iterations,
+                            r.eq_violation,
+                            r.ineq_violation,
+                            r.interior_violation
+                        );
                     }
                 }
             }
-            assert!(dev < 1e-3, "skeleton {k}: the noiseless rollout leaves the LGP path by {dev} rad");
+            assert!(
+                dev < 1e-3,
+                "skeleton {k}: the noiseless rollout leaves the LGP path by {dev} rad"
+            );
             pairs += 1;
             let t0 = std::time::Instant::now();
-            let noisy = rollout(&p, &s.path, &v, &steps, 0.03, 7 + k as u64, &MpcConfig::default());
+            let noisy = rollout(
+                &p,
+                &s.path,
+                &v,
+                &steps,
+                0.03,
+                7 + k as u64,
+                &MpcConfig::default(),
+            );
             times.push(t0.elapsed().as_secs_f64() * 1e3 / noisy.steps.len() as f64);
             let ok = noisy.final_touch_m <= 0.02 && noisy.max_violation <= 1e-3;
             completed += usize::from(ok);
@@ -125,18 +185,46 @@ fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
                 for (t, (xp, r)) in noisy.steps.iter().enumerate() {
                     if r.eq_violation.max(r.ineq_violation) > 1e-4 {
                         p.constraints(t + 1, xp, &r.x, None, &mut c);
-                        let rows: Vec<String> = c.eq.iter().filter(|w| w.value.abs() > 1e-4).map(|w| format!("eq{}={:.1e}", w.id, w.value)).chain(c.ineq.iter().filter(|w| w.value > 1e-4).map(|w| format!("in{}={:.1e}", w.id, w.value))).collect();
-                        println!("    t {} sqp {} qp {} interior {:.1e}: {}", t + 1, r.sqp_iterations, r.qp_solved, r.interior_violation, rows.join(" "));
+                        let rows: Vec<String> =
+                            c.eq.iter()
+                                .filter(|w| w.value.abs() > 1e-4)
+                                .map(|w| format!("eq{}={:.1e}", w.id, w.value))
+                                .chain(
+                                    c.ineq
+                                        .iter()
+                                        .filter(|w| w.value > 1e-4)
+                                        .map(|w| format!("in{}={:.1e}", w.id, w.value)),
+                                )
+                                .collect();
+                        println!(
+                            "    t {} sqp {} qp {} interior {:.1e}: {}",
+                            t + 1,
+                            r.sqp_iterations,
+                            r.qp_solved,
+                            r.interior_violation,
+                            rows.join(" ")
+                        );
                     }
                 }
             }
-            println!("skeleton {k}: noiseless deviation {dev:.1e} rad; noisy: final touch {:.4} m, largest violation {:.1e}, {}", noisy.final_touch_m, noisy.max_violation, if ok { "completed" } else { "FAILED" });
+            println!(
+                "skeleton {k}: noiseless deviation {dev:.1e} rad; noisy: final touch {:.4} m, largest violation {:.1e}, {}",
+                noisy.final_touch_m,
+                noisy.max_violation,
+                if ok { "completed" } else { "FAILED" }
+            );
         }
     }
     times.sort_by(f64::total_cmp);
-    println!("{completed}/{pairs} noisy rollouts completed; noiseless deviation ≤ {worst_dev:.1e} rad; median time per step {:.3} ms", times[times.len() / 2]);
+    println!(
+        "{completed}/{pairs} noisy rollouts completed; noiseless deviation ≤ {worst_dev:.1e} rad; median time per step {:.3} ms",
+        times[times.len() / 2]
+    );
     assert!(pairs >= 6);
-    assert!(completed * 100 >= 95 * pairs, "{completed}/{pairs} completed");
+    assert!(
+        completed * 100 >= 95 * pairs,
+        "{completed}/{pairs} completed"
+    );
 }
 
 /// The refinement's projection meets the equalities to 1e-6 (the LGP: 1e-3) on the feasible
@@ -154,16 +242,42 @@ fn refinement_projects_the_path_onto_its_constraints() {
         if s.status != Status::Feasible {
             continue;
         }
-        let r = crate::kodp::refine(&p, &s, &SolverConfig::default(), &crate::kodp::RefineConfig::default());
+        let r = crate::kodp::refine(
+            &p,
+            &s,
+            &SolverConfig::default(),
+            &crate::kodp::RefineConfig::default(),
+        );
         let (before, after) = (p.check_path(&s.path, 1), p.check_path(&r.path, 1));
-        println!("skeleton {k}: eq {:.1e} → {:.1e}, ineq {:.1e} → {:.1e}, cost {:.6} → {:.6}", before.eq_violation, after.eq_violation, before.ineq_violation, after.ineq_violation, s.cost, r.cost);
+        println!(
+            "skeleton {k}: eq {:.1e} → {:.1e}, ineq {:.1e} → {:.1e}, cost {:.6} → {:.6}",
+            before.eq_violation,
+            after.eq_violation,
+            before.ineq_violation,
+            after.ineq_violation,
+            s.cost,
+            r.cost
+        );
         assert_eq!(r.status, Status::Feasible);
-        assert!(after.eq_violation <= before.eq_violation, "skeleton {k}: equalities {} → {}", before.eq_violation, after.eq_violation);
-        assert!(after.ineq_violation <= before.ineq_violation.max(1e-8), "skeleton {k}: inequalities {} → {}", before.ineq_violation, after.ineq_violation);
+        assert!(
+            after.eq_violation <= before.eq_violation,
+            "skeleton {k}: equalities {} → {}",
+            before.eq_violation,
+            after.eq_violation
+        );
+        assert!(
+            after.ineq_violation <= before.ineq_violation.max(1e-8),
+            "skeleton {k}: inequalities {} → {}",
+            before.ineq_violation,
+            after.ineq_violation
+        );
         checked += 1;
         met += usize::from(after.eq_violation <= 1e-6);
     }
     println!("{met} of {checked} projected paths meet their equalities to 1e-6");
     assert!(checked >= 5, "only {checked} feasible skeletons");
-    assert!(met + 1 >= checked, "only {met} of {checked} projected paths meet their equalities to 1e-6");
+    assert!(
+        met + 1 >= checked,
+        "only {met} of {checked} projected paths meet their equalities to 1e-6"
+    );
 }

@@ -20,12 +20,13 @@
 //! ≤ 0 form), attachment continuity (equality). A phase's last step adds its action's terms
 //! from [`crate::terms`].
 
-use nalgebra::SVector;
-use world::collision::{Body, CollisionWorld, ARM_CAPSULES};
-use world::kinematics::{fk, q_home, q_limits, Arm, RobotState, DOF};
+use nalgebra::{SMatrix, SVector};
+use world::collision::{Body, CollisionWorld};
+use world::kinematics::{Arm, DOF, RobotState, fk, q_home, q_limits};
 use world::scene::{Scene, StickPose};
 
 use crate::logic::Geometric;
+use crate::rows::RowId;
 use crate::terms;
 
 /// Variables per step: q (14) and the grasp parameter s.
@@ -36,13 +37,62 @@ pub type State = SVector<f64, NX>;
 /// A gradient with respect to (x_{t−1}, x_t).
 pub type Grad2 = SVector<f64, { 2 * NX }>;
 
+/// The step cost f_t(x_{t−1}, x_t) = w_t‖q_t − q_{t−1}‖² + w_h‖q_t − q_home‖² (w_t the
+/// control weight, times the rest weight at a phase's last step; s carries no cost) with its
+/// gradient and Hessian: the one definition that the solver's merit, the Lagrangian gradient,
+/// KODP, the one-step MPC and the transitions writer use. f is quadratic, so the Hessian is
+/// exact and constant: [[2w_t I, −2w_t I], [−2w_t I, 2(w_t + w_h) I]] on the q parts.
+#[derive(Debug, Clone, Copy)]
+pub struct StepCost {
+    pub value: f64,
+    /// ∇f with respect to (x_{t−1}, x_t).
+    pub grad: Grad2,
+    pub velocity_weight: f64,
+    pub home_weight: f64,
+}
+
+impl StepCost {
+    /// ∂²f/∂q_{t−1}² = this · I.
+    pub fn hess_prev(&self) -> f64 {
+        2.0 * self.velocity_weight
+    }
+    /// ∂²f/∂q_t² = this · I.
+    pub fn hess_cur(&self) -> f64 {
+        2.0 * (self.velocity_weight + self.home_weight)
+    }
+    /// ∂²f/∂q_t∂q_{t−1} = this · I.
+    pub fn hess_cross(&self) -> f64 {
+        -2.0 * self.velocity_weight
+    }
+    /// ∇f with respect to x_t alone.
+    pub fn grad_cur(&self) -> State {
+        self.grad.fixed_rows::<NX>(NX).into_owned()
+    }
+    /// The whole Hessian with respect to (x_{t−1}, x_t).
+    pub fn hessian(&self) -> SMatrix<f64, { 2 * NX }, { 2 * NX }> {
+        let mut h = SMatrix::<f64, { 2 * NX }, { 2 * NX }>::zeros();
+        for j in 0..DOF {
+            h[(j, j)] = self.hess_prev();
+            h[(NX + j, NX + j)] = self.hess_cur();
+            h[(j, NX + j)] = self.hess_cross();
+            h[(NX + j, j)] = self.hess_cross();
+        }
+        h
+    }
+}
+
 /// What happens at the end of a phase.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum PhaseEnd {
     Touch(Arm),
     /// `from`: the arm that holds the stick until this step (a handover), if any.
-    Grasp { arm: Arm, from: Option<Arm> },
-    TouchStick { end1: bool },
+    Grasp {
+        arm: Arm,
+        from: Option<Arm>,
+    },
+    TouchStick {
+        end1: bool,
+    },
 }
 
 /// A phase: who holds the stick during it, and its final action.
@@ -63,10 +113,15 @@ pub fn phases(actions: &[Geometric]) -> Result<Vec<Phase>, String> {
     for (k, a) in actions.iter().enumerate() {
         let end = match *a {
             Geometric::Touch { left } => PhaseEnd::Touch(arm_of(left)),
-            Geometric::Grasp { left } => PhaseEnd::Grasp { arm: arm_of(left), from: holder },
+            Geometric::Grasp { left } => PhaseEnd::Grasp {
+                arm: arm_of(left),
+                from: holder,
+            },
             Geometric::TouchStick { end1 } => {
                 if holder.is_none() {
-                    return Err(format!("action {k} touches with the stick, but no arm holds it"));
+                    return Err(format!(
+                        "action {k} touches with the stick, but no arm holds it"
+                    ));
                 }
                 PhaseEnd::TouchStick { end1 }
             }
@@ -74,7 +129,9 @@ pub fn phases(actions: &[Geometric]) -> Result<Vec<Phase>, String> {
         out.push(Phase { holder, end });
         if let PhaseEnd::Grasp { arm, from } = end {
             if from == Some(arm) {
-                return Err(format!("action {k}: the arm grasps the stick it already holds"));
+                return Err(format!(
+                    "action {k}: the arm grasps the stick it already holds"
+                ));
             }
             holder = Some(arm);
         }
@@ -115,19 +172,17 @@ impl Default for NlpConfig {
     }
 }
 
-/// One constraint row: id (stable across iterations, for its multiplier), value and gradient
-/// with respect to (x_{t−1}, x_t). `prev` is false when the x_{t−1} half is zero.
+/// One constraint row: what it constrains (stable across iterations, for its multiplier),
+/// value and gradient with respect to (x_{t−1}, x_t). `prev` is false when the x_{t−1} half is
+/// zero.
 #[derive(Debug, Clone)]
 pub struct Row {
-    pub id: u32,
+    pub id: RowId,
     pub value: f64,
     pub grad: Grad2,
     pub prev: bool,
 }
 
-/// Ids of inequality rows: joint limits 0..28 (upper, then lower), grasp 100..103,
-/// collisions 1000 + pair id at x_t, 3000·k + pair id at the step's interior point k.
-pub const ID_GRASP: u32 = 100;
 /// The continuity row is (s_t − s_{t−1}) in units of 1/CONTINUITY_SCALE m, so that the
 /// equality tolerance allows a slip of eq_tol/CONTINUITY_SCALE per step (10 µm at 1e-3) and
 /// the stick cannot creep along the gripper over a phase (20 steps at 1 mm would be 2 cm).
@@ -146,8 +201,6 @@ pub const SUBSTEP_SPACING_M: f64 = 0.03;
 pub const HAND_REACH_M: f64 = 0.1;
 /// Joint limits farther than this from being reached are not rows at a step.
 pub const LIMIT_NEAR_RAD: f64 = 0.2;
-pub const ID_COLLISION: u32 = 1000;
-pub const ID_COLLISION_MID: u32 = 3000;
 
 /// The constraints of one step.
 #[derive(Debug, Clone, Default)]
@@ -158,17 +211,6 @@ pub struct StepConstraints {
     pub min_distance_m: f64,
     /// ‖TCP or stick end − goal‖ at a touch step.
     pub touch_distance_m: Option<f64>,
-}
-
-/// Index of a body for pair ids.
-fn body_index(b: Body) -> u32 {
-    let n = ARM_CAPSULES.len() as u32;
-    match b {
-        Body::Link { arm, group } => arm as u32 * n + group as u32,
-        Body::Stick => 2 * n,
-        Body::Goal => 2 * n + 1,
-        Body::Table => 2 * n + 2,
-    }
 }
 
 /// A scene and a skeleton's program.
@@ -193,15 +235,45 @@ impl Problem {
         let mut x0 = State::zeros();
         x0.rows_mut(0, DOF).copy_from_slice(&q_home());
         let (q_lo, q_hi) = q_limits();
-        Self { scene, phases, cfg, x0, offset: 0, home: q_home(), q_lo, q_hi }
+        Self {
+            scene,
+            phases,
+            cfg,
+            x0,
+            offset: 0,
+            home: q_home(),
+            q_lo,
+            q_hi,
+        }
+    }
+
+    /// The program of skeleton `index` of the search up to length 3 (`logic::skeletons`) in
+    /// `scene`: the tests' and benchmarks' way to a problem without the stage's tables.
+    pub fn of_skeleton(scene: Scene, index: usize, cfg: NlpConfig) -> Self {
+        let d = crate::logic::domain();
+        let sk = &crate::logic::skeletons(&d, 3)[index];
+        let g: Vec<Geometric> = sk.actions.iter().map(|a| d[*a].geometric).collect();
+        Self::new(
+            scene,
+            phases(&g).expect("the search's skeletons are valid"),
+            cfg,
+        )
     }
 
     /// The keyframe problem (LGP's sequence bound): one step per phase, so x_k is the
     /// configuration at the end of phase k; no rest weight and no interior collision points
     /// (consecutive keyframes are far apart).
     pub fn keyframe_problem(&self) -> Problem {
-        let cfg = NlpConfig { steps_per_phase: 1, rest_weight: 1.0, collision_substeps: 0, ..self.cfg.clone() };
-        Problem { cfg, ..self.clone() }
+        let cfg = NlpConfig {
+            steps_per_phase: 1,
+            rest_weight: 1.0,
+            collision_substeps: 0,
+            ..self.cfg.clone()
+        };
+        Problem {
+            cfg,
+            ..self.clone()
+        }
     }
 
     /// A path of this problem through keyframes (one per phase): q linear between
@@ -225,7 +297,11 @@ impl Problem {
     /// The tail of this problem after step `t0` of the whole path: steps t0 + 1 ..= K·T from
     /// the given x_{t0} (the cost-to-go's problem).
     pub fn tail(&self, t0: usize, x_t0: State) -> Problem {
-        Problem { x0: x_t0, offset: self.offset + t0, ..self.clone() }
+        Problem {
+            x0: x_t0,
+            offset: self.offset + t0,
+            ..self.clone()
+        }
     }
 
     /// Steps of this problem: K · T less the offset.
@@ -241,36 +317,64 @@ impl Problem {
     /// The action ending at local step t, if t is a phase's last step.
     pub fn end_at(&self, t: usize) -> Option<PhaseEnd> {
         let g = self.offset + t;
-        (g % self.cfg.steps_per_phase == 0).then(|| self.phases[g / self.cfg.steps_per_phase - 1].end)
+        (g % self.cfg.steps_per_phase == 0)
+            .then(|| self.phases[g / self.cfg.steps_per_phase - 1].end)
     }
 
     /// Where the stick is at step t, given x_{t−1}.
     pub fn stick_at(&self, t: usize, x_prev: &State) -> StickPose {
         match self.phases[self.phase_of(t)].holder {
             None => self.scene.stick_resting(),
-            Some(arm) => StickPose::Held { arm, s_m: x_prev[S], roll_rad: 0.0 },
+            Some(arm) => StickPose::Held {
+                arm,
+                s_m: x_prev[S],
+                roll_rad: 0.0,
+            },
         }
     }
 
     /// Control weight of step t.
     pub fn velocity_weight(&self, t: usize) -> f64 {
-        self.cfg.control_weight * if (self.offset + t) % self.cfg.steps_per_phase == 0 { self.cfg.rest_weight } else { 1.0 }
+        self.cfg.control_weight
+            * if (self.offset + t) % self.cfg.steps_per_phase == 0 {
+                self.cfg.rest_weight
+            } else {
+                1.0
+            }
     }
 
-    /// The cost f_t(x_{t−1}, x_t).
-    pub fn cost(&self, t: usize, xp: &State, x: &State) -> f64 {
+    /// The step cost f_t(x_{t−1}, x_t) and its derivatives ([`StepCost`]).
+    pub fn step_cost(&self, t: usize, xp: &State, x: &State) -> StepCost {
         let w = self.velocity_weight(t);
-        let home = &self.home;
-        let mut f = 0.0;
+        let wh = self.cfg.home_weight;
+        let mut value = 0.0;
+        let mut grad = Grad2::zeros();
         for j in 0..DOF {
-            f += w * (x[j] - xp[j]).powi(2) + self.cfg.home_weight * (x[j] - home[j]).powi(2);
+            let (dq, dh) = (x[j] - xp[j], x[j] - self.home[j]);
+            value += w * dq.powi(2) + wh * dh.powi(2);
+            // 2·(…) rather than 2w·dq + 2w_h·dh: the solver's normal equations take half of
+            // this, which is then exactly w·dq + w_h·dh, subnormal values included.
+            grad[j] = 2.0 * -(w * dq);
+            grad[NX + j] = 2.0 * (w * dq + wh * dh);
         }
-        f
+        StepCost {
+            value,
+            grad,
+            velocity_weight: w,
+            home_weight: wh,
+        }
+    }
+
+    /// The value of f_t(x_{t−1}, x_t) alone.
+    pub fn cost(&self, t: usize, xp: &State, x: &State) -> f64 {
+        self.step_cost(t, xp, x).value
     }
 
     /// The whole path's cost Σ_t f_t.
     pub fn path_cost(&self, path: &[State]) -> f64 {
-        (1..=path.len()).map(|t| self.cost(t, self.prev(path, t), &path[t - 1])).sum()
+        (1..=path.len())
+            .map(|t| self.cost(t, self.prev(path, t), &path[t - 1]))
+            .sum()
     }
 
     /// x_{t−1} for a path holding x_1..x_N.
@@ -279,13 +383,28 @@ impl Problem {
     }
 
     /// The constraints of step t at (x_{t−1}, x_t); `cull_m` overrides the config's cull.
-    pub fn constraints(&self, t: usize, xp: &State, x: &State, cull_m: Option<f64>, out: &mut StepConstraints) {
+    pub fn constraints(
+        &self,
+        t: usize,
+        xp: &State,
+        x: &State,
+        cull_m: Option<f64>,
+        out: &mut StepConstraints,
+    ) {
         self.constraints_with(t, xp, x, cull_m, true, out)
     }
 
     /// As [`Self::constraints`]; without `grad` the collision rows' gradients are left zero
     /// (for merit evaluations that build no normal equations).
-    pub fn constraints_with(&self, t: usize, xp: &State, x: &State, cull_m: Option<f64>, grad: bool, out: &mut StepConstraints) {
+    pub fn constraints_with(
+        &self,
+        t: usize,
+        xp: &State,
+        x: &State,
+        cull_m: Option<f64>,
+        grad: bool,
+        out: &mut StepConstraints,
+    ) {
         out.eq.clear();
         out.ineq.clear();
         out.touch_distance_m = None;
@@ -297,7 +416,12 @@ impl Problem {
             let mut g = Grad2::zeros();
             g[S] = -CONTINUITY_SCALE;
             g[NX + S] = CONTINUITY_SCALE;
-            out.eq.push(Row { id: 0, value: CONTINUITY_SCALE * (x[S] - xp[S]), grad: g, prev: true });
+            out.eq.push(Row {
+                id: RowId::Continuity,
+                value: CONTINUITY_SCALE * (x[S] - xp[S]),
+                grad: g,
+                prev: true,
+            });
         }
         if let Some(end) = end {
             self.phase_end(t, end, &robot, xp, x, out);
@@ -305,11 +429,20 @@ impl Problem {
         // Joint limits, those within LIMIT_NEAR_RAD of being reached (the others can carry no
         // multiplier and add nothing to the merit).
         for j in 0..DOF {
-            for (id, value, sign) in [(j, x[j] - self.q_hi[j], 1.0), (DOF + j, self.q_lo[j] - x[j], -1.0)] {
+            let joint = j as u8;
+            for (id, value, sign) in [
+                (RowId::JointUpper { joint }, x[j] - self.q_hi[j], 1.0),
+                (RowId::JointLower { joint }, self.q_lo[j] - x[j], -1.0),
+            ] {
                 if value > -LIMIT_NEAR_RAD {
                     let mut g = Grad2::zeros();
                     g[NX + j] = sign;
-                    out.ineq.push(Row { id: id as u32, value, grad: g, prev: false });
+                    out.ineq.push(Row {
+                        id,
+                        value,
+                        grad: g,
+                        prev: false,
+                    });
                 }
             }
         }
@@ -325,11 +458,21 @@ impl Problem {
         // How many of the n interior points this step needs: a point of the bodies moves at
         // most `sweep` metres over the step; checked configurations are at most
         // SUBSTEP_SPACING_M of motion apart.
-        let sweep = if n == 0 { 0.0 } else { self.sweep_bound_m(&robot, xp, x, stick) };
-        let count = ((sweep / SUBSTEP_SPACING_M).ceil() as usize).saturating_sub(1).min(n);
+        let sweep = if n == 0 {
+            0.0
+        } else {
+            self.sweep_bound_m(&robot, xp, x, stick)
+        };
+        let count = ((sweep / SUBSTEP_SPACING_M).ceil() as usize)
+            .saturating_sub(1)
+            .min(n);
         // Pairs within cull + the sweep at x_t are the only ones that can come within cull at
         // an interior point (no body point moves farther than the sweep over the step).
-        let widen = if count > 0 { sweep.max(SUBSTEP_WIDEN_M) } else { 0.0 };
+        let widen = if count > 0 {
+            sweep.max(SUBSTEP_WIDEN_M)
+        } else {
+            0.0
+        };
         let mut near = Vec::new();
         for (i, j) in world.near_pairs(cull + widen) {
             let mut d = world.pair_distance(i, j, false);
@@ -357,7 +500,7 @@ impl Problem {
                     if grad {
                         world_mid.add_gradients(i, j, &mut d);
                     }
-                    self.collision_row(&d, Some((k as u32, w)), out);
+                    self.collision_row(&d, Some((k as u8, w)), out);
                 }
             }
         }
@@ -372,7 +515,9 @@ impl Problem {
         for arm in Arm::BOTH {
             let st = robot.arm(arm);
             let extra = match stick {
-                StickPose::Held { arm: h, s_m, .. } if h == arm => 0.5 * self.scene.stick_length_m + s_m.abs(),
+                StickPose::Held { arm: h, s_m, .. } if h == arm => {
+                    0.5 * self.scene.stick_length_m + s_m.abs()
+                }
                 _ => 0.0,
             };
             for j in 0..7 {
@@ -380,7 +525,12 @@ impl Problem {
                 if dq == 0.0 {
                     continue;
                 }
-                let lever = st.frames[j..].iter().map(|f| (f.pos - st.origins[j]).norm()).fold(0.0, f64::max) + HAND_REACH_M + extra;
+                let lever = st.frames[j..]
+                    .iter()
+                    .map(|f| (f.pos - st.origins[j]).norm())
+                    .fold(0.0, f64::max)
+                    + HAND_REACH_M
+                    + extra;
                 total += dq * lever;
             }
         }
@@ -389,9 +539,18 @@ impl Problem {
 
     /// The row of one pair distance; `mid` = Some((k, w)) for interior point k whose q is
     /// w·q_{t−1} + (1 − w)·q_t.
-    fn collision_row(&self, d: &world::collision::PairDistance, mid: Option<(u32, f64)>, out: &mut StepConstraints) {
+    fn collision_row(
+        &self,
+        d: &world::collision::PairDistance,
+        mid: Option<(u8, f64)>,
+        out: &mut StepConstraints,
+    ) {
         out.min_distance_m = out.min_distance_m.min(d.distance_m);
-        let margin = if matches!((d.a, d.b), (Body::Stick, Body::Table)) { STICK_TABLE_MARGIN_M } else { self.cfg.collision_margin_m };
+        let margin = if matches!((d.a, d.b), (Body::Stick, Body::Table)) {
+            STICK_TABLE_MARGIN_M
+        } else {
+            self.cfg.collision_margin_m
+        };
         let mut g = Grad2::zeros();
         let w = mid.map_or(0.0, |m| m.1);
         for j in 0..DOF {
@@ -400,15 +559,28 @@ impl Problem {
         }
         // The stick hangs at s_{t−1}.
         g[S] = -d.grad_g[0];
-        let pair = body_index(d.a) * 32 + body_index(d.b);
-        let id = match mid {
-            Some((k, _)) => ID_COLLISION_MID * k + pair,
-            None => ID_COLLISION + pair,
+        let id = RowId::Collision {
+            a: d.a,
+            b: d.b,
+            point: mid.map_or(0, |m| m.0),
         };
-        out.ineq.push(Row { id, value: margin - d.distance_m, grad: g, prev: mid.is_some() || d.grad_g[0] != 0.0 });
+        out.ineq.push(Row {
+            id,
+            value: margin - d.distance_m,
+            grad: g,
+            prev: mid.is_some() || d.grad_g[0] != 0.0,
+        });
     }
 
-    fn phase_end(&self, t: usize, end: PhaseEnd, robot: &RobotState, xp: &State, x: &State, out: &mut StepConstraints) {
+    fn phase_end(
+        &self,
+        t: usize,
+        end: PhaseEnd,
+        robot: &RobotState,
+        xp: &State,
+        x: &State,
+        out: &mut StepConstraints,
+    ) {
         // Places an arm-local Jacobian (7 joints of `arm` at step t, then optional s columns).
         fn put(g: &mut Grad2, arm: Arm, cols: &[f64]) {
             for j in 0..7 {
@@ -421,12 +593,23 @@ impl Problem {
                 out.touch_distance_m = Some(term.value.norm());
                 for k in 0..3 {
                     let mut g = Grad2::zeros();
-                    put(&mut g, arm, &term.jac.row(k).iter().copied().collect::<Vec<_>>());
-                    out.eq.push(Row { id: 1 + k as u32, value: term.value[k], grad: g, prev: false });
+                    put(
+                        &mut g,
+                        arm,
+                        &term.jac.row(k).iter().copied().collect::<Vec<_>>(),
+                    );
+                    out.eq.push(Row {
+                        id: RowId::Touch { axis: k as u8 },
+                        value: term.value[k],
+                        grad: g,
+                        prev: false,
+                    });
                 }
             }
             PhaseEnd::TouchStick { end1 } => {
-                let arm = self.phases[self.phase_of(t)].holder.expect("checked by phases()");
+                let arm = self.phases[self.phase_of(t)]
+                    .holder
+                    .expect("checked by phases()");
                 let term = terms::touch_stick(robot, arm, xp[S], end1, &self.scene);
                 out.touch_distance_m = Some(term.value.norm());
                 for k in 0..3 {
@@ -434,28 +617,55 @@ impl Problem {
                     let mut g = Grad2::zeros();
                     put(&mut g, arm, &row);
                     g[S] = row[7];
-                    out.eq.push(Row { id: 1 + k as u32, value: term.value[k], grad: g, prev: true });
+                    out.eq.push(Row {
+                        id: RowId::Touch { axis: k as u8 },
+                        value: term.value[k],
+                        grad: g,
+                        prev: true,
+                    });
                 }
             }
             PhaseEnd::Grasp { arm, from: None } => {
-                let (eq, ineq) = terms::grasp(robot, arm, x[S], &self.scene, self.cfg.grasp_margin_m);
+                let (eq, ineq) =
+                    terms::grasp(robot, arm, x[S], &self.scene, self.cfg.grasp_margin_m);
                 for k in 0..5 {
                     let row: Vec<f64> = eq.jac.row(k).iter().copied().collect();
                     let mut g = Grad2::zeros();
                     put(&mut g, arm, &row);
                     g[NX + S] = row[7];
-                    out.eq.push(Row { id: 1 + k as u32, value: eq.value[k], grad: g, prev: false });
+                    out.eq.push(Row {
+                        id: RowId::Grasp { k: k as u8 },
+                        value: eq.value[k],
+                        grad: g,
+                        prev: false,
+                    });
                 }
                 for k in 0..3 {
                     let row: Vec<f64> = ineq.jac.row(k).iter().copied().collect();
                     let mut g = Grad2::zeros();
                     put(&mut g, arm, &row);
                     g[NX + S] = row[7];
-                    out.ineq.push(Row { id: ID_GRASP + k as u32, value: ineq.value[k], grad: g, prev: false });
+                    out.ineq.push(Row {
+                        id: RowId::GraspBound { k: k as u8 },
+                        value: ineq.value[k],
+                        grad: g,
+                        prev: false,
+                    });
                 }
             }
-            PhaseEnd::Grasp { arm, from: Some(old) } => {
-                let (eq, ineq) = terms::handover(robot, arm, old, xp[S], x[S], &self.scene, self.cfg.grasp_margin_m);
+            PhaseEnd::Grasp {
+                arm,
+                from: Some(old),
+            } => {
+                let (eq, ineq) = terms::handover(
+                    robot,
+                    arm,
+                    old,
+                    xp[S],
+                    x[S],
+                    &self.scene,
+                    self.cfg.grasp_margin_m,
+                );
                 let rows = |value: f64, jac: Vec<f64>| {
                     let mut g = Grad2::zeros();
                     put(&mut g, arm, &jac[0..7]);
@@ -465,12 +675,24 @@ impl Problem {
                     (value, g, jac[14] != 0.0)
                 };
                 for k in 0..5 {
-                    let (value, grad, prev) = rows(eq.value[k], eq.jac.row(k).iter().copied().collect());
-                    out.eq.push(Row { id: 1 + k as u32, value, grad, prev });
+                    let (value, grad, prev) =
+                        rows(eq.value[k], eq.jac.row(k).iter().copied().collect());
+                    out.eq.push(Row {
+                        id: RowId::Grasp { k: k as u8 },
+                        value,
+                        grad,
+                        prev,
+                    });
                 }
                 for k in 0..3 {
-                    let (value, grad, prev) = rows(ineq.value[k], ineq.jac.row(k).iter().copied().collect());
-                    out.ineq.push(Row { id: ID_GRASP + k as u32, value, grad, prev });
+                    let (value, grad, prev) =
+                        rows(ineq.value[k], ineq.jac.row(k).iter().copied().collect());
+                    out.ineq.push(Row {
+                        id: RowId::GraspBound { k: k as u8 },
+                        value,
+                        grad,
+                        prev,
+                    });
                 }
             }
         }
@@ -494,18 +716,31 @@ pub struct PathCheck {
 
 impl Problem {
     pub fn check_path(&self, path: &[State], substeps: usize) -> PathCheck {
-        let mut c = PathCheck { eq_violation: 0.0, ineq_violation: f64::NEG_INFINITY, touch_distance_m: f64::NAN, limit_excess_rad: 0.0, min_distance_m: f64::INFINITY, closest: None };
+        let mut c = PathCheck {
+            eq_violation: 0.0,
+            ineq_violation: f64::NEG_INFINITY,
+            touch_distance_m: f64::NAN,
+            limit_excess_rad: 0.0,
+            min_distance_m: f64::INFINITY,
+            closest: None,
+        };
         let mut sc = StepConstraints::default();
         for t in 1..=path.len() {
             let (xp, x) = (self.prev(path, t), &path[t - 1]);
             self.constraints(t, xp, x, Some(f64::INFINITY), &mut sc);
-            c.eq_violation = sc.eq.iter().fold(c.eq_violation, |m, r| m.max(r.value.abs()));
+            c.eq_violation = sc
+                .eq
+                .iter()
+                .fold(c.eq_violation, |m, r| m.max(r.value.abs()));
             c.ineq_violation = sc.ineq.iter().fold(c.ineq_violation, |m, r| m.max(r.value));
             if t == path.len() {
                 c.touch_distance_m = sc.touch_distance_m.unwrap_or(f64::NAN);
             }
             for j in 0..DOF {
-                c.limit_excess_rad = c.limit_excess_rad.max(x[j] - self.q_hi[j]).max(self.q_lo[j] - x[j]);
+                c.limit_excess_rad = c
+                    .limit_excess_rad
+                    .max(x[j] - self.q_hi[j])
+                    .max(self.q_lo[j] - x[j]);
             }
             let stick = self.stick_at(t, xp);
             for k in 1..=substeps.max(1) {

@@ -1,35 +1,24 @@
-//! Logic Geometric Programming (DESIGN.md §5–§6). So far: the symbolic level — the logic
-//! domain as data and the skeleton search ([`logic`]), run by the `skeletons` stage, whose
-//! artifact (`schemas::skeletons`) lists every action sequence the trajectory optimiser will
-//! try — and the phase-end constraint terms (touch, grasp, touchStick) with their Jacobians
-//! ([`terms`]) from which the nonlinear program will be assembled.
-
-pub mod banded;
-pub mod logic;
-pub mod nlp;
-pub mod solver;
-pub mod stage;
-pub mod terms;
-
-#[cfg(test)]
-pub(crate) mod solve_tests;
+//! The `skeletons` stage: the symbolic search's action sequences (`lgp::logic`) as the
+//! `skeletons` table (`schemas::skeletons`), one unsharded file.
 
 use std::sync::Arc;
 
-use pipeline::{Inputs, ParamSpec, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError};
+use pipeline::{
+    Inputs, ParamSpec, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError,
+};
 use schemas::skeletons::{self as table, SkeletonRow};
 
 /// The `skeletons` stage: one unsharded table.
 pub struct Skeletons;
 
-pub fn skeletons_stage() -> Arc<dyn Stage> {
+pub fn stage() -> Arc<dyn Stage> {
     Arc::new(Skeletons)
 }
 
 /// The search's result as table rows.
 pub fn skeleton_rows(max_length: usize) -> Vec<SkeletonRow> {
-    let d = logic::domain();
-    logic::skeletons(&d, max_length)
+    let d = lgp::logic::domain();
+    lgp::logic::skeletons(&d, max_length)
         .iter()
         .enumerate()
         .map(|(i, s)| SkeletonRow {
@@ -48,13 +37,23 @@ impl Stage for Skeletons {
         1
     }
     fn params(&self) -> Vec<ParamSpec> {
-        vec![ParamSpec::int("max_length", 1, 6, 3, "longest action sequence searched (paper: 3)")]
+        vec![ParamSpec::int(
+            "max_length",
+            1,
+            6,
+            3,
+            "longest action sequence searched (paper: 3)",
+        )]
     }
     fn inputs(&self) -> Vec<&'static str> {
         vec![]
     }
     fn shards(&self, _: &StageConfig, _: &Inputs) -> Result<Vec<ShardSpec>, StageError> {
-        Ok(vec![ShardSpec { id: "skeletons".into(), items: 1, params: serde_json::Value::Null }])
+        Ok(vec![ShardSpec {
+            id: "skeletons".into(),
+            items: 1,
+            params: serde_json::Value::Null,
+        }])
     }
     fn run_shard(&self, ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         let rows = skeleton_rows(ctx.config.usize("max_length")?);
@@ -64,7 +63,9 @@ impl Stage for Skeletons {
 }
 
 /// Reads a `skeletons` artifact (hash-checked, schema-checked).
-pub fn read_skeletons(artifact: &pipeline::store::Artifact) -> Result<Vec<SkeletonRow>, StageError> {
+pub fn read_skeletons(
+    artifact: &pipeline::store::Artifact,
+) -> Result<Vec<SkeletonRow>, StageError> {
     pipeline::stage::read_table(artifact, &table::schema(), table::from_batch)
 }
 
@@ -74,7 +75,10 @@ mod tests {
     fn rows_name_actions_and_their_objects() {
         let rows = super::skeleton_rows(3);
         assert_eq!(rows.len(), 10);
-        assert_eq!(rows[6].actions, ["grasp(L)", "grasp(R)", "touchStick(end1)"]);
+        assert_eq!(
+            rows[6].actions,
+            ["grasp(L)", "grasp(R)", "touchStick(end1)"]
+        );
         assert_eq!(rows[6].objects, ["stick", "stick", "stick_end1+goal"]);
         assert_eq!(rows[0].objects, ["goal"]);
     }

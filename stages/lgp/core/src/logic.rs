@@ -24,7 +24,10 @@ pub struct SymState {
 }
 
 impl SymState {
-    pub const INITIAL: SymState = SymState { holder: Holder::Nobody, goal_touched: false };
+    pub const INITIAL: SymState = SymState {
+        holder: Holder::Nobody,
+        goal_touched: false,
+    };
 }
 
 /// A condition on the state.
@@ -96,10 +99,34 @@ pub fn domain() -> Vec<Action> {
     use Effect::*;
     let free = GoalTouched(false);
     vec![
-        Action { name: "touch(L)", pre: vec![free, HolderIs(Holder::Nobody)], eff: vec![SetGoalTouched(true)], objects: vec!["goal"], geometric: Geometric::Touch { left: true } },
-        Action { name: "touch(R)", pre: vec![free, HolderIs(Holder::Nobody)], eff: vec![SetGoalTouched(true)], objects: vec!["goal"], geometric: Geometric::Touch { left: false } },
-        Action { name: "grasp(L)", pre: vec![free, HolderIsNot(Holder::Left)], eff: vec![SetHolder(Holder::Left)], objects: vec!["stick"], geometric: Geometric::Grasp { left: true } },
-        Action { name: "grasp(R)", pre: vec![free, HolderIsNot(Holder::Right)], eff: vec![SetHolder(Holder::Right)], objects: vec!["stick"], geometric: Geometric::Grasp { left: false } },
+        Action {
+            name: "touch(L)",
+            pre: vec![free, HolderIs(Holder::Nobody)],
+            eff: vec![SetGoalTouched(true)],
+            objects: vec!["goal"],
+            geometric: Geometric::Touch { left: true },
+        },
+        Action {
+            name: "touch(R)",
+            pre: vec![free, HolderIs(Holder::Nobody)],
+            eff: vec![SetGoalTouched(true)],
+            objects: vec!["goal"],
+            geometric: Geometric::Touch { left: false },
+        },
+        Action {
+            name: "grasp(L)",
+            pre: vec![free, HolderIsNot(Holder::Left)],
+            eff: vec![SetHolder(Holder::Left)],
+            objects: vec!["stick"],
+            geometric: Geometric::Grasp { left: true },
+        },
+        Action {
+            name: "grasp(R)",
+            pre: vec![free, HolderIsNot(Holder::Right)],
+            eff: vec![SetHolder(Holder::Right)],
+            objects: vec!["stick"],
+            geometric: Geometric::Grasp { left: false },
+        },
         Action {
             name: "touchStick(end1)",
             pre: vec![free, HolderIsNot(Holder::Nobody)],
@@ -128,7 +155,8 @@ pub struct Skeleton {
 /// ordered by length, then by the order of actions in the domain.
 pub fn skeletons(domain: &[Action], max_len: usize) -> Vec<Skeleton> {
     let mut out = Vec::new();
-    let mut queue: VecDeque<(Vec<usize>, Vec<SymState>)> = VecDeque::from([(Vec::new(), vec![SymState::INITIAL])]);
+    let mut queue: VecDeque<(Vec<usize>, Vec<SymState>)> =
+        VecDeque::from([(Vec::new(), vec![SymState::INITIAL])]);
     while let Some((plan, states)) = queue.pop_front() {
         let s = *states.last().expect("a path has a state");
         if plan.len() >= max_len {
@@ -161,7 +189,11 @@ mod tests {
     use super::*;
 
     fn names(d: &[Action], s: &Skeleton) -> String {
-        s.actions.iter().map(|i| d[*i].name).collect::<Vec<_>>().join(" ")
+        s.actions
+            .iter()
+            .map(|i| d[*i].name)
+            .collect::<Vec<_>>()
+            .join(" ")
     }
 
     #[test]
@@ -189,6 +221,9 @@ mod tests {
         assert_eq!(skeletons(&d, 2).len(), 6);
         assert_eq!(skeletons(&d, 1).len(), 2);
         // Longer searches find longer handover chains, never a revisited state.
-        assert!(skeletons(&d, 4).len() == 10, "a 4th action could only revisit a holder state");
+        assert!(
+            skeletons(&d, 4).len() == 10,
+            "a 4th action could only revisit a holder state"
+        );
     }
 }

@@ -12,8 +12,10 @@
 //! smallest violation is reported, as infeasible).
 
 use crate::banded::BlockTridiagonal;
-use crate::nlp::{Problem, State, StepConstraints, NX};
-use world::kinematics::{q_limits, DOF};
+use crate::nlp::{NX, Problem, State, StepConstraints, StepCost};
+use crate::rows::RowId;
+use world::kinematics::{DOF, q_limits};
+use world::rng::SplitMix64;
 
 /// Solver settings (the `lgp` stage's config).
 #[derive(Debug, Clone, PartialEq)]
@@ -123,30 +125,35 @@ pub struct Solution {
     pub multipliers: Multipliers,
 }
 
-/// Per-step multipliers, sorted by row id.
+/// Per-step multipliers, sorted by row.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Multipliers {
-    pub eq: Vec<Vec<(u32, f64)>>,
-    pub ineq: Vec<Vec<(u32, f64)>>,
+    pub eq: Vec<Vec<(RowId, f64)>>,
+    pub ineq: Vec<Vec<(RowId, f64)>>,
 }
 
 impl Multipliers {
     /// The multiplier of equality row `id` at step index i (t − 1); 0 if it has none.
-    pub fn eq_of(&self, i: usize, id: u32) -> f64 {
+    pub fn eq_of(&self, i: usize, id: RowId) -> f64 {
         lookup(&self.eq[i], id)
     }
     /// The multiplier of inequality row `id` at step index i; 0 where inactive.
-    pub fn ineq_of(&self, i: usize, id: u32) -> f64 {
+    pub fn ineq_of(&self, i: usize, id: RowId) -> f64 {
         lookup(&self.ineq[i], id)
     }
     /// The multipliers of steps `from..` (a tail problem's).
     pub fn tail(&self, from: usize) -> Multipliers {
-        Multipliers { eq: self.eq[from..].to_vec(), ineq: self.ineq[from..].to_vec() }
+        Multipliers {
+            eq: self.eq[from..].to_vec(),
+            ineq: self.ineq[from..].to_vec(),
+        }
     }
 }
 
-fn lookup(v: &[(u32, f64)], id: u32) -> f64 {
-    v.binary_search_by_key(&id, |e| e.0).map(|i| v[i].1).unwrap_or(0.0)
+fn lookup(v: &[(RowId, f64)], id: RowId) -> f64 {
+    v.binary_search_by_key(&id, |e| e.0)
+        .map(|i| v[i].1)
+        .unwrap_or(0.0)
 }
 
 /// Normal equations of the inner problem: JᵀJ and Jᵀρ.
@@ -157,14 +164,36 @@ struct Normal {
 
 impl Normal {
     fn new(n: usize) -> Self {
-        Self { h: BlockTridiagonal::zeros(n), g: vec![State::zeros(); n] }
+        Self {
+            h: BlockTridiagonal::zeros(n),
+            g: vec![State::zeros(); n],
+        }
     }
     fn clear(&mut self) {
         self.h.clear();
         self.g.iter_mut().for_each(|v| v.fill(0.0));
     }
+    /// The step cost's Gauss–Newton terms: half its (exact) Hessian and gradient, as the merit
+    /// counts f_t once and each residual ρ as ρ²; i = t − 1.
+    fn add_cost(&mut self, i: usize, f: &StepCost) {
+        for j in 0..DOF {
+            self.h.diag[i][(j, j)] += 0.5 * f.hess_cur();
+            self.g[i][j] += 0.5 * f.grad[NX + j];
+            if i > 0 {
+                self.h.diag[i - 1][(j, j)] += 0.5 * f.hess_prev();
+                self.h.lower[i - 1][(j, j)] += 0.5 * f.hess_cross();
+                self.g[i - 1][j] += 0.5 * f.grad[j];
+            }
+        }
+    }
     /// A residual ρ with gradient (a, b) with respect to (x_{t−1}, x_t); i = t − 1.
-    fn add_row(&mut self, i: usize, rho: f64, grad: &nalgebra::SVector<f64, { 2 * NX }>, prev: bool) {
+    fn add_row(
+        &mut self,
+        i: usize,
+        rho: f64,
+        grad: &nalgebra::SVector<f64, { 2 * NX }>,
+        prev: bool,
+    ) {
         let b = grad.fixed_rows::<NX>(NX);
         self.h.diag[i] += b * b.transpose();
         self.g[i] += b * rho;
@@ -205,35 +234,30 @@ impl<'a> Evaluator<'a> {
     /// step by step from the rows at `path` (λ ← λ + 2μ_old h, κ ← max(0, κ + 2μ_old g)),
     /// so that an outer iteration's update and the next inner problem's first build take one
     /// pass over the path.
-    fn merit(&mut self, path: &[State], mult: &mut Multipliers, mu: f64, update: Option<f64>, mut normal: Option<&mut Normal>) -> Merit {
+    fn merit(
+        &mut self,
+        path: &[State],
+        mult: &mut Multipliers,
+        mu: f64,
+        update: Option<f64>,
+        mut normal: Option<&mut Normal>,
+    ) -> Merit {
         let p = self.problem;
         self.evaluations += 1;
         if let Some(n) = normal.as_deref_mut() {
             n.clear();
         }
-        let home = p.home;
         let sq = mu.sqrt();
         let mut phi = 0.0;
         let (mut cost, mut veq, mut vineq) = (0.0, 0.0f64, 0.0f64);
         for t in 1..=path.len() {
             let (xp, x) = (*p.prev(path, t), path[t - 1]);
             let i = t - 1;
-            let f = p.cost(t, &xp, &x);
-            cost += f;
-            phi += f;
+            let f = p.step_cost(t, &xp, &x);
+            cost += f.value;
+            phi += f.value;
             if let Some(n) = normal.as_deref_mut() {
-                let w = p.velocity_weight(t);
-                let wh = p.cfg.home_weight;
-                for j in 0..DOF {
-                    let dq = x[j] - xp[j];
-                    n.h.diag[i][(j, j)] += w + wh;
-                    n.g[i][j] += w * dq + wh * (x[j] - home[j]);
-                    if i > 0 {
-                        n.h.diag[i - 1][(j, j)] += w;
-                        n.h.lower[i - 1][(j, j)] -= w;
-                        n.g[i - 1][j] -= w * dq;
-                    }
-                }
+                n.add_cost(i, &f);
             }
             p.constraints_with(t, &xp, &x, None, normal.is_some(), &mut self.sc);
             if let Some(mu_old) = update {
@@ -261,16 +285,34 @@ impl<'a> Evaluator<'a> {
                 }
             }
         }
-        Merit { phi, cost, eq: veq, ineq: vineq }
+        Merit {
+            phi,
+            cost,
+            eq: veq,
+            ineq: vineq,
+        }
     }
 }
 
 /// The multiplier update of step i from its rows.
 fn update_step(sc: &StepConstraints, m: &mut Multipliers, i: usize, mu: f64) {
-    let mut eq: Vec<(u32, f64)> = sc.eq.iter().map(|r| (r.id, lookup(&m.eq[i], r.id) + 2.0 * mu * r.value)).collect();
+    let mut eq: Vec<(RowId, f64)> = sc
+        .eq
+        .iter()
+        .map(|r| (r.id, lookup(&m.eq[i], r.id) + 2.0 * mu * r.value))
+        .collect();
     eq.sort_by_key(|e| e.0);
-    let mut ineq: Vec<(u32, f64)> =
-        sc.ineq.iter().map(|r| (r.id, (lookup(&m.ineq[i], r.id) + 2.0 * mu * r.value).max(0.0))).filter(|e| e.1 > 0.0).collect();
+    let mut ineq: Vec<(RowId, f64)> = sc
+        .ineq
+        .iter()
+        .map(|r| {
+            (
+                r.id,
+                (lookup(&m.ineq[i], r.id) + 2.0 * mu * r.value).max(0.0),
+            )
+        })
+        .filter(|e| e.1 > 0.0)
+        .collect();
     ineq.sort_by_key(|e| e.0);
     ineq.dedup_by_key(|e| e.0);
     m.eq[i] = eq;
@@ -279,25 +321,29 @@ fn update_step(sc: &StepConstraints, m: &mut Multipliers, i: usize, mu: f64) {
 
 /// ∇_x of the Lagrangian Σ_t f_t + λᵀh + κᵀg at `path` (all variables x_1..x_N), and ∇f
 /// alone, for stationarity checks of the multipliers.
-pub fn lagrangian_gradient(problem: &Problem, path: &[State], mult: &Multipliers) -> (Vec<State>, Vec<State>) {
+pub fn lagrangian_gradient(
+    problem: &Problem,
+    path: &[State],
+    mult: &Multipliers,
+) -> (Vec<State>, Vec<State>) {
     let n = path.len();
     let mut gl = vec![State::zeros(); n];
     let mut gf = vec![State::zeros(); n];
-    let home = problem.home;
     let mut sc = StepConstraints::default();
     for t in 1..=n {
         let i = t - 1;
         let (xp, x) = (*problem.prev(path, t), path[i]);
-        let w = problem.velocity_weight(t);
-        for j in 0..DOF {
-            let dq = x[j] - xp[j];
-            gf[i][j] += 2.0 * w * dq + 2.0 * problem.cfg.home_weight * (x[j] - home[j]);
-            if i > 0 {
-                gf[i - 1][j] -= 2.0 * w * dq;
-            }
+        let f = problem.step_cost(t, &xp, &x);
+        gf[i] += f.grad_cur();
+        if i > 0 {
+            gf[i - 1] += f.grad.fixed_rows::<NX>(0);
         }
         problem.constraints(t, &xp, &x, None, &mut sc);
-        let rows = sc.eq.iter().map(|r| (r, lookup(&mult.eq[i], r.id))).chain(sc.ineq.iter().map(|r| (r, lookup(&mult.ineq[i], r.id))));
+        let rows = sc
+            .eq
+            .iter()
+            .map(|r| (r, lookup(&mult.eq[i], r.id)))
+            .chain(sc.ineq.iter().map(|r| (r, lookup(&mult.ineq[i], r.id))));
         for (r, l) in rows {
             if l == 0.0 {
                 continue;
@@ -314,27 +360,14 @@ pub fn lagrangian_gradient(problem: &Problem, path: &[State], mult: &Multipliers
     (gl, gf)
 }
 
-/// A small deterministic generator (SplitMix64) for the initialisations.
-fn splitmix(state: &mut u64) -> f64 {
-    *state = state.wrapping_add(0x9E3779B97F4A7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-    z ^= z >> 31;
-    (z >> 11) as f64 / (1u64 << 53) as f64
-}
-
 /// The initial path of initialisation `init`.
 pub fn initial_path(problem: &Problem, cfg: &SolverConfig, seed: u64, init: usize) -> Vec<State> {
     let mut x = problem.x0;
     if init > 0 {
         let (lo, hi) = q_limits();
-        let mut st = seed ^ (init as u64).wrapping_mul(0xD1B54A32D192ED03);
+        let mut rng = SplitMix64::new(seed ^ (init as u64).wrapping_mul(0xD1B5_4A32_D192_ED03));
         for j in 0..DOF {
-            // Box–Muller from two uniforms.
-            let (u1, u2) = (splitmix(&mut st).max(1e-300), splitmix(&mut st));
-            let n = (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos();
-            x[j] = (x[j] + cfg.init_noise_rad * n).clamp(lo[j] + 1e-3, hi[j] - 1e-3);
+            x[j] = (x[j] + cfg.init_noise_rad * rng.gaussian()).clamp(lo[j] + 1e-3, hi[j] - 1e-3);
         }
     }
     vec![x; problem.steps()]
@@ -348,14 +381,29 @@ pub fn initial_path(problem: &Problem, cfg: &SolverConfig, seed: u64, init: usiz
 /// s held within each mode), and further initialisations are home plus seeded noise.
 pub fn solve(problem: &Problem, cfg: &SolverConfig, seed: u64) -> Solution {
     let kp = problem.keyframe_problem();
-    let kcfg = SolverConfig { inits: cfg.keyframe_inits, ..cfg.clone() };
-    let key = solve_restarts(&kp, &kcfg, |init| initial_path(&kp, cfg, seed, init), f64::INFINITY);
+    let kcfg = SolverConfig {
+        inits: cfg.keyframe_inits,
+        ..cfg.clone()
+    };
+    let key = solve_restarts(
+        &kp,
+        &kcfg,
+        |init| initial_path(&kp, cfg, seed, init),
+        f64::INFINITY,
+    );
     let keyframes: Vec<State> = key.path.clone();
     let interpolated = problem.interpolate_keyframes(&keyframes);
     if key.status != Status::Feasible {
         // Report the keyframe solution's path on the full problem.
-        let mut ev = Evaluator { problem, sc: StepConstraints::default(), evaluations: 0 };
-        let mut mult = Multipliers { eq: vec![Vec::new(); interpolated.len()], ineq: vec![Vec::new(); interpolated.len()] };
+        let mut ev = Evaluator {
+            problem,
+            sc: StepConstraints::default(),
+            evaluations: 0,
+        };
+        let mut mult = Multipliers {
+            eq: vec![Vec::new(); interpolated.len()],
+            ineq: vec![Vec::new(); interpolated.len()],
+        };
         let m = ev.merit(&interpolated, &mut mult, 1.0, None, None);
         return Solution {
             status: key.status,
@@ -373,7 +421,13 @@ pub fn solve(problem: &Problem, cfg: &SolverConfig, seed: u64) -> Solution {
     let mut s = solve_restarts(
         problem,
         cfg,
-        |init| if init == 0 { interpolated.clone() } else { initial_path(problem, cfg, seed, init) },
+        |init| {
+            if init == 0 {
+                interpolated.clone()
+            } else {
+                initial_path(problem, cfg, seed, init)
+            }
+        },
         cfg.restart_below,
     );
     s.iterations += key.iterations;
@@ -383,7 +437,12 @@ pub fn solve(problem: &Problem, cfg: &SolverConfig, seed: u64) -> Solution {
 
 /// Runs initialisations in order until one is feasible, while the best violation so far is
 /// below `restart_below`; returns the best solution (feasible first, then by violation).
-fn solve_restarts(problem: &Problem, cfg: &SolverConfig, init_path: impl Fn(usize) -> Vec<State>, restart_below: f64) -> Solution {
+fn solve_restarts(
+    problem: &Problem,
+    cfg: &SolverConfig,
+    init_path: impl Fn(usize) -> Vec<State>,
+    restart_below: f64,
+) -> Solution {
     let mut best: Option<Solution> = None;
     let (mut iterations, mut evaluations) = (0, 0);
     for init in 0..cfg.inits.max(1) {
@@ -403,7 +462,9 @@ fn solve_restarts(problem: &Problem, cfg: &SolverConfig, init_path: impl Fn(usiz
             b.iterations = iterations;
             b.evaluations = evaluations;
         }
-        let closest = best.as_ref().map_or(f64::INFINITY, |b| b.eq_violation.max(b.ineq_violation));
+        let closest = best
+            .as_ref()
+            .map_or(f64::INFINITY, |b| b.eq_violation.max(b.ineq_violation));
         if done || !(closest < restart_below) {
             break;
         }
@@ -419,13 +480,27 @@ fn rank(s: &Solution) -> (u8, f64, f64) {
         Status::Numerical => 2,
     };
     let v = s.eq_violation.max(s.ineq_violation);
-    (status, if v.is_finite() { v } else { f64::MAX }, if s.cost.is_finite() { s.cost } else { f64::MAX })
+    (
+        status,
+        if v.is_finite() { v } else { f64::MAX },
+        if s.cost.is_finite() { s.cost } else { f64::MAX },
+    )
 }
 
 /// Runs the augmented Lagrangian from one initial path.
 pub fn solve_from(problem: &Problem, cfg: &SolverConfig, path: Vec<State>, init: u32) -> Solution {
     let n = path.len();
-    solve_from_with(problem, cfg, path, init, Multipliers { eq: vec![Vec::new(); n], ineq: vec![Vec::new(); n] }, cfg.mu0)
+    solve_from_with(
+        problem,
+        cfg,
+        path,
+        init,
+        Multipliers {
+            eq: vec![Vec::new(); n],
+            ineq: vec![Vec::new(); n],
+        },
+        cfg.mu0,
+    )
 }
 
 /// Refines a solution to a tight stationary point, from its path and multipliers: the same
@@ -433,9 +508,29 @@ pub fn solve_from(problem: &Problem, cfg: &SolverConfig, path: Vec<State>, init:
 /// relatively (or `max_inner` iterations), at penalty `mu`, for at most `rounds` outer iterations. The LGP stage stops as
 /// soon as a solution is feasible; the cost-to-go needs multipliers that make the
 /// Lagrangian stationary.
-pub fn polish(problem: &Problem, cfg: &SolverConfig, s: &Solution, mu: f64, rounds: usize, max_inner: usize) -> Solution {
-    let tight = SolverConfig { decrease_tol: 1e-10, step_tol: 1e-10, max_outer: rounds, max_inner, ..cfg.clone() };
-    let mut out = solve_from_with(problem, &tight, s.path.clone(), s.init, s.multipliers.clone(), mu);
+pub fn polish(
+    problem: &Problem,
+    cfg: &SolverConfig,
+    s: &Solution,
+    mu: f64,
+    rounds: usize,
+    max_inner: usize,
+) -> Solution {
+    let tight = SolverConfig {
+        decrease_tol: 1e-10,
+        step_tol: 1e-10,
+        max_outer: rounds,
+        max_inner,
+        ..cfg.clone()
+    };
+    let mut out = solve_from_with(
+        problem,
+        &tight,
+        s.path.clone(),
+        s.init,
+        s.multipliers.clone(),
+        mu,
+    );
     out.iterations += s.iterations;
     out.evaluations += s.evaluations;
     out
@@ -449,7 +544,13 @@ pub fn polish(problem: &Problem, cfg: &SolverConfig, s: &Solution, mu: f64, roun
 /// squares of the held rows is undone and λ grows (Levenberg–Marquardt). Stops when the largest
 /// held row is below `tol` or after `iterations` steps; returns the best path and its
 /// violations.
-pub fn project(problem: &Problem, path: &[State], mult: &Multipliers, iterations: usize, tol: f64) -> (Vec<State>, Violations) {
+pub fn project(
+    problem: &Problem,
+    path: &[State],
+    mult: &Multipliers,
+    iterations: usize,
+    tol: f64,
+) -> (Vec<State>, Violations) {
     let n = path.len();
     let mut sc = StepConstraints::default();
     let mut evaluate = |path: &[State], normal: &mut Normal| {
@@ -482,7 +583,13 @@ pub fn project(problem: &Problem, path: &[State], mult: &Multipliers, iterations
         if held < tol {
             break;
         }
-        let Some(delta) = normal.h.cholesky_damped(lambda).and_then(|c| c.solve(&normal.g)) else { break };
+        let Some(delta) = normal
+            .h
+            .cholesky_damped(lambda)
+            .and_then(|c| c.solve(&normal.g))
+        else {
+            break;
+        };
         let trial: Vec<State> = best.iter().zip(&delta).map(|(x, d)| x - d).collect();
         let (h, sq, tv) = evaluate(&trial, &mut trial_normal);
         // Gauss–Newton's own measure, the sum of squares of the held rows (rows that cannot
@@ -498,9 +605,20 @@ pub fn project(problem: &Problem, path: &[State], mult: &Multipliers, iterations
     (best, v)
 }
 
-fn solve_from_with(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, init: u32, mult0: Multipliers, mu0: f64) -> Solution {
+fn solve_from_with(
+    problem: &Problem,
+    cfg: &SolverConfig,
+    mut path: Vec<State>,
+    init: u32,
+    mult0: Multipliers,
+    mu0: f64,
+) -> Solution {
     let n = path.len();
-    let mut ev = Evaluator { problem, sc: StepConstraints::default(), evaluations: 0 };
+    let mut ev = Evaluator {
+        problem,
+        sc: StepConstraints::default(),
+        evaluations: 0,
+    };
     let mut mult = mult0;
     let mut mu = mu0;
     let mut history = Vec::new();
@@ -509,7 +627,10 @@ fn solve_from_with(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, 
     let mut normal = Normal::new(n);
     let mut trial_normal = Normal::new(n);
     let mut trial = path.clone();
-    let mut last = Violations { eq: f64::INFINITY, ineq: f64::INFINITY };
+    let mut last = Violations {
+        eq: f64::INFINITY,
+        ineq: f64::INFINITY,
+    };
     let mut lambda = 1e-3;
     let mut current = ev.merit(&path, &mut mult, mu, None, Some(&mut normal));
     'outer: for outer in 0..cfg.max_outer {
@@ -522,7 +643,11 @@ fn solve_from_with(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, 
             // Damped Gauss–Newton step: (JᵀJ + λI) δ = −Jᵀρ.
             let mut step = None;
             for _ in 0..8 {
-                if let Some(delta) = normal.h.cholesky_damped(lambda).and_then(|c| c.solve(&normal.g)) {
+                if let Some(delta) = normal
+                    .h
+                    .cholesky_damped(lambda)
+                    .and_then(|c| c.solve(&normal.g))
+                {
                     step = Some(delta);
                     break;
                 }
@@ -532,12 +657,19 @@ fn solve_from_with(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, 
                 status = Status::Numerical;
                 break 'outer;
             };
-            let largest = delta.iter().flat_map(|d| d.iter()).fold(0.0f64, |m, v| m.max(v.abs()));
+            let largest = delta
+                .iter()
+                .flat_map(|d| d.iter())
+                .fold(0.0f64, |m, v| m.max(v.abs()));
             if !largest.is_finite() {
                 status = Status::Numerical;
                 break 'outer;
             }
-            let scale = if largest > cfg.max_step { cfg.max_step / largest } else { 1.0 };
+            let scale = if largest > cfg.max_step {
+                cfg.max_step / largest
+            } else {
+                1.0
+            };
             let mut slope = 0.0;
             for (d, g) in delta.iter_mut().zip(&normal.g) {
                 *d *= -scale;
@@ -550,7 +682,11 @@ fn solve_from_with(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, 
                 for (tr, (x, d)) in trial.iter_mut().zip(path.iter().zip(&delta)) {
                     *tr = x + d * alpha;
                 }
-                let build = if attempt == 0 { Some(&mut trial_normal) } else { None };
+                let build = if attempt == 0 {
+                    Some(&mut trial_normal)
+                } else {
+                    None
+                };
                 let built = build.is_some();
                 let m = ev.merit(&trial, &mut mult, mu, None, build);
                 let phi_new = m.phi;
@@ -565,11 +701,22 @@ fn solve_from_with(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, 
                     current = m;
                     phi = phi_new;
                     accepted = true;
-                    history.push(IterRecord { init, outer: outer as u32, cost: m.cost, eq_violation: m.eq, ineq_violation: m.ineq, mu });
+                    history.push(IterRecord {
+                        init,
+                        outer: outer as u32,
+                        cost: m.cost,
+                        eq_violation: m.eq,
+                        ineq_violation: m.ineq,
+                        mu,
+                    });
                     // A full, lightly damped step that barely lowers Φ is at a stationary
                     // point; a tiny step because of heavy damping or backtracking is not.
                     let stationary = attempt == 0 && decrease < cfg.decrease_tol * phi.abs();
-                    lambda = if attempt == 0 { (lambda / 3.0).max(1e-9) } else { lambda * 3.0 };
+                    lambda = if attempt == 0 {
+                        (lambda / 3.0).max(1e-9)
+                    } else {
+                        lambda * 3.0
+                    };
                     if alpha * largest * scale < cfg.step_tol || stationary {
                         converged = true;
                     }
@@ -589,7 +736,10 @@ fn solve_from_with(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, 
                 break;
             }
         }
-        let v = Violations { eq: current.eq, ineq: current.ineq };
+        let v = Violations {
+            eq: current.eq,
+            ineq: current.ineq,
+        };
         let cost = current.cost;
         if !(v.eq.is_finite() && v.ineq.is_finite() && cost.is_finite()) {
             status = Status::Numerical;
@@ -601,7 +751,10 @@ fn solve_from_with(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, 
         }
         // Stagnation far from feasibility: the constraints cannot be met from here.
         let worst = v.eq.max(v.ineq);
-        if outer >= cfg.stall_after && worst > 10.0 * cfg.eq_tol.max(cfg.ineq_tol) && worst > cfg.stall_ratio * last.eq.max(last.ineq) {
+        if outer >= cfg.stall_after
+            && worst > 10.0 * cfg.eq_tol.max(cfg.ineq_tol)
+            && worst > cfg.stall_ratio * last.eq.max(last.ineq)
+        {
             break;
         }
         // The penalty grows only when the multipliers alone did not halve the violation.
@@ -613,7 +766,10 @@ fn solve_from_with(problem: &Problem, cfg: &SolverConfig, mut path: Vec<State>, 
         last = v;
         lambda = lambda.max(1e-3);
     }
-    let v = Violations { eq: current.eq, ineq: current.ineq };
+    let v = Violations {
+        eq: current.eq,
+        ineq: current.ineq,
+    };
     // The multipliers' first-order update at the final path and penalty.
     let mut multipliers = mult.clone();
     ev.merit(&path, &mut multipliers, mu, Some(mu), None);
@@ -650,17 +806,31 @@ mod tests {
                 continue;
             }
             checked += 1;
-            let norm = |v: &[State]| v.iter().flat_map(|x| x.iter()).fold(0.0f64, |m, a| m.max(a.abs()));
+            let norm = |v: &[State]| {
+                v.iter()
+                    .flat_map(|x| x.iter())
+                    .fold(0.0f64, |m, a| m.max(a.abs()))
+            };
             let (gl, gf) = lagrangian_gradient(&p, &s.path, &s.multipliers);
             let (l0, f0) = (norm(&gl), norm(&gf));
             // The LGP solver stops as soon as it is feasible; polished, the multipliers make
             // the Lagrangian stationary.
             let polished = polish(&p, &SolverConfig::default(), &s, 1e3, 3, 50);
-            assert_eq!(polished.status, Status::Feasible, "skeleton {k}: polishing lost feasibility");
+            assert_eq!(
+                polished.status,
+                Status::Feasible,
+                "skeleton {k}: polishing lost feasibility"
+            );
             let (gl, gf) = lagrangian_gradient(&p, &polished.path, &polished.multipliers);
             let (l, f) = (norm(&gl), norm(&gf));
-            println!("skeleton {k}: |∇L| {l0:.2e} → {l:.2e} polished, |∇f| {f0:.2e} → {f:.2e}, cost {:.5} → {:.5}", s.cost, polished.cost);
-            assert!(l < 1e-2 * f, "skeleton {k}: ∇L {l:e} against ∇f {f:e} after polishing");
+            println!(
+                "skeleton {k}: |∇L| {l0:.2e} → {l:.2e} polished, |∇f| {f0:.2e} → {f:.2e}, cost {:.5} → {:.5}",
+                s.cost, polished.cost
+            );
+            assert!(
+                l < 1e-2 * f,
+                "skeleton {k}: ∇L {l:e} against ∇f {f:e} after polishing"
+            );
         }
         assert!(checked >= 3, "only {checked} feasible skeletons");
     }
@@ -676,9 +846,16 @@ mod tests {
             p.cfg.steps_per_phase = 3;
             let path = wiggled_path(&p, 0.2);
             let n = path.len();
-            let mut ev = Evaluator { problem: &p, sc: StepConstraints::default(), evaluations: 0 };
+            let mut ev = Evaluator {
+                problem: &p,
+                sc: StepConstraints::default(),
+                evaluations: 0,
+            };
             // Multipliers from one update at the wiggled path, so that they are non-zero.
-            let mut mult = Multipliers { eq: vec![Vec::new(); n], ineq: vec![Vec::new(); n] };
+            let mut mult = Multipliers {
+                eq: vec![Vec::new(); n],
+                ineq: vec![Vec::new(); n],
+            };
             ev.merit(&path, &mut mult, 3.0, Some(3.0), None);
             let mu = 7.0;
             let mut normal = Normal::new(n);
@@ -690,13 +867,18 @@ mod tests {
                     let (mut a, mut b) = (path.clone(), path.clone());
                     a[i][v] += eps;
                     b[i][v] -= eps;
-                    let fd = (ev.merit(&a, &mut mult, mu, None, None).phi - ev.merit(&b, &mut mult, mu, None, None).phi) / (2.0 * eps);
+                    let fd = (ev.merit(&a, &mut mult, mu, None, None).phi
+                        - ev.merit(&b, &mut mult, mu, None, None).phi)
+                        / (2.0 * eps);
                     let an = 2.0 * normal.g[i][v];
                     let err = (fd - an).abs() / (1.0 + an.abs());
                     worst = worst.max(err);
                 }
             }
-            assert!(worst < 1e-4, "skeleton {k}: largest relative gradient error {worst:e}");
+            assert!(
+                worst < 1e-4,
+                "skeleton {k}: largest relative gradient error {worst:e}"
+            );
         }
     }
 }

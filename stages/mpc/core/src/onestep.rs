@@ -8,10 +8,15 @@
 //! inside a phase take one QP).
 
 use clarabel::algebra::CscMatrix;
-use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
-use lgp::nlp::{Problem, State, StepConstraints, ID_COLLISION, ID_COLLISION_MID, ID_GRASP, NX};
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+use lgp::nlp::{NX, Problem, State, StepConstraints};
+use lgp::rows::RowId;
 use lgp::solver::Multipliers;
 use world::DOF;
+use world::collision::Body;
+use world::rng::SplitMix64;
 
 use crate::kodp::{Block, CostToGo};
 
@@ -36,7 +41,15 @@ pub struct MpcConfig {
 
 impl Default for MpcConfig {
     fn default() -> Self {
-        Self { max_sqp: 60, tol: 1e-6, trust: 0.2, gamma: 1e-8, elastic: 1e3, elastic_eq: 1e5, elastic_band: 1e9 }
+        Self {
+            max_sqp: 60,
+            tol: 1e-6,
+            trust: 0.2,
+            gamma: 1e-8,
+            elastic: 1e3,
+            elastic_eq: 1e5,
+            elastic_band: 1e9,
+        }
     }
 }
 
@@ -65,7 +78,12 @@ pub struct Tail<'a> {
 impl<'a> Tail<'a> {
     /// V_{t+1} for step t (1-based) of a path with `ctg` (V_{N+1} = 0 at the end).
     pub fn of(ctg: &'a CostToGo, path: &'a [State], t: usize) -> Self {
-        Tail { x_star: &path[t - 1], value: ctg.value[t], gradient: &ctg.gradient[t], hessian: &ctg.hessian[t] }
+        Tail {
+            x_star: &path[t - 1],
+            value: ctg.value[t],
+            gradient: &ctg.gradient[t],
+            hessian: &ctg.hessian[t],
+        }
     }
     pub fn eval(&self, x: &State) -> f64 {
         let d = x - self.x_star;
@@ -111,7 +129,9 @@ struct ElasticQp {
 impl ElasticQp {
     fn new(sc: &StepConstraints, grad: &State, trust: f64, cfg: &MpcConfig) -> Self {
         let (ne, ni) = (sc.eq.len(), sc.ineq.len());
-        let elastic: Vec<usize> = (0..ni).filter(|&i| sc.ineq[i].value > -cfg.elastic_band).collect();
+        let elastic: Vec<usize> = (0..ni)
+            .filter(|&i| sc.ineq[i].value > -cfg.elastic_band)
+            .collect();
         let ns = elastic.len();
         let nv = NX + ns + 2 * ne;
         let m = ne + ni + ns + 2 * ne + 2 * NX;
@@ -122,7 +142,12 @@ impl ElasticQp {
             nzval.push(v);
         };
         for j in 0..NX {
-            for (r, row) in sc.eq.iter().enumerate().chain(sc.ineq.iter().enumerate().map(|(i, row)| (ne + i, row))) {
+            for (r, row) in sc
+                .eq
+                .iter()
+                .enumerate()
+                .chain(sc.ineq.iter().enumerate().map(|(i, row)| (ne + i, row)))
+            {
                 let v = row.grad[NX + j];
                 if v != 0.0 {
                     put(r, v, &mut rowval);
@@ -153,18 +178,27 @@ impl ElasticQp {
         let mut q: Vec<f64> = grad.iter().copied().collect();
         q.extend(std::iter::repeat_n(cfg.elastic, ns));
         q.extend(std::iter::repeat_n(cfg.elastic_eq, 2 * ne));
-        let cones = [SupportedConeT::ZeroConeT(ne), SupportedConeT::NonnegativeConeT(ni + ns + 2 * ne + 2 * NX)];
+        let cones = [
+            SupportedConeT::ZeroConeT(ne),
+            SupportedConeT::NonnegativeConeT(ni + ns + 2 * ne + 2 * NX),
+        ];
         ElasticQp { nv, a, b, q, cones }
     }
 }
 
+/// A collision row's body pair.
+type Pair = (Body, Body);
+
 /// The collision penetration, max(0, margin − d), per body pair at x_{t−1} under step t's
 /// mode: (pair, penetration).
-fn penetrations(p: &Problem, t: usize, x: &State) -> Vec<(u32, f64)> {
+fn penetrations(p: &Problem, t: usize, x: &State) -> Vec<(Pair, f64)> {
     let mut sc = StepConstraints::default();
     p.constraints_with(t, x, x, None, false, &mut sc);
-    sc.ineq.retain(|r| (ID_COLLISION..ID_COLLISION_MID).contains(&r.id) && r.value > 0.0);
-    sc.ineq.iter().map(|r| (r.id - ID_COLLISION, r.value)).collect()
+    sc.ineq
+        .iter()
+        .filter(|r| r.value > 0.0)
+        .filter_map(|r| Some((r.id.pair_at_step()?, r.value)))
+        .collect()
 }
 
 /// What step t's one-step problem takes from the nominal path; a function of the path and its
@@ -173,36 +207,47 @@ fn penetrations(p: &Problem, t: usize, x: &State) -> Vec<(u32, f64)> {
 pub struct NominalStep {
     /// The penetrations of the nominal x*_{t−1} (which may itself sit at d < margin: a stick
     /// resting on the table at the step that lifts it).
-    penetrations: Vec<(u32, f64)>,
+    penetrations: Vec<(Pair, f64)>,
     /// See [`nominal_slack`].
-    slack: Vec<(u32, f64)>,
+    slack: Vec<(RowId, f64)>,
 }
 
 impl NominalStep {
     /// Step t's, with the solution's multipliers `mult`.
     pub fn of(p: &Problem, path: &[State], mult: &Multipliers, t: usize) -> Self {
         let (xp, x) = (p.prev(path, t), &path[t - 1]);
-        NominalStep { penetrations: penetrations(p, t, xp), slack: nominal_slack(p, t, xp, x, mult) }
+        NominalStep {
+            penetrations: penetrations(p, t, xp),
+            slack: nominal_slack(p, t, xp, x, mult),
+        }
     }
     /// Every step's of a path.
     pub fn all(p: &Problem, path: &[State], mult: &Multipliers) -> Vec<Self> {
-        (1..=path.len()).map(|t| NominalStep::of(p, path, mult, t)).collect()
+        (1..=path.len())
+            .map(|t| NominalStep::of(p, path, mult, t))
+            .collect()
     }
 }
 
 /// The collision penetration per body pair that the noise added to x_{t−1} over the nominal
 /// x*_{t−1}: (pair, extra penetration).
-fn inherited_penetrations(p: &Problem, t: usize, x_prev: &State, nominal: &NominalStep) -> Vec<(u32, f64)> {
+fn inherited_penetrations(
+    p: &Problem,
+    t: usize,
+    x_prev: &State,
+    nominal: &NominalStep,
+) -> Vec<(Pair, f64)> {
     let mut noisy = penetrations(p, t, x_prev);
     for (pair, pen) in &mut noisy {
-        *pen -= nominal.penetrations.iter().find(|(q, _)| q == pair).map_or(0.0, |n| n.1);
+        *pen -= nominal
+            .penetrations
+            .iter()
+            .find(|(q, _)| q == pair)
+            .map_or(0.0, |n| n.1);
     }
     noisy.retain(|(_, pen)| *pen > 0.0);
     noisy
 }
-
-/// Equality rows' ids in the nominal slack (apart from the inequalities').
-const ID_EQ_SLACK: u32 = 1 << 30;
 
 /// The rows the nominal step (x*_{t−1}, x*_t) does not meet as the cost-to-go has them, with
 /// their values: the rows it violates, and the inequalities with a multiplier (active in the
@@ -216,22 +261,37 @@ const ID_EQ_SLACK: u32 = 1 << 30;
 /// nominal is a KKT point of it with the cost-to-go's multipliers: a violated row is loosened
 /// to it, an inactive one with a multiplier tightened to it (otherwise its share of the tilt
 /// pushes the step along the row's flat side, 1e-3 rad at a grasp).
-fn nominal_slack(p: &Problem, t: usize, x_prev_star: &State, x_star: &State, mult: &Multipliers) -> Vec<(u32, f64)> {
+fn nominal_slack(
+    p: &Problem,
+    t: usize,
+    x_prev_star: &State,
+    x_star: &State,
+    mult: &Multipliers,
+) -> Vec<(RowId, f64)> {
     let mut sc = StepConstraints::default();
     p.constraints_with(t, x_prev_star, x_star, None, false, &mut sc);
-    let eq = sc.eq.iter().filter(|r| r.value != 0.0).map(|r| (r.id + ID_EQ_SLACK, r.value));
-    let held = |r: &&lgp::nlp::Row| r.value > 0.0 || (r.value != 0.0 && mult.ineq_of(t - 1, r.id) > 0.0);
-    sc.ineq.iter().filter(held).map(|r| (r.id, r.value)).chain(eq).collect()
+    let eq = sc
+        .eq
+        .iter()
+        .filter(|r| r.value != 0.0)
+        .map(|r| (r.id, r.value));
+    let held =
+        |r: &&lgp::nlp::Row| r.value > 0.0 || (r.value != 0.0 && mult.ineq_of(t - 1, r.id) > 0.0);
+    sc.ineq
+        .iter()
+        .filter(held)
+        .map(|r| (r.id, r.value))
+        .chain(eq)
+        .collect()
 }
 
 /// Adds `sign` × the nominal slack to the rows it names.
-fn shift_by_slack(sc: &mut StepConstraints, nominal: &[(u32, f64)], sign: f64) {
+fn shift_by_slack(sc: &mut StepConstraints, nominal: &[(RowId, f64)], sign: f64) {
     if nominal.is_empty() {
         return;
     }
-    let eq = sc.eq.iter_mut().map(|r| (r.id + ID_EQ_SLACK, r));
-    for (id, r) in eq.chain(sc.ineq.iter_mut().map(|r| (r.id, r))) {
-        if let Some(&(_, v)) = nominal.iter().find(|(q, _)| *q == id) {
+    for r in sc.eq.iter_mut().chain(sc.ineq.iter_mut()) {
+        if let Some(&(_, v)) = nominal.iter().find(|(q, _)| *q == r.id) {
             r.value += sign * v;
         }
     }
@@ -246,28 +306,29 @@ fn shift_by_slack(sc: &mut StepConstraints, nominal: &[(u32, f64)], sign: f64) {
 /// `nominal`: the rows that the nominal step (x*_{t−1}, x*_t) does not meet as the cost-to-go
 /// has them (violated, or inactive with a multiplier), with their values there (see
 /// [`nominal_slack`]); they are held to that level.
-fn step_constraints(p: &Problem, t: usize, x_prev: &State, x: &State, inherited: &[(u32, f64)], nominal: &[(u32, f64)], grad: bool, sc: &mut StepConstraints) {
+fn step_constraints(
+    p: &Problem,
+    t: usize,
+    x_prev: &State,
+    x: &State,
+    inherited: &[(Pair, f64)],
+    nominal: &[(RowId, f64)],
+    grad: bool,
+    sc: &mut StepConstraints,
+) {
     p.constraints_with(t, x_prev, x, None, grad, sc);
     shift_by_slack(sc, nominal, -1.0);
     if inherited.is_empty() {
         return;
     }
     let n = p.cfg.collision_substeps as f64;
-    for r in sc.ineq.iter_mut().filter(|r| r.id >= ID_COLLISION_MID) {
-        let (k, pair) = (r.id / ID_COLLISION_MID, r.id % ID_COLLISION_MID);
+    for r in sc.ineq.iter_mut() {
+        let Some((pair, k)) = r.id.interior_pair() else {
+            continue;
+        };
         if let Some(&(_, pen)) = inherited.iter().find(|(q, _)| *q == pair) {
             r.value -= (1.0 - k as f64 / (n + 1.0)) * pen;
         }
-    }
-}
-
-/// Rows that are linear in x_t: the stick's continuity (equality 0) and the joint limits
-/// (inequalities below `ID_GRASP`).
-fn linear_row(id: u32, equality: bool) -> bool {
-    if equality {
-        id == 0
-    } else {
-        id < ID_GRASP
     }
 }
 
@@ -275,12 +336,22 @@ fn linear_row(id: u32, equality: bool) -> bool {
 const EXACT_MARGIN: f64 = 1e-9;
 
 /// Solves step t from `x_prev`, starting at `x_init`.
-pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Tail<'_>, nominal_step: &NominalStep, cfg: &MpcConfig) -> StepResult {
+pub fn one_step(
+    p: &Problem,
+    t: usize,
+    x_prev: &State,
+    x_init: &State,
+    tail: &Tail<'_>,
+    nominal_step: &NominalStep,
+    cfg: &MpcConfig,
+) -> StepResult {
     let mut x = *x_init;
     let mut sc = StepConstraints::default();
-    let settings = DefaultSettingsBuilder::default().verbose(false).max_iter(100).build().expect("clarabel settings");
-    let w = p.velocity_weight(t);
-    let wh = p.cfg.home_weight;
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .max_iter(100)
+        .build()
+        .expect("clarabel settings");
     let mut iterations = 0;
     let mut qp_solved = true;
     let mut trust = cfg.trust;
@@ -291,11 +362,11 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
     for _ in 0..cfg.max_sqp {
         iterations += 1;
         // The objective's gradient and Hessian at x (the cost is quadratic in x_t).
+        let f = p.step_cost(t, x_prev, &x);
         let mut hess: Block = *tail.hessian;
-        let mut grad: State = tail.gradient + tail.hessian * (x - tail.x_star);
+        let grad: State = tail.gradient + tail.hessian * (x - tail.x_star) + f.grad_cur();
         for j in 0..DOF {
-            hess[(j, j)] += 2.0 * (w + wh);
-            grad[j] += 2.0 * w * (x[j] - x_prev[j]) + 2.0 * wh * (x[j] - p.home[j]);
+            hess[(j, j)] += f.hess_cur();
         }
         for k in 0..NX {
             hess[(k, k)] += cfg.gamma;
@@ -304,20 +375,28 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
         rows_at_x = true;
         let qp = ElasticQp::new(&sc, &grad, trust, cfg);
         let pm = csc_upper(qp.nv, &hess);
-        let Ok(mut solver) = DefaultSolver::new(&pm, &qp.q, &qp.a, &qp.b, &qp.cones, settings.clone()) else {
+        let Ok(mut solver) =
+            DefaultSolver::new(&pm, &qp.q, &qp.a, &qp.b, &qp.cones, settings.clone())
+        else {
             qp_solved = false;
             break;
         };
         solver.solve();
-        qp_solved = matches!(solver.solution.status, SolverStatus::Solved | SolverStatus::AlmostSolved);
+        qp_solved = matches!(
+            solver.solution.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        );
         if !qp_solved {
             break;
         }
         let delta = State::from_iterator(solver.solution.x.iter().take(NX).copied());
         // Whether the QP's solution is the step's exact minimiser: its nonlinear rows all
         // strictly inactive at δ, nothing relaxed, the trust box not reached (the stop below).
-        let exact = sc.eq.iter().all(|r| linear_row(r.id, true))
-            && sc.ineq.iter().all(|r| linear_row(r.id, false) || r.value + r.grad.fixed_rows::<NX>(NX).dot(&delta) < -EXACT_MARGIN)
+        let exact = sc.eq.iter().all(|r| r.id.is_linear())
+            && sc.ineq.iter().all(|r| {
+                r.id.is_linear()
+                    || r.value + r.grad.fixed_rows::<NX>(NX).dot(&delta) < -EXACT_MARGIN
+            })
             && solver.solution.x[NX..].iter().all(|s| *s <= 1e-10)
             && delta.amax() < 0.999 * trust;
         // Backtracking on the ℓ1 merit f + V + ρ_h Σ|h| + ρ Σ max(0, g), the QP's own elastic
@@ -362,7 +441,7 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
         // (`sc` holds its rows) is the solution: the cost is quadratic and the QP has its exact
         // Hessian, so the point is a KKT point of the step with the linear rows' multipliers.
         // Another QP would only confirm it (most steps inside a phase end here, after one).
-        if exact && alpha == 1.0 && sc.ineq.iter().all(|r| linear_row(r.id, false) || r.value < 0.0) {
+        if exact && alpha == 1.0 && sc.ineq.iter().all(|r| r.id.is_linear() || r.value < 0.0) {
             break;
         }
     }
@@ -374,9 +453,24 @@ pub fn one_step(p: &Problem, t: usize, x_prev: &State, x_init: &State, tail: &Ta
     }
     let eq_violation = sc.eq.iter().fold(0.0f64, |m, r| m.max(r.value.abs()));
     // Interior collision points of the step are reported apart (beyond their inherited share).
-    let ineq_violation = sc.ineq.iter().filter(|r| r.id < ID_COLLISION_MID).fold(0.0f64, |m, r| m.max(r.value));
-    let interior_violation = sc.ineq.iter().filter(|r| r.id >= ID_COLLISION_MID).fold(0.0f64, |m, r| m.max(r.value));
-    StepResult { x, sqp_iterations: iterations, eq_violation, ineq_violation, interior_violation, qp_solved }
+    let ineq_violation = sc
+        .ineq
+        .iter()
+        .filter(|r| r.id.interior_pair().is_none())
+        .fold(0.0f64, |m, r| m.max(r.value));
+    let interior_violation = sc
+        .ineq
+        .iter()
+        .filter(|r| r.id.interior_pair().is_some())
+        .fold(0.0f64, |m, r| m.max(r.value));
+    StepResult {
+        x,
+        sqp_iterations: iterations,
+        eq_violation,
+        ineq_violation,
+        interior_violation,
+        qp_solved,
+    }
 }
 
 /// One rollout: from x_0, Gaussian noise of `noise_std` on q before every step, then the
@@ -391,30 +485,17 @@ pub struct Rollout {
     pub max_violation: f64,
 }
 
-/// A small deterministic Gaussian generator (SplitMix64 + Box–Muller).
-pub struct Noise(u64);
-
-impl Noise {
-    pub fn new(seed: u64) -> Self {
-        Noise(seed)
-    }
-    fn uniform(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E3779B97F4A7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64
-    }
-    pub fn gaussian(&mut self) -> f64 {
-        let (u1, u2) = (self.uniform().max(1e-300), self.uniform());
-        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
-    }
-}
-
 /// `nominal_steps`: [`NominalStep::all`] of the path.
-pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, nominal_steps: &[NominalStep], noise_std: f64, seed: u64, cfg: &MpcConfig) -> Rollout {
-    let mut noise = Noise::new(seed);
+pub fn rollout(
+    p: &Problem,
+    path: &[State],
+    ctg: &CostToGo,
+    nominal_steps: &[NominalStep],
+    noise_std: f64,
+    seed: u64,
+    cfg: &MpcConfig,
+) -> Rollout {
+    let mut noise = SplitMix64::new(seed);
     let mut x = p.x0;
     let mut steps = Vec::with_capacity(path.len());
     let mut step_ms = Vec::with_capacity(path.len());
@@ -432,7 +513,15 @@ pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, nominal_steps: &[Nom
         let nominal = path[t - 1] - p.prev(path, t);
         let init = xp + nominal;
         let started = std::time::Instant::now();
-        let r = one_step(p, t, &xp, &init, &Tail::of(ctg, path, t), &nominal_steps[t - 1], cfg);
+        let r = one_step(
+            p,
+            t,
+            &xp,
+            &init,
+            &Tail::of(ctg, path, t),
+            &nominal_steps[t - 1],
+            cfg,
+        );
         step_ms.push(started.elapsed().as_secs_f64() * 1e3);
         max_violation = max_violation.max(r.eq_violation).max(r.ineq_violation);
         if t == path.len() {
@@ -442,5 +531,10 @@ pub fn rollout(p: &Problem, path: &[State], ctg: &CostToGo, nominal_steps: &[Nom
         x = r.x;
         steps.push((xp, r));
     }
-    Rollout { steps, step_ms, final_touch_m, max_violation }
+    Rollout {
+        steps,
+        step_ms,
+        final_touch_m,
+        max_violation,
+    }
 }

@@ -16,7 +16,13 @@ pub struct Term<const N: usize, const C: usize = 8> {
     pub jac: SMatrix<f64, N, C>,
 }
 
-fn put_point_jacobian<const N: usize, const C: usize>(jac: &mut SMatrix<f64, N, C>, row: usize, robot: &RobotState, arm: Arm, p: &Vector3<f64>) {
+fn put_point_jacobian<const N: usize, const C: usize>(
+    jac: &mut SMatrix<f64, N, C>,
+    row: usize,
+    robot: &RobotState,
+    arm: Arm,
+    p: &Vector3<f64>,
+) {
     for (j, col) in robot.arm(arm).point_jacobian(7, p).iter().enumerate() {
         for k in 0..3 {
             jac[(row + k, j)] = col[k];
@@ -29,7 +35,10 @@ pub fn touch(robot: &RobotState, arm: Arm, scene: &Scene) -> Term<3> {
     let p = robot.arm(arm).tcp().pos;
     let mut jac = SMatrix::<f64, 3, 8>::zeros();
     put_point_jacobian(&mut jac, 0, robot, arm, &p);
-    Term { value: p - scene.goal(), jac }
+    Term {
+        value: p - scene.goal(),
+        jac,
+    }
 }
 
 /// The point of a held stick at signed position `u` along its axis from the centre (end 1 at
@@ -62,18 +71,35 @@ pub fn touch_stick(robot: &RobotState, arm: Arm, s_m: f64, end1: bool, scene: &S
 ///   not jump when it starts to move with the hand);
 /// - ineq 0–1: |s| ≤ L/2 − margin (the grasp lies on the stick);
 /// - ineq 2: TCP x points towards end 1 (−x_tcp·u ≤ 0), so end 1 stays end 1 once held.
-pub fn grasp(robot: &RobotState, arm: Arm, s_m: f64, scene: &Scene, margin_m: f64) -> (Term<5>, Term<3>) {
+pub fn grasp(
+    robot: &RobotState,
+    arm: Arm,
+    s_m: f64,
+    scene: &Scene,
+    margin_m: f64,
+) -> (Term<5>, Term<3>) {
     let tcp = robot.arm(arm).tcp();
     let st = robot.arm(arm);
     let (sy, cy) = scene.stick_yaw_rad.sin_cos();
     let u = Vector3::new(cy, sy, 0.0);
     let n1 = Vector3::new(-sy, cy, 0.0);
-    let c = Vector3::new(scene.stick_xy_m[0], scene.stick_xy_m[1], scene.stick_radius_m);
+    let c = Vector3::new(
+        scene.stick_xy_m[0],
+        scene.stick_xy_m[1],
+        scene.stick_radius_m,
+    );
     let d = tcp.pos - c;
-    let (x, y, z) = (tcp.rot.column(0).into_owned(), tcp.rot.column(1).into_owned(), tcp.rot.column(2).into_owned());
+    let (x, y, z) = (
+        tcp.rot.column(0).into_owned(),
+        tcp.rot.column(1).into_owned(),
+        tcp.rot.column(2).into_owned(),
+    );
     let jp = st.point_jacobian(7, &tcp.pos);
     let jr = st.rot_jacobian(7);
-    let mut eq = Term { value: SMatrix::<f64, 5, 1>::zeros(), jac: SMatrix::<f64, 5, 8>::zeros() };
+    let mut eq = Term {
+        value: SMatrix::<f64, 5, 1>::zeros(),
+        jac: SMatrix::<f64, 5, 8>::zeros(),
+    };
     eq.value[0] = n1.dot(&d);
     eq.value[1] = d.z;
     eq.value[2] = y.dot(&u);
@@ -89,7 +115,10 @@ pub fn grasp(robot: &RobotState, arm: Arm, s_m: f64, scene: &Scene, margin_m: f6
     }
     eq.jac[(4, 7)] = 1.0;
     let half = 0.5 * scene.stick_length_m - margin_m;
-    let mut ineq = Term { value: SMatrix::<f64, 3, 1>::zeros(), jac: SMatrix::<f64, 3, 8>::zeros() };
+    let mut ineq = Term {
+        value: SMatrix::<f64, 3, 1>::zeros(),
+        jac: SMatrix::<f64, 3, 8>::zeros(),
+    };
     ineq.value[0] = s_m - half;
     ineq.value[1] = -s_m - half;
     ineq.value[2] = -x.dot(&u);
@@ -109,14 +138,32 @@ pub fn grasp(robot: &RobotState, arm: Arm, s_m: f64, scene: &Scene, margin_m: f6
 ///
 /// inequalities (3, ≤ 0): |s_new| ≤ L/2 − margin, and the new TCP x along the stick's
 /// end-1 direction (−x_new·x_old ≤ 0), so that end 1 stays end 1 after the switch.
-pub fn handover(robot: &RobotState, new: Arm, old: Arm, s_old: f64, s_new: f64, scene: &Scene, margin_m: f64) -> (Term<5, 16>, Term<3, 16>) {
+pub fn handover(
+    robot: &RobotState,
+    new: Arm,
+    old: Arm,
+    s_old: f64,
+    s_new: f64,
+    scene: &Scene,
+    margin_m: f64,
+) -> (Term<5, 16>, Term<3, 16>) {
     let (tn, to) = (robot.arm(new).tcp(), robot.arm(old).tcp());
     let hold = held_stick_point(robot, old, s_old, s_new);
     let xo = to.rot.column(0).into_owned();
-    let (xn, yn, zn) = (tn.rot.column(0).into_owned(), tn.rot.column(1).into_owned(), tn.rot.column(2).into_owned());
+    let (xn, yn, zn) = (
+        tn.rot.column(0).into_owned(),
+        tn.rot.column(1).into_owned(),
+        tn.rot.column(2).into_owned(),
+    );
     let jp_new = robot.arm(new).point_jacobian(7, &tn.pos);
-    let (jr_new, jr_old) = (robot.arm(new).rot_jacobian(7), robot.arm(old).rot_jacobian(7));
-    let mut eq = Term { value: SMatrix::<f64, 5, 1>::zeros(), jac: SMatrix::<f64, 5, 16>::zeros() };
+    let (jr_new, jr_old) = (
+        robot.arm(new).rot_jacobian(7),
+        robot.arm(old).rot_jacobian(7),
+    );
+    let mut eq = Term {
+        value: SMatrix::<f64, 5, 1>::zeros(),
+        jac: SMatrix::<f64, 5, 16>::zeros(),
+    };
     let d = tn.pos - hold.value;
     for k in 0..3 {
         eq.value[k] = d[k];
@@ -137,7 +184,10 @@ pub fn handover(robot: &RobotState, new: Arm, old: Arm, s_old: f64, s_new: f64, 
         eq.jac[(4, 7 + j)] = jr_old[j].dot(&xo.cross(&zn));
     }
     let half = 0.5 * scene.stick_length_m - margin_m;
-    let mut ineq = Term { value: SMatrix::<f64, 3, 1>::zeros(), jac: SMatrix::<f64, 3, 16>::zeros() };
+    let mut ineq = Term {
+        value: SMatrix::<f64, 3, 1>::zeros(),
+        jac: SMatrix::<f64, 3, 16>::zeros(),
+    };
     ineq.value[0] = s_new - half;
     ineq.value[1] = -s_new - half;
     ineq.value[2] = -xn.dot(&xo);
@@ -153,7 +203,7 @@ pub fn handover(robot: &RobotState, new: Arm, old: Arm, s_old: f64, s_new: f64, 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use world::kinematics::{fk, q_home, DOF};
+    use world::kinematics::{DOF, fk, q_home};
 
     fn scene() -> Scene {
         Scene::new([0.3, 0.6], [-0.1, 0.3], 0.7, 0.45)
@@ -200,7 +250,11 @@ mod tests {
     /// Central differences of the handover terms over both arms' joints and both s.
     fn check_handover(eq: bool, new: Arm) {
         let sc = scene();
-        let old = if new == Arm::Left { Arm::Right } else { Arm::Left };
+        let old = if new == Arm::Left {
+            Arm::Right
+        } else {
+            Arm::Left
+        };
         let mut q = q_home();
         for (j, v) in q.iter_mut().enumerate() {
             *v += 0.3 * ((j as f64) * 0.7 + 0.2).sin();
@@ -208,13 +262,21 @@ mod tests {
         let (so, sn) = (0.06, -0.08);
         let f = |q: &[f64; DOF], so: f64, sn: f64| {
             let (e, i) = handover(&fk(q), new, old, so, sn, &sc, 0.03);
-            if eq { e.value.as_slice().to_vec() } else { i.value.as_slice().to_vec() }
+            if eq {
+                e.value.as_slice().to_vec()
+            } else {
+                i.value.as_slice().to_vec()
+            }
         };
         let (e, i) = handover(&fk(&q), new, old, so, sn, &sc, 0.03);
         let jac: Vec<Vec<f64>> = if eq {
-            (0..16).map(|c| e.jac.column(c).iter().copied().collect()).collect()
+            (0..16)
+                .map(|c| e.jac.column(c).iter().copied().collect())
+                .collect()
         } else {
-            (0..16).map(|c| i.jac.column(c).iter().copied().collect()).collect()
+            (0..16)
+                .map(|c| i.jac.column(c).iter().copied().collect())
+                .collect()
         };
         let eps = 1e-6;
         let mut worst: f64 = 0.0;
@@ -243,7 +305,10 @@ mod tests {
                 worst = worst.max(((a[r] - b[r]) / (2.0 * eps) - jac[c][r]).abs());
             }
         }
-        assert!(worst < 1e-6, "handover (eq {eq}, new {new:?}): largest Jacobian error {worst:e}");
+        assert!(
+            worst < 1e-6,
+            "handover (eq {eq}, new {new:?}): largest Jacobian error {worst:e}"
+        );
     }
 
     #[test]
@@ -258,7 +323,11 @@ mod tests {
     fn held_stick_ends_agree_with_the_world_model() {
         let robot = fk(&q_home());
         let sc = scene();
-        let held = world::StickPose::Held { arm: Arm::Right, s_m: 0.05, roll_rad: 0.2 };
+        let held = world::StickPose::Held {
+            arm: Arm::Right,
+            s_m: 0.05,
+            roll_rad: 0.2,
+        };
         let (e1, e2) = held.ends(&robot, &sc);
         let half = 0.5 * sc.stick_length_m;
         assert!((held_stick_point(&robot, Arm::Right, 0.05, half).value - e1).norm() < 1e-12);

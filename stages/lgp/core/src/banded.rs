@@ -26,7 +26,10 @@ pub struct BlockCholesky<const N: usize> {
 
 impl<const N: usize> BlockTridiagonal<N> {
     pub fn zeros(blocks: usize) -> Self {
-        Self { diag: vec![SMatrix::zeros(); blocks], lower: vec![SMatrix::zeros(); blocks.saturating_sub(1)] }
+        Self {
+            diag: vec![SMatrix::zeros(); blocks],
+            lower: vec![SMatrix::zeros(); blocks.saturating_sub(1)],
+        }
     }
 
     pub fn blocks(&self) -> usize {
@@ -57,7 +60,8 @@ impl<const N: usize> BlockTridiagonal<N> {
         }
         for (k, l) in self.lower.iter().enumerate() {
             a.view_mut(((k + 1) * N, k * N), (N, N)).copy_from(l);
-            a.view_mut((k * N, (k + 1) * N), (N, N)).copy_from(&l.transpose());
+            a.view_mut((k * N, (k + 1) * N), (N, N))
+                .copy_from(&l.transpose());
         }
         a
     }
@@ -162,7 +166,9 @@ mod tests {
     fn rng(seed: u64) -> impl FnMut() -> f64 {
         let mut state = seed;
         move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
         }
     }
@@ -187,15 +193,23 @@ mod tests {
 
     fn check<const N: usize>(blocks: usize) {
         let a = random::<N>(blocks, 7 + blocks as u64);
-        let b: Vec<SVector<f64, N>> = (0..blocks).map(|k| SVector::from_fn(|i, _| ((k * N + i) as f64 * 0.37).sin())).collect();
+        let b: Vec<SVector<f64, N>> = (0..blocks)
+            .map(|k| SVector::from_fn(|i, _| ((k * N + i) as f64 * 0.37).sin()))
+            .collect();
         let x = a.cholesky().unwrap().solve(&b).unwrap();
         let (xf, bf) = (flatten(&x), flatten(&b));
         let dense = a.to_dense();
         let xd = dense.clone().cholesky().unwrap().solve(&bf);
         let rel = (&xf - &xd).norm() / xd.norm();
         assert!(rel < 1e-8, "{blocks}×{N}: relative difference {rel:e}");
-        assert!((flatten(&a.mul(&x)) - &bf).norm() < 1e-8 * bf.norm().max(1.0), "residual");
-        assert!((&dense * &xf - flatten(&a.mul(&x))).norm() < 1e-9, "mul agrees with the dense matrix");
+        assert!(
+            (flatten(&a.mul(&x)) - &bf).norm() < 1e-8 * bf.norm().max(1.0),
+            "residual"
+        );
+        assert!(
+            (&dense * &xf - flatten(&a.mul(&x))).norm() < 1e-9,
+            "mul agrees with the dense matrix"
+        );
     }
 
     #[test]

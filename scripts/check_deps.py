@@ -1,0 +1,77 @@
+#!/usr/bin/env python3
+"""The workspace's dependency rule (ARCHITECTURE.md), checked on `cargo metadata`.
+
+Arrows point down only. For each workspace crate the rule names the crates it must never
+reach, directly or through any chain of normal, build or dev dependencies. Exits 1 naming
+every offending chain, 0 when the rule holds.
+"""
+import json
+import subprocess
+import sys
+
+IO = {"rerun", "parquet", "arrow", "polars", "tampkit-pipeline", "tampkit-schemas", "tampkit-viz", "tch", "torch-sys"}
+STAGES = {"tampkit-scenes", "tampkit-lgp-stage", "tampkit-mpc-stage", "tampkit-learn"}
+CORES = {"tampkit-world", "tampkit-lgp", "tampkit-mpc"}
+WORKSPACE_UP = STAGES | CORES | {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-reports", "tampkit-pipeline"}
+
+# crate -> crates it must not reach
+RULE = {
+    # Numerical cores: no I/O, no recording, no engine; usable as plain libraries.
+    "tampkit-world": IO | STAGES | {"tampkit-lgp", "tampkit-mpc"},
+    "tampkit-lgp": IO | STAGES | {"tampkit-mpc"},
+    "tampkit-mpc": IO | STAGES,
+    # The schemas know no workspace crate; the engine knows only the schemas.
+    "tampkit-schemas": WORKSPACE_UP | {"tampkit-world"},
+    "tampkit-pipeline": STAGES | CORES | {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-reports", "tampkit-viz"},
+    # Reports read artifacts through the schemas, never a stage.
+    "tampkit-reports": STAGES | CORES,
+    # Stages never reach the binaries or the catalogue; a stage uses only stages above it.
+    "tampkit-scenes": {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-lgp-stage", "tampkit-mpc-stage", "tampkit-lgp", "tampkit-mpc"},
+    "tampkit-lgp-stage": {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-mpc-stage", "tampkit-mpc"},
+    "tampkit-mpc-stage": {"tampkit", "tampkit-worker", "tampkit-catalog"},
+    "tampkit-viz": STAGES | {"tampkit-pipeline", "tampkit-schemas", "tampkit-lgp", "tampkit-mpc"},
+    "tampkit-catalog": {"tampkit", "tampkit-worker"},
+}
+
+
+def main() -> int:
+    meta = json.loads(subprocess.run(
+        ["cargo", "metadata", "--format-version", "1", "--locked"],
+        check=True, capture_output=True, text=True).stdout)
+    names = {p["id"]: p["name"] for p in meta["packages"]}
+    edges = {}
+    for node in meta["resolve"]["nodes"]:
+        edges[node["id"]] = [d["pkg"] for d in node["deps"]]
+    members = {names[i]: i for i in meta["workspace_members"]}
+    missing = sorted(set(RULE) - set(members))
+    if missing:
+        print(f"check_deps: the rule names crates that are not workspace members: {', '.join(missing)}")
+        return 1
+    failures = []
+    for crate, forbidden in sorted(RULE.items()):
+        # Breadth-first over every dependency kind, remembering how each crate was reached.
+        start = members[crate]
+        parent = {start: None}
+        queue = [start]
+        while queue:
+            node = queue.pop(0)
+            for dep in edges.get(node, []):
+                if dep not in parent:
+                    parent[dep] = node
+                    queue.append(dep)
+        for node in parent:
+            if names[node] in forbidden and node != start:
+                chain = []
+                while node is not None:
+                    chain.append(names[node])
+                    node = parent[node]
+                failures.append(f"{crate} must not depend on {chain[0]}: {' -> '.join(reversed(chain))}")
+    for f in failures:
+        print(f"check_deps: {f}")
+    if not failures:
+        print(f"check_deps: the dependency rule holds for {len(RULE)} crates")
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
