@@ -180,10 +180,10 @@ fn run_cmd(
             0
         }
         Err(e) => {
-            if !matches!(e, RunError::Input(_)) {
-                if let Ok(rec) = registry::find(&Store::at(store), "latest") {
-                    print_record(&rec);
-                }
+            if !matches!(e, RunError::Input(_))
+                && let Ok(rec) = registry::find(&Store::at(store), "latest")
+            {
+                print_record(&rec);
             }
             eprintln!("error: {e}");
             e.exit_code() as u8

@@ -61,6 +61,8 @@ pub struct StageReport {
     pub error: Option<String>,
 }
 
+// A stage's state lives in one Vec entry per stage; boxing the artifact would buy nothing.
+#[allow(clippy::large_enum_variant)]
 enum State {
     Pending,
     Running(Box<Active>),
@@ -253,12 +255,12 @@ pub fn execute(
                     in_flight += k;
                 }
                 // A stage with nothing left to run (all resumed) finalizes at once.
-                if let State::Running(active) = &states[i] {
-                    if active.outstanding == 0 {
-                        let s = std::mem::replace(&mut states[i], State::Finished);
-                        states[i] =
-                            finish(&planned[i], plan, store, s, opts, progress, &mut reports[i]);
-                    }
+                if let State::Running(active) = &states[i]
+                    && active.outstanding == 0
+                {
+                    let s = std::mem::replace(&mut states[i], State::Finished);
+                    states[i] =
+                        finish(&planned[i], plan, store, s, opts, progress, &mut reports[i]);
                 }
             }
             if in_flight == 0 {

@@ -7,6 +7,10 @@
 //! [`exec::execute`] compute what is missing, shard by shard; every run leaves a
 //! [`registry::RunRecord`]. This crate knows no concrete stage.
 
+// Config and plan errors carry the file, line, key and allowed range they report; they are
+// built once per bad input, never on a hot path, so their size is not worth a Box.
+#![allow(clippy::result_large_err)]
+
 pub mod config;
 pub mod exec;
 pub mod plan;

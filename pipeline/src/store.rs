@@ -197,6 +197,8 @@ fn sync_dir(dir: &Path) {
 }
 
 /// What the store holds for one stage key.
+// One lookup per stage and run: the size of the artifact variant costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 pub enum Lookup {
     Complete(Artifact),

@@ -6,6 +6,9 @@ use std::collections::BTreeMap;
 use super::{SampleArgs, pct, sampled_problems, solve_pair};
 use crate::cli_common::ExpArgs;
 
+/// Solve times (ms), feasible count, iterations and evaluations of one skeleton length.
+type PerLength = (Vec<f64>, usize, Vec<f64>, Vec<f64>);
+
 pub(super) fn run(exp: &ExpArgs, sample: &SampleArgs) -> u8 {
     let SampleArgs {
         scenes: n,
@@ -18,7 +21,7 @@ pub(super) fn run(exp: &ExpArgs, sample: &SampleArgs) -> u8 {
         Err(code) => return code,
     };
     // Per length: times (ms), feasible count, iterations, evaluations.
-    let mut by_k: BTreeMap<usize, (Vec<f64>, usize, Vec<f64>, Vec<f64>)> = Default::default();
+    let mut by_k: BTreeMap<usize, PerLength> = Default::default();
     for scene in &rows {
         for sk in &skeletons {
             let (p, sol, ms) = match solve_pair(scene, sk, &cfg) {

@@ -99,15 +99,7 @@ pub(crate) fn run(what: Bench, store: &Path) -> u8 {
     }
 }
 
-/// The `q` quantile of `v`, sorting it: the element at the rounded position `q·(len − 1)`, so
-/// that `q` = 0.5 is the median `v[len / 2]`; NaN when `v` is empty.
-fn pct(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
-}
+use ::world::stats::percentile as pct;
 
 /// The scenes, skeletons and LGP settings of an experiment for the single-thread benchmarks:
 /// scenes `from..from + n` of `split` sampled from its distribution (not rendered).

@@ -139,7 +139,7 @@ pub fn recorded(index: u32, n: u32, max: u32) -> bool {
         return false;
     }
     let stride = n.div_ceil(max).max(1);
-    index % stride == 0 && index / stride < max
+    index.is_multiple_of(stride) && index / stride < max
 }
 
 /// The stick's end points in the table plane: (end 1, end 2).

@@ -123,9 +123,8 @@ impl ArmState {
     /// Angular Jacobian columns of frame k.
     pub fn rot_jacobian(&self, k: usize) -> [Vector3<f64>; 7] {
         let mut j = [Vector3::zeros(); 7];
-        for i in 0..=k.min(6) {
-            j[i] = self.axes[i];
-        }
+        let n = k.min(6) + 1;
+        j[..n].copy_from_slice(&self.axes[..n]);
         j
     }
 

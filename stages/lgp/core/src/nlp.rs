@@ -317,7 +317,7 @@ impl Problem {
     /// The action ending at local step t, if t is a phase's last step.
     pub fn end_at(&self, t: usize) -> Option<PhaseEnd> {
         let g = self.offset + t;
-        (g % self.cfg.steps_per_phase == 0)
+        g.is_multiple_of(self.cfg.steps_per_phase)
             .then(|| self.phases[g / self.cfg.steps_per_phase - 1].end)
     }
 
@@ -336,7 +336,7 @@ impl Problem {
     /// Control weight of step t.
     pub fn velocity_weight(&self, t: usize) -> f64 {
         self.cfg.control_weight
-            * if (self.offset + t) % self.cfg.steps_per_phase == 0 {
+            * if (self.offset + t).is_multiple_of(self.cfg.steps_per_phase) {
                 self.cfg.rest_weight
             } else {
                 1.0

@@ -465,7 +465,9 @@ fn solve_restarts(
         let closest = best
             .as_ref()
             .map_or(f64::INFINITY, |b| b.eq_violation.max(b.ineq_violation));
-        if done || !(closest < restart_below) {
+        // A NaN violation counts as far from feasible.
+        let near = closest < restart_below;
+        if done || !near {
             break;
         }
     }

@@ -115,8 +115,8 @@ fn csc_upper(nv: usize, h: &Block) -> CscMatrix<f64> {
 /// never makes it fail) as long as every violated row has its σ; a row the iterate meets
 /// needs none for that, and keeping it hard leaves the step a descent direction of the ℓ1
 /// merit. A narrow band makes a smaller QP but lets a satisfied row's linearisation block the
-/// step that other rows need: on 200 test scenes σ on the violated rows only completes
-/// 96.1 % of the rollouts, a 3 mm band 97.9 % (7 % faster), every row 98.3 %.
+/// step that other rows need, and fewer rollouts complete (`tampkit bench mpc --against
+/// mpc.elastic_band=…` compares).
 struct ElasticQp {
     /// Variables: NX + σ's.
     nv: usize,
@@ -306,6 +306,7 @@ fn shift_by_slack(sc: &mut StepConstraints, nominal: &[(RowId, f64)], sign: f64)
 /// `nominal`: the rows that the nominal step (x*_{t−1}, x*_t) does not meet as the cost-to-go
 /// has them (violated, or inactive with a multiplier), with their values there (see
 /// [`nominal_slack`]); they are held to that level.
+#[allow(clippy::too_many_arguments)] // the step's states, its two shifts and the output buffer
 fn step_constraints(
     p: &Problem,
     t: usize,

@@ -92,10 +92,7 @@ fn kodp_predicts_the_reoptimised_tail_cost() {
             }
         }
     }
-    let pct = |v: &mut Vec<f64>, q: f64| {
-        v.sort_by(f64::total_cmp);
-        v[((v.len() - 1) as f64 * q).round() as usize]
-    };
+    let pct = world::stats::percentile;
     let n = rel_change.len();
     let (m, p90) = (pct(&mut rel_change, 0.5), pct(&mut rel_change, 0.9));
     let (tm, t90) = (pct(&mut rel_total, 0.5), pct(&mut rel_total, 0.9));

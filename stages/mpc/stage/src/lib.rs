@@ -239,9 +239,8 @@ pub fn prepare(
         history: Vec::new(),
         multipliers: row_multipliers(row)?,
     };
-    // A refinement that loses feasibility (not seen) falls back to the stored solution. Where
-    // the LGP's multipliers leave the path far from stationary (a tilt above MAX_TILT: about
-    // 1 % of pairs), one more polish.
+    // A refinement that loses feasibility falls back to the stored solution. Where the LGP's
+    // multipliers leave the path far from stationary (a tilt above MAX_TILT), one more polish.
     let mut r = cfg.refine;
     loop {
         let refined = refine(&problem, &stored, &lgp_cfg.solver, &r);
@@ -268,8 +267,8 @@ pub fn prepare(
 }
 
 /// The largest stationarity residual ([`CostToGo::tilt`]) a cost-to-go is built with before
-/// the solution is polished once more: the LGP's multipliers leave a median of 0.1 and
-/// 1 % of pairs above 1 (up to 4e3, whose noiseless rollouts leave the path by radians).
+/// the solution is polished once more: the few paths whose LGP multipliers leave a tilt above
+/// 1 are far from stationary, and their noiseless rollouts would leave the path.
 pub const MAX_TILT: f64 = 1.0;
 
 /// The transitions of one rollout.
