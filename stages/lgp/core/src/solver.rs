@@ -6,8 +6,8 @@
 //! Merit of the inner problem (PHR form, every term a square, so Gauss–Newton applies):
 //!   Φ(x) = Σ_t f_t + Σ_eq μ (h + λ/2μ)² + Σ_ineq μ max(0, g + κ/2μ)²,
 //! with the updates λ ← λ + 2μh, κ ← max(0, κ + 2μg) and μ ← μ·factor after each inner
-//! solve. Multipliers are kept per step and per row id (a collision pair keeps its id while it
-//! comes and goes with the cull distance). Several initialisations are tried in order, each
+//! solve. Multipliers are kept per step and per row ([`RowId`]: a collision pair keeps its row
+//! while it comes and goes with the cull distance). Several initialisations are tried in order, each
 //! deterministic; the first one that ends feasible is the solution (otherwise the one with the
 //! smallest violation is reported, as infeasible).
 
@@ -118,7 +118,7 @@ pub struct Solution {
     /// Merit evaluations (passes over the path) over every initialisation tried.
     pub evaluations: u32,
     pub history: Vec<IterRecord>,
-    /// Lagrange multipliers at the returned path, per step (index t − 1), sorted by row id:
+    /// Lagrange multipliers at the returned path, per step (index t − 1), sorted by row:
     /// equalities (L = f + λᵀh_eq) and inequalities (κ ≥ 0, non-zero only where active). The
     /// first-order estimates λ + 2μh and max(0, κ + 2μg) of the last penalty; empty for a
     /// skeleton whose keyframes were infeasible.

@@ -100,7 +100,7 @@ fn kodp_predicts_the_reoptimised_tail_cost() {
         "{n} perturbations: relative error of the tail-cost change median {m:.3}, p90 {p90:.3}; of the tail cost median {tm:.1e}, p90 {t90:.1e}"
     );
     assert!(n >= 20, "only {n} comparisons");
-    // The bound (5 % median, 15 % p90) on the tail cost itself is met by orders of
+    // The bound (5 % median, 15 % p90) on the tail cost itself is met by orders of
     // magnitude; the stricter measure is the change of the tail cost.
     assert!(tm < 0.05 && t90 < 0.15, "tail cost: median {tm}, p90 {t90}");
     assert!(

@@ -218,7 +218,7 @@ pub struct Prepared {
 }
 
 /// Rebuilds a `solutions` row's problem and path, refines it and computes its cost-to-go.
-/// None when the cost-to-go's blocks are not positive definite (never seen so far).
+/// None when the cost-to-go's blocks are not positive definite.
 pub fn prepare(
     scene: &SceneRow,
     skeleton: &schemas::skeletons::SkeletonRow,
