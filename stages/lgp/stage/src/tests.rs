@@ -190,6 +190,16 @@ fn a_scene_that_needs_a_handover_places_the_first_grasp_for_the_second_arm() {
     );
 }
 
+/// Asserts that an error message names each of `parts`.
+fn assert_names(err: &str, parts: &[&str]) {
+    for part in parts {
+        assert!(
+            err.contains(part),
+            "the error does not name `{part}`: {err}"
+        );
+    }
+}
+
 /// An artifact holding one `solutions` file, as the store would hand it to a reader.
 fn artifact_with(dir: &std::path::Path, name: &str) -> pipeline::store::Artifact {
     let (bytes, blake3) = pipeline::store::hash_file(&dir.join(name)).unwrap();
@@ -263,17 +273,15 @@ fn solutions_of_another_capsule_order_are_refused() {
     let err = crate::read_solutions(&artifact_with(dir.path(), "old-00000.parquet"))
         .unwrap_err()
         .to_string();
-    for part in [
-        "old-00000.parquet",
-        "tampkit.row_catalogue",
-        "L.link4 L.link3",
-        "L.link3 L.link4",
-    ] {
-        assert!(
-            err.contains(part),
-            "the error does not name `{part}`: {err}"
-        );
-    }
+    assert_names(
+        &err,
+        &[
+            "old-00000.parquet",
+            "tampkit.row_catalogue",
+            "L.link4 L.link3",
+            "L.link3 L.link4",
+        ],
+    );
 }
 
 /// A label that names no row of this build (a renamed capsule) is an error naming the
@@ -302,15 +310,13 @@ fn a_label_of_no_row_is_an_error_naming_the_file() {
     let err = crate::read_solutions(&artifact_with(dir.path(), "val-00000.parquet"))
         .unwrap_err()
         .to_string();
-    for part in [
-        "val-00000.parquet",
-        "val scene 0 skeleton 0",
-        "collision.L.link3b~stick",
-        "no body `L.link3b`",
-    ] {
-        assert!(
-            err.contains(part),
-            "the error does not name `{part}`: {err}"
-        );
-    }
+    assert_names(
+        &err,
+        &[
+            "val-00000.parquet",
+            "val scene 0 skeleton 0",
+            "collision.L.link3b~stick",
+            "no body `L.link3b`",
+        ],
+    );
 }
