@@ -9,8 +9,11 @@ import json
 import subprocess
 import sys
 
-IO = {"rerun", "parquet", "arrow", "polars", "tampkit-pipeline", "tampkit-schemas", "tampkit-viz", "tch", "torch-sys"}
+# I/O and recording crates, by name or by family prefix (arrow-*, polars-*, re_*, …).
+IO = {"rerun", "parquet", "tampkit-pipeline", "tampkit-schemas", "tampkit-viz", "tch", "torch-sys"}
+IO_PREFIXES = ("arrow", "polars", "re_", "parquet", "rerun", "torch", "mcap")
 STAGES = {"tampkit-scenes", "tampkit-lgp-stage", "tampkit-mpc-stage", "tampkit-learn"}
+BINARIES = {"tampkit", "tampkit-worker", "tampkit-catalog"}
 CORES = {"tampkit-world", "tampkit-lgp", "tampkit-mpc"}
 WORKSPACE_UP = STAGES | CORES | {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-reports", "tampkit-pipeline"}
 
@@ -26,9 +29,10 @@ RULE = {
     # Reports read artifacts through the schemas, never a stage.
     "tampkit-reports": STAGES | CORES,
     # Stages never reach the binaries or the catalogue; a stage uses only stages above it.
-    "tampkit-scenes": {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-lgp-stage", "tampkit-mpc-stage", "tampkit-lgp", "tampkit-mpc"},
-    "tampkit-lgp-stage": {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-mpc-stage", "tampkit-mpc"},
-    "tampkit-mpc-stage": {"tampkit", "tampkit-worker", "tampkit-catalog"},
+    "tampkit-scenes": BINARIES | {"tampkit-lgp-stage", "tampkit-mpc-stage", "tampkit-lgp", "tampkit-mpc", "tampkit-learn", "tampkit-reports"},
+    "tampkit-lgp-stage": BINARIES | {"tampkit-mpc-stage", "tampkit-mpc", "tampkit-learn", "tampkit-reports"},
+    "tampkit-mpc-stage": BINARIES | {"tampkit-learn", "tampkit-reports"},
+    "tampkit-learn": BINARIES | {"tampkit-reports"},
     "tampkit-viz": STAGES | {"tampkit-pipeline", "tampkit-schemas", "tampkit-lgp", "tampkit-mpc"},
     "tampkit-catalog": {"tampkit", "tampkit-worker"},
 }
@@ -43,7 +47,8 @@ def main() -> int:
     for node in meta["resolve"]["nodes"]:
         edges[node["id"]] = [d["pkg"] for d in node["deps"]]
     members = {names[i]: i for i in meta["workspace_members"]}
-    missing = sorted(set(RULE) - set(members))
+    workspace_names = {n for rule in RULE.values() for n in rule if n.startswith("tampkit")}
+    missing = sorted((set(RULE) | workspace_names) - set(members))
     if missing:
         print(f"check_deps: the rule names crates that are not workspace members: {', '.join(missing)}")
         return 1
@@ -60,7 +65,9 @@ def main() -> int:
                     parent[dep] = node
                     queue.append(dep)
         for node in parent:
-            if names[node] in forbidden and node != start:
+            name = names[node]
+            io_family = forbidden is not None and IO <= forbidden and name.startswith(IO_PREFIXES)
+            if node != start and (name in forbidden or io_family):
                 chain = []
                 while node is not None:
                     chain.append(names[node])

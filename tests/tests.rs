@@ -536,7 +536,10 @@ fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
         .bool()
         .unwrap()
         .num_trues();
-    println!(
+    // The noisy rollouts complete their skeletons (about 98 % on the test split; 90 % leaves
+    // room for two failures among these 21).
+    assert!(
+        completed * 10 >= 9 * rollouts.height(),
         "{completed}/{} rollouts completed, {steps} transitions",
         rollouts.height()
     );
@@ -723,6 +726,20 @@ fn bad_inputs_are_exit_2_with_a_clear_message_and_write_nothing() {
             "scenes.goal_x",
             "out of range",
             "-1.15 ≤ lo ≤ hi ≤ 1.15",
+        ],
+    );
+    let no_rollouts = sb.experiment(
+        "no_rollouts.toml",
+        "[scenes]\ntrain = 2\n\n[mpc]\nrollouts = 0\n",
+    );
+    assert_bad_input(
+        &sb,
+        &["run", no_rollouts.to_str().unwrap()],
+        &[
+            "no_rollouts.toml:5",
+            "mpc.rollouts",
+            "out of range",
+            "1 ≤ rollouts",
         ],
     );
     assert_bad_input(

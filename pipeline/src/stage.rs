@@ -257,7 +257,7 @@ pub fn read_table<T>(
     decode: impl Fn(&schemas::RecordBatch) -> schemas::Result<Vec<T>>,
 ) -> Result<Vec<T>, StageError> {
     let mut out = Vec::new();
-    for f in artifact.files_ending(".parquet") {
+    for f in artifact.table_files("") {
         out.extend(read_file(artifact, &f.name, def, &decode)?);
     }
     Ok(out)

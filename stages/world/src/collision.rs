@@ -1,6 +1,6 @@
 //! The collision model: capsules per link group, the table top, the stick and the goal
 //! button, with signed distances and their gradients with respect to q (14) and the stick's
-//! attachment parameters g = (s, φ) (see [`crate::scene::Attachment`]).
+//! attachment parameter s of a held stick (see [`crate::scene::StickPose`]).
 //!
 //! Capsule geometry (segment end points in link frames, radii) approximates the Panda's
 //! collision capsules of rai's `panda.g`: one per link group, plus palm and two fingers.

@@ -88,9 +88,13 @@ fn every_jacobian_matches_central_differences() {
             }
             let fd_phi = (phi(&sp).0 - phi(&sm).0) / (2.0 * eps);
             worst = worst.max((fd_phi - jphi.column(j)).abs().max());
-            // The other arm's frames do not move.
+            // The other arm's frames do not move (its Jacobian holds no column for joint j).
             let other = 1 - arm;
-            assert_eq!(jac.pos[other][7][j % 7], jac.pos[other][7][j % 7]);
+            for k in 0..8 {
+                let (fp, fm) = (&sp.arms[other].frames[k], &sm.arms[other].frames[k]);
+                let moved = (fp.pos - fm.pos).norm() + (fp.rot - fm.rot).norm();
+                assert_eq!(moved, 0.0, "joint {j} moves frame {k} of the other arm");
+            }
         }
     }
     assert!(worst < 1e-6, "largest Jacobian error {worst:e}");

@@ -26,7 +26,7 @@ use world::kinematics::{Arm, DOF, RobotState, fk, q_home, q_limits};
 use world::scene::{Scene, StickPose};
 
 use crate::logic::Geometric;
-use crate::rows::RowId;
+use crate::rows::{GRASP_EQ, GRASP_INEQ, RowId, TOUCH_EQ};
 use crate::terms;
 
 /// Variables per step: q (14) and the grasp parameter s.
@@ -248,7 +248,7 @@ impl Problem {
     }
 
     /// The program of skeleton `index` of the search up to length 3 (`logic::skeletons`) in
-    /// `scene`: the tests' and benchmarks' way to a problem without the stage's tables.
+    /// `scene`: the tests' way to a problem without the stage's tables.
     pub fn of_skeleton(scene: Scene, index: usize, cfg: NlpConfig) -> Self {
         let d = crate::logic::domain();
         let sk = &crate::logic::skeletons(&d, 3)[index];
@@ -591,7 +591,7 @@ impl Problem {
             PhaseEnd::Touch(arm) => {
                 let term = terms::touch(robot, arm, &self.scene);
                 out.touch_distance_m = Some(term.value.norm());
-                for k in 0..3 {
+                for k in 0..TOUCH_EQ {
                     let mut g = Grad2::zeros();
                     put(
                         &mut g,
@@ -612,7 +612,7 @@ impl Problem {
                     .expect("checked by phases()");
                 let term = terms::touch_stick(robot, arm, xp[S], end1, &self.scene);
                 out.touch_distance_m = Some(term.value.norm());
-                for k in 0..3 {
+                for k in 0..TOUCH_EQ {
                     let row: Vec<f64> = term.jac.row(k).iter().copied().collect();
                     let mut g = Grad2::zeros();
                     put(&mut g, arm, &row);
@@ -628,7 +628,7 @@ impl Problem {
             PhaseEnd::Grasp { arm, from: None } => {
                 let (eq, ineq) =
                     terms::grasp(robot, arm, x[S], &self.scene, self.cfg.grasp_margin_m);
-                for k in 0..5 {
+                for k in 0..GRASP_EQ {
                     let row: Vec<f64> = eq.jac.row(k).iter().copied().collect();
                     let mut g = Grad2::zeros();
                     put(&mut g, arm, &row);
@@ -640,7 +640,7 @@ impl Problem {
                         prev: false,
                     });
                 }
-                for k in 0..3 {
+                for k in 0..GRASP_INEQ {
                     let row: Vec<f64> = ineq.jac.row(k).iter().copied().collect();
                     let mut g = Grad2::zeros();
                     put(&mut g, arm, &row);
@@ -674,7 +674,7 @@ impl Problem {
                     g[NX + S] = jac[15];
                     (value, g, jac[14] != 0.0)
                 };
-                for k in 0..5 {
+                for k in 0..GRASP_EQ {
                     let (value, grad, prev) =
                         rows(eq.value[k], eq.jac.row(k).iter().copied().collect());
                     out.eq.push(Row {
@@ -684,7 +684,7 @@ impl Problem {
                         prev,
                     });
                 }
-                for k in 0..3 {
+                for k in 0..GRASP_INEQ {
                     let (value, grad, prev) =
                         rows(ineq.value[k], ineq.jac.row(k).iter().copied().collect());
                     out.ineq.push(Row {

@@ -35,6 +35,12 @@ pub enum RowId {
 }
 
 const AXES: [&str; 3] = ["x", "y", "z"];
+/// Equalities of a grasp or handover (`terms::grasp`, `terms::handover`).
+pub const GRASP_EQ: usize = 5;
+/// Inequalities of a grasp or handover.
+pub const GRASP_INEQ: usize = 3;
+/// Equalities of a touch (TCP or stick end at the goal).
+pub const TOUCH_EQ: usize = 3;
 
 impl RowId {
     /// Whether the row is an equality (else an inequality in ≤ 0 form).
@@ -75,8 +81,19 @@ impl RowId {
         self.to_string()
     }
 
-    /// Reads a label back; the error names what in it is not a row of this build.
+    /// Reads a label back; the error names what in it is not a row of this build. Only the
+    /// form [`RowId::label`] writes is accepted (no `+1`, `q04` or other spellings).
     pub fn parse(label: &str) -> Result<RowId, String> {
+        let id = Self::parse_any(label)?;
+        if id.label() != label {
+            return Err(format!(
+                "row label `{label}`: not in its written form `{id}`"
+            ));
+        }
+        Ok(id)
+    }
+
+    fn parse_any(label: &str) -> Result<RowId, String> {
         let bad = |why: &str| format!("row label `{label}`: {why}");
         let index = |s: &str, n: usize, what: &str| -> Result<u8, String> {
             s.parse::<u8>()
@@ -244,7 +261,9 @@ pub fn catalogue_of(capsules: &[&str]) -> String {
             .join(" ")
     };
     format!(
-        "rows 1; continuity; touch x y z; grasp eq0-4 ineq0-2; limits L.q1-7 R.q1-7; bodies {} {} stick goal table",
+        "rows 1; continuity; touch x y z; grasp eq0-{} ineq0-{}; limits L.q1-7 R.q1-7; bodies {} {} stick goal table",
+        GRASP_EQ - 1,
+        GRASP_INEQ - 1,
         arm("L"),
         arm("R")
     )
@@ -309,6 +328,9 @@ mod tests {
             ("grasp.eq5", "grasp equality"),
             ("touch.w", "axis"),
             ("spring", "unknown kind"),
+            ("grasp.eq+1", "written form"),
+            ("limit.L.q04.upper", "written form"),
+            ("collision.L.link3~stick@01", "written form"),
         ] {
             let e = RowId::parse(label).unwrap_err();
             assert!(e.contains(label) && e.contains(what), "{label}: {e}");

@@ -104,3 +104,39 @@ fn every_constraint_row_gradient_matches_central_differences() {
     assert!(checked > 20_000, "only {checked} entries checked");
     assert!(kinks * 100 < checked, "{kinks} kinks of {checked}");
 }
+
+/// The step cost's gradient and Hessian against central differences of its value and of its
+/// gradient, at a rest step (phase end) and an ordinary one, with every joint and s moved.
+#[test]
+fn the_step_cost_derivatives_match_central_differences() {
+    let scene = Scene::new([0.1, 0.45], [-0.05, 0.25], 0.6, 0.5);
+    let mut p = problem(scene, 4);
+    p.cfg.steps_per_phase = 3;
+    let path = wiggled_path(&p, 0.2);
+    let eps = 1e-6;
+    let mut worst: f64 = 0.0;
+    for t in [2, 3] {
+        let (xp, x) = (*p.prev(&path, t), path[t - 1]);
+        let f = p.step_cost(t, &xp, &x);
+        let h = f.hessian();
+        for v in 0..2 * nlp::NX {
+            let moved = |d: f64| {
+                let (mut a, mut b) = (xp, x);
+                if v < nlp::NX {
+                    a[v] += d
+                } else {
+                    b[v - nlp::NX] += d
+                }
+                p.step_cost(t, &a, &b)
+            };
+            let (fp, fm) = (moved(eps), moved(-eps));
+            worst = worst.max(((fp.value - fm.value) / (2.0 * eps) - f.grad[v]).abs());
+            for u in 0..2 * nlp::NX {
+                worst = worst.max(((fp.grad[u] - fm.grad[u]) / (2.0 * eps) - h[(u, v)]).abs());
+            }
+        }
+        assert_eq!(f.value, p.cost(t, &xp, &x));
+        assert!(f.grad.norm() > 0.0 && h.norm() > 0.0);
+    }
+    assert!(worst < 1e-6, "largest derivative error {worst:e}");
+}

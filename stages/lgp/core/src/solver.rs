@@ -795,12 +795,15 @@ mod tests {
     use crate::solve_tests::{problem, wiggled_path};
     use world::Scene;
 
-    /// The exported multipliers make the Lagrangian stationary at feasible solutions:
-    /// ‖∇f + Σλ∇h + Σκ∇g‖∞ is small against ‖∇f‖∞, for every feasible skeleton of a scene.
+    /// The exported multipliers nearly make the Lagrangian stationary at feasible solutions
+    /// (‖∇f + Σλ∇h + Σκ∇g‖∞ below half of ‖∇f‖∞ for every feasible skeleton of a scene, a
+    /// twentieth at the median), and polished from them, to 1 % of ‖∇f‖∞.
     #[test]
     fn exported_multipliers_make_the_lagrangian_stationary() {
         let scene = Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45);
         let mut checked = 0;
+        // ‖∇L‖∞ / ‖∇f‖∞ with the multipliers the solver exports (before any polish).
+        let mut exported = Vec::new();
         for k in 0..10 {
             let p = problem(scene, k);
             let s = solve(&p, &SolverConfig::default(), 3);
@@ -815,6 +818,14 @@ mod tests {
             };
             let (gl, gf) = lagrangian_gradient(&p, &s.path, &s.multipliers);
             let (l0, f0) = (norm(&gl), norm(&gf));
+            // The solver stops as soon as the path is feasible, so the exported multipliers
+            // leave a residual; they must still account for most of the cost's gradient
+            // (zero or wrong-signed multipliers leave all of it, a ratio of 1 or more).
+            assert!(
+                l0 < 0.5 * f0,
+                "skeleton {k}: exported multipliers leave ∇L {l0:e} against ∇f {f0:e}"
+            );
+            exported.push(l0 / f0);
             // The LGP solver stops as soon as it is feasible; polished, the multipliers make
             // the Lagrangian stationary.
             let polished = polish(&p, &SolverConfig::default(), &s, 1e3, 3, 50);
@@ -835,6 +846,11 @@ mod tests {
             );
         }
         assert!(checked >= 3, "only {checked} feasible skeletons");
+        let median = world::stats::percentile(&mut exported, 0.5);
+        assert!(
+            median < 0.05,
+            "median ‖∇L‖/‖∇f‖ of the exported multipliers {median}"
+        );
     }
 
     /// The normal equations' gradient Jᵀρ is half the merit's gradient: checked against

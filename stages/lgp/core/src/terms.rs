@@ -8,6 +8,8 @@ use nalgebra::{SMatrix, Vector3};
 use world::kinematics::{Arm, RobotState};
 use world::scene::Scene;
 
+use crate::rows::{GRASP_EQ, GRASP_INEQ, TOUCH_EQ};
+
 /// A vector-valued term: value (N) and Jacobian (N × C; by default C = 8: the arm's 7 joints,
 /// then s).
 #[derive(Debug, Clone, PartialEq)]
@@ -31,7 +33,7 @@ fn put_point_jacobian<const N: usize, const C: usize>(
 }
 
 /// touch(arm): the TCP at the goal, h = p_tcp − goal (3 equalities).
-pub fn touch(robot: &RobotState, arm: Arm, scene: &Scene) -> Term<3> {
+pub fn touch(robot: &RobotState, arm: Arm, scene: &Scene) -> Term<TOUCH_EQ> {
     let p = robot.arm(arm).tcp().pos;
     let mut jac = SMatrix::<f64, 3, 8>::zeros();
     put_point_jacobian(&mut jac, 0, robot, arm, &p);
@@ -56,7 +58,13 @@ pub fn held_stick_point(robot: &RobotState, arm: Arm, s_m: f64, u_m: f64) -> Ter
 }
 
 /// touchStick(end): the held stick's end at the goal (3 equalities).
-pub fn touch_stick(robot: &RobotState, arm: Arm, s_m: f64, end1: bool, scene: &Scene) -> Term<3> {
+pub fn touch_stick(
+    robot: &RobotState,
+    arm: Arm,
+    s_m: f64,
+    end1: bool,
+    scene: &Scene,
+) -> Term<TOUCH_EQ> {
     let half = 0.5 * scene.stick_length_m;
     let mut t = held_stick_point(robot, arm, s_m, if end1 { half } else { -half });
     t.value -= scene.goal();
@@ -77,7 +85,7 @@ pub fn grasp(
     s_m: f64,
     scene: &Scene,
     margin_m: f64,
-) -> (Term<5>, Term<3>) {
+) -> (Term<GRASP_EQ>, Term<GRASP_INEQ>) {
     let tcp = robot.arm(arm).tcp();
     let st = robot.arm(arm);
     let (sy, cy) = scene.stick_yaw_rad.sin_cos();
@@ -146,7 +154,7 @@ pub fn handover(
     s_new: f64,
     scene: &Scene,
     margin_m: f64,
-) -> (Term<5, 16>, Term<3, 16>) {
+) -> (Term<GRASP_EQ, 16>, Term<GRASP_INEQ, 16>) {
     let (tn, to) = (robot.arm(new).tcp(), robot.arm(old).tcp());
     let hold = held_stick_point(robot, old, s_old, s_new);
     let xo = to.rot.column(0).into_owned();

@@ -381,8 +381,11 @@ pub fn row_multipliers(row: &SolutionRow) -> Result<solver::Multipliers, String>
         || row.multiplier_row.len() != row.multiplier.len()
     {
         return Err(format!(
-            "{}: multiplier columns of different lengths",
-            what()
+            "{}: multiplier columns of different lengths (steps {}, rows {}, values {})",
+            what(),
+            row.multiplier_step.len(),
+            row.multiplier_row.len(),
+            row.multiplier.len()
         ));
     }
     let mut m = solver::Multipliers {
@@ -411,8 +414,16 @@ pub fn row_multipliers(row: &SolutionRow) -> Result<solver::Multipliers, String>
             m.ineq[i].push((id, *v))
         }
     }
-    for v in m.eq.iter_mut().chain(m.ineq.iter_mut()) {
+    for (i, v) in m.eq.iter_mut().chain(m.ineq.iter_mut()).enumerate() {
         v.sort_by_key(|e| e.0);
+        if let Some(w) = v.windows(2).find(|w| w[0].0 == w[1].0) {
+            return Err(format!(
+                "{}: two multipliers of `{}` at step {}",
+                what(),
+                w[0].0,
+                i % n + 1
+            ));
+        }
     }
     Ok(m)
 }

@@ -202,7 +202,7 @@ fn penetrations(p: &Problem, t: usize, x: &State) -> Vec<(Pair, f64)> {
 }
 
 /// What step t's one-step problem takes from the nominal path; a function of the path and its
-/// multipliers alone, computed once per solution (with its cost-to-go, `stage::prepare`).
+/// multipliers alone, computed once per solution (with its cost-to-go, `mpc_stage::prepare`).
 #[derive(Debug, Clone, Default)]
 pub struct NominalStep {
     /// The penetrations of the nominal x*_{t−1} (which may itself sit at d < margin: a stick

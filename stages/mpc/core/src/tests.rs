@@ -100,9 +100,8 @@ fn kodp_predicts_the_reoptimised_tail_cost() {
         "{n} perturbations: relative error of the tail-cost change median {m:.3}, p90 {p90:.3}; of the tail cost median {tm:.1e}, p90 {t90:.1e}"
     );
     assert!(n >= 20, "only {n} comparisons");
-    // The bound (5 % median, 15 % p90) on the tail cost itself is met by orders of
-    // magnitude; the stricter measure is the change of the tail cost.
-    assert!(tm < 0.05 && t90 < 0.15, "tail cost: median {tm}, p90 {t90}");
+    // The claim is on the change of the tail cost: a bound on the tail cost itself holds for
+    // any model that gets V_t(x*_{t−1}) right, whatever it predicts for the perturbation.
     assert!(
         m < 0.05 && p90 < 0.15,
         "tail-cost change: median {m}, p90 {p90}"
@@ -212,10 +211,9 @@ fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
             );
         }
     }
-    times.sort_by(f64::total_cmp);
     println!(
         "{completed}/{pairs} noisy rollouts completed; noiseless deviation ≤ {worst_dev:.1e} rad; median time per step {:.3} ms",
-        times[times.len() / 2]
+        world::stats::percentile(&mut times, 0.5)
     );
     assert!(pairs >= 6);
     assert!(

@@ -90,10 +90,10 @@ fn params() -> Vec<ParamSpec> {
     vec![
         ParamSpec::int(
             "rollouts",
-            0,
+            1,
             10_000,
             1,
-            "noisy rollouts per feasible scene × skeleton",
+            "noisy rollouts per feasible scene × skeleton (the stage exists to make them)",
         ),
         ParamSpec::float(
             "noise_std",
@@ -512,8 +512,8 @@ impl Stage for Mpc {
                     message: format!("no skeleton {}", row.skeleton),
                 })?;
             let pre = prepare(scene, sk, row, &lgp_cfg, &cfg).map_err(|e| StageError::Input {
-                artifact: "skeletons".into(),
-                message: e,
+                artifact: "lgp".into(),
+                message: format!("{name}: {e}"),
             })?;
             let Some(pre) = pre else {
                 return Err(StageError::failed(
