@@ -32,6 +32,10 @@ pub(crate) enum Bench {
         exp: ExpArgs,
         #[command(flatten)]
         sample: SampleArgs,
+        /// A second configuration (lgp.KEY=VALUE, repeatable) solved on the same pairs, the
+        /// two interleaved in one process; both tables and how they differ are printed.
+        #[arg(long, value_name = "KEY=VALUE")]
+        against: Vec<String>,
     },
     /// The MPC on one thread: every feasible skeleton of N sampled scenes solved by LGP, then
     /// refined, its cost-to-go computed and `mpc.rollouts` noisy rollouts run with the
@@ -88,7 +92,11 @@ pub(crate) struct SampleArgs {
 pub(crate) fn run(what: Bench, store: &Path) -> u8 {
     match what {
         Bench::World { size } => world::run(size),
-        Bench::Lgp { exp, sample } => lgp::run(&exp, &sample),
+        Bench::Lgp {
+            exp,
+            sample,
+            against,
+        } => lgp::run(&exp, &sample, &against),
         Bench::Mpc {
             exp,
             sample,

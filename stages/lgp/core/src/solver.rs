@@ -47,6 +47,29 @@ pub struct SolverConfig {
     /// Further initialisations are tried only while the best violation so far is below this:
     /// restarts help with local minima near feasibility, not with a goal far out of reach.
     pub restart_below: f64,
+    /// Which feasible path of the initialisations is the solution.
+    pub select: Select,
+}
+
+/// Which feasible path of a problem's initialisations the solver reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Select {
+    /// The first initialisation that ends feasible (the others are not tried).
+    First,
+    /// The cheapest of every initialisation that ends feasible (all are tried).
+    Cheapest,
+}
+
+impl Select {
+    pub const NAMES: [&'static str; 2] = ["first", "cheapest"];
+
+    pub fn parse(s: &str) -> Option<Select> {
+        match s {
+            "first" => Some(Select::First),
+            "cheapest" => Some(Select::Cheapest),
+            _ => None,
+        }
+    }
 }
 
 impl Default for SolverConfig {
@@ -67,6 +90,7 @@ impl Default for SolverConfig {
             stall_after: 3,
             stall_ratio: 0.8,
             restart_below: 0.05,
+            select: Select::First,
         }
     }
 }
@@ -381,8 +405,10 @@ pub fn initial_path(problem: &Problem, cfg: &SolverConfig, seed: u64, init: usiz
 /// s held within each mode), and further initialisations are home plus seeded noise.
 pub fn solve(problem: &Problem, cfg: &SolverConfig, seed: u64) -> Solution {
     let kp = problem.keyframe_problem();
+    // The keyframes only initialise the path: the first feasible ones will do.
     let kcfg = SolverConfig {
         inits: cfg.keyframe_inits,
+        select: Select::First,
         ..cfg.clone()
     };
     let key = solve_restarts(
@@ -435,8 +461,9 @@ pub fn solve(problem: &Problem, cfg: &SolverConfig, seed: u64) -> Solution {
     s
 }
 
-/// Runs initialisations in order until one is feasible, while the best violation so far is
-/// below `restart_below`; returns the best solution (feasible first, then by violation).
+/// Runs initialisations in order while the best violation so far is below `restart_below`,
+/// until one is feasible (`Select::First`) or through all of them (`Select::Cheapest`);
+/// returns the best solution (feasible first, then by violation, feasible ones by cost).
 fn solve_restarts(
     problem: &Problem,
     cfg: &SolverConfig,
@@ -455,7 +482,7 @@ fn solve_restarts(
             None => true,
             Some(b) => rank(&s) < rank(b),
         };
-        let done = s.status == Status::Feasible;
+        let done = s.status == Status::Feasible && cfg.select == Select::First;
         if better {
             best = Some(s);
         } else if let Some(b) = best.as_mut() {
@@ -474,14 +501,19 @@ fn solve_restarts(
     best.expect("at least one initialisation")
 }
 
-/// Orders solutions: feasible first, then by violation, then by cost.
+/// Orders solutions: feasible first (among them by cost alone: every one is within
+/// tolerance), then by violation, then by cost.
 fn rank(s: &Solution) -> (u8, f64, f64) {
     let status = match s.status {
         Status::Feasible => 0,
         Status::Infeasible => 1,
         Status::Numerical => 2,
     };
-    let v = s.eq_violation.max(s.ineq_violation);
+    let v = if s.status == Status::Feasible {
+        0.0
+    } else {
+        s.eq_violation.max(s.ineq_violation)
+    };
     (
         status,
         if v.is_finite() { v } else { f64::MAX },

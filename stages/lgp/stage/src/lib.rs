@@ -28,7 +28,7 @@ use world::kinematics::{DOF, fk};
 use lgp::logic::{self, Geometric};
 use lgp::nlp::{self, NlpConfig, PhaseEnd, Problem, S, State};
 use lgp::rows::{self, RowId};
-use lgp::solver::{self, Solution, SolverConfig, Status};
+use lgp::solver::{self, Select, Solution, SolverConfig, Status};
 
 pub struct Lgp;
 
@@ -69,6 +69,13 @@ impl LgpConfig {
                 stall_after: c.usize("stall_after")?,
                 stall_ratio: c.float("stall_ratio")?,
                 restart_below: c.float("restart_below")?,
+                select: {
+                    let name = c.str("select")?;
+                    Select::parse(name).ok_or_else(|| StageError::Config {
+                        stage: "lgp".into(),
+                        message: format!("select = `{name}`: not one of {:?}", Select::NAMES),
+                    })?
+                },
             },
             cost_scale: c.float("cost_scale")?,
         })
@@ -234,6 +241,12 @@ fn params() -> Vec<ParamSpec> {
             s.restart_below,
             "further initialisations only while the best violation is below this",
         ),
+        ParamSpec::choice(
+            "select",
+            &Select::NAMES,
+            "first",
+            "the reported path: the first feasible initialisation, or the cheapest feasible of all",
+        ),
         ParamSpec::float("cost_scale", 1e-6, 1e6, 1.0, "z* = exp(−V_1*/cost_scale)"),
         ParamSpec::int(
             "record",
@@ -367,8 +380,8 @@ pub fn flatten_multipliers(m: &solver::Multipliers) -> Vec<(u32, RowId, f64)> {
     out
 }
 
-/// The multipliers of a row, per step; an error names the row and the label or step that is
-/// not one of this build's rows of its path.
+/// The multipliers of a row, per step; an error names the solution and what is wrong: a label
+/// that is no row of this build, a step outside the path, or a row given twice at one step.
 pub fn row_multipliers(row: &SolutionRow) -> Result<solver::Multipliers, String> {
     let n = row.steps as usize;
     let what = || {
