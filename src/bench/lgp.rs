@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use super::{SampleArgs, pct, sampled_problems, solve_pair};
+use super::{SampleArgs, against_exp, pct, sampled_problems, solve_pair};
 use crate::cli_common::ExpArgs;
 
 /// Solve times (ms), feasible count, iterations and evaluations of one skeleton length.
@@ -41,13 +41,9 @@ pub(super) fn run(exp: &ExpArgs, sample: &SampleArgs, against: &[String]) -> u8 
     };
     let mut arms = vec![arm("base".into(), cfg)];
     if !against.is_empty() {
-        if let Some(bad) = against.iter().find(|o| !o.starts_with("lgp.")) {
-            eprintln!("error: --against {bad}: only lgp.* keys can differ");
-            return 2;
-        }
-        let alt = ExpArgs {
-            experiment: exp.experiment.clone(),
-            overrides: exp.overrides.iter().chain(against).cloned().collect(),
+        let alt = match against_exp(exp, against, "lgp", "") {
+            Ok(alt) => alt,
+            Err(code) => return code,
         };
         match sampled_problems(&alt, from, n, split) {
             Ok((_, cfg, _, _)) => arms.push(arm(against.join(" "), cfg)),

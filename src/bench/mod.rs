@@ -109,6 +109,21 @@ pub(crate) fn run(what: Bench, store: &Path) -> u8 {
 
 use ::world::stats::percentile as pct;
 
+/// The experiment of a benchmark's `--against` arm: its overrides after `against`, each of
+/// which must be a key of `section` (`why` says why only those); Err is the exit code after
+/// printing the offending one.
+fn against_exp(exp: &ExpArgs, against: &[String], section: &str, why: &str) -> Result<ExpArgs, u8> {
+    let prefix = format!("{section}.");
+    if let Some(bad) = against.iter().find(|o| !o.starts_with(&prefix)) {
+        eprintln!("error: --against {bad}: only {section}.* keys can differ{why}");
+        return Err(2);
+    }
+    Ok(ExpArgs {
+        experiment: exp.experiment.clone(),
+        overrides: exp.overrides.iter().chain(against).cloned().collect(),
+    })
+}
+
 /// The scenes, skeletons and LGP settings of an experiment for the single-thread benchmarks:
 /// scenes `from..from + n` of `split` sampled from its distribution (not rendered).
 fn sampled_problems(

@@ -1,7 +1,7 @@
 //! `tampkit bench mpc`: the MPC's one-step solve and noisy rollouts on the LGP solutions of
 //! sampled scenes, on one thread, optionally against a second `[mpc]` configuration.
 
-use super::{SampleArgs, pct, sampled_problems, solve_pair};
+use super::{SampleArgs, against_exp, pct, sampled_problems, solve_pair};
 use crate::cli_common::{ExpArgs, plan_of};
 
 /// One configuration's measurements in `bench mpc`.
@@ -258,15 +258,10 @@ pub(super) fn run(exp: &ExpArgs, sample: &SampleArgs, against: &[String]) -> u8 
         base,
     )];
     if !against.is_empty() {
-        if let Some(bad) = against.iter().find(|o| !o.starts_with("mpc.")) {
-            eprintln!(
-                "error: --against {bad}: only mpc.* keys can differ (the arms share the LGP solutions)"
-            );
-            return 2;
-        }
-        let alt_exp = ExpArgs {
-            experiment: exp.experiment.clone(),
-            overrides: exp.overrides.iter().chain(against).cloned().collect(),
+        let alt_exp = match against_exp(exp, against, "mpc", " (the arms share the LGP solutions)")
+        {
+            Ok(alt) => alt,
+            Err(code) => return code,
         };
         let alt = match plan_of(&alt_exp).and_then(|plan| mpc_config(&alt_exp, &plan)) {
             Ok(c) => c,
