@@ -14,10 +14,10 @@ PAPER = {1: (1048, 2000), 2: (1807, 4000), 3: (1824, 4000)}  # feasible / skelet
 
 
 def main(d):
-    files = sorted(f for f in glob.glob(os.path.join(d, "*.parquet")) if not f.endswith(".times.parquet"))
+    files = sorted(glob.glob(os.path.join(d, "solutions", "*.parquet")))
     sol = [pq.read_table(f, columns=["length", "feasible", "status"]).to_pylist() for f in files]
     rows = [r for t in sol for r in t]
-    times = [r for f in sorted(glob.glob(os.path.join(d, "*.times.parquet"))) for r in pq.read_table(f).to_pylist()]
+    times = [r for f in sorted(glob.glob(os.path.join(d, "solve_times", "*.parquet"))) for r in pq.read_table(f).to_pylist()]
     scenes = len(rows) // 10 if rows else 0
     print(f"{len(rows)} solutions ({scenes} scenes × 10 skeletons) from {len(files)} shards")
     print(f"{'K':>2} {'feasible':>10} {'rate':>7} {'paper':>7} {'diff pp':>8} {'median ms':>10} {'p90 ms':>8} {'failures':>9}")

@@ -1,5 +1,5 @@
 """Draws the depth image and the four masks of the first scenes of a scenes artifact as one
-PNG, for a person to look at: python scripts/scene_montage.py STORE/scenes/KEY/train-00000.parquet OUT.png"""
+PNG, for a person to look at: python scripts/scene_montage.py STORE/scenes/KEY/scenes/train-00000.parquet OUT.png"""
 import sys
 
 import numpy as np

@@ -80,23 +80,38 @@ fn artifact_dirs(store: &Path, stage: &str) -> Vec<PathBuf> {
     v
 }
 
+/// Every file of an artifact directory, as its name in the manifest (`table/shard.parquet`).
+fn artifact_files(dir: &Path) -> Vec<String> {
+    fn walk(dir: &Path, prefix: &str, out: &mut Vec<String>) {
+        for e in std::fs::read_dir(dir).unwrap().flatten() {
+            let name = format!("{prefix}{}", e.file_name().to_string_lossy());
+            if e.file_type().unwrap().is_dir() {
+                walk(&e.path(), &format!("{name}/"), out);
+            } else {
+                out.push(name);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(dir, "", &mut out);
+    out.sort();
+    out
+}
+
 /// name → (length, fingerprint) of every Parquet file of an artifact. The manifest (timings)
 /// and the Rerun recordings (side outputs with time-based chunk ids) are not compared.
 fn data_files(dir: &Path) -> BTreeMap<String, (usize, u64)> {
     use std::hash::{Hash, Hasher};
-    std::fs::read_dir(dir)
-        .unwrap()
-        .flatten()
-        // Solve times are wall clock, the one output that is not a function of the inputs.
-        .filter(|e| file_table(&e.file_name().to_string_lossy()).is_some_and(|t| t != "times"))
-        .map(|e| {
-            let bytes = std::fs::read(e.path()).unwrap();
+    artifact_files(dir)
+        .into_iter()
+        // Solve and step times are wall clock, the one output that is not a function of the
+        // inputs.
+        .filter(|n| file_table(n).is_some_and(|t| !t.ends_with("_times")))
+        .map(|n| {
+            let bytes = std::fs::read(dir.join(&n)).unwrap();
             let mut h = std::collections::hash_map::DefaultHasher::new();
             bytes.hash(&mut h);
-            (
-                e.file_name().to_string_lossy().to_string(),
-                (bytes.len(), h.finish()),
-            )
+            (n, (bytes.len(), h.finish()))
         })
         .collect()
 }
@@ -234,19 +249,19 @@ fn lgp_solutions_are_identical_across_job_counts_and_complete() {
     let a = data_files(dir);
     assert_eq!(a.len(), 3, "one solutions file per scenes shard: {a:?}");
     assert_eq!(a, data_files(&artifact_dirs(&s2, "lgp")[0]));
-    let files: Vec<String> = std::fs::read_dir(dir)
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().to_string())
-        .collect();
+    let files = artifact_files(dir);
     assert_eq!(
         files
             .iter()
-            .filter(|f| file_table(f) == Some("times"))
+            .filter(|f| file_table(f) == Some("solve_times"))
             .count(),
         3
     );
     let rrds: Vec<&String> = files.iter().filter(|f| f.ends_with(".rrd")).collect();
+    assert!(
+        rrds.iter().all(|f| f.starts_with("recordings/")),
+        "{rrds:?}"
+    );
     assert_eq!(
         rrds.len(),
         20,
@@ -292,7 +307,7 @@ fn lgp_solutions_are_identical_across_job_counts_and_complete() {
             "{f}: timelines step and iteration"
         );
     }
-    let df = polars_read(dir, |f| file_table(f) == Some(""));
+    let df = polars_read(dir, "solutions");
     assert_eq!(df.height(), 30, "3 scenes × 10 skeletons");
     for c in [
         "split",
@@ -370,18 +385,19 @@ fn a_killed_run_resumes_from_committed_shards_with_identical_bytes() {
 
 /// The Parquet files of `dir` whose names pass `keep`, read by polars (eagerly, file by file,
 /// then stacked: the tests need polars' Parquet reader, not its query engine).
-fn polars_read(dir: &Path, keep: impl Fn(&str) -> bool) -> polars::prelude::DataFrame {
+fn polars_read(dir: &Path, table: &str) -> polars::prelude::DataFrame {
     use polars::prelude::*;
-    let mut names: Vec<String> = std::fs::read_dir(dir)
+    // Every file of the table's folder, as a glob over it would take them.
+    let dir = dir.join(table);
+    let mut names: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .flatten()
         .map(|e| e.file_name().to_string_lossy().to_string())
-        .filter(|n| keep(n))
         .collect();
     names.sort();
     assert!(
-        !names.is_empty(),
-        "no matching Parquet file in {}",
+        !names.is_empty() && names.iter().all(|n| n.ends_with(".parquet")),
+        "{}: {names:?}",
         dir.display()
     );
     let mut frames = names.iter().map(|n| {
@@ -487,8 +503,8 @@ fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
     );
 
     // polars: row count = Σ rollout lengths; the documented columns.
-    let transitions = polars_read(&dir, |f| file_table(f) == Some(""));
-    let rollouts = polars_read(&dir, |f| file_table(f) == Some("rollouts"));
+    let transitions = polars_read(&dir, "transitions");
+    let rollouts = polars_read(&dir, "rollouts");
     let steps: u64 = rollouts
         .column("steps")
         .unwrap()
@@ -546,7 +562,8 @@ fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
 
     // pyarrow, from the .venv that `make test` installs.
     let python = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python3");
-    let script = "import glob,sys,pyarrow.parquet as pq\nd=sys.argv[1]\nt=sum(pq.read_table(f).num_rows for f in glob.glob(d+'/*-0000?.parquet'))\nr=sum(sum(pq.read_table(f).column('steps').to_pylist()) for f in glob.glob(d+'/*.rollouts.parquet'))\nm=pq.read_metadata(glob.glob(d+'/*-0000?.parquet')[0]).metadata\nprint(t, r, m[b'tampkit.schema'].decode(), m[b'tampkit.schema_version'].decode())\n";
+    // pyarrow reads a table's folder as one dataset.
+    let script = "import glob,sys,pyarrow.parquet as pq\nd=sys.argv[1]\nt=pq.read_table(d+'/transitions').num_rows\nr=sum(pq.read_table(d+'/rollouts').column('steps').to_pylist())\nm=pq.read_metadata(glob.glob(d+'/transitions/*.parquet')[0]).metadata\nprint(t, r, m[b'tampkit.schema'].decode(), m[b'tampkit.schema_version'].decode())\n";
     let py = Command::new(&python)
         .args(["-c", script])
         .arg(&dir)
@@ -560,7 +577,10 @@ fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
 
     // Every Hessian block of every shard: symmetric by storage, PSD to 1e-6 of its largest eigenvalue.
     let mut blocks = 0;
-    for f in files.keys().filter(|f| file_table(f) == Some("")) {
+    for f in files
+        .keys()
+        .filter(|f| file_table(f) == Some("transitions"))
+    {
         for b in schemas::read_batches(&dir.join(f), &schemas::transitions::schema()).unwrap() {
             for row in schemas::transitions::from_batch(&b).unwrap() {
                 for (name, packed) in [
@@ -623,11 +643,10 @@ fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
     assert!(err.to_string().contains("dqq"), "{err}");
 
     // A recording per feasible skeleton of scene 0 of each split, with both arms sets.
-    let rrds: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| p.extension().is_some_and(|x| x == "rrd"))
+    let rrds: Vec<PathBuf> = artifact_files(&dir)
+        .into_iter()
+        .filter(|n| n.starts_with("recordings/") && n.ends_with(".rrd"))
+        .map(|n| dir.join(n))
         .collect();
     assert!(!rrds.is_empty());
     let print = Command::new(rerun_cli())
@@ -792,13 +811,15 @@ fn a_corrupt_manifest_or_truncated_parquet_is_recomputed_with_a_warning() {
     assert!(all.contains(" ran "), "{all}");
     assert_eq!(data_files(&dir), good);
 
-    let victim = dir.join("train-00002.parquet");
+    let victim = dir.join("scenes/train-00002.parquet");
     let bytes = std::fs::read(&victim).unwrap();
     std::fs::write(&victim, &bytes[..bytes.len() / 2]).unwrap();
     let o = sb.tampkit(&["run", exp.to_str().unwrap()]);
     let all = text(&o);
     assert!(
-        o.status.success() && all.contains("train-00002.parquet has") && all.contains("recovered"),
+        o.status.success()
+            && all.contains("scenes/train-00002.parquet has")
+            && all.contains("recovered"),
         "{all}"
     );
     assert_eq!(data_files(&dir), good);
@@ -820,9 +841,15 @@ fn force_recomputes_and_out_links_the_artifacts() {
         out_dir.to_str().unwrap(),
     ]));
     assert!(out.contains(" ran ") && out.contains("outputs:"), "{out}");
-    let link = out_dir.join("scenes").join("test-00000.parquet");
+    // The table's folder is linked, so a glob over it reads the table.
+    let link = out_dir.join("scenes").join("scenes");
     assert!(link.symlink_metadata().unwrap().file_type().is_symlink());
-    assert!(std::fs::metadata(&link).unwrap().len() > 0);
+    assert!(
+        std::fs::metadata(link.join("test-00000.parquet"))
+            .unwrap()
+            .len()
+            > 0
+    );
     let run: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out_dir.join("run.json")).unwrap()).unwrap();
     assert_eq!(run["forced"][0], "scenes");
@@ -834,7 +861,7 @@ fn polars_reads_the_scenes_artifact_with_the_documented_columns() {
     let exp = sb.experiment("small.toml", SMALL);
     ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
     let dir = artifact_dirs(&sb.store(), "scenes").remove(0);
-    let df = polars_read(&dir, |f| file_table(f) == Some(""));
+    let df = polars_read(&dir, "scenes");
     let names: Vec<String> = df
         .get_column_names()
         .iter()
@@ -955,21 +982,18 @@ fn scene_recordings_are_decoded_by_rerun_itself_with_the_expected_entities() {
     );
     ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
     let dir = artifact_dirs(&sb.store(), "scenes").remove(0);
-    let mut rrds: Vec<String> = std::fs::read_dir(&dir)
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().to_string())
+    let rrds: Vec<String> = artifact_files(&dir)
+        .into_iter()
         .filter(|n| n.ends_with(".rrd"))
         .collect();
-    rrds.sort();
     // train scenes 0, 4, 8 (every 4th of 12) fall in shards 0, 1, 2; val has both scenes in shard 0.
     assert_eq!(
         rrds,
         [
-            "train-00000.rrd",
-            "train-00001.rrd",
-            "train-00002.rrd",
-            "val-00000.rrd"
+            "recordings/train-00000.rrd",
+            "recordings/train-00001.rrd",
+            "recordings/train-00002.rrd",
+            "recordings/val-00000.rrd"
         ]
     );
     for f in &rrds {

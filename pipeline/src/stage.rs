@@ -140,29 +140,52 @@ pub struct ShardCtx<'a> {
 }
 
 impl ShardCtx<'_> {
-    /// Path for a file of this shard: `<out_dir>/<shard id>.<suffix>`.
-    pub fn file(&self, suffix: &str) -> PathBuf {
-        self.out_dir.join(format!("{}.{suffix}", self.shard.id))
+    fn io(&self, path: &Path, e: std::io::Error) -> StageError {
+        StageError::failed(&self.config.stage, format!("{}: {e}", path.display()))
     }
 
-    /// Writes the shard's table as `<shard id>.parquet` and reports its rows under the
-    /// table's name.
+    /// This shard's file of `table`: `<out_dir>/<table>/<shard id>.parquet`, its folder
+    /// created. One folder per table, so that a glob over a folder reads one table.
+    pub fn table_path(&self, table: &str) -> Result<PathBuf, StageError> {
+        let dir = self.out_dir.join(table);
+        std::fs::create_dir_all(&dir).map_err(|e| self.io(&dir, e))?;
+        Ok(dir.join(format!("{}.parquet", self.shard.id)))
+    }
+
+    /// A recording of this shard: `<out_dir>/recordings/<name>.rrd`, its folder created.
+    pub fn recording_path(&self, name: &str) -> Result<PathBuf, StageError> {
+        let dir = self.out_dir.join(crate::store::RECORDINGS);
+        std::fs::create_dir_all(&dir).map_err(|e| self.io(&dir, e))?;
+        Ok(dir.join(format!("{name}.rrd")))
+    }
+
+    /// Writes one batch per table as this shard's file of that table (the folder the
+    /// schema's name gives) and reports the rows of each under the table's name.
+    pub fn write_tables(
+        &self,
+        tables: &[(&schemas::SchemaDef, &schemas::RecordBatch)],
+    ) -> Result<ShardOutcome, StageError> {
+        let mut rows = BTreeMap::new();
+        for (def, batch) in tables {
+            schemas::write_batches(
+                &self.table_path(def.name)?,
+                def,
+                std::slice::from_ref(*batch),
+                schemas::parquet_io::DEFAULT_ROW_GROUP_ROWS,
+            )
+            .map_err(|e| StageError::failed(&self.config.stage, e))?;
+            rows.insert(def.name.to_string(), batch.num_rows() as u64);
+        }
+        Ok(ShardOutcome { rows })
+    }
+
+    /// [`ShardCtx::write_tables`] of one table.
     pub fn write_table(
         &self,
         def: &schemas::SchemaDef,
         batch: schemas::RecordBatch,
     ) -> Result<ShardOutcome, StageError> {
-        let rows = batch.num_rows() as u64;
-        schemas::write_batches(
-            &self.file("parquet"),
-            def,
-            &[batch],
-            schemas::parquet_io::DEFAULT_ROW_GROUP_ROWS,
-        )
-        .map_err(|e| StageError::failed(&self.config.stage, e))?;
-        Ok(ShardOutcome {
-            rows: BTreeMap::from([(def.name.to_string(), rows)]),
-        })
+        self.write_tables(&[(def, &batch)])
     }
 }
 
@@ -249,18 +272,35 @@ pub fn verified_input(artifact: &Artifact, file: &FileEntry) -> Result<PathBuf, 
     })
 }
 
-/// Reads every row of an input artifact's table: each `.parquet` file hash-checked against
-/// the manifest, schema-checked against `def`, decoded by `decode`, in manifest order.
+/// Reads every row of an input artifact's table (the files of the folder `def.name`): each
+/// file hash-checked against the manifest, schema-checked against `def`, decoded by
+/// `decode`, in manifest order.
 pub fn read_table<T>(
     artifact: &Artifact,
     def: &schemas::SchemaDef,
     decode: impl Fn(&schemas::RecordBatch) -> schemas::Result<Vec<T>>,
 ) -> Result<Vec<T>, StageError> {
     let mut out = Vec::new();
-    for f in artifact.table_files("") {
+    for f in artifact.table_files(def.name) {
         out.extend(read_file(artifact, &f.name, def, &decode)?);
     }
     Ok(out)
+}
+
+/// Reads the rows of shard `shard`'s file of the table `def.name` in an input artifact,
+/// hash- and schema-checked.
+pub fn read_shard_table<T>(
+    artifact: &Artifact,
+    shard: &str,
+    def: &schemas::SchemaDef,
+    decode: impl Fn(&schemas::RecordBatch) -> schemas::Result<Vec<T>>,
+) -> Result<Vec<T>, StageError> {
+    read_file(
+        artifact,
+        &crate::store::table_file_name(def.name, shard),
+        def,
+        decode,
+    )
 }
 
 /// Reads the rows of the one file `name` of an input artifact, hash- and schema-checked.

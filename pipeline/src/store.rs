@@ -1,7 +1,8 @@
 //! The content-addressed store: `<store>/<stage>/<key>/` holds a complete artifact.
 //!
 //! Layout:
-//! - `<stage>/<key>/manifest.json` and the artifact's files: complete, never modified.
+//! - `<stage>/<key>/manifest.json` and the artifact's files: complete, never modified. Each
+//!   table has its own folder, `<table>/<shard>.parquet`; recordings are in `recordings/`.
 //! - `<stage>/.staging-<key>/shard-<id>/`: committed shards of a run in progress; each holds
 //!   its files and a `shard.json` with their sizes and BLAKE3 hashes.
 //! - `<stage>/.staging-<key>/.tmp-<id>/`: a shard being written; discarded on resume.
@@ -100,11 +101,19 @@ pub struct Artifact {
     pub manifest: Manifest,
 }
 
-/// The table a file of an artifact holds: "" for `<shard>.parquet`, `times` for
-/// `<shard>.times.parquet`; None for a file that is no Parquet table (a recording).
+/// The folder of an artifact that holds its recordings (`.rrd`).
+pub const RECORDINGS: &str = "recordings";
+
+/// The table a file of an artifact holds: every table has its own folder,
+/// `<table>/<shard>.parquet`; None for a file that is no table (a recording).
 pub fn file_table(name: &str) -> Option<&str> {
     let stem = name.strip_suffix(".parquet")?;
-    Some(stem.split_once('.').map_or("", |(_, table)| table))
+    stem.split_once('/').map(|(table, _)| table)
+}
+
+/// The name of shard `shard`'s file of `table` inside an artifact.
+pub fn table_file_name(table: &str, shard: &str) -> String {
+    format!("{table}/{shard}.parquet")
 }
 
 impl Artifact {
@@ -117,8 +126,7 @@ impl Artifact {
             .collect()
     }
 
-    /// The Parquet files of one table, in manifest (shard) order: a shard writes its main
-    /// table as `<shard>.parquet` (`table` = "") and sibling tables as `<shard>.<table>.parquet`.
+    /// The Parquet files of one table (its folder), in manifest (shard) order.
     pub fn table_files(&self, table: &str) -> Vec<&FileEntry> {
         self.manifest
             .files
@@ -390,11 +398,8 @@ impl Staging {
         wall_secs: f64,
     ) -> Result<ShardRecord> {
         let tmp = dir.join(format!(".tmp-{id}"));
-        let mut names: Vec<String> = fs::read_dir(&tmp)
-            .map_err(io_err(&tmp))?
-            .flatten()
-            .map(|e| e.file_name().to_string_lossy().to_string())
-            .collect();
+        let mut names = Vec::new();
+        list_files(&tmp, "", &mut names)?;
         names.sort();
         let mut files = Vec::with_capacity(names.len());
         for name in names {
@@ -444,6 +449,9 @@ impl Staging {
             let shard_dir = self.dir.join(format!("shard-{id}"));
             for f in &rec.files {
                 let dst = final_tmp.join(&f.name);
+                if let Some(parent) = dst.parent() {
+                    fs::create_dir_all(parent).map_err(io_err(parent))?;
+                }
                 fs::hard_link(shard_dir.join(&f.name), &dst)
                     .or_else(|_| fs::copy(shard_dir.join(&f.name), &dst).map(|_| ()))
                     .map_err(io_err(&dst))?;
@@ -470,6 +478,19 @@ impl Staging {
         fs::remove_dir_all(&self.dir).map_err(io_err(&self.dir))?;
         Ok(Artifact { dir: dst, manifest })
     }
+}
+
+/// The files under `dir` (recursively) as paths relative to it, `/`-separated, after `prefix`.
+fn list_files(dir: &Path, prefix: &str, out: &mut Vec<String>) -> Result<()> {
+    for e in fs::read_dir(dir).map_err(io_err(dir))?.flatten() {
+        let name = format!("{prefix}{}", e.file_name().to_string_lossy());
+        if e.file_type().map_err(io_err(&e.path()))?.is_dir() {
+            list_files(&e.path(), &format!("{name}/"), out)?;
+        } else {
+            out.push(name);
+        }
+    }
+    Ok(())
 }
 
 fn read_shard(dir: &Path) -> Result<ShardRecord> {

@@ -212,8 +212,9 @@ impl Stage for Scenes {
         "scenes"
     }
 
+    /// 4: one folder per table (`scenes/`), recordings in `recordings/`.
     fn version(&self) -> u32 {
-        3
+        4
     }
 
     fn params(&self) -> Vec<ParamSpec> {
@@ -340,7 +341,7 @@ impl Stage for Scenes {
                     let rec = viz::Recording::create(
                         "tampkit_scenes",
                         &format!("scenes-{}-{}", ctx.key, ctx.shard.id),
-                        &ctx.file("rrd"),
+                        &ctx.recording_path(&ctx.shard.id)?,
                     )
                     .map_err(|e| StageError::failed("scenes", e))?;
                     rec.log_static_world()

@@ -491,8 +491,9 @@ impl Stage for Lgp {
     fn name(&self) -> &'static str {
         "lgp"
     }
+    /// 4: one folder per table (`solutions/`, `solve_times/`), recordings in `recordings/`.
     fn version(&self) -> u32 {
-        3
+        4
     }
     fn params(&self) -> Vec<ParamSpec> {
         params()
@@ -503,12 +504,12 @@ impl Stage for Lgp {
     fn shards(&self, _config: &StageConfig, inputs: &Inputs) -> Result<Vec<ShardSpec>, StageError> {
         let scenes = inputs.get("scenes")?;
         Ok(scenes
-            .table_files("")
+            .table_files(schemas::scenes::NAME)
             .iter()
             .map(|f| ShardSpec {
                 id: f.shard.clone(),
                 items: 1,
-                params: serde_json::json!({ "file": f.name }),
+                params: serde_json::json!({}),
             })
             .collect())
     }
@@ -517,10 +518,9 @@ impl Stage for Lgp {
         let record = ctx.config.usize("record")? as u32;
         let skeletons = skeletons::read_skeletons(ctx.inputs.get("skeletons")?)?;
         let scenes_art = ctx.inputs.get("scenes")?;
-        let name = ctx.shard.params["file"].as_str().unwrap_or_default();
-        let scenes = pipeline::stage::read_file(
+        let scenes = pipeline::stage::read_shard_table(
             scenes_art,
-            name,
+            &ctx.shard.id,
             &schemas::scenes::schema(),
             schemas::scenes::from_batch,
         )?;
@@ -538,10 +538,10 @@ impl Stage for Lgp {
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
                 let row = solution_row(scene, sk, &p, &sol, cfg.cost_scale);
                 if scene.scene < record {
-                    let file = ctx.out_dir.join(format!(
-                        "{}-{}-{:05}-sk{:02}.rrd",
+                    let file = ctx.recording_path(&format!(
+                        "{}-{}-{:05}-sk{:02}",
                         ctx.shard.id, scene.split, scene.scene, sk.skeleton
-                    ));
+                    ))?;
                     let title = format!(
                         "{} scene {} · skeleton {} [{}] · {} · cost {:.4} · eq {:.1e} · touch {:.1} mm",
                         scene.split,
@@ -571,21 +571,16 @@ impl Stage for Lgp {
             }
         }
         let fail = |e: schemas::SchemaError| StageError::failed("lgp", e);
-        let tbatch = table::times_to_batch(&times).map_err(fail)?;
-        schemas::write_batches(
-            &ctx.file("times.parquet"),
-            &table::times_schema(),
-            &[tbatch],
-            schemas::parquet_io::DEFAULT_ROW_GROUP_ROWS,
-        )
-        .map_err(fail)?;
-        let mut out = ctx.write_table(
-            &table::schema(&rows::catalogue()),
-            table::to_batch(&rows).map_err(fail)?,
-        )?;
-        out.rows
-            .insert(table::TIMES_NAME.to_string(), times.len() as u64);
-        Ok(out)
+        ctx.write_tables(&[
+            (
+                &table::schema(&rows::catalogue()),
+                &table::to_batch(&rows).map_err(fail)?,
+            ),
+            (
+                &table::times_schema(),
+                &table::times_to_batch(&times).map_err(fail)?,
+            ),
+        ])
     }
 }
 
@@ -594,28 +589,30 @@ pub fn read_solutions(
     artifact: &pipeline::store::Artifact,
 ) -> Result<Vec<SolutionRow>, StageError> {
     let mut out = Vec::new();
-    for f in artifact.table_files("") {
-        out.extend(read_solutions_file(artifact, &f.name)?);
+    for f in artifact.table_files(table::NAME) {
+        out.extend(read_solutions_file(artifact, &f.shard)?);
     }
     Ok(out)
 }
 
-/// Reads one `solutions` file of an `lgp` artifact: hash-checked, schema-checked, written with
-/// this build's row catalogue, and every multiplier's label one of this build's rows.
+/// Reads shard `shard`'s `solutions` file of an `lgp` artifact: hash-checked, schema-checked,
+/// written with this build's row catalogue, and every multiplier's label one of this build's
+/// rows.
 pub fn read_solutions_file(
     artifact: &pipeline::store::Artifact,
-    name: &str,
+    shard: &str,
 ) -> Result<Vec<SolutionRow>, StageError> {
+    let name = pipeline::store::table_file_name(table::NAME, shard);
     let solutions = pipeline::stage::read_file(
         artifact,
-        name,
+        &name,
         &table::schema(&rows::catalogue()),
         table::from_batch,
     )?;
     for r in &solutions {
         row_multipliers(r).map_err(|e| StageError::Input {
             artifact: artifact.manifest.stage.clone(),
-            message: format!("{}: {e}", artifact.dir.join(name).display()),
+            message: format!("{}: {e}", artifact.dir.join(&name).display()),
         })?;
     }
     Ok(solutions)

@@ -33,8 +33,9 @@ impl Stage for Skeletons {
     fn name(&self) -> &'static str {
         "skeletons"
     }
+    /// 2: the table in its own folder (`skeletons/`).
     fn version(&self) -> u32 {
-        1
+        2
     }
     fn params(&self) -> Vec<ParamSpec> {
         vec![ParamSpec::int(

@@ -201,18 +201,28 @@ fn assert_names(err: &str, parts: &[&str]) {
 }
 
 /// An artifact holding one `solutions` file, as the store would hand it to a reader.
-fn artifact_with(dir: &std::path::Path, name: &str) -> pipeline::store::Artifact {
-    let (bytes, blake3) = pipeline::store::hash_file(&dir.join(name)).unwrap();
+/// The path of shard `shard`'s solutions file under `dir` (its folder created).
+fn solutions_path(dir: &std::path::Path, shard: &str) -> std::path::PathBuf {
+    let name = pipeline::store::table_file_name(schemas::solutions::NAME, shard);
+    let path = dir.join(name);
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    path
+}
+
+/// An `lgp` artifact in `dir` made of shard `shard`'s solutions file.
+fn artifact_with(dir: &std::path::Path, shard: &str) -> pipeline::store::Artifact {
+    let name = pipeline::store::table_file_name(schemas::solutions::NAME, shard);
+    let (bytes, blake3) = pipeline::store::hash_file(&dir.join(&name)).unwrap();
     let file = pipeline::store::FileEntry {
-        name: name.into(),
-        shard: "val-00000".into(),
+        name,
+        shard: shard.into(),
         bytes,
         blake3,
     };
     let manifest = pipeline::store::Manifest {
         format: pipeline::store::MANIFEST_FORMAT,
         stage: "lgp".into(),
-        version: 3,
+        version: 4,
         key: "test".into(),
         config: Default::default(),
         seed: None,
@@ -258,10 +268,10 @@ fn solutions_of_another_capsule_order_are_refused() {
     let write = |name: &str, catalogue: &str| {
         let def = schemas::solutions::schema(catalogue);
         let batch = schemas::solutions::to_batch(std::slice::from_ref(&row)).unwrap();
-        schemas::write_batches(&dir.path().join(name), &def, &[batch], 1024).unwrap();
+        schemas::write_batches(&solutions_path(dir.path(), name), &def, &[batch], 1024).unwrap();
     };
-    write("val-00000.parquet", &lgp::rows::catalogue());
-    let read = crate::read_solutions(&artifact_with(dir.path(), "val-00000.parquet")).unwrap();
+    write("val-00000", &lgp::rows::catalogue());
+    let read = crate::read_solutions(&artifact_with(dir.path(), "val-00000")).unwrap();
     assert_eq!(
         crate::row_multipliers(&read[0]).unwrap(),
         solution.multipliers
@@ -269,14 +279,14 @@ fn solutions_of_another_capsule_order_are_refused() {
 
     let mut reordered = world::collision::ARM_CAPSULES.map(|c| c.name);
     reordered.swap(3, 4);
-    write("old-00000.parquet", &lgp::rows::catalogue_of(&reordered));
-    let err = crate::read_solutions(&artifact_with(dir.path(), "old-00000.parquet"))
+    write("old-00000", &lgp::rows::catalogue_of(&reordered));
+    let err = crate::read_solutions(&artifact_with(dir.path(), "old-00000"))
         .unwrap_err()
         .to_string();
     assert_names(
         &err,
         &[
-            "old-00000.parquet",
+            "solutions/old-00000.parquet",
             "tampkit.row_catalogue",
             "L.link4 L.link3",
             "L.link3 L.link4",
@@ -301,19 +311,19 @@ fn a_label_of_no_row_is_an_error_naming_the_file() {
     let dir = tempfile::tempdir().unwrap();
     let batch = schemas::solutions::to_batch(std::slice::from_ref(&row)).unwrap();
     schemas::write_batches(
-        &dir.path().join("val-00000.parquet"),
+        &solutions_path(dir.path(), "val-00000"),
         &schemas::solutions::schema(&lgp::rows::catalogue()),
         &[batch],
         1024,
     )
     .unwrap();
-    let err = crate::read_solutions(&artifact_with(dir.path(), "val-00000.parquet"))
+    let err = crate::read_solutions(&artifact_with(dir.path(), "val-00000"))
         .unwrap_err()
         .to_string();
     assert_names(
         &err,
         &[
-            "val-00000.parquet",
+            "solutions/val-00000.parquet",
             "val scene 0 skeleton 0",
             "collision.L.link3b~stick",
             "no body `L.link3b`",

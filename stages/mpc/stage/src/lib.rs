@@ -453,8 +453,10 @@ impl Stage for Mpc {
     /// 2: refined paths projected onto their constraints, the cost-to-go tilted by their
     /// stationarity residual, rows the nominal cannot meet held at its level.
     /// 3: inactive rows with a multiplier held at the nominal's level too.
+    /// 4: one folder per table (`transitions/`, `rollouts/`, `rollout_times/`), recordings in
+    /// `recordings/`.
     fn version(&self) -> u32 {
-        3
+        4
     }
     fn params(&self) -> Vec<ParamSpec> {
         params()
@@ -465,12 +467,12 @@ impl Stage for Mpc {
     fn shards(&self, _config: &StageConfig, inputs: &Inputs) -> Result<Vec<ShardSpec>, StageError> {
         let lgp = inputs.get("lgp")?;
         Ok(lgp
-            .table_files("")
+            .table_files(schemas::solutions::NAME)
             .iter()
             .map(|f| ShardSpec {
                 id: f.shard.clone(),
                 items: 1,
-                params: serde_json::json!({ "file": f.name }),
+                params: serde_json::json!({}),
             })
             .collect())
     }
@@ -479,10 +481,10 @@ impl Stage for Mpc {
         let lgp_art = ctx.inputs.get("lgp")?;
         let lgp_cfg = lgp_config_of(lgp_art)?;
         let skeletons = lgp_stage::skeletons::read_skeletons(ctx.inputs.get("skeletons")?)?;
-        let name = ctx.shard.params["file"].as_str().unwrap_or_default();
+        let name = ctx.shard.id.as_str();
         let solutions = lgp_stage::read_solutions_file(lgp_art, name)?;
         // The scenes shard of the same id holds these solutions' scenes.
-        let scenes = pipeline::stage::read_file(
+        let scenes = pipeline::stage::read_shard_table(
             ctx.inputs.get("scenes")?,
             name,
             &schemas::scenes::schema(),
@@ -500,7 +502,7 @@ impl Stage for Mpc {
                 .ok_or_else(|| StageError::Input {
                     artifact: "scenes".into(),
                     message: format!(
-                        "`{name}` has no {} scene {} (solved in the lgp artifact)",
+                        "scenes shard `{name}` has no {} scene {} (solved in the lgp artifact)",
                         row.split, row.scene
                     ),
                 })?;
@@ -513,7 +515,7 @@ impl Stage for Mpc {
                 })?;
             let pre = prepare(scene, sk, row, &lgp_cfg, &cfg).map_err(|e| StageError::Input {
                 artifact: "lgp".into(),
-                message: format!("{name}: {e}"),
+                message: format!("shard `{name}`: {e}"),
             })?;
             let Some(pre) = pre else {
                 return Err(StageError::failed(
@@ -536,10 +538,10 @@ impl Stage for Mpc {
                 );
                 let summary = rollout_row(scene, row.skeleton, k, cfg.noise_std, &pre, &r);
                 if k == 0 && scene.scene < cfg.record {
-                    let file = ctx.out_dir.join(format!(
-                        "{}-{}-{:05}-sk{:02}.rrd",
+                    let file = ctx.recording_path(&format!(
+                        "{}-{}-{:05}-sk{:02}",
                         ctx.shard.id, scene.split, scene.scene, row.skeleton
-                    ));
+                    ))?;
                     let title = format!(
                         "{} scene {} · skeleton {} [{}] · noise {} rad · {} · final touch {:.1} mm · largest violation {:.1e} · deviation {:.3} rad",
                         scene.split,
@@ -575,29 +577,19 @@ impl Stage for Mpc {
             }
         }
         let fail = |e: schemas::SchemaError| StageError::failed("mpc", e);
-        let rows_per_group = schemas::parquet_io::DEFAULT_ROW_GROUP_ROWS;
-        schemas::write_batches(
-            &ctx.file("rollouts.parquet"),
-            &table::rollouts_schema(),
-            &[table::rollouts_to_batch(&summaries).map_err(fail)?],
-            rows_per_group,
-        )
-        .map_err(fail)?;
-        schemas::write_batches(
-            &ctx.file("times.parquet"),
-            &table::times_schema(),
-            &[table::times_to_batch(&times).map_err(fail)?],
-            rows_per_group,
-        )
-        .map_err(fail)?;
-        let mut out = ctx.write_table(
-            &table::schema(),
-            table::to_batch(&transitions).map_err(fail)?,
-        )?;
-        out.rows
-            .insert(table::ROLLOUTS_NAME.to_string(), summaries.len() as u64);
-        out.rows
-            .insert(table::TIMES_NAME.to_string(), times.len() as u64);
-        Ok(out)
+        ctx.write_tables(&[
+            (
+                &table::schema(),
+                &table::to_batch(&transitions).map_err(fail)?,
+            ),
+            (
+                &table::rollouts_schema(),
+                &table::rollouts_to_batch(&summaries).map_err(fail)?,
+            ),
+            (
+                &table::times_schema(),
+                &table::times_to_batch(&times).map_err(fail)?,
+            ),
+        ])
     }
 }

@@ -84,7 +84,11 @@ impl<'a> TrajectoryReader<'a> {
                 .map(|c| c.to_string())
                 .filter(|c| !KEY_COLUMNS.contains(&c.as_str())),
         );
-        let files = transitions.table_files("").into_iter().cloned().collect();
+        let files = transitions
+            .table_files(table::NAME)
+            .into_iter()
+            .cloned()
+            .collect();
         Ok(TrajectoryReader {
             transitions,
             scenes,
@@ -128,9 +132,9 @@ impl<'a> TrajectoryReader<'a> {
                 .map_err(|e| input("mpc", format!("{p}: {e}")))?,
         );
         // The scenes shard of the same name: only its images are kept.
-        let scenes = pipeline::stage::read_file(
+        let scenes = pipeline::stage::read_shard_table(
             self.scenes,
-            &f.name,
+            &f.shard,
             &schemas::scenes::schema(),
             schemas::scenes::from_batch,
         )?;
