@@ -452,12 +452,150 @@ fn wait_for_committed(store: &Path, n: usize) {
     }
 }
 
+/// An artifact of `stage` in `store` (the first).
+fn artifact_in(store: &Path, stage: &str) -> pipeline::store::Artifact {
+    let d = artifact_dirs(store, stage)[0].clone();
+    let manifest =
+        serde_json::from_slice(&std::fs::read(d.join("manifest.json")).unwrap()).unwrap();
+    pipeline::store::Artifact { dir: d, manifest }
+}
+
+/// Recomputes what every `transitions` row of the store's mpc artifact stores, from the
+/// scene, the skeleton, the LGP solution and the stage's config, and returns the rows
+/// checked: `hess_v` is the cost-to-go's block at the step, `hess_f` the step cost's, each
+/// active row's gradient is the constraint's at (q_{t−1}, q_{t−1} + Δq**), and with the
+/// stored duals they make x_t** stationary: ∇_q(f_t + V_{t+1}) + Σ_r dual_r ∇_q h_r = 0 to
+/// 1e-3 of the objective's gradient on every converged step; at most 2 % are not converged.
+fn recompute_stored_blocks(store: &Path) -> u64 {
+    use schemas::transitions::pack_sym;
+    let (scenes_art, sk_art, lgp_art, mpc_art) = (
+        artifact_in(store, "scenes"),
+        artifact_in(store, "skeletons"),
+        artifact_in(store, "lgp"),
+        artifact_in(store, "mpc"),
+    );
+    let scenes = scenes::read_scenes(&scenes_art).unwrap();
+    let skeletons = lgp_stage::skeletons::read_skeletons(&sk_art).unwrap();
+    let solutions = lgp_stage::read_solutions(&lgp_art).unwrap();
+    let lgp_cfg = mpc_stage::lgp_config_of(&lgp_art).unwrap();
+    let mpc_cfg = mpc_stage::MpcStageConfig::from_config(&pipeline::StageConfig {
+        stage: "mpc".into(),
+        values: mpc_art.manifest.config.clone(),
+        seed: 0,
+    })
+    .unwrap();
+    let mut prepared = BTreeMap::new();
+    let (mut rows, mut not_converged) = (0u64, 0u64);
+    for f in mpc_art.table_files("transitions") {
+        let path = mpc_art.dir.join(&f.name);
+        for b in schemas::read_batches(&path, &schemas::transitions::schema()).unwrap() {
+            for row in schemas::transitions::from_batch(&b).unwrap() {
+                let key = (row.split.clone(), row.scene, row.skeleton);
+                let pre = prepared.entry(key.clone()).or_insert_with(|| {
+                    let scene = scenes
+                        .iter()
+                        .find(|s| (s.split.as_str(), s.scene) == (key.0.as_str(), key.1))
+                        .unwrap();
+                    let sk = skeletons.iter().find(|s| s.skeleton == key.2).unwrap();
+                    let sol = solutions
+                        .iter()
+                        .find(|r| {
+                            (r.split.as_str(), r.scene, r.skeleton)
+                                == (key.0.as_str(), key.1, key.2)
+                        })
+                        .unwrap();
+                    mpc_stage::prepare(scene, sk, sol, &lgp_cfg, &mpc_cfg)
+                        .unwrap()
+                        .unwrap()
+                });
+                let at = format!(
+                    "{} scene {} skeleton {} rollout {} t {}",
+                    row.split, row.scene, row.skeleton, row.rollout, row.t
+                );
+                let t = row.t as usize;
+                let p = &pre.problem;
+                let mut xp = lgp::nlp::State::zeros();
+                let mut x = lgp::nlp::State::zeros();
+                for j in 0..14 {
+                    xp[j] = row.q_prev[j];
+                    x[j] = row.q_prev[j] + row.dq[j];
+                }
+                (xp[lgp::nlp::S], x[lgp::nlp::S]) = (row.s_prev, row.s);
+                assert_eq!(
+                    row.hess_v,
+                    pack_sym(|a, b| pre.ctg.hessian[t][(a, b)]),
+                    "{at}: hess_v"
+                );
+                let f = p.step_cost(t, &xp, &x);
+                assert_eq!(
+                    row.hess_f,
+                    pack_sym(|a, b| if a == b { f.hess_cur() } else { 0.0 }),
+                    "{at}: hess_f"
+                );
+                assert_eq!(
+                    row.control_weight, f.velocity_weight,
+                    "{at}: control_weight"
+                );
+                assert_eq!(row.active_grad.len(), 14 * row.active_row.len(), "{at}");
+                assert_eq!(row.active_dual.len(), row.active_row.len(), "{at}");
+                let mut sc = lgp::nlp::StepConstraints::default();
+                p.constraints(t, &xp, &x, None, &mut sc);
+                let tail = mpc::onestep::Tail::of(&pre.ctg, &pre.solution.path, t);
+                let objective = f.grad_cur() + tail.gradient + tail.hessian * (x - tail.x_star);
+                let mut residual: Vec<f64> = (0..14).map(|j| objective[j]).collect();
+                for (k, label) in row.active_row.iter().enumerate() {
+                    let id = lgp::rows::RowId::parse(label).unwrap();
+                    let r = sc
+                        .eq
+                        .iter()
+                        .chain(sc.ineq.iter())
+                        .find(|r| r.id == id)
+                        .unwrap_or_else(|| panic!("{at}: no row {label} at x_t**"));
+                    for j in 0..14 {
+                        let stored = row.active_grad[14 * k + j];
+                        let g = r.grad[lgp::nlp::NX + j];
+                        assert!(
+                            (stored - g).abs() <= 1e-9 * (1.0 + g.abs()),
+                            "{at}: {label} gradient {j}: stored {stored}, recomputed {g}"
+                        );
+                        residual[j] += row.active_dual[k] * g;
+                    }
+                }
+                if row.converged && row.qp_solved {
+                    // Relative to the largest term of the sum that should vanish; 1e-5 absolute
+                    // (the SQP stops at steps below 1e-6, times the Hessian's scale).
+                    let mut scale = (0..14).fold(0.0f64, |m, j| m.max(objective[j].abs()));
+                    for (k, d) in row.active_dual.iter().enumerate() {
+                        for j in 0..14 {
+                            scale = scale.max((d * row.active_grad[14 * k + j]).abs());
+                        }
+                    }
+                    let worst = residual.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                    assert!(
+                        worst <= 1e-3 * scale.max(1e-2),
+                        "{at}: stationarity residual {worst:.1e} of {scale:.1e}"
+                    );
+                } else {
+                    not_converged += 1;
+                }
+                assert_eq!(row.z, pre.z, "{at}: z of the refined path");
+                rows += 1;
+            }
+        }
+    }
+    assert!(
+        not_converged * 50 <= rows,
+        "{not_converged} of {rows} steps not converged"
+    );
+    rows
+}
+
 /// The mpc stage end to end: a run killed with SIGKILL during mpc resumes and ends with
 /// byte-identical shards; the transitions are read by polars, by pyarrow and by the training
 /// reader (projected, streaming), their row count is the sum of the rollouts' lengths, and
-/// every stored Hessian block of every shard is symmetric positive semi-definite.
+/// every stored block and active row agrees with its independent recomputation.
 #[test]
-fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
+fn mpc_shards_resume_after_sigkill_read_everywhere_and_store_what_recomputes() {
     let sb = Sandbox::new();
     let exp = sb.experiment(
         "mpc.toml",
@@ -533,12 +671,18 @@ fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
         "v",
         "step_cost",
         "z",
+        "control_weight",
         "hess_v",
         "hess_f",
-        "hess_h",
+        "active_row",
+        "active_dual",
+        "active_grad",
         "eq_violation",
         "ineq_violation",
         "interior_violation",
+        "relaxed",
+        "qp_solved",
+        "converged",
         "sqp_iterations",
     ] {
         assert!(
@@ -572,43 +716,11 @@ fn mpc_shards_resume_after_sigkill_read_everywhere_and_hold_psd_hessians() {
     assert!(py.status.success(), "pyarrow: {}", text(&py));
     assert_eq!(
         String::from_utf8_lossy(&py.stdout).trim(),
-        format!("{steps} {steps} transitions 1")
+        format!("{steps} {steps} transitions 2")
     );
 
-    // Every Hessian block of every shard: symmetric by storage, PSD to 1e-6 of its largest eigenvalue.
-    let mut blocks = 0;
-    for f in files
-        .keys()
-        .filter(|f| file_table(f) == Some("transitions"))
-    {
-        for b in schemas::read_batches(&dir.join(f), &schemas::transitions::schema()).unwrap() {
-            for row in schemas::transitions::from_batch(&b).unwrap() {
-                for (name, packed) in [
-                    ("hess_v", &row.hess_v),
-                    ("hess_f", &row.hess_f),
-                    ("hess_h", &row.hess_h),
-                ] {
-                    let m = nalgebra::DMatrix::from_row_slice(
-                        14,
-                        14,
-                        &schemas::transitions::unpack_sym(packed),
-                    );
-                    let eig = m.symmetric_eigen().eigenvalues;
-                    let (lo, hi) = (eig.min(), eig.max());
-                    assert!(
-                        lo >= -1e-6 * hi.abs().max(f64::MIN_POSITIVE),
-                        "{f} {} scene {} skeleton {} t {}: {name} has eigenvalues in [{lo:e}, {hi:e}]",
-                        row.split,
-                        row.scene,
-                        row.skeleton,
-                        row.t
-                    );
-                    blocks += 1;
-                }
-            }
-        }
-    }
-    assert_eq!(blocks as u64, 3 * steps);
+    // Every stored block and active row, recomputed independently from the problem.
+    assert_eq!(recompute_stored_blocks(&reference), steps);
 
     // The training reader: trajectories in step order with their images, only the asked columns.
     let artifact = |stage: &str| {

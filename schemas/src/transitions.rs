@@ -19,24 +19,33 @@
 //! | `s` | f64 | s_t** |
 //! | `v` | f64 | v** = V_{t+1}(x_t**), the KODP cost-to-go after the step (0 after the last) |
 //! | `step_cost` | f64 | f_t(x_{t−1}, x_t**) |
-//! | `z` | f64 | z* of the scene × skeleton (its `solutions` row) |
+//! | `control_weight` | f64 | R of the step: f_t's weight on ‖Δq‖² in force at step t |
+//! | `z` | f64 | z* = exp(−V₁/cost_scale) of the path the rollouts start from (the refined LGP path; V₁ is the rollouts' `nominal_cost`) |
 //! | `hess_v` | list<f64> (105) | q-block of ∇²V_{t+1} at x_t* (14 × 14, upper triangle) |
 //! | `hess_f` | list<f64> (105) | q-block of ∇²_{q_t} f_t (upper triangle) |
-//! | `hess_h` | list<f64> (105) | q-block of Σ_r ∇h_r ∇h_rᵀ over the step's equality rows and its active inequality rows at x_t** (upper triangle) |
+//! | `active_row` | list<utf8> | the step's rows active in its last QP (every equality; the inequalities with a dual above 1e-7), by `lgp::rows` label |
+//! | `active_dual` | list<f64> | their QP duals (an inequality's ≥ 0), one per label |
+//! | `active_grad` | list<f64> (14 per label) | their gradients with respect to q_t at x_t**, row after row: ∇h∇hᵀ of H_t is built from these, weighted per row kind by the reader |
 //! | `eq_violation` | f64 | largest \|h_eq\| of the step at x_t** |
 //! | `ineq_violation` | f64 | largest inequality value at x_t**, 0 when all hold |
 //! | `interior_violation` | f64 | largest interior-point collision row beyond its share inherited from the noisy x_{t−1} |
+//! | `relaxed` | bool | a row of the step is violated beyond tolerance (1e-3) at x_t**: the QP's elastic relaxation gave it up |
+//! | `qp_solved` | bool | clarabel solved the step's last QP |
+//! | `converged` | bool | the last QP's step was taken whole, so that x_t** is its answer and the active rows' duals are its KKT multipliers |
 //! | `sqp_iterations` | u32 | SQP iterations of the step |
 //!
 //! A symmetric 14 × 14 block is stored as its upper triangle, row by row: (0,0), (0,1) …
 //! (0,13), (1,1) … (13,13); entry (i, j), i ≤ j, is at i·14 − i(i−1)/2 + (j − i).
 //!
-//! `rollouts`: `split`, `scene`, `skeleton`, `rollout`, `steps` (u32), `noise_std` (f64,
-//! rad), `final_touch_m` (‖touch point − goal‖ after the last step), `max_eq_violation`,
-//! `max_ineq_violation`, `max_interior_violation` (f64, over the steps), `completed` (bool:
-//! final touch ≤ 2 cm and no eq/ineq row violated by more than 1e-3), `max_deviation_rad`
-//! (largest |q_t − q*_t| from the nominal path), `cost` (Σ f_t of the rollout), `nominal_cost`
-//! (Σ f_t of the refined LGP path), `sqp_iterations` (u32, total).
+//! `rollouts`: one row per rollout, and one row (rollout 0, 0 steps) for a scene × skeleton
+//! whose rollouts could not start. `split`, `scene`, `skeleton`, `rollout`, `steps` (u32),
+//! `noise_std` (f64, rad), `final_touch_m` (‖touch point − goal‖ after the last step),
+//! `max_eq_violation`, `max_ineq_violation`, `max_interior_violation` (f64, over the steps),
+//! `completed` (bool: no failure, final touch ≤ 2 cm and no eq, ineq or interior row violated
+//! by more than 1e-3), `max_deviation_rad` (largest |q_t − q*_t| from the nominal path),
+//! `cost` (Σ f_t of the rollout), `nominal_cost` (Σ f_t of the refined LGP path: V₁),
+//! `sqp_iterations` (u32, total), `failure` (utf8: "" or why the rollout failed, e.g.
+//! `cost_to_go: not positive definite`, `qp: step 12 not solved`).
 //!
 //! `rollout_times`: `split`, `scene`, `skeleton`, `rollout`, `step_ms` (list<f64>, the wall
 //! time of each one-step solve).
@@ -52,9 +61,12 @@ use crate::parquet_io::list_array;
 use crate::{Result, SchemaDef, SchemaError};
 
 pub const NAME: &str = "transitions";
-pub const VERSION: u32 = 1;
+/// 2: `control_weight`; the active rows (`active_row`, `active_dual`, `active_grad`) from the
+/// QP's duals instead of `hess_h`; `relaxed`, `qp_solved`, `converged`; z of the refined path.
+pub const VERSION: u32 = 2;
 pub const ROLLOUTS_NAME: &str = "rollouts";
-pub const ROLLOUTS_VERSION: u32 = 1;
+/// 2: `failure`; `completed` includes interior violations.
+pub const ROLLOUTS_VERSION: u32 = 2;
 pub const TIMES_NAME: &str = "rollout_times";
 pub const TIMES_VERSION: u32 = 1;
 
@@ -109,13 +121,20 @@ pub struct TransitionRow {
     pub s: f64,
     pub v: f64,
     pub step_cost: f64,
+    pub control_weight: f64,
     pub z: f64,
     pub hess_v: Vec<f64>,
     pub hess_f: Vec<f64>,
-    pub hess_h: Vec<f64>,
+    pub active_row: Vec<String>,
+    pub active_dual: Vec<f64>,
+    /// 14 per active row, row after row.
+    pub active_grad: Vec<f64>,
     pub eq_violation: f64,
     pub ineq_violation: f64,
     pub interior_violation: f64,
+    pub relaxed: bool,
+    pub qp_solved: bool,
+    pub converged: bool,
     pub sqp_iterations: u32,
 }
 
@@ -136,6 +155,7 @@ pub struct RolloutRow {
     pub cost: f64,
     pub nominal_cost: f64,
     pub sqp_iterations: u32,
+    pub failure: String,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -148,18 +168,6 @@ pub struct RolloutTimeRow {
 }
 
 const KEY_COLUMNS: [&str; 4] = ["split", "scene", "skeleton", "rollout"];
-const TRANSITION_U32: [&str; 2] = ["t", "phase"];
-const TRANSITION_F64: [&str; 8] = [
-    "s_prev",
-    "s",
-    "v",
-    "step_cost",
-    "z",
-    "eq_violation",
-    "ineq_violation",
-    "interior_violation",
-];
-const TRANSITION_LISTS: [&str; 5] = ["q_prev", "dq", "hess_v", "hess_f", "hess_h"];
 const ROLLOUT_F64: [&str; 8] = [
     "noise_std",
     "final_touch_m",
@@ -173,6 +181,10 @@ const ROLLOUT_F64: [&str; 8] = [
 
 fn f64_list() -> DataType {
     DataType::List(Arc::new(Field::new("item", DataType::Float64, false)))
+}
+
+fn utf8_list() -> DataType {
+    DataType::List(Arc::new(Field::new("item", DataType::Utf8, false)))
 }
 
 fn key_fields() -> Vec<Field> {
@@ -192,32 +204,42 @@ fn key_fields() -> Vec<Field> {
         .collect()
 }
 
+/// The columns of `transitions` after the key columns, in order, with their types.
+fn transition_columns() -> Vec<(&'static str, DataType)> {
+    use DataType::{Boolean, Float64, UInt32};
+    vec![
+        ("t", UInt32),
+        ("phase", UInt32),
+        ("q_prev", f64_list()),
+        ("s_prev", Float64),
+        ("dq", f64_list()),
+        ("s", Float64),
+        ("v", Float64),
+        ("step_cost", Float64),
+        ("control_weight", Float64),
+        ("z", Float64),
+        ("hess_v", f64_list()),
+        ("hess_f", f64_list()),
+        ("active_row", utf8_list()),
+        ("active_dual", f64_list()),
+        ("active_grad", f64_list()),
+        ("eq_violation", Float64),
+        ("ineq_violation", Float64),
+        ("interior_violation", Float64),
+        ("relaxed", Boolean),
+        ("qp_solved", Boolean),
+        ("converged", Boolean),
+        ("sqp_iterations", UInt32),
+    ]
+}
+
 pub fn schema() -> SchemaDef {
     let mut fields = key_fields();
     fields.extend(
-        TRANSITION_U32
-            .iter()
-            .map(|c| Field::new(*c, DataType::UInt32, false)),
+        transition_columns()
+            .into_iter()
+            .map(|(n, t)| Field::new(n, t, false)),
     );
-    fields.push(Field::new("q_prev", f64_list(), false));
-    fields.push(Field::new("s_prev", DataType::Float64, false));
-    fields.push(Field::new("dq", f64_list(), false));
-    fields.extend(
-        ["s", "v", "step_cost", "z"]
-            .iter()
-            .map(|c| Field::new(*c, DataType::Float64, false)),
-    );
-    fields.extend(
-        TRANSITION_LISTS[2..]
-            .iter()
-            .map(|c| Field::new(*c, f64_list(), false)),
-    );
-    fields.extend(
-        TRANSITION_F64[5..8]
-            .iter()
-            .map(|c| Field::new(*c, DataType::Float64, false)),
-    );
-    fields.push(Field::new("sqp_iterations", DataType::UInt32, false));
     SchemaDef::new(NAME, VERSION, fields)
 }
 
@@ -236,6 +258,7 @@ pub fn rollouts_schema() -> SchemaDef {
             .map(|c| Field::new(*c, DataType::Float64, false)),
     );
     fields.push(Field::new("sqp_iterations", DataType::UInt32, false));
+    fields.push(Field::new("failure", DataType::Utf8, false));
     SchemaDef::new(ROLLOUTS_NAME, ROLLOUTS_VERSION, fields)
 }
 
@@ -265,11 +288,23 @@ impl<'a, R> Cols<'a, R> {
     fn f64(&self, get: fn(&R) -> f64) -> Arc<dyn Array> {
         Arc::new(Float64Array::from_iter_values(self.0.iter().map(get)))
     }
+    fn bool(&self, get: fn(&R) -> bool) -> Arc<dyn Array> {
+        Arc::new(BooleanArray::from(
+            self.0.iter().map(get).collect::<Vec<bool>>(),
+        ))
+    }
     fn list(&self, get: fn(&R) -> &[f64]) -> Arc<dyn Array> {
         Arc::new(list_array(
             self.0.iter().map(get),
             DataType::Float64,
             |v: Vec<f64>| Arc::new(Float64Array::from(v)),
+        ))
+    }
+    fn strs(&self, get: fn(&R) -> &[String]) -> Arc<dyn Array> {
+        Arc::new(list_array(
+            self.0.iter().map(get),
+            DataType::Utf8,
+            |v: Vec<String>| Arc::new(StringArray::from(v)),
         ))
     }
 }
@@ -289,13 +324,19 @@ pub fn to_batch(rows: &[TransitionRow]) -> Result<RecordBatch> {
         c.f64(|r| r.s),
         c.f64(|r| r.v),
         c.f64(|r| r.step_cost),
+        c.f64(|r| r.control_weight),
         c.f64(|r| r.z),
         c.list(|r| &r.hess_v),
         c.list(|r| &r.hess_f),
-        c.list(|r| &r.hess_h),
+        c.strs(|r| &r.active_row),
+        c.list(|r| &r.active_dual),
+        c.list(|r| &r.active_grad),
         c.f64(|r| r.eq_violation),
         c.f64(|r| r.ineq_violation),
         c.f64(|r| r.interior_violation),
+        c.bool(|r| r.relaxed),
+        c.bool(|r| r.qp_solved),
+        c.bool(|r| r.converged),
         c.u32(|r| r.sqp_iterations),
     ];
     build(&schema(), columns)
@@ -314,13 +355,12 @@ pub fn rollouts_to_batch(rows: &[RolloutRow]) -> Result<RecordBatch> {
         c.f64(|r| r.max_eq_violation),
         c.f64(|r| r.max_ineq_violation),
         c.f64(|r| r.max_interior_violation),
-        Arc::new(BooleanArray::from(
-            rows.iter().map(|r| r.completed).collect::<Vec<bool>>(),
-        )),
+        c.bool(|r| r.completed),
         c.f64(|r| r.max_deviation_rad),
         c.f64(|r| r.cost),
         c.f64(|r| r.nominal_cost),
         c.u32(|r| r.sqp_iterations),
+        c.str(|r| &r.failure),
     ];
     build(&rollouts_schema(), columns)
 }
@@ -383,29 +423,66 @@ impl<'a> Columns<'a> {
     }
 }
 
+impl<'a> Columns<'a> {
+    /// A list<utf8> column as (its items, offsets).
+    pub fn str_list(&self, name: &str) -> Result<(&'a StringArray, &'a [i32])> {
+        let l: &ListArray = self.get(name)?;
+        let values = l
+            .values()
+            .as_any()
+            .downcast_ref::<StringArray>()
+            .ok_or_else(|| SchemaError::Build {
+                table: self.table.into(),
+                message: format!("column `{name}` items are not utf8"),
+            })?;
+        Ok((values, l.offsets().as_ref()))
+    }
+}
+
 fn slice<'a>(l: (&'a [f64], &'a [i32]), i: usize) -> &'a [f64] {
     &l.0[l.1[i] as usize..l.1[i + 1] as usize]
 }
 
 pub fn from_batch(batch: &RecordBatch) -> Result<Vec<TransitionRow>> {
     let c = Columns::new(batch, NAME);
-    let (split, scene, skeleton, rollout, t, phase) = (
+    let (split, scene, skeleton, rollout, t, phase, sqp) = (
         c.str("split")?,
         c.u32("scene")?,
         c.u32("skeleton")?,
         c.u32("rollout")?,
         c.u32("t")?,
         c.u32("phase")?,
+        c.u32("sqp_iterations")?,
     );
-    let lists: Vec<_> = TRANSITION_LISTS
-        .iter()
-        .map(|n| c.list(n))
-        .collect::<Result<_>>()?;
-    let fs: Vec<&Float64Array> = TRANSITION_F64
-        .iter()
-        .map(|n| c.f64(n))
-        .collect::<Result<_>>()?;
-    let sqp = c.u32("sqp_iterations")?;
+    let l = |n: &str| c.list(n);
+    let (q_prev, dq, hess_v, hess_f, active_dual, active_grad) = (
+        l("q_prev")?,
+        l("dq")?,
+        l("hess_v")?,
+        l("hess_f")?,
+        l("active_dual")?,
+        l("active_grad")?,
+    );
+    let f = |n: &str| c.f64(n);
+    let (s_prev, s, v, step_cost, control_weight, z) = (
+        f("s_prev")?,
+        f("s")?,
+        f("v")?,
+        f("step_cost")?,
+        f("control_weight")?,
+        f("z")?,
+    );
+    let (eq, ineq, interior) = (
+        f("eq_violation")?,
+        f("ineq_violation")?,
+        f("interior_violation")?,
+    );
+    let (relaxed, qp_solved, converged) = (
+        c.bool("relaxed")?,
+        c.bool("qp_solved")?,
+        c.bool("converged")?,
+    );
+    let (labels, label_offsets) = c.str_list("active_row")?;
     Ok((0..batch.num_rows())
         .map(|i| TransitionRow {
             split: split.value(i).to_string(),
@@ -414,19 +491,27 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<TransitionRow>> {
             rollout: rollout.value(i),
             t: t.value(i),
             phase: phase.value(i),
-            q_prev: slice(lists[0], i).to_vec(),
-            s_prev: fs[0].value(i),
-            dq: slice(lists[1], i).to_vec(),
-            s: fs[1].value(i),
-            v: fs[2].value(i),
-            step_cost: fs[3].value(i),
-            z: fs[4].value(i),
-            hess_v: slice(lists[2], i).to_vec(),
-            hess_f: slice(lists[3], i).to_vec(),
-            hess_h: slice(lists[4], i).to_vec(),
-            eq_violation: fs[5].value(i),
-            ineq_violation: fs[6].value(i),
-            interior_violation: fs[7].value(i),
+            q_prev: slice(q_prev, i).to_vec(),
+            s_prev: s_prev.value(i),
+            dq: slice(dq, i).to_vec(),
+            s: s.value(i),
+            v: v.value(i),
+            step_cost: step_cost.value(i),
+            control_weight: control_weight.value(i),
+            z: z.value(i),
+            hess_v: slice(hess_v, i).to_vec(),
+            hess_f: slice(hess_f, i).to_vec(),
+            active_row: (label_offsets[i] as usize..label_offsets[i + 1] as usize)
+                .map(|k| labels.value(k).to_string())
+                .collect(),
+            active_dual: slice(active_dual, i).to_vec(),
+            active_grad: slice(active_grad, i).to_vec(),
+            eq_violation: eq.value(i),
+            ineq_violation: ineq.value(i),
+            interior_violation: interior.value(i),
+            relaxed: relaxed.value(i),
+            qp_solved: qp_solved.value(i),
+            converged: converged.value(i),
             sqp_iterations: sqp.value(i),
         })
         .collect())
@@ -447,6 +532,7 @@ pub fn rollouts_from_batch(batch: &RecordBatch) -> Result<Vec<RolloutRow>> {
         .map(|n| c.f64(n))
         .collect::<Result<_>>()?;
     let completed = c.bool("completed")?;
+    let failure = c.str("failure")?;
     Ok((0..batch.num_rows())
         .map(|i| RolloutRow {
             split: split.value(i).to_string(),
@@ -464,6 +550,7 @@ pub fn rollouts_from_batch(batch: &RecordBatch) -> Result<Vec<RolloutRow>> {
             cost: fs[6].value(i),
             nominal_cost: fs[7].value(i),
             sqp_iterations: sqp.value(i),
+            failure: failure.value(i).to_string(),
         })
         .collect())
 }
@@ -520,16 +607,32 @@ mod tests {
             s: 0.1,
             v: 0.3,
             step_cost: 0.01,
+            control_weight: 1.0,
             z: 0.7,
             hess_v: (0..SYM).map(|i| i as f64).collect(),
             hess_f: vec![0.02; SYM],
-            hess_h: vec![0.0; SYM],
+            active_row: vec!["touch.x".into(), "collision.L.link3~stick".into()],
+            active_dual: vec![-0.5, 0.25],
+            active_grad: (0..28).map(|i| i as f64 / 28.0).collect(),
             eq_violation: 1e-9,
             ineq_violation: 0.0,
             interior_violation: 0.0,
+            relaxed: false,
+            qp_solved: true,
+            converged: true,
             sqp_iterations: 3,
         };
-        let rows = vec![row.clone(), TransitionRow { t: 6, ..row }];
+        let rows = vec![
+            row.clone(),
+            TransitionRow {
+                t: 6,
+                active_row: Vec::new(),
+                active_dual: Vec::new(),
+                active_grad: Vec::new(),
+                relaxed: true,
+                ..row
+            },
+        ];
         assert_eq!(from_batch(&to_batch(&rows).unwrap()).unwrap(), rows);
         let r = RolloutRow {
             split: "val".into(),
@@ -547,6 +650,7 @@ mod tests {
             cost: 0.5,
             nominal_cost: 0.4,
             sqp_iterations: 120,
+            failure: "qp: step 3 not solved".into(),
         };
         assert_eq!(
             rollouts_from_batch(&rollouts_to_batch(std::slice::from_ref(&r)).unwrap()).unwrap(),

@@ -45,15 +45,18 @@ impl Arm {
         each: bool,
     ) -> Result<(), String> {
         let t0 = std::time::Instant::now();
-        let Some(pre) = mpc_stage::prepare(scene, sk, row, cfg, &self.cfg)? else {
-            eprintln!(
-                "  {}scene {} skeleton {}: the cost-to-go is not positive definite",
-                self.prefix(),
-                scene.scene,
-                sk.skeleton
-            );
-            self.not_pd += 1;
-            return Ok(());
+        let pre = match mpc_stage::prepare(scene, sk, row, cfg, &self.cfg)? {
+            Ok(pre) => pre,
+            Err(reason) => {
+                eprintln!(
+                    "  {}scene {} skeleton {}: {reason}",
+                    self.prefix(),
+                    scene.scene,
+                    sk.skeleton
+                );
+                self.not_pd += 1;
+                return Ok(());
+            }
         };
         self.prepare_ms.push(t0.elapsed().as_secs_f64() * 1e3);
         let diagnosis = if each {

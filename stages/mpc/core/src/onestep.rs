@@ -65,7 +65,29 @@ pub struct StepResult {
     pub interior_violation: f64,
     /// clarabel said the last QP was solved.
     pub qp_solved: bool,
+    /// The step's rows active in the last solved QP (see [`ActiveRow`]): every equality,
+    /// and the inequalities whose dual is above [`DUAL_ACTIVE`].
+    pub active: Vec<ActiveRow>,
+    /// The largest elastic relaxation σ of that QP (0 when no linearised row was relaxed).
+    pub max_relaxation: f64,
+    /// The last QP's step was taken whole (what the merit cut off is below the SQP
+    /// tolerance), so that x_t** is its solution and `active` its KKT multipliers.
+    pub full_step: bool,
 }
+
+/// A row active in the step's last QP: its id, its dual in clarabel's sign convention
+/// (stationarity of the QP: Hδ + g + Σ_r dual_r a_r + box duals = 0; an inequality's dual is
+/// ≥ 0), and its gradient with respect to x_t at the step's answer x_t**.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActiveRow {
+    pub id: RowId,
+    pub dual: f64,
+    pub grad: State,
+}
+
+/// An inequality counts as active in a QP when its dual is above this (an interior-point
+/// solver leaves inactive rows' duals at its tolerance, about 1e-9 here).
+pub const DUAL_ACTIVE: f64 = 1e-7;
 
 /// The cost-to-go term of step t's objective: V_{t+1}(x) = v + pᵀ(x − x*_t) + ½(x − x*_t)ᵀP(x − x*_t).
 pub struct Tail<'a> {
@@ -358,8 +380,10 @@ pub fn one_step(
     let mut trust = cfg.trust;
     let inherited = inherited_penetrations(p, t, x_prev, nominal_step);
     let nominal = &nominal_step.slack;
-    // Whether `sc` holds the rows at x (so that the report below needs no evaluation).
-    let mut rows_at_x = false;
+    // The last solved QP's active rows (by id, with their duals) and largest relaxation.
+    let mut duals: Vec<(RowId, f64)> = Vec::new();
+    let mut max_relaxation = 0.0f64;
+    let mut full_step = false;
     for _ in 0..cfg.max_sqp {
         iterations += 1;
         // The objective's gradient and Hessian at x (the cost is quadratic in x_t).
@@ -373,7 +397,6 @@ pub fn one_step(
             hess[(k, k)] += cfg.gamma;
         }
         step_constraints(p, t, x_prev, &x, &inherited, nominal, true, &mut sc);
-        rows_at_x = true;
         let qp = ElasticQp::new(&sc, &grad, trust, cfg);
         let pm = csc_upper(qp.nv, &hess);
         let Ok(mut solver) =
@@ -391,12 +414,28 @@ pub fn one_step(
             break;
         }
         let delta = State::from_iterator(solver.solution.x.iter().take(NX).copied());
+        let z = &solver.solution.z;
+        duals.clear();
+        duals.extend(sc.eq.iter().enumerate().map(|(e, r)| (r.id, z[e])));
+        duals.extend(
+            sc.ineq
+                .iter()
+                .enumerate()
+                .filter(|&(i, _)| z[sc.eq.len() + i] > DUAL_ACTIVE)
+                .map(|(i, r)| (r.id, z[sc.eq.len() + i])),
+        );
+        max_relaxation = solver.solution.x[NX..]
+            .iter()
+            .fold(0.0f64, |m, v| m.max(*v));
         // Whether the QP's solution is the step's exact minimiser: its nonlinear rows all
-        // strictly inactive at δ, nothing relaxed, the trust box not reached (the stop below).
+        // strictly inactive at δ and without a dual (an interior-point solver gives a row a
+        // dual of 1e-2 at a slack of 1e-9: such a row binds, and its curvature moves the
+        // answer), nothing relaxed, the trust box not reached (the stop below).
         let exact = sc.eq.iter().all(|r| r.id.is_linear())
-            && sc.ineq.iter().all(|r| {
+            && sc.ineq.iter().enumerate().all(|(i, r)| {
                 r.id.is_linear()
-                    || r.value + r.grad.fixed_rows::<NX>(NX).dot(&delta) < -EXACT_MARGIN
+                    || (r.value + r.grad.fixed_rows::<NX>(NX).dot(&delta) < -EXACT_MARGIN
+                        && z[sc.eq.len() + i] <= DUAL_ACTIVE)
             })
             && solver.solution.x[NX..].iter().all(|s| *s <= 1e-10)
             && delta.amax() < 0.999 * trust;
@@ -418,15 +457,16 @@ pub fn one_step(
         let mut moved = false;
         for _ in 0..10 {
             let trial = x + delta * alpha;
-            let accepted = merit(&trial, &mut sc) <= m0 - 1e-12;
-            rows_at_x = accepted;
-            if accepted {
+            if merit(&trial, &mut sc) <= m0 - 1e-12 {
                 x = trial;
                 moved = true;
                 break;
             }
             alpha *= 0.5;
         }
+        // What of the QP's step was not taken; below the SQP tolerance it counts as taken.
+        let left = if moved { 1.0 - alpha } else { 1.0 };
+        full_step = left * delta.amax() < cfg.tol;
         if !moved {
             // The linearisation is poor this far out: a smaller trust region.
             trust = 0.25 * delta.amax().min(trust);
@@ -446,12 +486,20 @@ pub fn one_step(
             break;
         }
     }
-    // Reported against the rows themselves, not the nominal's slack.
-    if rows_at_x {
-        shift_by_slack(&mut sc, nominal, 1.0);
-    } else {
-        step_constraints(p, t, x_prev, &x, &inherited, &[], false, &mut sc);
-    }
+    // Reported against the rows themselves, not the nominal's slack; the gradients at x for
+    // the active rows.
+    step_constraints(p, t, x_prev, &x, &inherited, &[], true, &mut sc);
+    let active = duals
+        .iter()
+        .filter_map(|&(id, dual)| {
+            let row = sc.eq.iter().chain(sc.ineq.iter()).find(|r| r.id == id)?;
+            Some(ActiveRow {
+                id,
+                dual,
+                grad: row.grad.fixed_rows::<NX>(NX).into_owned(),
+            })
+        })
+        .collect();
     let eq_violation = sc.eq.iter().fold(0.0f64, |m, r| m.max(r.value.abs()));
     // Interior collision points of the step are reported apart (beyond their inherited share).
     let ineq_violation = sc
@@ -471,6 +519,9 @@ pub fn one_step(
         ineq_violation,
         interior_violation,
         qp_solved,
+        active,
+        max_relaxation,
+        full_step,
     }
 }
 

@@ -276,3 +276,73 @@ fn refinement_projects_the_path_onto_its_constraints() {
         "only {met} of {checked} projected paths meet their equalities to 1e-6"
     );
 }
+
+/// The active rows a step reports (the last QP's duals, the rows' gradients at x_t**) make
+/// x_t** a KKT point of the one-step problem: ∇_{x_t}(f_t + V_{t+1}) + Σ_r dual_r ∇h_r = 0,
+/// recomputed here from the problem and the cost-to-go, on rollouts at the data's noise
+/// (std 0.03 rad) with the stage's default settings. Every step whose last QP step was taken
+/// whole is checked; the steps the merit cut short (their x_t** is not the QP's answer) are
+/// counted and must be rare.
+#[test]
+fn the_reported_active_rows_make_each_step_a_kkt_point() {
+    use crate::onestep::{MpcConfig, NominalStep, Tail, rollout};
+    let scenes = [
+        Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45),
+        Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5),
+    ];
+    let cfg = MpcConfig::default();
+    let (mut checked, mut cut_short, mut worst) = (0, 0, 0.0f64);
+    let mut residuals = Vec::new();
+    for sc in scenes {
+        for k in 0..10 {
+            let p = problem(sc, k);
+            let Some((s, v)) = polished_with_cost_to_go(&p) else {
+                continue;
+            };
+            let steps = NominalStep::all(&p, &s.path, &s.multipliers);
+            let r = rollout(&p, &s.path, &v, &steps, 0.03, 11 + k as u64, &cfg);
+            for (i, (xp, step)) in r.steps.iter().enumerate() {
+                let t = i + 1;
+                assert!(step.qp_solved, "skeleton {k} step {t}: the QP failed");
+                if !step.full_step {
+                    cut_short += 1;
+                    continue;
+                }
+                let tail = Tail::of(&v, &s.path, t);
+                let f = p.step_cost(t, xp, &step.x);
+                let objective: State =
+                    f.grad_cur() + tail.gradient + tail.hessian * (step.x - tail.x_star);
+                let mut g = objective;
+                for a in &step.active {
+                    g += a.grad * a.dual;
+                }
+                // Relative to the objective's gradient; 1e-5 absolute (the SQP stops at steps
+                // below 1e-6, times the Hessian's scale).
+                let rel = g.amax() / objective.amax().max(1e-2);
+                assert!(
+                    rel <= 1e-3,
+                    "skeleton {k} step {t}: stationarity residual {:.1e} (objective gradient {:.1e}; rows {:?})",
+                    g.amax(),
+                    objective.amax(),
+                    step.active
+                        .iter()
+                        .map(|a| (a.id.label(), a.dual))
+                        .collect::<Vec<_>>()
+                );
+                worst = worst.max(rel);
+                residuals.push(rel);
+                checked += 1;
+            }
+        }
+    }
+    println!(
+        "{checked} steps checked: relative residual median {:.1e}, worst {worst:.1e}; {cut_short} steps cut short by the merit",
+        world::stats::percentile(&mut residuals, 0.5)
+    );
+    assert!(checked >= 500, "{checked} steps");
+    assert!(
+        cut_short * 100 <= checked,
+        "{cut_short} of {} steps cut short",
+        checked + cut_short
+    );
+}

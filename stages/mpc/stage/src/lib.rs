@@ -18,7 +18,7 @@ pub mod reader;
 
 use std::collections::BTreeMap;
 
-use lgp::nlp::{Problem, S, State, StepConstraints};
+use lgp::nlp::{Problem, S, State};
 use lgp::solver::{Solution, Status};
 use lgp_stage::{LgpConfig, row_multipliers, row_path};
 use pipeline::{
@@ -37,10 +37,9 @@ pub struct Mpc;
 
 /// A rollout completes the skeleton when its final touch error is at most this (m) …
 pub const COMPLETE_TOUCH_M: f64 = 0.02;
-/// … and no equality or inequality row of any step is violated by more than this.
+/// … and no equality, inequality or interior-point row of any step is violated by more than
+/// this; a step that violates a row by more than this is `relaxed`.
 pub const COMPLETE_VIOLATION: f64 = 1e-3;
-/// An inequality row counts in `hess_h` when its value is above −this at x_t**.
-pub const ACTIVE_BELOW: f64 = 1e-6;
 
 /// The settings of a resolved `mpc` config.
 #[derive(Debug, Clone)]
@@ -215,17 +214,24 @@ pub struct Prepared {
     pub ctg: CostToGo,
     /// What each step's one-step problem takes from the path ([`NominalStep::all`]).
     pub steps: Vec<NominalStep>,
+    /// z* = exp(−V₁/cost_scale) of the refined path, the one the rollouts start from.
+    pub z: f64,
 }
 
+/// Why a feasible LGP row could not be made ready for MPC: recorded in `rollouts`, and the
+/// shard goes on.
+pub const CTG_NOT_PD: &str = "cost_to_go: not positive definite";
+
 /// Rebuilds a `solutions` row's problem and path, refines it and computes its cost-to-go.
-/// None when the cost-to-go's blocks are not positive definite.
+/// Err(reason) when the cost-to-go's blocks are not positive definite ([`CTG_NOT_PD`]); an
+/// Err of the outer Result is bad input (a row that does not fit its skeleton).
 pub fn prepare(
     scene: &SceneRow,
     skeleton: &schemas::skeletons::SkeletonRow,
     row: &SolutionRow,
     lgp_cfg: &LgpConfig,
     cfg: &MpcStageConfig,
-) -> Result<Option<Prepared>, String> {
+) -> Result<Result<Prepared, &'static str>, String> {
     let problem = lgp_stage::problem(scene, skeleton, lgp_cfg)?;
     let stored = Solution {
         status: Status::Feasible,
@@ -251,15 +257,17 @@ pub fn prepare(
         };
         let Some(ctg) = cost_to_go(&problem, &solution.path, &solution.multipliers, &cfg.kodp)
         else {
-            return Ok(None);
+            return Ok(Err(CTG_NOT_PD));
         };
         if ctg.tilt <= MAX_TILT || r.polishes > cfg.refine.polishes {
             let steps = NominalStep::all(&problem, &solution.path, &solution.multipliers);
-            return Ok(Some(Prepared {
+            let z = (-problem.path_cost(&solution.path) / lgp_cfg.cost_scale).exp();
+            return Ok(Ok(Prepared {
                 problem,
                 solution,
                 ctg,
                 steps,
+                z,
             }));
         }
         r.polishes += 1;
@@ -271,18 +279,24 @@ pub fn prepare(
 /// 1 are far from stationary, and their noiseless rollouts would leave the path.
 pub const MAX_TILT: f64 = 1.0;
 
+/// Whether a step violates one of its rows beyond tolerance.
+pub fn relaxed(step: &mpc::onestep::StepResult) -> bool {
+    step.eq_violation
+        .max(step.ineq_violation)
+        .max(step.interior_violation)
+        > COMPLETE_VIOLATION
+}
+
 /// The transitions of one rollout.
 pub fn transition_rows(
     scene: &SceneRow,
     skeleton: u32,
     index: u32,
-    z: f64,
     pre: &Prepared,
     r: &Rollout,
 ) -> Vec<TransitionRow> {
     let p = &pre.problem;
     let path = &pre.solution.path;
-    let mut sc = StepConstraints::default();
     r.steps
         .iter()
         .enumerate()
@@ -292,18 +306,6 @@ pub fn transition_rows(
             let tail = Tail::of(&pre.ctg, path, t);
             let hv = &pre.ctg.hessian[t];
             let f = p.step_cost(t, xp, x);
-            p.constraints(t, xp, x, None, &mut sc);
-            let active: Vec<&lgp::nlp::Row> = sc
-                .eq
-                .iter()
-                .chain(sc.ineq.iter().filter(|w| w.value > -ACTIVE_BELOW))
-                .collect();
-            let hh = |a: usize, b: usize| {
-                active
-                    .iter()
-                    .map(|w| w.grad[lgp::nlp::NX + a] * w.grad[lgp::nlp::NX + b])
-                    .sum::<f64>()
-            };
             TransitionRow {
                 split: scene.split.clone(),
                 scene: scene.scene,
@@ -317,17 +319,55 @@ pub fn transition_rows(
                 s: x[S],
                 v: tail.eval(x),
                 step_cost: f.value,
-                z,
+                control_weight: f.velocity_weight,
+                z: pre.z,
                 hess_v: pack_sym(|a, b| hv[(a, b)]),
                 hess_f: pack_sym(|a, b| if a == b { f.hess_cur() } else { 0.0 }),
-                hess_h: pack_sym(hh),
+                active_row: step.active.iter().map(|a| a.id.label()).collect(),
+                active_dual: step.active.iter().map(|a| a.dual).collect(),
+                active_grad: step
+                    .active
+                    .iter()
+                    .flat_map(|a| a.grad.iter().take(DOF).copied())
+                    .collect(),
                 eq_violation: step.eq_violation,
                 ineq_violation: step.ineq_violation.max(0.0),
                 interior_violation: step.interior_violation.max(0.0),
+                relaxed: relaxed(step),
+                qp_solved: step.qp_solved,
+                converged: step.full_step,
                 sqp_iterations: step.sqp_iterations,
             }
         })
         .collect()
+}
+
+/// The `rollouts` row of a scene × skeleton whose rollouts could not start.
+pub fn failed_rollout_row(
+    scene: &SceneRow,
+    skeleton: u32,
+    noise_std: f64,
+    nominal_cost: f64,
+    failure: &str,
+) -> RolloutRow {
+    RolloutRow {
+        split: scene.split.clone(),
+        scene: scene.scene,
+        skeleton,
+        rollout: 0,
+        steps: 0,
+        noise_std,
+        final_touch_m: f64::NAN,
+        max_eq_violation: f64::NAN,
+        max_ineq_violation: f64::NAN,
+        max_interior_violation: f64::NAN,
+        completed: false,
+        max_deviation_rad: f64::NAN,
+        cost: f64::NAN,
+        nominal_cost,
+        sqp_iterations: 0,
+        failure: failure.to_string(),
+    }
 }
 
 /// The summary row of one rollout.
@@ -361,6 +401,12 @@ pub fn rollout_row(
         .enumerate()
         .map(|(i, (xp, s))| p.cost(i + 1, xp, &s.x))
         .sum();
+    // The first step whose QP clarabel could not solve fails the rollout.
+    let failure = r
+        .steps
+        .iter()
+        .position(|(_, s)| !s.qp_solved)
+        .map_or(String::new(), |i| format!("qp: step {} not solved", i + 1));
     RolloutRow {
         split: scene.split.clone(),
         scene: scene.scene,
@@ -372,13 +418,16 @@ pub fn rollout_row(
         max_eq_violation: eq,
         max_ineq_violation: ineq,
         max_interior_violation: interior,
-        completed: r.final_touch_m <= COMPLETE_TOUCH_M
+        completed: failure.is_empty()
+            && r.final_touch_m <= COMPLETE_TOUCH_M
             && eq <= COMPLETE_VIOLATION
-            && ineq <= COMPLETE_VIOLATION,
+            && ineq <= COMPLETE_VIOLATION
+            && interior <= COMPLETE_VIOLATION,
         max_deviation_rad: deviation,
         cost,
         nominal_cost: p.path_cost(&pre.solution.path),
         sqp_iterations: r.steps.iter().map(|(_, s)| s.sqp_iterations).sum(),
+        failure,
     }
 }
 
@@ -454,7 +503,8 @@ impl Stage for Mpc {
     /// stationarity residual, rows the nominal cannot meet held at its level.
     /// 3: inactive rows with a multiplier held at the nominal's level too.
     /// 4: one folder per table (`transitions/`, `rollouts/`, `rollout_times/`), recordings in
-    /// `recordings/`.
+    /// `recordings/`; transitions v2 (active rows from the QP's duals, flags, z of the refined
+    /// path), rollouts v2 (failures as rows, interior violations in `completed`).
     fn version(&self) -> u32 {
         4
     }
@@ -517,14 +567,18 @@ impl Stage for Mpc {
                 artifact: "lgp".into(),
                 message: format!("shard `{name}`: {e}"),
             })?;
-            let Some(pre) = pre else {
-                return Err(StageError::failed(
-                    "mpc",
-                    format!(
-                        "{} scene {} skeleton {}: the cost-to-go is not positive definite",
-                        row.split, row.scene, row.skeleton
-                    ),
-                ));
+            let pre = match pre {
+                Ok(pre) => pre,
+                Err(reason) => {
+                    summaries.push(failed_rollout_row(
+                        scene,
+                        row.skeleton,
+                        cfg.noise_std,
+                        row.cost,
+                        reason,
+                    ));
+                    continue;
+                }
             };
             for k in 0..cfg.rollouts as u32 {
                 let r = rollout(
@@ -565,7 +619,7 @@ impl Stage for Mpc {
                     record_rollout(&file, &id, &pre, &r, &title)
                         .map_err(|e| StageError::failed("mpc", e))?;
                 }
-                transitions.extend(transition_rows(scene, row.skeleton, k, row.z, &pre, &r));
+                transitions.extend(transition_rows(scene, row.skeleton, k, &pre, &r));
                 times.push(RolloutTimeRow {
                     split: scene.split.clone(),
                     scene: scene.scene,
