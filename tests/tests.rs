@@ -590,6 +590,171 @@ fn recompute_stored_blocks(store: &Path) -> u64 {
     rows
 }
 
+/// The dataset over the store's mpc artifact serves every scene × skeleton once (infeasible
+/// ones without trajectories), each feasible one with all its rollouts' steps, labels of the
+/// path the trajectories start from (−ln z* = V₁*), images whose mask channels are the
+/// action's objects, H blocks equal to their recomputation from the stored rows; an epoch is
+/// a permutation that depends on (seed, epoch) only, not on the reading thread; the split
+/// filter keeps one split; a missing artifact is an error naming it.
+fn check_dataset(store: &Path, rollouts: usize, steps: u64) {
+    use dataset::{BLOCK, Dataset, DatasetConfig, Sources};
+    let st = pipeline::store::Store::at(store);
+    let mpc_art = artifact_in(store, "mpc");
+    let sources = Sources::of_mpc(&st, &mpc_art.manifest.key).unwrap();
+    let ds = Dataset::open(sources.clone(), DatasetConfig::default()).unwrap();
+    let all: Vec<dataset::Example> = ds.examples().map(Result::unwrap).collect();
+    let scenes = scenes::read_scenes(&sources.scenes).unwrap();
+    assert_eq!(all.len(), scenes.len() * 10, "every scene × skeleton once");
+    assert!(
+        all.iter().any(|e| !e.feasible),
+        "infeasible pairs are served too"
+    );
+    assert!(
+        all.iter()
+            .filter(|e| !e.feasible)
+            .all(|e| e.trajectories.is_empty() && e.z_star == 0.0)
+    );
+    let trajectories: usize = all.iter().map(|e| e.trajectories.len()).sum();
+    let transitions: usize = all.iter().map(dataset::Example::transitions).sum();
+    assert_eq!((trajectories, transitions as u64), (rollouts, steps));
+    // The stored rows, to recompute from.
+    let mut stored = BTreeMap::new();
+    for f in mpc_art.table_files("transitions") {
+        for b in schemas::read_batches(&mpc_art.dir.join(&f.name), &schemas::transitions::schema())
+            .unwrap()
+        {
+            for r in schemas::transitions::from_batch(&b).unwrap() {
+                stored.insert((r.split.clone(), r.scene, r.skeleton, r.rollout, r.t), r);
+            }
+        }
+    }
+    for e in &all {
+        assert_eq!(e.images.len(), e.actions.len());
+        for (img, a) in e.images.iter().zip(&e.actions) {
+            let n = (e.width * e.height) as usize;
+            assert_eq!(img.len(), dataset::CHANNELS * n);
+            let scene = scenes
+                .iter()
+                .find(|s| (s.split.as_str(), s.scene) == (e.split.as_str(), e.scene))
+                .unwrap();
+            for (c, object) in a.objects().iter().enumerate() {
+                let mask = scene.images.mask(*object);
+                assert!(
+                    img[(1 + c) * n..(2 + c) * n]
+                        .iter()
+                        .zip(mask)
+                        .all(|(x, &m)| *x == f32::from(m)),
+                    "{} scene {}: channel {} of {a:?}",
+                    e.split,
+                    e.scene,
+                    1 + c
+                );
+            }
+            if a.objects().len() == 1 {
+                assert!(img[2 * n..].iter().all(|x| *x == 0.0));
+            }
+        }
+        if let Some(tr) = e.trajectories.first() {
+            assert!(
+                (-(e.z_star.ln()) - e.v1_star).abs() <= 1e-9 * e.v1_star.max(1.0),
+                "{} scene {} skeleton {}: z* {} and V1* {}",
+                e.split,
+                e.scene,
+                e.skeleton,
+                e.z_star,
+                e.v1_star
+            );
+            for (t, step) in (1..=tr.steps()).zip(0..) {
+                let r = &stored[&(e.split.clone(), e.scene, e.skeleton, tr.rollout, t as u32)];
+                let mut hh = vec![0.0f64; BLOCK];
+                for k in 0..r.active_row.len() {
+                    let a = &r.active_grad[14 * k..14 * (k + 1)];
+                    for i in 0..14 {
+                        for j in 0..14 {
+                            hh[i * 14 + j] += a[i] * a[j];
+                        }
+                    }
+                }
+                let (hv, hf) = (
+                    schemas::transitions::unpack_sym(&r.hess_v),
+                    schemas::transitions::unpack_sym(&r.hess_f),
+                );
+                for k in 0..BLOCK {
+                    let (got_h, got_c) = (
+                        tr.hess_h[step * BLOCK + k] as f64,
+                        tr.hess_cost[step * BLOCK + k] as f64,
+                    );
+                    assert!(
+                        (got_h - hh[k]).abs() <= 1e-5 * (1.0 + hh[k].abs()),
+                        "t {t} hess_h[{k}]: {got_h} vs {}",
+                        hh[k]
+                    );
+                    let want = hv[k] + hf[k];
+                    assert!(
+                        (got_c - want).abs() <= 1e-5 * (1.0 + want.abs()),
+                        "t {t} hess_cost[{k}]: {got_c} vs {want}"
+                    );
+                }
+                assert_eq!(tr.dq[step * 14], r.dq[0] as f32);
+            }
+        }
+    }
+    // Shuffled epochs: permutations, a function of (seed, epoch), the same with and without
+    // the reading thread.
+    let keys = |it: dataset::Epoch| -> Vec<(String, u32, u32)> {
+        it.map(|e| e.unwrap())
+            .map(|e| (e.split, e.scene, e.skeleton))
+            .collect()
+    };
+    let inline = Dataset::open(
+        sources.clone(),
+        DatasetConfig {
+            prefetch: false,
+            ..DatasetConfig::default()
+        },
+    )
+    .unwrap();
+    let e0 = keys(ds.epoch(3, 0));
+    assert_eq!(e0, keys(inline.epoch(3, 0)));
+    assert_ne!(e0, keys(ds.epoch(3, 1)));
+    let mut sorted = e0.clone();
+    sorted.sort();
+    let mut plain: Vec<_> = all
+        .iter()
+        .map(|e| (e.split.clone(), e.scene, e.skeleton))
+        .collect();
+    plain.sort();
+    assert_eq!(sorted, plain);
+    assert_ne!(
+        e0,
+        all.iter()
+            .map(|e| (e.split.clone(), e.scene, e.skeleton))
+            .collect::<Vec<_>>()
+    );
+    // The split filter.
+    let test = Dataset::open(
+        sources,
+        DatasetConfig {
+            split: Some("test".into()),
+            ..DatasetConfig::default()
+        },
+    )
+    .unwrap();
+    let test: Vec<_> = test.examples().map(Result::unwrap).collect();
+    assert_eq!(
+        test.len(),
+        scenes.iter().filter(|s| s.split == "test").count() * 10
+    );
+    assert!(test.iter().all(|e| e.split == "test"));
+    let err = Sources::of_mpc(&st, "0123456789abcdef0123")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("mpc artifact") && err.contains("0123456789abcdef0123"),
+        "{err}"
+    );
+}
+
 /// The mpc stage end to end: a run killed with SIGKILL during mpc resumes and ends with
 /// byte-identical shards; the transitions are read by polars, by pyarrow and by the training
 /// reader (projected, streaming), their row count is the sum of the rollouts' lengths, and
@@ -722,37 +887,8 @@ fn mpc_shards_resume_after_sigkill_read_everywhere_and_store_what_recomputes() {
     // Every stored block and active row, recomputed independently from the problem.
     assert_eq!(recompute_stored_blocks(&reference), steps);
 
-    // The training reader: trajectories in step order with their images, only the asked columns.
-    let artifact = |stage: &str| {
-        let d = artifact_dirs(&reference, stage)[0].clone();
-        let manifest =
-            serde_json::from_slice(&std::fs::read(d.join("manifest.json")).unwrap()).unwrap();
-        pipeline::store::Artifact { dir: d, manifest }
-    };
-    let (mpc_art, scenes_art) = (artifact("mpc"), artifact("scenes"));
-    let reader =
-        mpc_stage::reader::TrajectoryReader::open(&mpc_art, &scenes_art, &["dq", "hess_v"], 7)
-            .unwrap();
-    let (mut trajectories, mut rows) = (0, 0);
-    for t in reader {
-        let t = t.unwrap();
-        trajectories += 1;
-        rows += t.rows.num_rows() as u64;
-        assert_eq!(
-            t.rows.num_columns(),
-            7,
-            "the five key columns, dq and hess_v"
-        );
-        assert_eq!(
-            t.images.depth_m.len(),
-            (t.images.width * t.images.height) as usize
-        );
-    }
-    assert_eq!((trajectories, rows), (rollouts.height(), steps));
-    let err = mpc_stage::reader::TrajectoryReader::open(&mpc_art, &scenes_art, &["dqq"], 7)
-        .err()
-        .expect("an unknown column is an error");
-    assert!(err.to_string().contains("dqq"), "{err}");
+    // The dataset: every pair with its labels, images and trajectories.
+    check_dataset(&reference, rollouts.height(), steps);
 
     // A recording per feasible skeleton of scene 0 of each split, with both arms sets.
     let rrds: Vec<PathBuf> = artifact_files(&dir)

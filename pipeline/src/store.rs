@@ -301,6 +301,21 @@ impl Store {
         Lookup::Complete(Artifact { dir, manifest })
     }
 
+    /// [`Store::lookup`] at whatever version the artifact's manifest states, for readers
+    /// that check the versions of the tables they read instead (the dataset).
+    pub fn lookup_any_version(&self, stage: &str, key: &str) -> Lookup {
+        let path = self.artifact_dir(stage, key).join("manifest.json");
+        let version = fs::read_to_string(&path)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Manifest>(&t).ok())
+            .map(|m| m.version);
+        match version {
+            Some(v) => self.lookup(stage, key, v),
+            // lookup says why: missing, unreadable or unparsable.
+            None => self.lookup(stage, key, 0),
+        }
+    }
+
     /// Removes an artifact directory (corrupt or forced), by renaming it out of the way first
     /// so that a kill half-way never leaves a half-deleted `<key>`.
     pub fn discard(&self, stage: &str, key: &str) -> Result<()> {

@@ -193,6 +193,56 @@ pub fn read_batches(path: &Path, def: &SchemaDef) -> Result<Vec<RecordBatch>> {
     reader.map(|b| b.map_err(|e| pq_err(&p, e))).collect()
 }
 
+/// Reads the columns `columns` of a file (one record batch per `batch_rows` rows) after
+/// checking that it holds `def`'s table at `def`'s version with all of `def`'s columns; an
+/// unknown name in `columns` is an error naming it.
+pub fn read_columns(
+    path: &Path,
+    def: &SchemaDef,
+    columns: &[&str],
+    batch_rows: usize,
+) -> Result<Vec<RecordBatch>> {
+    let p = path.display().to_string();
+    if let Some(bad) = columns
+        .iter()
+        .find(|c| !def.fields.iter().any(|f| f.name() == *c))
+    {
+        return Err(SchemaError::Column {
+            path: p,
+            column: bad.to_string(),
+            message: format!("not a column of `{}`", def.name),
+        });
+    }
+    let file = File::open(path).map_err(|source| SchemaError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| pq_err(&p, e))?;
+    def.check(&p, builder.schema())?;
+    let roots: Vec<usize> = columns
+        .iter()
+        .filter_map(|c| builder.schema().index_of(c).ok())
+        .collect();
+    let mask = parquet::arrow::ProjectionMask::roots(builder.parquet_schema(), roots);
+    let reader = builder
+        .with_projection(mask)
+        .with_batch_size(batch_rows.max(1))
+        .build()
+        .map_err(|e| pq_err(&p, e))?;
+    reader.map(|b| b.map_err(|e| pq_err(&p, e))).collect()
+}
+
+/// A file's Parquet key-value metadata entry `key`, if any.
+pub fn file_metadata(path: &Path, key: &str) -> Result<Option<String>> {
+    let p = path.display().to_string();
+    let file = File::open(path).map_err(|source| SchemaError::Io {
+        path: p.clone(),
+        source,
+    })?;
+    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| pq_err(&p, e))?;
+    Ok(builder.schema().metadata().get(key).cloned())
+}
+
 fn pq_err(path: &str, e: impl std::fmt::Display) -> SchemaError {
     SchemaError::Parquet {
         path: path.into(),

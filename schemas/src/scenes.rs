@@ -61,6 +61,19 @@ pub struct SceneImages {
     pub stick_end2: Vec<u8>,
 }
 
+impl SceneImages {
+    /// The mask of one object, row-major, 0/1.
+    pub fn mask(&self, object: crate::skeletons::SceneObject) -> &[u8] {
+        use crate::skeletons::SceneObject::*;
+        match object {
+            Goal => &self.goal,
+            Stick => &self.stick,
+            StickEnd1 => &self.stick_end1,
+            StickEnd2 => &self.stick_end2,
+        }
+    }
+}
+
 const MASK_COLUMNS: [&str; 4] = [
     "mask_goal",
     "mask_stick",

@@ -70,6 +70,36 @@ pub const ROLLOUTS_VERSION: u32 = 2;
 pub const TIMES_NAME: &str = "rollout_times";
 pub const TIMES_VERSION: u32 = 1;
 
+/// The kind of a constraint row, from its label (`lgp::rows`' written form, which
+/// `active_row` stores): the learner weights ∇h∇hᵀ per kind, since the kinds differ in units
+/// (metres of a touch or a collision, radians of a joint limit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RowKind {
+    /// `continuity`, `touch.*`, `grasp.eq*`: the equalities.
+    Equality,
+    /// `limit.*`: a joint limit.
+    Limit,
+    /// `grasp.ineq*`: the grasp's bounds along the stick.
+    GraspBound,
+    /// `collision.*`: a collision pair at x_t or at an interior point.
+    Collision,
+}
+
+impl RowKind {
+    /// The kind of a row label; None for a label of none of the documented forms.
+    pub fn of_label(label: &str) -> Option<RowKind> {
+        let head = label.split('.').next().unwrap_or_default();
+        match head {
+            "continuity" | "touch" => Some(RowKind::Equality),
+            "limit" => Some(RowKind::Limit),
+            "collision" => Some(RowKind::Collision),
+            "grasp" if label.starts_with("grasp.eq") => Some(RowKind::Equality),
+            "grasp" if label.starts_with("grasp.ineq") => Some(RowKind::GraspBound),
+            _ => None,
+        }
+    }
+}
+
 /// Joints of q.
 pub const DOF: usize = 14;
 /// Entries of a stored symmetric 14 × 14 block.

@@ -1,5 +1,6 @@
 //! `tampkit bench`: the world model, the LGP solver and the MPC on one thread, data
-//! generation end to end, and a whole cached `tampkit run`; with the helpers they share
+//! generation end to end, reading the training data, and a whole cached `tampkit run`; with
+//! the helpers they share
 //! (sampled scenes, one LGP solve per pair, percentiles).
 
 use std::path::{Path, PathBuf};
@@ -11,6 +12,7 @@ use crate::cli_common::{ExpArgs, jobs_or_cores, plan_of};
 // In this file `lgp` and `mpc` name these submodules; the crates are `::lgp` and `::mpc`.
 mod cached_run;
 mod data;
+mod dataset;
 mod lgp;
 mod mpc;
 mod world;
@@ -63,6 +65,22 @@ pub(crate) enum Bench {
         #[arg(long)]
         keep: bool,
     },
+    /// Reading the experiment's training data (its `mpc` artifact, which must be in the
+    /// store): one shuffled epoch of a split, every example's images and H blocks packed into
+    /// contiguous f32 batches; examples/s, transitions/s and peak memory, with the next shard
+    /// read in a thread and without.
+    Dataset {
+        #[command(flatten)]
+        exp: ExpArgs,
+        #[arg(long, default_value = "train", value_parser = ["train", "val", "test"])]
+        split: String,
+        /// Examples per batch.
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        /// Epochs read per mode (the first includes hashing every file once).
+        #[arg(long, default_value_t = 2)]
+        epochs: u64,
+    },
     /// Wall time of a whole `tampkit run` process whose stages are all cached.
     CachedRun {
         experiment: PathBuf,
@@ -103,6 +121,12 @@ pub(crate) fn run(what: Bench, store: &Path) -> u8 {
             against,
         } => mpc::run(&exp, &sample, &against),
         Bench::Data { exp, jobs, keep } => data::run(exp, jobs_or_cores(jobs), keep),
+        Bench::Dataset {
+            exp,
+            split,
+            batch,
+            epochs,
+        } => dataset::run(store, &exp, &split, batch, epochs),
         Bench::CachedRun { experiment, n } => cached_run::run(store, &experiment, n),
     }
 }

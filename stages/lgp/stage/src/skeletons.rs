@@ -25,6 +25,17 @@ pub fn skeleton_rows(max_length: usize) -> Vec<SkeletonRow> {
             skeleton: i as u32,
             actions: s.actions.iter().map(|a| d[*a].name.to_string()).collect(),
             objects: s.actions.iter().map(|a| d[*a].objects.join("+")).collect(),
+            action_ids: s
+                .actions
+                .iter()
+                .map(|a| {
+                    table::ActionId::of_name(d[*a].name)
+                        .expect(
+                            "every domain action has a stable id in schemas::skeletons::ActionId",
+                        )
+                        .id()
+                })
+                .collect(),
         })
         .collect()
 }
@@ -33,7 +44,7 @@ impl Stage for Skeletons {
     fn name(&self) -> &'static str {
         "skeletons"
     }
-    /// 2: the table in its own folder (`skeletons/`).
+    /// 2: the table in its own folder (`skeletons/`), with `action_ids`.
     fn version(&self) -> u32 {
         2
     }
@@ -82,5 +93,21 @@ mod tests {
         );
         assert_eq!(rows[6].objects, ["stick", "stick", "stick_end1+goal"]);
         assert_eq!(rows[0].objects, ["goal"]);
+        assert_eq!(rows[6].action_ids, [2, 3, 4]);
+    }
+
+    /// The stable ids name the domain's actions and their objects: every action of the logic
+    /// domain has an id whose name and objects are the domain's.
+    #[test]
+    fn every_domain_action_has_its_stable_id_with_the_same_objects() {
+        use schemas::skeletons::ActionId;
+        let d = lgp::logic::domain();
+        assert_eq!(d.len(), ActionId::COUNT);
+        for a in &d {
+            let id = ActionId::of_name(a.name).unwrap_or_else(|| panic!("no id for {}", a.name));
+            let objects: Vec<&str> = id.objects().iter().map(|o| o.name()).collect();
+            assert_eq!(objects, a.objects, "{}", a.name);
+            assert_eq!(ActionId::from_id(id.id()), Some(id));
+        }
     }
 }

@@ -330,3 +330,35 @@ fn a_label_of_no_row_is_an_error_naming_the_file() {
         ],
     );
 }
+
+/// The dataset weights ∇h∇hᵀ per row kind from the labels alone
+/// (`schemas::transitions::RowKind`): every row of this build's kinds maps to its kind.
+#[test]
+fn every_row_label_has_its_kind() {
+    use lgp::rows::RowId;
+    use schemas::transitions::RowKind;
+    let mut rows = vec![RowId::Continuity];
+    rows.extend((0..3).map(|axis| RowId::Touch { axis }));
+    rows.extend((0..lgp::rows::GRASP_EQ as u8).map(|k| RowId::Grasp { k }));
+    rows.extend((0..lgp::rows::GRASP_INEQ as u8).map(|k| RowId::GraspBound { k }));
+    rows.extend((0..14).map(|joint| RowId::JointUpper { joint }));
+    rows.extend((0..14).map(|joint| RowId::JointLower { joint }));
+    for l in [
+        "collision.L.link3~stick",
+        "collision.stick~table@2",
+        "collision.L.palm~R.link5b@7",
+    ] {
+        rows.push(RowId::parse(l).unwrap());
+    }
+    for r in rows {
+        let want = match r {
+            RowId::Continuity | RowId::Touch { .. } | RowId::Grasp { .. } => RowKind::Equality,
+            RowId::JointUpper { .. } | RowId::JointLower { .. } => RowKind::Limit,
+            RowId::GraspBound { .. } => RowKind::GraspBound,
+            RowId::Collision { .. } => RowKind::Collision,
+        };
+        assert_eq!(RowKind::of_label(&r.label()), Some(want), "{}", r.label());
+        assert_eq!(want == RowKind::Equality, r.is_equality(), "{}", r.label());
+    }
+    assert_eq!(RowKind::of_label("contact.x"), None);
+}

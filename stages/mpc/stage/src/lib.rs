@@ -14,8 +14,6 @@
 //! the nominal path (translucent, `world/nominal`) on a `step` timeline, and the cost-to-go
 //! along time under `plots/`.
 
-pub mod reader;
-
 use std::collections::BTreeMap;
 
 use lgp::nlp::{Problem, S, State};

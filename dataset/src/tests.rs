@@ -1,0 +1,81 @@
+//! The batch layout on hand-made examples; the reading itself is tested end to end on real
+//! artifacts in `tests/tests.rs` (`the_dataset_serves_every_pair_…`).
+
+use std::sync::Arc;
+
+use schemas::skeletons::ActionId;
+
+use crate::{BLOCK, Batch, DOF, Example, Trajectory};
+
+fn trajectory(steps: usize, base: f32) -> Trajectory {
+    Trajectory {
+        rollout: 0,
+        completed: true,
+        failure: String::new(),
+        phase: vec![0; steps],
+        q_prev: (0..steps * DOF).map(|i| base + i as f32).collect(),
+        dq: vec![base; steps * DOF],
+        v: vec![base; steps],
+        step_cost: vec![0.0; steps],
+        control_weight: vec![1.0; steps],
+        hess_cost: vec![base; steps * BLOCK],
+        hess_h: vec![-base; steps * BLOCK],
+        flags: vec![0; steps],
+    }
+}
+
+fn example(scene: u32, actions: Vec<ActionId>, trajectories: Vec<Trajectory>) -> Example {
+    let image: Arc<[f32]> = vec![scene as f32; crate::CHANNELS * 4].into();
+    Example {
+        split: "train".into(),
+        scene,
+        skeleton: 0,
+        images: vec![image; actions.len()],
+        actions,
+        feasible: !trajectories.is_empty(),
+        z_star: 0.5,
+        v1_star: 0.7,
+        width: 2,
+        height: 2,
+        trajectories,
+        mpc_failure: String::new(),
+    }
+}
+
+/// Examples, their images and their transitions are laid end to end in batch order, and each
+/// trajectory knows its example.
+#[test]
+fn collate_lays_examples_and_transitions_end_to_end() {
+    let a = example(1, vec![ActionId::TouchL], vec![trajectory(3, 10.0)]);
+    let b = example(
+        2,
+        vec![ActionId::GraspL, ActionId::TouchStickEnd2],
+        vec![trajectory(2, 20.0), trajectory(1, 30.0)],
+    );
+    let c = example(3, vec![ActionId::TouchR], Vec::new());
+    let batch = Batch::collate(&[a, b, c]);
+    assert_eq!(batch.examples(), 3);
+    assert_eq!(batch.lengths, [1, 2, 1]);
+    assert_eq!(batch.action_ids, [0, 2, 5, 1]);
+    assert_eq!(batch.images.len(), 4 * crate::CHANNELS * 4);
+    assert_eq!(
+        batch.images[crate::CHANNELS * 4],
+        2.0,
+        "example 2's first image"
+    );
+    assert_eq!(batch.trajectory_example, [0, 1, 1]);
+    assert_eq!(batch.trajectory_steps, [3, 2, 1]);
+    assert_eq!(batch.transitions(), 6);
+    assert_eq!(batch.q_prev.len(), 6 * DOF);
+    assert_eq!(
+        batch.q_prev[3 * DOF],
+        20.0,
+        "trajectory 2 starts at transition 3"
+    );
+    assert_eq!(
+        batch.hess_h[5 * BLOCK],
+        -30.0,
+        "trajectory 3's block is the last"
+    );
+    assert_eq!(batch.feasible, [1.0, 1.0, 0.0]);
+}
