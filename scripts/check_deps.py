@@ -15,7 +15,7 @@ IO_PREFIXES = ("arrow", "polars", "re_", "parquet", "rerun", "torch", "mcap")
 STAGES = {"tampkit-scenes", "tampkit-lgp-stage", "tampkit-mpc-stage", "tampkit-learn"}
 BINARIES = {"tampkit", "tampkit-worker", "tampkit-catalog"}
 CORES = {"tampkit-world", "tampkit-lgp", "tampkit-mpc"}
-WORKSPACE_UP = STAGES | CORES | {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-reports", "tampkit-pipeline"}
+WORKSPACE_UP = STAGES | CORES | {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-reports", "tampkit-pipeline", "tampkit-dataset"}
 
 # crate -> crates it must not reach
 RULE = {
@@ -25,7 +25,9 @@ RULE = {
     "tampkit-mpc": IO | STAGES,
     # The schemas know no workspace crate; the engine knows only the schemas.
     "tampkit-schemas": WORKSPACE_UP | {"tampkit-world"},
-    "tampkit-pipeline": STAGES | CORES | {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-reports", "tampkit-viz"},
+    "tampkit-pipeline": STAGES | CORES | {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-reports", "tampkit-viz", "tampkit-dataset"},
+    # The dataset knows the store and the schemas only: learning links no solver, no recorder.
+    "tampkit-dataset": STAGES | CORES | BINARIES | {"tampkit-reports", "tampkit-viz", "rerun", "clarabel", "nalgebra"},
     # Reports read artifacts through the schemas, never a stage.
     "tampkit-reports": STAGES | CORES,
     # Stages never reach the binaries or the catalogue; a stage uses only stages above it.
