@@ -52,6 +52,13 @@ pub(crate) enum Bench {
         /// interleaved in one process; both summaries are printed.
         #[arg(long, value_name = "KEY=VALUE")]
         against: Vec<String>,
+        /// Also check the cost-to-go: N perturbations of q_{t−1} per feasible pair and noise
+        /// level, the predicted change of the tail cost against re-optimising the tail.
+        #[arg(long, value_name = "N", default_value_t = 0)]
+        kodp: usize,
+        /// Noise levels (std per joint, rad) of the `--kodp` perturbations.
+        #[arg(long, value_name = "STD", default_values_t = [0.03, 0.01])]
+        kodp_noise: Vec<f64>,
     },
     /// Data generation end to end: the experiment's scenes, skeletons, lgp and mpc stages run
     /// in a fresh temporary store with `--jobs` threads; wall time per stage, scenes per
@@ -119,7 +126,15 @@ pub(crate) fn run(what: Bench, store: &Path) -> u8 {
             exp,
             sample,
             against,
-        } => mpc::run(&exp, &sample, &against),
+            kodp,
+            kodp_noise,
+        } => {
+            let checks = mpc::KodpChecks {
+                per_pair: kodp,
+                noise: if kodp == 0 { Vec::new() } else { kodp_noise },
+            };
+            mpc::run(&exp, &sample, &against, &checks)
+        }
         Bench::Data { exp, jobs, keep } => data::run(exp, jobs_or_cores(jobs), keep),
         Bench::Dataset {
             exp,

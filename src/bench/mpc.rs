@@ -17,11 +17,25 @@ struct Arm {
     completed: usize,
     /// Feasible pairs whose cost-to-go was not positive definite.
     not_pd: usize,
+    /// KODP checks per feasible pair and noise level ([`KodpChecks`]).
+    kodp: KodpChecks,
+    /// Per noise level: the relative errors of the predicted tail-cost change (+∞: failed).
+    kodp_errors: Vec<Vec<f64>>,
+}
+
+/// `--kodp N --kodp-noise STD…`: N checks of the cost-to-go against re-optimisation per
+/// feasible pair and noise level.
+#[derive(Debug, Clone, Default)]
+pub(super) struct KodpChecks {
+    pub(super) per_pair: usize,
+    pub(super) noise: Vec<f64>,
 }
 
 impl Arm {
-    fn new(label: String, cfg: mpc_stage::MpcStageConfig) -> Self {
+    fn new(label: String, cfg: mpc_stage::MpcStageConfig, kodp: KodpChecks) -> Self {
         Arm {
+            kodp_errors: vec![Vec::new(); kodp.noise.len()],
+            kodp,
             label,
             cfg,
             prepare_ms: Vec::new(),
@@ -59,6 +73,18 @@ impl Arm {
             }
         };
         self.prepare_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        for (i, &std) in self.kodp.noise.iter().enumerate() {
+            let checks = mpc::kodp::check_tail_predictions(
+                &pre.problem,
+                &pre.solution,
+                &pre.ctg,
+                &cfg.solver,
+                std,
+                self.kodp.per_pair,
+                mpc_stage::rollout_seed(scene, sk.skeleton, 1_000_000 + i as u32),
+            );
+            self.kodp_errors[i].extend(checks.iter().map(|c| c.relative_error()));
+        }
         let diagnosis = if each {
             diagnosis(&pre, &self.cfg.mpc)
         } else {
@@ -175,6 +201,16 @@ impl Arm {
         if self.not_pd > 0 {
             println!("  cost-to-go not positive definite: {} pairs", self.not_pd);
         }
+        for (std, errors) in self.kodp.noise.iter().zip(&mut self.kodp_errors) {
+            let failed = errors.iter().filter(|e| e.is_infinite()).count();
+            let n = errors.len();
+            println!(
+                "  KODP at noise std {std}: {n} perturbations, {failed} re-optimisations failed (counted as +inf); relative error of the predicted tail-cost change median {:.3}, p90 {:.3}; within 15 %: {:.1}%",
+                pct(errors, 0.5),
+                pct(errors, 0.9),
+                100.0 * errors.iter().filter(|e| **e <= 0.15).count() as f64 / n.max(1) as f64
+            );
+        }
     }
 
     fn total_s(&self) -> f64 {
@@ -237,7 +273,7 @@ fn mpc_config(exp: &ExpArgs, plan: &pipeline::plan::Plan) -> Result<mpc_stage::M
 /// `against`: `mpc.KEY=VALUE` overrides of a second configuration, run on the same pairs in
 /// the same process, the two interleaved (alternating which goes first), so that drift in
 /// the machine's speed during the benchmark falls on both alike.
-pub(super) fn run(exp: &ExpArgs, sample: &SampleArgs, against: &[String]) -> u8 {
+pub(super) fn run(exp: &ExpArgs, sample: &SampleArgs, against: &[String], kodp: &KodpChecks) -> u8 {
     let SampleArgs {
         scenes: n,
         ref split,
@@ -259,6 +295,7 @@ pub(super) fn run(exp: &ExpArgs, sample: &SampleArgs, against: &[String]) -> u8 
             "base".into()
         },
         base,
+        kodp.clone(),
     )];
     if !against.is_empty() {
         let alt_exp = match against_exp(exp, against, "mpc", " (the arms share the LGP solutions)")
@@ -273,7 +310,7 @@ pub(super) fn run(exp: &ExpArgs, sample: &SampleArgs, against: &[String]) -> u8 
                 return code;
             }
         };
-        arms.push(Arm::new(against.join(" "), alt));
+        arms.push(Arm::new(against.join(" "), alt, kodp.clone()));
     }
     let mut lgp_ms = Vec::new();
     let (mut pairs, mut feasible) = (0usize, 0usize);

@@ -179,3 +179,91 @@ pub fn cost_to_go(
         tilt,
     })
 }
+
+/// Re-optimises the tail of solution `s` after step t − 1 from x_{t−1} = `start`, initialised
+/// with the solution's tail and multipliers and polished to a tight stationary point; its
+/// cost, or None when the re-optimisation ends infeasible.
+pub fn reoptimised_tail_cost(
+    p: &Problem,
+    s: &Solution,
+    cfg: &SolverConfig,
+    t: usize,
+    start: State,
+) -> Option<f64> {
+    let tail = p.tail(t - 1, start);
+    let init = Solution {
+        path: s.path[t - 1..].to_vec(),
+        multipliers: s.multipliers.tail(t - 1),
+        history: Vec::new(),
+        ..s.clone()
+    };
+    let r = solver::polish(&tail, cfg, &init, 1e3, 6, 50);
+    (r.status == Status::Feasible).then(|| tail.path_cost(&r.path))
+}
+
+/// One check of the cost-to-go against re-optimisation: the change of the tail cost V_t that
+/// the quadratic model predicts for a perturbation δ of q_{t−1}, and the change found by
+/// re-optimising the tail from x*_{t−1} + δ (both measured from the re-optimisation from
+/// x*_{t−1}, so that the optimiser's own tolerance cancels).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TailCheck {
+    Compared {
+        t: usize,
+        predicted: f64,
+        actual: f64,
+    },
+    /// A re-optimisation (from x*_{t−1} or from the perturbed state) ended infeasible.
+    Failed { t: usize },
+}
+
+impl TailCheck {
+    /// |predicted − actual| / |actual|; +∞ for a failed check, so that it counts against
+    /// every percentile rather than dropping out.
+    pub fn relative_error(&self) -> f64 {
+        match *self {
+            TailCheck::Compared {
+                predicted, actual, ..
+            } => (predicted - actual).abs() / actual.abs().max(1e-12),
+            TailCheck::Failed { .. } => f64::INFINITY,
+        }
+    }
+}
+
+/// `n` checks of the cost-to-go `v` of solution `s`: each at a step t drawn uniformly from
+/// 2..=N, with δq drawn like the MPC's noise (Gaussian, `noise_std` per joint; s unperturbed),
+/// from `seed`.
+pub fn check_tail_predictions(
+    p: &Problem,
+    s: &Solution,
+    v: &CostToGo,
+    cfg: &SolverConfig,
+    noise_std: f64,
+    n: usize,
+    seed: u64,
+) -> Vec<TailCheck> {
+    let mut rng = world::rng::SplitMix64::new(seed);
+    let steps = s.path.len();
+    let mut base: Vec<Option<Option<f64>>> = vec![None; steps + 1];
+    (0..n)
+        .map(|_| {
+            let t = 2 + ((rng.uniform() * (steps - 1) as f64) as usize).min(steps - 2);
+            let start = s.path[t - 2];
+            let b = *base[t].get_or_insert_with(|| reoptimised_tail_cost(p, s, cfg, t, start));
+            let mut delta = State::zeros();
+            for j in 0..world::DOF {
+                delta[j] = noise_std * rng.gaussian();
+            }
+            let Some(b) = b else {
+                return TailCheck::Failed { t };
+            };
+            match reoptimised_tail_cost(p, s, cfg, t, start + delta) {
+                Some(actual) => TailCheck::Compared {
+                    t,
+                    predicted: v.predict(t, &delta) - v.predict(t, &State::zeros()),
+                    actual: actual - b,
+                },
+                None => TailCheck::Failed { t },
+            }
+        })
+        .collect()
+}
