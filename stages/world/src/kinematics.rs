@@ -22,10 +22,12 @@ pub const TCP_M: f64 = 0.2105;
 /// The hand's turn about joint-7's z.
 pub const HAND_YAW_RAD: f64 = -std::f64::consts::FRAC_PI_4;
 
-pub const Q_MIN: [f64; 7] = [
-    -2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973,
-];
-pub const Q_MAX: [f64; 7] = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
+/// Joint limits: Franka's FCI ranges, except joint 6 (index 5), which has the paper's robot
+/// model's [0.5, 3.0] (rai's `panda.g`) instead of [−0.0175, 3.7525]: at q6 = 0 and π joints 5
+/// and 7 align (test `joint_6_range_keeps_the_wrist_off_its_singularities`), and below about
+/// 0.3 the hand also folds into link5b, a capsule pair exempt from collision checks.
+pub const Q_MIN: [f64; 7] = [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, 0.5, -2.8973];
+pub const Q_MAX: [f64; 7] = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.0, 2.8973];
 pub const Q_HOME_ARM: [f64; 7] = [0.0, -0.5, 0.0, -2.0, 0.0, 2.0, -0.5];
 
 /// Base positions (left, right), world frame.

@@ -347,3 +347,36 @@ fn action_object_images_stack_depth_and_the_objects_masks() {
     );
     assert!(img.action_object_image(&["goal", "stick", "goal"]).is_err());
 }
+
+/// Why joint 6's range is the paper's robot model's [0.5, 3.0] rad (rai's `panda.g`) and not
+/// the FCI's [−0.0175, 3.7525]: at q6 = 0 and q6 = π joint 5's and joint 7's axes align, so
+/// the two joints turn the hand alike (a wrist singularity of the joint parametrisation), and
+/// the FCI range contains π (LGP paths reached 3.12 with it). Over random configurations of
+/// the other joints, the range's ends keep the axes at least 0.14 rad from aligned.
+#[test]
+fn joint_6_range_keeps_the_wrist_off_its_singularities() {
+    use crate::kinematics::{Q_MAX, Q_MIN, fk, q_home};
+    let (lo, hi) = (Q_MIN[5], Q_MAX[5]);
+    assert_eq!((lo, hi), (0.5, 3.0));
+    let mut rng = crate::rng::SplitMix64::new(9);
+    let alignment = |q: &[f64; 14]| {
+        let arm = &fk(q).arms[0];
+        arm.axes[4].dot(&arm.axes[6]).abs()
+    };
+    for _ in 0..200 {
+        let mut q = q_home();
+        for j in [0, 1, 2, 3, 4, 6] {
+            q[j] += (rng.uniform() - 0.5) * 1.0;
+        }
+        for q6 in [lo, hi] {
+            q[5] = q6;
+            let a = alignment(&q);
+            assert!(a <= (0.14f64).cos(), "q6 {q6}: |z5·z7| = {a}");
+        }
+        for q6 in [0.0, std::f64::consts::PI] {
+            q[5] = q6;
+            let a = alignment(&q);
+            assert!(a > 1.0 - 1e-9, "q6 {q6}: |z5·z7| = {a}");
+        }
+    }
+}

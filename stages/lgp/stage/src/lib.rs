@@ -491,7 +491,8 @@ impl Stage for Lgp {
     fn name(&self) -> &'static str {
         "lgp"
     }
-    /// 4: one folder per table (`solutions/`, `solve_times/`), recordings in `recordings/`.
+    /// 4: one folder per table (`solutions/`, `solve_times/`), recordings in `recordings/`;
+    /// joint 6 in [0.5, 3.0].
     fn version(&self) -> u32 {
         4
     }
