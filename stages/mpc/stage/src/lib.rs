@@ -47,6 +47,9 @@ pub struct MpcStageConfig {
     pub mpc: MpcConfig,
     pub kodp: KodpConfig,
     pub refine: RefineConfig,
+    /// The largest stationarity residual ([`CostToGo::tilt`]) a cost-to-go is built with
+    /// before the solution is polished once more.
+    pub max_tilt: f64,
     pub record: u32,
 }
 
@@ -73,6 +76,7 @@ impl MpcStageConfig {
                 rounds: c.usize("refine_rounds")?,
                 max_inner: c.usize("refine_inner")?,
             },
+            max_tilt: c.float("refine_max_tilt")?,
             record: c.usize("record")? as u32,
         })
     }
@@ -183,6 +187,13 @@ fn params() -> Vec<ParamSpec> {
             r.max_inner as i64,
             "Gauss–Newton iterations per polish round",
         ),
+        ParamSpec::float(
+            "refine_max_tilt",
+            0.0,
+            1e9,
+            1.0,
+            "a path whose stationarity residual (the cost-to-go's tilt) is above this is polished once more before its cost-to-go",
+        ),
         ParamSpec::int(
             "record",
             0,
@@ -244,7 +255,7 @@ pub fn prepare(
         multipliers: row_multipliers(row)?,
     };
     // A refinement that loses feasibility falls back to the stored solution. Where the LGP's
-    // multipliers leave the path far from stationary (a tilt above MAX_TILT), one more polish.
+    // multipliers leave the path far from stationary (a tilt above `max_tilt`), one more polish.
     let mut r = cfg.refine;
     loop {
         let refined = refine(&problem, &stored, &lgp_cfg.solver, &r);
@@ -257,7 +268,7 @@ pub fn prepare(
         else {
             return Ok(Err(CTG_NOT_PD));
         };
-        if ctg.tilt <= MAX_TILT || r.polishes > cfg.refine.polishes {
+        if ctg.tilt <= cfg.max_tilt || r.polishes > cfg.refine.polishes {
             let steps = NominalStep::all(&problem, &solution.path, &solution.multipliers);
             let z = (-problem.path_cost(&solution.path) / lgp_cfg.cost_scale).exp();
             return Ok(Ok(Prepared {
@@ -271,11 +282,6 @@ pub fn prepare(
         r.polishes += 1;
     }
 }
-
-/// The largest stationarity residual ([`CostToGo::tilt`]) a cost-to-go is built with before
-/// the solution is polished once more: the few paths whose LGP multipliers leave a tilt above
-/// 1 are far from stationary, and their noiseless rollouts would leave the path.
-pub const MAX_TILT: f64 = 1.0;
 
 /// Whether a step violates one of its rows beyond tolerance.
 pub fn relaxed(step: &mpc::onestep::StepResult) -> bool {
