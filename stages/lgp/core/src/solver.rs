@@ -575,7 +575,8 @@ pub fn polish(
 /// equalities, the violated inequalities and the inequalities with a positive multiplier in
 /// `mult` (complementarity). Each iteration takes the damped least-change step
 /// (JᵀJ + λI) δ = −Jᵀc of the banded normal equations; a step that does not lower the sum of
-/// squares of the held rows is undone and λ grows (Levenberg–Marquardt). Stops when the largest
+/// squares of the held rows, or that leaves the largest equality or inequality violation
+/// worse than the given path's, is undone and λ grows (Levenberg–Marquardt). Stops when the largest
 /// held row is below `tol` or after `iterations` steps; returns the best path and its
 /// violations.
 pub fn project(
@@ -612,6 +613,7 @@ pub fn project(
     };
     let (mut best, mut normal, mut trial_normal) = (path.to_vec(), Normal::new(n), Normal::new(n));
     let (mut held, mut squares, mut v) = evaluate(&best, &mut normal);
+    let v0 = v;
     let mut lambda = 1e-6;
     for _ in 0..iterations {
         if held < tol {
@@ -627,8 +629,10 @@ pub fn project(
         let trial: Vec<State> = best.iter().zip(&delta).map(|(x, d)| x - d).collect();
         let (h, sq, tv) = evaluate(&trial, &mut trial_normal);
         // Gauss–Newton's own measure, the sum of squares of the held rows (rows that cannot
-        // all be met leave their least-squares compromise).
-        if sq < squares {
+        // all be met leave their least-squares compromise), and neither kind of row worse
+        // than the path came: a compromise that trades the equalities for the inequalities
+        // is no projection.
+        if sq < squares && tv.eq <= v0.eq.max(tol) && tv.ineq <= v0.ineq.max(tol) {
             (best, held, squares, v) = (trial, h, sq, tv);
             std::mem::swap(&mut normal, &mut trial_normal);
             lambda = (lambda * 0.1).max(1e-9);
