@@ -71,7 +71,7 @@ pub struct RefineConfig {
 impl Default for RefineConfig {
     fn default() -> Self {
         Self {
-            polishes: 0,
+            polishes: 1,
             rounds: 6,
             max_inner: 5,
         }
@@ -79,7 +79,8 @@ impl Default for RefineConfig {
 }
 
 /// Makes an LGP solution the point the cost-to-go linearises around: `polishes`
-/// augmented-Lagrangian runs at μ = 1e5 from the solver's multipliers (none by default; a
+/// augmented-Lagrangian runs at μ = 1e5 from the solver's multipliers (one by default: it
+/// makes the cost-to-go's predictions of the tail cost more accurate at the data's noise; a
 /// restart resets μ and the Levenberg–Marquardt damping, which one long run lets grow until
 /// slow, flat directions stop moving), then the projection onto the constraints
 /// ([`solver::project`]): the LGP tolerance (1e-3) leaves rows that the one-step MPC, which
