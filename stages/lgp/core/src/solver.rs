@@ -70,13 +70,20 @@ impl Select {
             _ => None,
         }
     }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Select::First => "first",
+            Select::Cheapest => "cheapest",
+        }
+    }
 }
 
 impl Default for SolverConfig {
     fn default() -> Self {
         Self {
-            inits: 3,
-            keyframe_inits: 8,
+            inits: 6,
+            keyframe_inits: 64,
             init_noise_rad: 0.5,
             max_outer: 10,
             max_inner: 20,
@@ -90,7 +97,7 @@ impl Default for SolverConfig {
             stall_after: 3,
             stall_ratio: 0.8,
             restart_below: 0.05,
-            select: Select::First,
+            select: Select::Cheapest,
         }
     }
 }

@@ -244,7 +244,7 @@ fn params() -> Vec<ParamSpec> {
         ParamSpec::choice(
             "select",
             &Select::NAMES,
-            "first",
+            s.select.name(),
             "the reported path: the first feasible initialisation, or the cheapest feasible of all",
         ),
         ParamSpec::float("cost_scale", 1e-6, 1e6, 1.0, "z* = exp(−V_1*/cost_scale)"),
@@ -492,7 +492,7 @@ impl Stage for Lgp {
         "lgp"
     }
     /// 4: one folder per table (`solutions/`, `solve_times/`), recordings in `recordings/`;
-    /// joint 6 in [0.5, 3.0].
+    /// joint 6 in [0.5, 3.0]; the cheapest of 6 path and 64 keyframe initialisations.
     fn version(&self) -> u32 {
         4
     }
