@@ -1274,3 +1274,57 @@ fn scene_recordings_are_decoded_by_rerun_itself_with_the_expected_entities() {
         }
     }
 }
+
+/// A pair whose cost-to-go cannot be built (η = γ = 0 leaves the attachment coordinate's
+/// block singular) is a `rollouts` row with its reason, not an aborted shard: the run
+/// succeeds, every feasible pair has exactly that row and no transitions, and the dataset
+/// serves those pairs as feasible, without trajectories, with the reason.
+#[test]
+fn a_cost_to_go_that_fails_is_a_row_and_the_shard_goes_on() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment(
+        "fail.toml",
+        "[experiment]\nseed = 4\n\n[scenes]\ntrain = 1\nval = 0\ntest = 1\nshard_size = 1\n\n[skeletons]\n\n[lgp]\nrecord = 0\n\n[mpc]\nrecord = 0\neta = 0.0\nkodp_gamma = 0.0\n",
+    );
+    ok(sb.tampkit(&["run", exp.to_str().unwrap(), "-j", "2"]));
+    let store = sb.store();
+    let (lgp_art, mpc_art) = (artifact_in(&store, "lgp"), artifact_in(&store, "mpc"));
+    let feasible: Vec<(String, u32, u32)> = lgp_stage::read_solutions(&lgp_art)
+        .unwrap()
+        .into_iter()
+        .filter(|r| r.feasible)
+        .map(|r| (r.split, r.scene, r.skeleton))
+        .collect();
+    assert!(!feasible.is_empty());
+    let mut rows = Vec::new();
+    for f in mpc_art.table_files("rollouts") {
+        for b in schemas::read_batches(
+            &mpc_art.dir.join(&f.name),
+            &schemas::transitions::rollouts_schema(),
+        )
+        .unwrap()
+        {
+            rows.extend(schemas::transitions::rollouts_from_batch(&b).unwrap());
+        }
+    }
+    let keys: Vec<(String, u32, u32)> = rows
+        .iter()
+        .map(|r| (r.split.clone(), r.scene, r.skeleton))
+        .collect();
+    assert_eq!(keys, feasible, "one row per feasible pair");
+    for r in &rows {
+        assert_eq!((r.steps, r.completed), (0, false));
+        assert_eq!(r.failure, mpc_stage::CTG_NOT_PD);
+    }
+    assert_eq!(mpc_art.manifest.rows.get("transitions"), Some(&0));
+    let sources =
+        dataset::Sources::of_mpc(&pipeline::store::Store::at(&store), &mpc_art.manifest.key)
+            .unwrap();
+    let ds = dataset::Dataset::open(sources, dataset::DatasetConfig::default()).unwrap();
+    let served: Vec<dataset::Example> = ds.examples().map(Result::unwrap).collect();
+    let failed: Vec<&dataset::Example> = served.iter().filter(|e| e.feasible).collect();
+    assert_eq!(failed.len(), feasible.len());
+    assert!(failed.iter().all(|e| e.trajectories.is_empty()
+        && e.mpc_failure == mpc_stage::CTG_NOT_PD
+        && e.z_star > 0.0));
+}
