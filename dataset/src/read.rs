@@ -135,6 +135,23 @@ impl Reader {
         let src = &self.sources;
         // Scenes: the images, one action-object image per action used, built once per scene.
         let path = shard_file(&src.scenes, schemas::scenes::NAME, shard)?;
+        // A shard of other splits only is skipped after reading its `split` column alone.
+        if self.cfg.split.is_some() {
+            let p = path.display().to_string();
+            let mut any = false;
+            for b in schemas::parquet_io::read_columns(
+                &path,
+                &schemas::scenes::schema(),
+                &["split"],
+                BATCH_ROWS,
+            )? {
+                let split: &StringArray = column(&b, &p, "split")?;
+                any |= (0..b.num_rows()).any(|i| self.wants(split.value(i)));
+            }
+            if !any {
+                return Ok(Vec::new());
+            }
+        }
         let mut scenes: HashMap<(String, u32), SceneImages> = HashMap::new();
         for b in schemas::read_batches(&path, &schemas::scenes::schema())? {
             for row in schemas::scenes::from_batch(&b)? {
