@@ -87,46 +87,47 @@ fn complete(store: &Store, stage: &str, key: &str) -> Result<Artifact> {
     }
 }
 
+/// The key of the input `name` that an artifact's manifest records.
+fn input_key(a: &Artifact, name: &str) -> Result<String> {
+    a.manifest
+        .inputs
+        .get(name)
+        .cloned()
+        .ok_or_else(|| artifact_err(a, format!("its manifest names no `{name}` input")))
+}
+
 impl Sources {
     /// An `mpc` artifact and the `scenes`, `skeletons` and `lgp` artifacts its manifest names.
     pub fn of_mpc(store: &Store, key: &str) -> Result<Sources> {
         let mpc = complete(store, "mpc", key)?;
-        let mut s = Sources::of_inputs(store, &mpc)?;
-        s.mpc = Some(mpc);
-        Ok(s)
+        let (scenes, skeletons) = scenes_and_skeletons(store, &mpc)?;
+        Ok(Sources {
+            scenes,
+            skeletons,
+            lgp: complete(store, "lgp", &input_key(&mpc, "lgp")?)?,
+            mpc: Some(mpc),
+        })
     }
 
     /// An `lgp` artifact and its inputs: labels and images, no trajectories.
     pub fn of_lgp(store: &Store, key: &str) -> Result<Sources> {
         let lgp = complete(store, "lgp", key)?;
-        let input =
-            |name: &str| {
-                lgp.manifest.inputs.get(name).cloned().ok_or_else(|| {
-                    artifact_err(&lgp, format!("its manifest names no `{name}` input"))
-                })
-            };
+        let (scenes, skeletons) = scenes_and_skeletons(store, &lgp)?;
         Ok(Sources {
-            scenes: complete(store, "scenes", &input("scenes")?)?,
-            skeletons: complete(store, "skeletons", &input("skeletons")?)?,
-            lgp: lgp.clone(),
+            scenes,
+            skeletons,
+            lgp,
             mpc: None,
         })
     }
+}
 
-    fn of_inputs(store: &Store, mpc: &Artifact) -> Result<Sources> {
-        let key =
-            |name: &str| {
-                mpc.manifest.inputs.get(name).cloned().ok_or_else(|| {
-                    artifact_err(mpc, format!("its manifest names no `{name}` input"))
-                })
-            };
-        Ok(Sources {
-            scenes: complete(store, "scenes", &key("scenes")?)?,
-            skeletons: complete(store, "skeletons", &key("skeletons")?)?,
-            lgp: complete(store, "lgp", &key("lgp")?)?,
-            mpc: None,
-        })
-    }
+/// The `scenes` and `skeletons` artifacts an artifact's manifest names as its inputs.
+fn scenes_and_skeletons(store: &Store, a: &Artifact) -> Result<(Artifact, Artifact)> {
+    Ok((
+        complete(store, "scenes", &input_key(a, "scenes")?)?,
+        complete(store, "skeletons", &input_key(a, "skeletons")?)?,
+    ))
 }
 
 /// The weight of each row kind in ∇h∇hᵀ (H_t's constraint part): Σ_r w_kind(r) a_r a_rᵀ over

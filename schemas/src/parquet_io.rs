@@ -182,15 +182,21 @@ pub fn write_batches(
 
 /// Reads a whole file after checking that it holds `def`'s table at `def`'s version.
 pub fn read_batches(path: &Path, def: &SchemaDef) -> Result<Vec<RecordBatch>> {
+    let (p, builder) = open(path)?;
+    def.check(&p, builder.schema())?;
+    let reader = builder.build().map_err(|e| pq_err(&p, e))?;
+    reader.map(|b| b.map_err(|e| pq_err(&p, e))).collect()
+}
+
+/// A file's reader builder, with its path as errors name it.
+fn open(path: &Path) -> Result<(String, ParquetRecordBatchReaderBuilder<File>)> {
     let p = path.display().to_string();
     let file = File::open(path).map_err(|source| SchemaError::Io {
         path: p.clone(),
         source,
     })?;
     let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| pq_err(&p, e))?;
-    def.check(&p, builder.schema())?;
-    let reader = builder.build().map_err(|e| pq_err(&p, e))?;
-    reader.map(|b| b.map_err(|e| pq_err(&p, e))).collect()
+    Ok((p, builder))
 }
 
 /// Reads the columns `columns` of a file (one record batch per `batch_rows` rows) after
@@ -202,22 +208,17 @@ pub fn read_columns(
     columns: &[&str],
     batch_rows: usize,
 ) -> Result<Vec<RecordBatch>> {
-    let p = path.display().to_string();
     if let Some(bad) = columns
         .iter()
         .find(|c| !def.fields.iter().any(|f| f.name() == *c))
     {
         return Err(SchemaError::Column {
-            path: p,
+            path: path.display().to_string(),
             column: bad.to_string(),
             message: format!("not a column of `{}`", def.name),
         });
     }
-    let file = File::open(path).map_err(|source| SchemaError::Io {
-        path: p.clone(),
-        source,
-    })?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| pq_err(&p, e))?;
+    let (p, builder) = open(path)?;
     def.check(&p, builder.schema())?;
     let roots: Vec<usize> = columns
         .iter()
@@ -234,12 +235,7 @@ pub fn read_columns(
 
 /// A file's Parquet key-value metadata entry `key`, if any.
 pub fn file_metadata(path: &Path, key: &str) -> Result<Option<String>> {
-    let p = path.display().to_string();
-    let file = File::open(path).map_err(|source| SchemaError::Io {
-        path: p.clone(),
-        source,
-    })?;
-    let builder = ParquetRecordBatchReaderBuilder::try_new(file).map_err(|e| pq_err(&p, e))?;
+    let (_, builder) = open(path)?;
     Ok(builder.schema().metadata().get(key).cloned())
 }
 

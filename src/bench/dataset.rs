@@ -92,6 +92,13 @@ pub(super) fn run(store: &Path, exp: &ExpArgs, split: &str, batch: usize, epochs
             let (t0, c0) = (Instant::now(), cpu_secs());
             let (mut examples, mut transitions, mut pending) = (0usize, 0usize, Vec::new());
             let mut checksum = 0.0f64;
+            let mut collate = |pending: &mut Vec<dataset::Example>| {
+                let b = Batch::collate(pending);
+                examples += b.examples();
+                transitions += b.transitions();
+                checksum += f64::from(b.hess_h.last().copied().unwrap_or(0.0));
+                pending.clear();
+            };
             for ex in ds.epoch(7, epoch) {
                 let ex = match ex {
                     Ok(x) => x,
@@ -102,18 +109,11 @@ pub(super) fn run(store: &Path, exp: &ExpArgs, split: &str, batch: usize, epochs
                 };
                 pending.push(ex);
                 if pending.len() == batch {
-                    let b = Batch::collate(&pending);
-                    examples += b.examples();
-                    transitions += b.transitions();
-                    checksum += f64::from(b.hess_h.last().copied().unwrap_or(0.0));
-                    pending.clear();
+                    collate(&mut pending);
                 }
             }
             if !pending.is_empty() {
-                let b = Batch::collate(&pending);
-                examples += b.examples();
-                transitions += b.transitions();
-                checksum += f64::from(b.hess_h.last().copied().unwrap_or(0.0));
+                collate(&mut pending);
             }
             let (wall, cpu) = (t0.elapsed().as_secs_f64(), cpu_secs() - c0);
             let (peak, _) = memory_mib();

@@ -10,6 +10,24 @@ fn problem(scene: Scene, index: usize) -> Problem {
     Problem::of_skeleton(scene, index, NlpConfig::default())
 }
 
+/// Every feasible skeleton of two scenes: (skeleton, problem, refined solution, cost-to-go).
+fn feasible_pairs() -> Vec<(usize, Problem, Solution, crate::kodp::CostToGo)> {
+    let scenes = [
+        Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45),
+        Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5),
+    ];
+    let mut out = Vec::new();
+    for sc in scenes {
+        for k in 0..10 {
+            let p = problem(sc, k);
+            if let Some((s, v)) = polished_with_cost_to_go(&p) {
+                out.push((k, p, s, v));
+            }
+        }
+    }
+    out
+}
+
 /// The problem's LGP solution, refined as the `mpc` stage refines it by default (projected
 /// onto its constraints), with its cost-to-go; None if it is infeasible.
 fn polished_with_cost_to_go(p: &Problem) -> Option<(Solution, crate::kodp::CostToGo)> {
@@ -41,40 +59,32 @@ fn polished_with_cost_to_go(p: &Problem) -> Option<(Solution, crate::kodp::CostT
 #[test]
 fn kodp_predicts_the_reoptimised_tail_cost_at_the_data_noise() {
     use crate::kodp::check_tail_predictions;
-    let scenes = [
-        Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45),
-        Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5),
-    ];
+    let solved = feasible_pairs();
     let pct = world::stats::percentile;
     for (std, checks) in [(0.01, 10), (0.03, 4)] {
         let mut errors = Vec::new();
-        for sc in scenes {
-            for k in 0..10 {
-                let p = problem(sc, k);
-                let Some((s, v)) = polished_with_cost_to_go(&p) else {
-                    continue;
-                };
-                let c = check_tail_predictions(
-                    &p,
-                    &s,
-                    &v,
-                    &SolverConfig::default(),
-                    std,
-                    checks,
-                    11 + k as u64,
-                );
-                errors.extend(c.iter().map(|c| c.relative_error()));
-                for c in &c {
-                    if c.relative_error() > 0.15 {
-                        println!(
-                            "  std {std} skeleton {k} {c:?} steps {} err {:.2}",
-                            s.path.len(),
-                            c.relative_error()
-                        );
-                    }
+        for (k, p, s, v) in &solved {
+            let c = check_tail_predictions(
+                p,
+                s,
+                v,
+                &SolverConfig::default(),
+                std,
+                checks,
+                11 + *k as u64,
+            );
+            errors.extend(c.iter().map(|c| c.relative_error()));
+            for c in &c {
+                if c.relative_error() > 0.15 {
+                    println!(
+                        "  std {std} skeleton {k} {c:?} steps {} err {:.2}",
+                        s.path.len(),
+                        c.relative_error()
+                    );
                 }
             }
         }
+
         let n = errors.len();
         let failed = errors.iter().filter(|e| e.is_infinite()).count();
         let (m, p90) = (pct(&mut errors, 0.5), pct(&mut errors, 0.9));
@@ -96,103 +106,95 @@ fn kodp_predicts_the_reoptimised_tail_cost_at_the_data_noise() {
 #[test]
 fn rollouts_reproduce_the_path_without_noise_and_complete_it_with_noise() {
     use crate::onestep::{MpcConfig, NominalStep, rollout};
-    let scenes = [
-        Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45),
-        Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5),
-    ];
+    let solved = feasible_pairs();
     let (mut pairs, mut completed, mut worst_dev) = (0, 0, 0.0f64);
     let mut times = Vec::new();
-    for sc in scenes {
-        for k in 0..10 {
-            let p = problem(sc, k);
-            let Some((s, v)) = polished_with_cost_to_go(&p) else {
-                continue;
-            };
-            let steps = NominalStep::all(&p, &s.path, &s.multipliers);
-            let clean = rollout(&p, &s.path, &v, &steps, 0.0, 1, &MpcConfig::default());
-            let dev = clean
-                .steps
-                .iter()
-                .zip(&s.path)
-                .map(|((_, r), x)| (r.x - x).rows(0, world::DOF).amax())
-                .fold(0.0, f64::max);
-            worst_dev = worst_dev.max(dev);
-            if dev > 1e-3 {
-                let rolled: Vec<State> = clean.steps.iter().map(|(_, r)| r.x).collect();
-                println!(
-                    "  skeleton {k}: LGP cost {:.6}, noiseless rollout cost {:.6}",
-                    p.path_cost(&s.path),
-                    p.path_cost(&rolled)
-                );
-                for (t, ((_, r), x)) in clean.steps.iter().zip(&s.path).enumerate() {
-                    let d = r.x - x;
-                    if d.amax() > 1e-4 {
-                        println!(
-                            "    t {} deviation {:.1e} (joint {}), sqp {}, eq {:.1e}, ineq {:.1e}, interior {:.1e}",
-                            t + 1,
-                            d.amax(),
-                            d.iamax(),
-                            r.sqp_iterations,
-                            r.eq_violation,
-                            r.ineq_violation,
-                            r.interior_violation
-                        );
-                    }
-                }
-            }
-            assert!(
-                dev < 1e-3,
-                "skeleton {k}: the noiseless rollout leaves the LGP path by {dev} rad"
-            );
-            pairs += 1;
-            let t0 = std::time::Instant::now();
-            let noisy = rollout(
-                &p,
-                &s.path,
-                &v,
-                &steps,
-                0.03,
-                7 + k as u64,
-                &MpcConfig::default(),
-            );
-            times.push(t0.elapsed().as_secs_f64() * 1e3 / noisy.steps.len() as f64);
-            let ok = noisy.final_touch_m <= 0.02 && noisy.max_violation <= 1e-3;
-            completed += usize::from(ok);
-            if !ok {
-                let mut c = nlp::StepConstraints::default();
-                for (t, (xp, r)) in noisy.steps.iter().enumerate() {
-                    if r.eq_violation.max(r.ineq_violation) > 1e-4 {
-                        p.constraints(t + 1, xp, &r.x, None, &mut c);
-                        let rows: Vec<String> =
-                            c.eq.iter()
-                                .filter(|w| w.value.abs() > 1e-4)
-                                .map(|w| format!("eq{}={:.1e}", w.id, w.value))
-                                .chain(
-                                    c.ineq
-                                        .iter()
-                                        .filter(|w| w.value > 1e-4)
-                                        .map(|w| format!("in{}={:.1e}", w.id, w.value)),
-                                )
-                                .collect();
-                        println!(
-                            "    t {} sqp {} qp {} interior {:.1e}: {}",
-                            t + 1,
-                            r.sqp_iterations,
-                            r.qp_solved,
-                            r.interior_violation,
-                            rows.join(" ")
-                        );
-                    }
-                }
-            }
+    for (k, p, s, v) in &solved {
+        let steps = NominalStep::all(p, &s.path, &s.multipliers);
+        let clean = rollout(p, &s.path, v, &steps, 0.0, 1, &MpcConfig::default());
+        let dev = clean
+            .steps
+            .iter()
+            .zip(&s.path)
+            .map(|((_, r), x)| (r.x - x).rows(0, world::DOF).amax())
+            .fold(0.0, f64::max);
+        worst_dev = worst_dev.max(dev);
+        if dev > 1e-3 {
+            let rolled: Vec<State> = clean.steps.iter().map(|(_, r)| r.x).collect();
             println!(
-                "skeleton {k}: noiseless deviation {dev:.1e} rad; noisy: final touch {:.4} m, largest violation {:.1e}, {}",
-                noisy.final_touch_m,
-                noisy.max_violation,
-                if ok { "completed" } else { "FAILED" }
+                "  skeleton {k}: LGP cost {:.6}, noiseless rollout cost {:.6}",
+                p.path_cost(&s.path),
+                p.path_cost(&rolled)
             );
+            for (t, ((_, r), x)) in clean.steps.iter().zip(&s.path).enumerate() {
+                let d = r.x - x;
+                if d.amax() > 1e-4 {
+                    println!(
+                        "    t {} deviation {:.1e} (joint {}), sqp {}, eq {:.1e}, ineq {:.1e}, interior {:.1e}",
+                        t + 1,
+                        d.amax(),
+                        d.iamax(),
+                        r.sqp_iterations,
+                        r.eq_violation,
+                        r.ineq_violation,
+                        r.interior_violation
+                    );
+                }
+            }
         }
+        assert!(
+            dev < 1e-3,
+            "skeleton {k}: the noiseless rollout leaves the LGP path by {dev} rad"
+        );
+        pairs += 1;
+        let t0 = std::time::Instant::now();
+        let noisy = rollout(
+            p,
+            &s.path,
+            v,
+            &steps,
+            0.03,
+            7 + *k as u64,
+            &MpcConfig::default(),
+        );
+        times.push(t0.elapsed().as_secs_f64() * 1e3 / noisy.steps.len() as f64);
+        let ok = noisy.final_touch_m <= 0.02 && noisy.max_violation <= 1e-3;
+        completed += usize::from(ok);
+        if !ok {
+            let mut c = nlp::StepConstraints::default();
+            for (t, (xp, r)) in noisy.steps.iter().enumerate() {
+                if r.eq_violation.max(r.ineq_violation) > 1e-4 {
+                    p.constraints(t + 1, xp, &r.x, None, &mut c);
+                    let rows: Vec<String> =
+                        c.eq.iter()
+                            .filter(|w| w.value.abs() > 1e-4)
+                            .map(|w| format!("eq{}={:.1e}", w.id, w.value))
+                            .chain(
+                                c.ineq
+                                    .iter()
+                                    .filter(|w| w.value > 1e-4)
+                                    .map(|w| format!("in{}={:.1e}", w.id, w.value)),
+                            )
+                            .collect();
+                    println!(
+                        "    t {} sqp {} qp {} interior {:.1e}: {}",
+                        t + 1,
+                        r.sqp_iterations,
+                        r.qp_solved,
+                        r.interior_violation,
+                        rows.join(" ")
+                    );
+                }
+            }
+        }
+        println!(
+            "skeleton {k}: noiseless deviation {dev:.1e} rad; noisy: final touch {:.4} m, largest violation {:.1e}, {}",
+            noisy.final_touch_m,
+            noisy.max_violation,
+            if ok { "completed" } else { "FAILED" }
+        );
     }
+
     println!(
         "{completed}/{pairs} noisy rollouts completed; noiseless deviation ≤ {worst_dev:.1e} rad; median time per step {:.3} ms",
         world::stats::percentile(&mut times, 0.5)
@@ -270,55 +272,47 @@ fn refinement_projects_the_path_onto_its_constraints() {
 #[test]
 fn the_reported_active_rows_make_each_step_a_kkt_point() {
     use crate::onestep::{MpcConfig, NominalStep, Tail, rollout};
-    let scenes = [
-        Scene::new([-0.3, 0.45], [0.25, 0.3], 0.4, 0.45),
-        Scene::new([0.35, 0.5], [-0.2, 0.25], -0.6, 0.5),
-    ];
+    let solved = feasible_pairs();
     let cfg = MpcConfig::default();
     let (mut checked, mut cut_short, mut worst) = (0, 0, 0.0f64);
     let mut residuals = Vec::new();
-    for sc in scenes {
-        for k in 0..10 {
-            let p = problem(sc, k);
-            let Some((s, v)) = polished_with_cost_to_go(&p) else {
+    for (k, p, s, v) in &solved {
+        let steps = NominalStep::all(p, &s.path, &s.multipliers);
+        let r = rollout(p, &s.path, v, &steps, 0.03, 11 + *k as u64, &cfg);
+        for (i, (xp, step)) in r.steps.iter().enumerate() {
+            let t = i + 1;
+            assert!(step.qp_solved, "skeleton {k} step {t}: the QP failed");
+            if !step.full_step {
+                cut_short += 1;
                 continue;
-            };
-            let steps = NominalStep::all(&p, &s.path, &s.multipliers);
-            let r = rollout(&p, &s.path, &v, &steps, 0.03, 11 + k as u64, &cfg);
-            for (i, (xp, step)) in r.steps.iter().enumerate() {
-                let t = i + 1;
-                assert!(step.qp_solved, "skeleton {k} step {t}: the QP failed");
-                if !step.full_step {
-                    cut_short += 1;
-                    continue;
-                }
-                let tail = Tail::of(&v, &s.path, t);
-                let f = p.step_cost(t, xp, &step.x);
-                let objective: State =
-                    f.grad_cur() + tail.gradient + tail.hessian * (step.x - tail.x_star);
-                let mut g = objective;
-                for a in &step.active {
-                    g += a.grad * a.dual;
-                }
-                // Relative to the objective's gradient; 1e-5 absolute (the SQP stops at steps
-                // below 1e-6, times the Hessian's scale).
-                let rel = g.amax() / objective.amax().max(1e-2);
-                assert!(
-                    rel <= 1e-3,
-                    "skeleton {k} step {t}: stationarity residual {:.1e} (objective gradient {:.1e}; rows {:?})",
-                    g.amax(),
-                    objective.amax(),
-                    step.active
-                        .iter()
-                        .map(|a| (a.id.label(), a.dual))
-                        .collect::<Vec<_>>()
-                );
-                worst = worst.max(rel);
-                residuals.push(rel);
-                checked += 1;
             }
+            let tail = Tail::of(v, &s.path, t);
+            let f = p.step_cost(t, xp, &step.x);
+            let objective: State =
+                f.grad_cur() + tail.gradient + tail.hessian * (step.x - tail.x_star);
+            let mut g = objective;
+            for a in &step.active {
+                g += a.grad * a.dual;
+            }
+            // Relative to the objective's gradient; 1e-5 absolute (the SQP stops at steps
+            // below 1e-6, times the Hessian's scale).
+            let rel = g.amax() / objective.amax().max(1e-2);
+            assert!(
+                rel <= 1e-3,
+                "skeleton {k} step {t}: stationarity residual {:.1e} (objective gradient {:.1e}; rows {:?})",
+                g.amax(),
+                objective.amax(),
+                step.active
+                    .iter()
+                    .map(|a| (a.id.label(), a.dual))
+                    .collect::<Vec<_>>()
+            );
+            worst = worst.max(rel);
+            residuals.push(rel);
+            checked += 1;
         }
     }
+
     println!(
         "{checked} steps checked: relative residual median {:.1e}, worst {worst:.1e}; {cut_short} steps cut short by the merit",
         world::stats::percentile(&mut residuals, 0.5)
