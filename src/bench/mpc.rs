@@ -19,8 +19,15 @@ struct Arm {
     not_pd: usize,
     /// KODP checks per feasible pair and noise level ([`KodpChecks`]).
     kodp: KodpChecks,
-    /// Per noise level: the relative errors of the predicted tail-cost change (+∞: failed).
-    kodp_errors: Vec<Vec<f64>>,
+    /// Per noise level: the relative errors of the predicted tail-cost change (+∞: failed),
+    /// each with its pair's tilt.
+    kodp_errors: Vec<Vec<(f64, f64)>>,
+    /// Per noise level: the errors as a fraction of V_t (+∞: failed).
+    kodp_value_errors: Vec<Vec<f64>>,
+    /// The cost-to-go's tilt per pair.
+    tilts: Vec<f64>,
+    /// Steps that took the Gauss–Newton block ([`mpc::kodp::KodpConfig::curvature`]), and all.
+    gauss_newton_steps: (usize, usize),
 }
 
 /// `--kodp N --kodp-noise STD…`: N checks of the cost-to-go against re-optimisation per
@@ -35,6 +42,7 @@ impl Arm {
     fn new(label: String, cfg: mpc_stage::MpcStageConfig, kodp: KodpChecks) -> Self {
         Arm {
             kodp_errors: vec![Vec::new(); kodp.noise.len()],
+            kodp_value_errors: vec![Vec::new(); kodp.noise.len()],
             kodp,
             label,
             cfg,
@@ -46,6 +54,8 @@ impl Arm {
             rollouts: 0,
             completed: 0,
             not_pd: 0,
+            tilts: Vec::new(),
+            gauss_newton_steps: (0, 0),
         }
     }
 
@@ -73,6 +83,9 @@ impl Arm {
             }
         };
         self.prepare_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        self.tilts.push(pre.ctg.tilt);
+        self.gauss_newton_steps.0 += pre.ctg.gauss_newton_steps;
+        self.gauss_newton_steps.1 += pre.solution.path.len();
         for (i, &std) in self.kodp.noise.iter().enumerate() {
             let checks = mpc::kodp::check_tail_predictions(
                 &pre.problem,
@@ -83,7 +96,8 @@ impl Arm {
                 self.kodp.per_pair,
                 mpc_stage::rollout_seed(scene, sk.skeleton, 1_000_000 + i as u32),
             );
-            self.kodp_errors[i].extend(checks.iter().map(|c| c.relative_error()));
+            self.kodp_errors[i].extend(checks.iter().map(|c| (c.relative_error(), pre.ctg.tilt)));
+            self.kodp_value_errors[i].extend(checks.iter().map(|c| c.error_of_value()));
         }
         let diagnosis = if each {
             diagnosis(&pre, &self.cfg.mpc)
@@ -201,15 +215,47 @@ impl Arm {
         if self.not_pd > 0 {
             println!("  cost-to-go not positive definite: {} pairs", self.not_pd);
         }
-        for (std, errors) in self.kodp.noise.iter().zip(&mut self.kodp_errors) {
-            let failed = errors.iter().filter(|e| e.is_infinite()).count();
-            let n = errors.len();
+        println!(
+            "  cost-to-go tilt per pair: median {:.1e}, p90 {:.1e}, max {:.1e}; steps on the Gauss–Newton block: {} of {}",
+            pct(&mut self.tilts, 0.5),
+            pct(&mut self.tilts, 0.9),
+            pct(&mut self.tilts, 1.0),
+            self.gauss_newton_steps.0,
+            self.gauss_newton_steps.1
+        );
+        for (std, errors) in self.kodp.noise.iter().zip(&mut self.kodp_value_errors) {
             println!(
-                "  KODP at noise std {std}: {n} perturbations, {failed} re-optimisations failed (counted as +inf); relative error of the predicted tail-cost change median {:.3}, p90 {:.3}; within 15 %: {:.1}%",
+                "  KODP at noise std {std}: error as a fraction of the tail cost V_t median {:.1e}, p90 {:.1e}, p99 {:.1e}",
                 pct(errors, 0.5),
                 pct(errors, 0.9),
-                100.0 * errors.iter().filter(|e| **e <= 0.15).count() as f64 / n.max(1) as f64
+                pct(errors, 0.99)
             );
+        }
+        for (std, errors) in self.kodp.noise.iter().zip(&self.kodp_errors) {
+            // Every check, then split by the pair's tilt: a path far from stationary is not
+            // the optimum the quadratic model expands around.
+            for (what, keep) in [
+                ("all pairs", &(|_: f64| true) as &dyn Fn(f64) -> bool),
+                ("pairs with tilt ≤ 1e-3", &|t: f64| t <= 1e-3),
+                ("pairs with tilt > 1e-3", &|t: f64| t > 1e-3),
+            ] {
+                let mut e: Vec<f64> = errors
+                    .iter()
+                    .filter(|(_, t)| keep(*t))
+                    .map(|(e, _)| *e)
+                    .collect();
+                let failed = e.iter().filter(|e| e.is_infinite()).count();
+                let n = e.len();
+                if n == 0 {
+                    continue;
+                }
+                println!(
+                    "  KODP at noise std {std}, {what}: {n} perturbations, {failed} re-optimisations failed (counted as +inf); relative error of the predicted tail-cost change median {:.3}, p90 {:.3}; within 15 %: {:.1}%",
+                    pct(&mut e, 0.5),
+                    pct(&mut e, 0.9),
+                    100.0 * e.iter().filter(|e| **e <= 0.15).count() as f64 / n as f64
+                );
+            }
         }
     }
 

@@ -152,7 +152,7 @@ fn params() -> Vec<ParamSpec> {
         ParamSpec::int(
             "keyframe_inits",
             1,
-            256,
+            4096,
             s.keyframe_inits as i64,
             "initialisations of the keyframe problem tried until one is feasible",
         ),

@@ -51,11 +51,12 @@ fn polished_with_cost_to_go(p: &Problem) -> Option<(Solution, crate::kodp::CostT
 /// quadratic model's change of the tail cost against the change found by re-optimising the
 /// tail, on the stage's default refinement and KODP settings. A failed re-optimisation counts
 /// as an infinite error: it is in the percentiles and in the failure count, not dropped.
-/// Claimed: median relative error below 5 % and few failures at both noise levels. Not
-/// claimed: the p90, which is near 100 % (issue 13's target is 15 % at 0.01): around phase
-/// ends and contacts the linearised active inequalities are penalised on both sides and the
-/// unpolished path's stationarity residual tilts the gradient (`tampkit bench mpc --kodp N`
-/// measures it on many more perturbations).
+/// Claimed: median relative error below 5 % and few failures at both noise levels, and at
+/// std 0.01 at least 80 % of the checks within 15 %. Not claimed: the p90 (issue 13's target,
+/// 15 % at std 0.01, is measured by `tampkit bench mpc --kodp N` on many more scenes): these
+/// two scenes hold three pairs whose second phase the model misses, where the perturbation
+/// moves the optimum onto or off a contact or limit that the model holds as an equality, and
+/// at std 0.03 that happens to one check in six.
 #[test]
 fn kodp_predicts_the_reoptimised_tail_cost_at_the_data_noise() {
     use crate::kodp::check_tail_predictions;
@@ -93,6 +94,11 @@ fn kodp_predicts_the_reoptimised_tail_cost_at_the_data_noise() {
         );
         assert!(n >= 60, "only {n} comparisons");
         assert!(m < 0.05, "tail-cost change at std {std}: median {m}");
+        let within = errors.iter().filter(|e| **e <= 0.15).count();
+        assert!(
+            std > 0.01 || within * 10 >= n * 8,
+            "tail-cost change at std {std}: {within} of {n} checks within 15 %"
+        );
         assert!(
             failed * 10 <= n,
             "{failed} of {n} re-optimisations failed at std {std}"

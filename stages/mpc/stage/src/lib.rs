@@ -70,6 +70,7 @@ impl MpcStageConfig {
             kodp: KodpConfig {
                 eta: c.float("eta")?,
                 gamma: c.float("kodp_gamma")?,
+                curvature: c.bool("kodp_curvature")?,
             },
             refine: RefineConfig {
                 polishes: c.usize("refine_polishes")?,
@@ -166,12 +167,17 @@ fn params() -> Vec<ParamSpec> {
             k.gamma,
             "KODP: γ added to the δx_t block's diagonal",
         ),
+        ParamSpec::boolean(
+            "kodp_curvature",
+            k.curvature,
+            "KODP: the constraints' curvature Σλ∇²h in each step's Hessian (false: Gauss–Newton)",
+        ),
         ParamSpec::int(
             "refine_polishes",
             0,
             100,
             r.polishes as i64,
-            "augmented-Lagrangian polishes (μ = 1e5) of an LGP solution before its cost-to-go",
+            "augmented-Lagrangian polishes of an LGP solution before its cost-to-go (the first at μ = 1e3, the others at 1e5)",
         ),
         ParamSpec::int(
             "refine_rounds",
@@ -191,7 +197,7 @@ fn params() -> Vec<ParamSpec> {
             "refine_max_tilt",
             0.0,
             1e9,
-            1.0,
+            1e-3,
             "a path whose stationarity residual (the cost-to-go's tilt) is above this is polished once more before its cost-to-go",
         ),
         ParamSpec::int(
