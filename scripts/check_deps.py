@@ -34,7 +34,8 @@ RULE = {
     "tampkit-scenes": BINARIES | {"tampkit-lgp-stage", "tampkit-mpc-stage", "tampkit-lgp", "tampkit-mpc", "tampkit-learn", "tampkit-reports"},
     "tampkit-lgp-stage": BINARIES | {"tampkit-mpc-stage", "tampkit-mpc", "tampkit-learn", "tampkit-reports"},
     "tampkit-mpc-stage": BINARIES | {"tampkit-learn", "tampkit-reports"},
-    "tampkit-learn": BINARIES | {"tampkit-reports"},
+    # Learning trains on the dataset with φ from the world crate: no solver, no optimiser.
+    "tampkit-learn": BINARIES | {"tampkit-reports", "tampkit-lgp", "tampkit-mpc", "clarabel"},
     "tampkit-viz": STAGES | {"tampkit-pipeline", "tampkit-schemas", "tampkit-lgp", "tampkit-mpc"},
     "tampkit-catalog": {"tampkit", "tampkit-worker"},
 }

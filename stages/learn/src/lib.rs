@@ -1,7 +1,11 @@
-//! The learning stage's libtorch side (DESIGN.md §8). So far: the runtime probe that proves the
-//! toolchain (PyTorch wheel in `.venv`, rpath to its `lib/`) and reports which devices
-//! training can use. Everything here links libtorch, so it only ever runs inside
-//! `tampkit-worker`, never in the `tampkit` binary.
+//! The learning stage's libtorch side (DESIGN.md §8): the energy network and its policy
+//! (`energy`), and the runtime probe that proves the toolchain (PyTorch wheel in `.venv`,
+//! rpath to its `lib/`) and reports which devices training can use. Everything here links
+//! libtorch, so it only ever runs inside `tampkit-worker`, never in the `tampkit` binary.
+
+pub mod energy;
+#[cfg(test)]
+mod tests;
 
 use tch::{Device, Kind, Tensor};
 
@@ -37,7 +41,7 @@ pub fn torch_info() -> Result<TorchInfo, tch::TchError> {
 }
 
 #[cfg(test)]
-mod tests {
+mod probe_tests {
     #[test]
     fn libtorch_autograd_runs() {
         let v = super::probe(tch::Device::Cpu).unwrap();

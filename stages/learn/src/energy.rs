@@ -1,0 +1,147 @@
+//! The energy network ψ(φ(q), c) and the energy policy of paper eq. 4 (DESIGN.md §8).
+//!
+//! ψ is an MLP over [φ, c] with softplus hidden layers (C², so that its Jacobian is
+//! differentiable again) and a linear output in R^{n_E}; E_c(q) = ½‖ψ‖². The policy is
+//! Δq = −(R + JᵀJ)⁻¹ Jᵀψ with J = (∂ψ/∂φ)(∂φ/∂q). ∂ψ/∂φ is written out in closed form (the
+//! chain of the layers' weights and the softplus derivatives, a sigmoid), so it is an ordinary
+//! part of the autograd graph: a loss on Δq trains the weights through J without a double
+//! backward. ∂φ/∂q is data (the world crate's kinematics), not a network output.
+
+use tch::{Kind, Tensor, nn};
+
+/// Sizes of ψ (DESIGN.md §8's defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EnergyConfig {
+    /// Task-space features φ(q) (world::features::N_FEATURES).
+    pub n_phi: i64,
+    /// Controller parameters c.
+    pub n_c: i64,
+    /// Width of each hidden layer.
+    pub hidden: i64,
+    /// Hidden layers.
+    pub layers: usize,
+    /// Output features n_E.
+    pub n_e: i64,
+}
+
+impl Default for EnergyConfig {
+    fn default() -> Self {
+        Self {
+            n_phi: world::features::N_FEATURES as i64,
+            n_c: 64,
+            hidden: 256,
+            layers: 2,
+            n_e: 32,
+        }
+    }
+}
+
+/// ψ: `layers` softplus layers then a linear output. Its parameters are named as PyTorch's
+/// `nn.Sequential(Linear, Softplus, …, Linear)` under the path it is built on
+/// (`<path>.0.weight`, `<path>.2.weight`, …), so that a checkpoint loads into that module.
+#[derive(Debug)]
+pub struct Energy {
+    hidden: Vec<nn::Linear>,
+    out: nn::Linear,
+    cfg: EnergyConfig,
+}
+
+impl Energy {
+    pub fn new(p: &nn::Path, cfg: EnergyConfig) -> Self {
+        let mut width = cfg.n_phi + cfg.n_c;
+        let hidden = (0..cfg.layers)
+            .map(|k| {
+                let l = nn::linear(p / (2 * k), width, cfg.hidden, Default::default());
+                width = cfg.hidden;
+                l
+            })
+            .collect();
+        let out = nn::linear(p / (2 * cfg.layers), width, cfg.n_e, Default::default());
+        Self { hidden, out, cfg }
+    }
+
+    pub fn config(&self) -> EnergyConfig {
+        self.cfg
+    }
+
+    /// ψ for a batch: `phi` (B × n_φ) and `c` (B × n_c) → B × n_E.
+    pub fn forward(&self, phi: &Tensor, c: &Tensor) -> Tensor {
+        let mut h = Tensor::cat(&[phi, c], 1);
+        for l in &self.hidden {
+            h = h.apply(l).softplus();
+        }
+        h.apply(&self.out)
+    }
+
+    /// ψ and ∂ψ/∂φ (B × n_E × n_φ) for a batch, the Jacobian in closed form:
+    /// ∂ψ/∂φ = W_out · diag(σ(a_L)) · W_L ⋯ diag(σ(a_1)) · W_1[:, :n_φ], σ = softplus′.
+    pub fn forward_with_jacobian(&self, phi: &Tensor, c: &Tensor) -> (Tensor, Tensor) {
+        let n_phi = self.cfg.n_phi;
+        let mut h = Tensor::cat(&[phi, c], 1);
+        // ∂h/∂φ, B × width × n_φ; before the first layer only its φ columns matter.
+        let mut jac: Option<Tensor> = None;
+        for l in &self.hidden {
+            let a = h.apply(l);
+            let w = match &jac {
+                None => l.ws.narrow(1, 0, n_phi).unsqueeze(0),
+                Some(j) => l.ws.matmul(j),
+            };
+            jac = Some(a.sigmoid().unsqueeze(-1) * w);
+            h = a.softplus();
+        }
+        let psi = h.apply(&self.out);
+        let j = match &jac {
+            None => self
+                .out
+                .ws
+                .narrow(1, 0, n_phi)
+                .unsqueeze(0)
+                .expand([psi.size()[0], self.cfg.n_e, n_phi], false),
+            Some(j) => self.out.ws.matmul(j),
+        };
+        (psi, j)
+    }
+}
+
+/// E_c(q) = ½‖ψ‖² per batch row (B).
+pub fn energy(psi: &Tensor) -> Tensor {
+    psi.square().sum_dim_intlist(-1, false, psi.kind()) * 0.5
+}
+
+/// Paper eq. 4 for a batch: Δq = −(R + JᵀJ)⁻¹ Jᵀψ with J = (∂ψ/∂φ)(∂φ/∂q) and R = r·I.
+/// `psi` B × n_E, `dpsi_dphi` B × n_E × n_φ, `dphi_dq` B × n_φ × n_q → B × n_q. The solve is a
+/// batched Cholesky (R + JᵀJ is positive definite for r > 0), differentiable in ψ and J.
+pub fn policy(psi: &Tensor, dpsi_dphi: &Tensor, dphi_dq: &Tensor, r: f64) -> Tensor {
+    let j = dpsi_dphi.matmul(dphi_dq);
+    let jt = j.transpose(1, 2);
+    let n_q = dphi_dq.size()[2];
+    let eye = Tensor::eye(n_q, (psi.kind(), psi.device()));
+    let m = jt.matmul(&j) + eye * r;
+    let rhs = -jt.matmul(&psi.unsqueeze(-1));
+    let l = m.linalg_cholesky(false);
+    rhs.cholesky_solve(&l, false).squeeze_dim(-1)
+}
+
+/// φ(q) and ∂φ/∂q of a batch of configurations as tensors of `kind` (B × 18, B × 18 × 14).
+pub fn features(qs: &[[f64; world::DOF]], kind: Kind) -> (Tensor, Tensor) {
+    let n = world::features::N_FEATURES;
+    let mut phi: Vec<f64> = Vec::with_capacity(qs.len() * n);
+    let mut jac: Vec<f64> = Vec::with_capacity(qs.len() * n * world::DOF);
+    for q in qs {
+        let (f, j) = world::features::phi(&world::kinematics::fk(q));
+        phi.extend(f.iter());
+        // Row-major: ∂φ_i/∂q_j at i·14 + j (nalgebra stores column-major).
+        for i in 0..n {
+            jac.extend((0..world::DOF).map(|k| j[(i, k)]));
+        }
+    }
+    let b = qs.len() as i64;
+    (
+        Tensor::from_slice(&phi)
+            .reshape([b, n as i64])
+            .to_kind(kind),
+        Tensor::from_slice(&jac)
+            .reshape([b, n as i64, world::DOF as i64])
+            .to_kind(kind),
+    )
+}
