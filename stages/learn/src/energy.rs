@@ -2,9 +2,9 @@
 //!
 //! ψ is an MLP over [φ, c] with softplus hidden layers (C², so that its Jacobian is
 //! differentiable again) and a linear output in R^{n_E}; E_c(q) = ½‖ψ‖². The policy is
-//! Δq = −(R + JᵀJ)⁻¹ Jᵀψ with J = (∂ψ/∂φ)(∂φ/∂q). ∂ψ/∂φ is written out in closed form (the
-//! chain of the layers' weights and the softplus derivatives, a sigmoid), so it is an ordinary
-//! part of the autograd graph: a loss on Δq trains the weights through J without a double
+//! Δq = −(R + JᵀJ)⁻¹ Jᵀψ with J = (∂ψ/∂φ)(∂φ/∂q). J is written out in closed form (∂φ/∂q
+//! pushed through the layers' weights and the softplus derivatives, a sigmoid), so it is an
+//! ordinary part of the autograd graph: a loss on Δq trains the weights through J without a double
 //! backward. ∂φ/∂q is data (the world crate's kinematics), not a network output.
 
 use tch::{Kind, Tensor, nn};
@@ -73,31 +73,36 @@ impl Energy {
         h.apply(&self.out)
     }
 
-    /// ψ and ∂ψ/∂φ (B × n_E × n_φ) for a batch, the Jacobian in closed form:
-    /// ∂ψ/∂φ = W_out · diag(σ(a_L)) · W_L ⋯ diag(σ(a_1)) · W_1[:, :n_φ], σ = softplus′.
-    pub fn forward_with_jacobian(&self, phi: &Tensor, c: &Tensor) -> (Tensor, Tensor) {
+    /// ψ and its Jacobian along `tangent` (B × n_φ × m) for a batch: (∂ψ/∂φ)·tangent,
+    /// B × n_E × m, in closed form, the tangent pushed through the layers forwards:
+    /// W_out · diag(σ(a_L)) · W_L ⋯ diag(σ(a_1)) · W_1[:, :n_φ] · tangent, σ = softplus′.
+    /// With tangent = ∂φ/∂q it is J = ∂ψ/∂q (m = 14 columns through the layers, not 18).
+    pub fn forward_with_jacobian(
+        &self,
+        phi: &Tensor,
+        c: &Tensor,
+        tangent: &Tensor,
+    ) -> (Tensor, Tensor) {
         let n_phi = self.cfg.n_phi;
         let mut h = Tensor::cat(&[phi, c], 1);
-        // ∂h/∂φ, B × width × n_φ; before the first layer only its φ columns matter.
-        let mut jac: Option<Tensor> = None;
+        let mut jac = tangent.shallow_clone();
+        let mut first = true;
         for l in &self.hidden {
             let a = h.apply(l);
-            let w = match &jac {
-                None => l.ws.narrow(1, 0, n_phi).unsqueeze(0),
-                Some(j) => l.ws.matmul(j),
+            let w = if first {
+                l.ws.narrow(1, 0, n_phi).matmul(&jac)
+            } else {
+                l.ws.matmul(&jac)
             };
-            jac = Some(a.sigmoid().unsqueeze(-1) * w);
+            first = false;
+            jac = a.sigmoid().unsqueeze(-1) * w;
             h = a.softplus();
         }
         let psi = h.apply(&self.out);
-        let j = match &jac {
-            None => self
-                .out
-                .ws
-                .narrow(1, 0, n_phi)
-                .unsqueeze(0)
-                .expand([psi.size()[0], self.cfg.n_e, n_phi], false),
-            Some(j) => self.out.ws.matmul(j),
+        let j = if first {
+            self.out.ws.narrow(1, 0, n_phi).matmul(&jac)
+        } else {
+            self.out.ws.matmul(&jac)
         };
         (psi, j)
     }
@@ -108,15 +113,14 @@ pub fn energy(psi: &Tensor) -> Tensor {
     psi.square().sum_dim_intlist(-1, false, psi.kind()) * 0.5
 }
 
-/// Paper eq. 4 for a batch: Δq = −(R + JᵀJ)⁻¹ Jᵀψ with J = (∂ψ/∂φ)(∂φ/∂q) and R = r·I.
-/// `psi` B × n_E, `dpsi_dphi` B × n_E × n_φ, `dphi_dq` B × n_φ × n_q → B × n_q. The solve is a
-/// batched Cholesky (R + JᵀJ is positive definite for r > 0), differentiable in ψ and J.
-pub fn policy(psi: &Tensor, dpsi_dphi: &Tensor, dphi_dq: &Tensor, r: f64) -> Tensor {
-    let j = dpsi_dphi.matmul(dphi_dq);
+/// Paper eq. 4 for a batch: Δq = −(R + JᵀJ)⁻¹ Jᵀψ with J = ∂ψ/∂q and R = r·I. `psi`
+/// B × n_E, `j` B × n_E × n_q → B × n_q. The solve is a batched Cholesky (R + JᵀJ is positive
+/// definite for r > 0), differentiable in ψ and J.
+pub fn policy(psi: &Tensor, j: &Tensor, r: f64) -> Tensor {
     let jt = j.transpose(1, 2);
-    let n_q = dphi_dq.size()[2];
+    let n_q = j.size()[2];
     let eye = Tensor::eye(n_q, (psi.kind(), psi.device()));
-    let m = jt.matmul(&j) + eye * r;
+    let m = jt.matmul(j) + eye * r;
     let rhs = -jt.matmul(&psi.unsqueeze(-1));
     let l = m.linalg_cholesky(false);
     rhs.cholesky_solve(&l, false).squeeze_dim(-1)

@@ -3,7 +3,10 @@
 //! rpath to its `lib/`) and reports which devices training can use. Everything here links
 //! libtorch, so it only ever runs inside `tampkit-worker`, never in the `tampkit` binary.
 
+pub mod adapt;
 pub mod energy;
+pub mod model;
+pub mod reason;
 #[cfg(test)]
 mod tests;
 

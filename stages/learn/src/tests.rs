@@ -68,8 +68,8 @@ fn the_closed_form_jacobian_is_that_of_psi_of_phi() {
     for k in 0..4 {
         let (q, c) = (config(k), params(k, 64));
         let (phi, dphi) = features(&[q], Kind::Double);
-        let (_, dpsi) = e.forward_with_jacobian(&phi, &c);
-        let j = to_matrix(&dpsi.matmul(&dphi).squeeze_dim(0));
+        let (_, dpsi) = e.forward_with_jacobian(&phi, &c, &dphi);
+        let j = to_matrix(&dpsi.squeeze_dim(0));
         let fd = jacobian_fd(&e, &q, &c);
         let err = (&j - &fd).amax() / fd.amax();
         assert!(
@@ -85,8 +85,8 @@ fn the_policy_is_the_minimiser_of_eq_4() {
     for k in 0..4 {
         let (q, c) = (config(k), params(k, 64));
         let (phi, dphi) = features(&[q], Kind::Double);
-        let (psi, dpsi) = e.forward_with_jacobian(&phi, &c);
-        let dq = Vec::<f64>::try_from(policy(&psi, &dpsi, &dphi, R).flatten(0, -1)).unwrap();
+        let (psi, j) = e.forward_with_jacobian(&phi, &c, &dphi);
+        let dq = Vec::<f64>::try_from(policy(&psi, &j, R).flatten(0, -1)).unwrap();
         // Independently: J by central differences, the normal equations by a dense LU.
         let j = jacobian_fd(&e, &q, &c);
         let psi = DVector::from_vec(psi_at(&e, &q, &c));
@@ -108,10 +108,8 @@ fn a_loss_on_the_policy_trains_the_weights_through_j() {
     let (phi, dphi) = features(&qs, Kind::Double);
     let target = Tensor::full([3, world::DOF as i64], 0.01, (Kind::Double, Device::Cpu));
     let loss = |e: &Energy| {
-        let (psi, dpsi) = e.forward_with_jacobian(&phi, &c);
-        (policy(&psi, &dpsi, &dphi, R) - &target)
-            .square()
-            .sum(Kind::Double)
+        let (psi, j) = e.forward_with_jacobian(&phi, &c, &dphi);
+        (policy(&psi, &j, R) - &target).square().sum(Kind::Double)
     };
     let l = loss(&e);
     l.backward();
@@ -137,5 +135,135 @@ fn a_loss_on_the_policy_trains_the_weights_through_j() {
             err < 1e-5,
             "{name}{idx:?}: autograd {g:.6e}, central differences {fd:.6e}"
         );
+    }
+}
+
+/// A small batch by hand: a feasible K = 2 skeleton with two trajectories (one of which never
+/// reaches its second phase) and an infeasible K = 1 one; random images, SPD blocks.
+fn synthetic_batch() -> dataset::Batch {
+    use dataset::{BLOCK, CHANNELS, DOF};
+    let side = 64usize;
+    let mut b = dataset::Batch::default();
+    let mut x = 0.37f64;
+    let mut rnd = move || {
+        x = (x * 7919.0 + 0.123).fract();
+        x as f32
+    };
+    b.lengths = vec![2, 1];
+    b.action_ids = vec![3, 4, 1];
+    b.images = (0..3 * CHANNELS * side * side).map(|_| rnd()).collect();
+    b.feasible = vec![1.0, 0.0];
+    b.z_star = vec![0.6, 0.0];
+    b.v1_star = vec![0.5, f32::INFINITY];
+    b.trajectory_example = vec![0, 0];
+    b.trajectory_steps = vec![5, 3];
+    b.phase = vec![0, 0, 0, 1, 1, 0, 0, 0];
+    let n = b.phase.len();
+    for t in 0..n {
+        let q = config(t);
+        b.q_prev.extend(q.iter().map(|v| *v as f32));
+        b.dq.extend((0..DOF).map(|_| 0.02 * (rnd() - 0.5)));
+        b.v.push(0.3 + 0.1 * rnd());
+        b.control_weight.push(1.0);
+        // A = MᵀM + I and B = g gᵀ: symmetric positive (semi)definite.
+        let m: Vec<f32> = (0..BLOCK).map(|_| rnd() - 0.5).collect();
+        let g: Vec<f32> = (0..DOF).map(|_| rnd() - 0.5).collect();
+        for r in 0..DOF {
+            for c in 0..DOF {
+                let a: f32 = (0..DOF).map(|k| m[k * DOF + r] * m[k * DOF + c]).sum();
+                b.hess_cost.push(a + if r == c { 1.0 } else { 0.0 });
+                b.hess_h.push(g[r] * g[c]);
+            }
+        }
+        b.flags.push(if t == 2 {
+            dataset::flags::NOT_CONVERGED
+        } else {
+            0
+        });
+    }
+    b
+}
+
+#[test]
+fn every_loss_has_the_gradient_of_its_finite_differences() {
+    use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
+    let lc = LossConfig::default();
+    let batch = synthetic_batch();
+    for variant in Variant::ALL {
+        tch::manual_seed(7);
+        let mut m = Model::new(ModelConfig::new(variant), Device::Cpu);
+        m.vs.double();
+        // The adaptation's output layer starts at zero; move it off so that C's GRU has a
+        // gradient to check.
+        tch::no_grad(|| {
+            for (name, t) in m.vs.variables() {
+                if name.starts_with("adapt.out") {
+                    let _ = t.shallow_clone().uniform_(-0.1, 0.1);
+                }
+            }
+        });
+        let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Double);
+        let parts: [(&str, fn(&crate::model::Losses) -> &Tensor); 4] = [
+            ("total", |l| &l.total),
+            ("dq", |l| &l.dq),
+            ("z", |l| &l.z),
+            ("v", |l| &l.v),
+        ];
+        let vars = m.vs.variables();
+        let mut names: Vec<&String> = vars
+            .keys()
+            .filter(|n| {
+                [
+                    "omega.cnn.0.weight",
+                    "omega.gru.weight_hh_l0_reverse",
+                    "omega.step.weight",
+                    "omega.z_head.weight",
+                    "omega.v_head.bias",
+                    "adapt.gru.weight_ih_l0",
+                    "psi.2.weight",
+                ]
+                .contains(&n.as_str())
+            })
+            .collect();
+        names.sort();
+        assert!(
+            names.len() >= 5,
+            "{}: only {names:?} checked",
+            variant.name()
+        );
+        for (part, of) in parts {
+            for t in m.vs.trainable_variables() {
+                let mut g = t.grad();
+                if g.defined() {
+                    let _ = g.zero_();
+                }
+            }
+            of(&m.losses(&x, &lc)).backward();
+            for name in &names {
+                let w = &vars[*name];
+                let numel = w.numel() as i64;
+                let flat = w.view([-1]);
+                let i = (numel * 2) / 3;
+                let g = w.grad().view([-1]).double_value(&[i]);
+                const EPS: f64 = 1e-6;
+                let at = |d: f64| {
+                    tch::no_grad(|| {
+                        let _ = flat.get(i).f_add_(&Tensor::from(d)).unwrap();
+                    });
+                    let v = tch::no_grad(|| of(&m.losses(&x, &lc)).double_value(&[]));
+                    tch::no_grad(|| {
+                        let _ = flat.get(i).f_sub_(&Tensor::from(d)).unwrap();
+                    });
+                    v
+                };
+                let fd = (at(EPS) - at(-EPS)) / (2.0 * EPS);
+                let err = (g - fd).abs() / fd.abs().max(g.abs()).max(1e-8);
+                assert!(
+                    err < 1e-4 || (g - fd).abs() < 1e-9,
+                    "{}: ∂L_{part}/∂{name}[{i}]: autograd {g:.6e}, central differences {fd:.6e}",
+                    variant.name()
+                );
+            }
+        }
     }
 }

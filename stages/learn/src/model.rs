@@ -1,0 +1,367 @@
+//! The whole network (Ω, C, ψ) and its training loss (paper §V-B, DESIGN.md §8), per variant.
+//!
+//! L = L_Δq + w_z L_z + w_v L_v per batch: L_Δq and L_v are summed over each trajectory's
+//! steps and averaged over the batch's trajectories (the paper's per-trajectory L^(i)); L_z is
+//! averaged over the batch's skeletons, feasible or not, so infeasible skeletons train L_z only.
+
+use tch::nn::{self, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+use crate::adapt::{Adapt, AdaptConfig};
+use crate::energy::{Energy, EnergyConfig, energy, policy};
+use crate::reason::{Reason, ReasonConfig};
+
+/// The ablations of the paper's Table II.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Variant {
+    Full,
+    /// L_Δq with the identity for H_t (plain behaviour cloning).
+    Mse,
+    /// c_k = ĉ_k: no adaptation network.
+    NoAdaptation,
+    /// Ω without the bidirectional recurrence.
+    NoRecurrent,
+}
+
+impl Variant {
+    pub const ALL: [Variant; 4] = [
+        Variant::Full,
+        Variant::Mse,
+        Variant::NoAdaptation,
+        Variant::NoRecurrent,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Full => "full",
+            Variant::Mse => "mse",
+            Variant::NoAdaptation => "no_adaptation",
+            Variant::NoRecurrent => "no_recurrent",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Variant> {
+        Variant::ALL.into_iter().find(|v| v.name() == s)
+    }
+}
+
+/// The networks' sizes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ModelConfig {
+    pub variant: Variant,
+    /// Side of the square action-object images.
+    pub image_size: i64,
+    pub reason: ReasonConfig,
+    pub adapt: AdaptConfig,
+    pub energy: EnergyConfig,
+}
+
+impl ModelConfig {
+    pub fn new(variant: Variant) -> Self {
+        Self {
+            variant,
+            image_size: 64,
+            reason: ReasonConfig {
+                recurrent: variant != Variant::NoRecurrent,
+                ..ReasonConfig::default()
+            },
+            adapt: AdaptConfig::default(),
+            energy: EnergyConfig::default(),
+        }
+    }
+}
+
+/// The loss's weights.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LossConfig {
+    /// R = r·I of the policy (eq. 4); the data's step cost w‖Δq‖² is ½ΔqᵀRΔq with r = 2w.
+    pub r: f64,
+    /// Weight of the constraints' block in H_t, each block scaled by its largest eigenvalue
+    /// along the trajectory: H_t = A_t/max_τ λ(A_τ) + η B_t/max_τ λ(B_τ) + γI with
+    /// A = ∇²f + ∇²V and B = Σ∇h∇hᵀ (paper §V-B-1).
+    pub eta: f64,
+    pub gamma: f64,
+    pub w_z: f64,
+    pub w_v: f64,
+}
+
+impl Default for LossConfig {
+    fn default() -> Self {
+        Self {
+            r: 2.0,
+            eta: 10.0,
+            gamma: 0.01,
+            w_z: 1.0,
+            w_v: 1.0,
+        }
+    }
+}
+
+#[derive(Debug)]
+pub struct Model {
+    pub vs: nn::VarStore,
+    pub cfg: ModelConfig,
+    reason: Reason,
+    adapt: Option<Adapt>,
+    energy: Energy,
+}
+
+/// The loss of one batch and its parts (scalars).
+#[derive(Debug)]
+pub struct Losses {
+    pub total: Tensor,
+    pub dq: Tensor,
+    pub z: Tensor,
+    pub v: Tensor,
+    /// Ω's z per skeleton (B), for the feasibility accuracy.
+    pub z_pred: Tensor,
+}
+
+impl Model {
+    /// A freshly initialised model; its parameters are drawn from libtorch's generator, which
+    /// `tch::manual_seed` seeds.
+    pub fn new(cfg: ModelConfig, device: Device) -> Self {
+        let vs = nn::VarStore::new(device);
+        let root = vs.root();
+        let reason = Reason::new(&(&root / "omega"), cfg.reason, cfg.image_size);
+        let adapt = (cfg.variant != Variant::NoAdaptation)
+            .then(|| Adapt::new(&(&root / "adapt"), cfg.adapt));
+        let energy = Energy::new(&(&root / "psi"), cfg.energy);
+        Self {
+            vs,
+            cfg,
+            reason,
+            adapt,
+            energy,
+        }
+    }
+
+    pub fn energy(&self) -> &Energy {
+        &self.energy
+    }
+
+    /// Controller parameters c per (trajectory, phase) of `x`: C over Ω's ĉ and the switches'
+    /// observations, or ĉ itself without adaptation. Also returns Ω's outputs.
+    pub fn parameters(&self, x: &Inputs) -> (crate::reason::Reasoned, Tensor) {
+        let om = self.reason.forward(&x.images, &x.action_ids, &x.lengths);
+        let c_hat = om.c_hat.index_select(0, &x.c_index);
+        let c = match &self.adapt {
+            Some(a) if x.n_traj > 0 => a.forward(&c_hat, &x.p, &x.traj_lengths),
+            _ => c_hat,
+        };
+        (om, c)
+    }
+
+    pub fn losses(&self, x: &Inputs, lc: &LossConfig) -> Losses {
+        let (om, c) = self.parameters(x);
+        let l_z = (&om.z - &x.z_star).square().mean(om.z.kind());
+        let zero = || Tensor::zeros([], (om.z.kind(), om.z.device()));
+        let (l_dq, l_v) = if x.n_traj == 0 {
+            (zero(), zero())
+        } else {
+            let c_t = c.index_select(0, &x.trans_c);
+            let (psi, j) = self
+                .energy
+                .forward_with_jacobian(&x.phi_prev, &c_t, &x.dphi_prev);
+            let d = policy(&psi, &j, lc.r) - &x.dq;
+            let quad = if self.cfg.variant == Variant::Mse {
+                d.square().sum_dim_intlist(1, false, d.kind())
+            } else {
+                d.unsqueeze(1)
+                    .matmul(&x.h)
+                    .matmul(&d.unsqueeze(-1))
+                    .flatten(0, -1)
+            };
+            let n = x.n_traj as f64;
+            let l_dq = (quad * &x.weight).sum(d.kind()) / n;
+            let e_next = energy(&self.energy.forward(&x.phi_next, &c_t));
+            let v_bar = om.v_bar.index_select(0, &x.trans_v_bar);
+            let l_v = ((v_bar + e_next - &x.v).square() * &x.weight).sum(d.kind()) / n;
+            (l_dq, l_v)
+        };
+        let total = &l_dq + &l_z * lc.w_z + &l_v * lc.w_v;
+        Losses {
+            total,
+            dq: l_dq,
+            z: l_z,
+            v: l_v,
+            z_pred: om.z,
+        }
+    }
+
+    /// An Adam optimiser over every parameter.
+    pub fn optimizer(&self, lr: f64) -> Result<nn::Optimizer, tch::TchError> {
+        nn::Adam::default().build(&self.vs, lr)
+    }
+}
+
+/// A batch as the network's tensors: the skeletons' images and labels, and per transition
+/// φ(q_{t−1}), ∂φ/∂q, φ(q_{t−1} + Δq**), the targets and H_t (scaled per trajectory, see
+/// [`LossConfig::eta`]).
+#[derive(Debug)]
+pub struct Inputs {
+    pub images: Tensor,
+    pub action_ids: Tensor,
+    pub lengths: Vec<i64>,
+    pub z_star: Tensor,
+    pub feasible: Tensor,
+    pub n_traj: i64,
+    /// K of each trajectory's skeleton.
+    pub traj_lengths: Vec<i64>,
+    /// Per (trajectory, phase): the row of Ω's outputs (its example's phase).
+    pub c_index: Tensor,
+    /// Per (trajectory, phase): p_k = φ(q) at the switch into the phase.
+    pub p: Tensor,
+    /// Per transition: its (trajectory, phase) row and its example's Ω row for v̄_{k(t)}.
+    pub trans_c: Tensor,
+    pub trans_v_bar: Tensor,
+    pub phi_prev: Tensor,
+    pub dphi_prev: Tensor,
+    pub phi_next: Tensor,
+    pub dq: Tensor,
+    pub v: Tensor,
+    pub h: Tensor,
+    /// 1, or 0 for a step whose Δq** is not the step's answer (QP failed or cut short).
+    pub weight: Tensor,
+    pub transitions: i64,
+}
+
+impl Inputs {
+    /// `kind`: of the float tensors (the parameters' kind: f32 to train, f64 in tests).
+    pub fn new(
+        b: &dataset::Batch,
+        image_size: i64,
+        lc: &LossConfig,
+        device: Device,
+        kind: Kind,
+    ) -> Inputs {
+        use dataset::{CHANNELS, DOF, flags};
+        let n_phi = world::features::N_FEATURES;
+        let f32s = |v: &[f32], shape: &[i64]| {
+            Tensor::from_slice(v)
+                .reshape(shape)
+                .to_device(device)
+                .to_kind(kind)
+        };
+        let i64s = |v: &[i64]| Tensor::from_slice(v).to_device(device);
+        let k_total: i64 = b.lengths.iter().sum();
+        let starts: Vec<i64> = b
+            .lengths
+            .iter()
+            .scan(0, |s, &k| {
+                let at = *s;
+                *s += k;
+                Some(at)
+            })
+            .collect();
+        let n = b.phase.len();
+        let n_traj = b.trajectory_steps.len();
+        let mut traj_lengths = Vec::with_capacity(n_traj);
+        let mut c_index = Vec::new();
+        let mut p = Vec::new();
+        let mut trans_c = Vec::with_capacity(n);
+        let mut trans_v_bar = Vec::with_capacity(n);
+        let mut trans_traj = Vec::with_capacity(n);
+        let mut phi_prev = Vec::with_capacity(n * n_phi);
+        let mut dphi_prev = Vec::with_capacity(n * n_phi * DOF);
+        let mut phi_next = Vec::with_capacity(n * n_phi);
+        let mut weight = Vec::with_capacity(n);
+        let q_at =
+            |t: usize| -> [f64; DOF] { std::array::from_fn(|j| f64::from(b.q_prev[t * DOF + j])) };
+        let mut t0 = 0usize;
+        for (j, (&e, &steps)) in b
+            .trajectory_example
+            .iter()
+            .zip(&b.trajectory_steps)
+            .enumerate()
+        {
+            let (e, steps) = (e as usize, steps as usize);
+            let k = b.lengths[e];
+            traj_lengths.push(k);
+            let row0 = c_index.len() as i64;
+            for phase in 0..k {
+                c_index.push(starts[e] + phase);
+                // The first step of the phase (or the trajectory's last, for a phase it
+                // never reached: no transition uses that c).
+                let first = (t0..t0 + steps)
+                    .find(|&t| b.phase[t] == phase)
+                    .unwrap_or((t0 + steps).saturating_sub(1).max(t0));
+                let q = if steps == 0 { [0.0; DOF] } else { q_at(first) };
+                let (f, _) = world::features::phi(&world::fk(&q));
+                p.extend(f.iter().map(|v| *v as f32));
+            }
+            for t in t0..t0 + steps {
+                trans_c.push(row0 + b.phase[t]);
+                trans_v_bar.push(starts[e] + b.phase[t]);
+                trans_traj.push(j as i64);
+                let q = q_at(t);
+                let (f, jac) = world::features::phi(&world::fk(&q));
+                phi_prev.extend(f.iter().map(|v| *v as f32));
+                for r in 0..n_phi {
+                    dphi_prev.extend((0..DOF).map(|c| jac[(r, c)] as f32));
+                }
+                let next: [f64; DOF] = std::array::from_fn(|i| q[i] + f64::from(b.dq[t * DOF + i]));
+                let (f, _) = world::features::phi(&world::fk(&next));
+                phi_next.extend(f.iter().map(|v| *v as f32));
+                let bad = b.flags[t] & (flags::QP_FAILED | flags::NOT_CONVERGED) != 0;
+                weight.push(if bad { 0.0f32 } else { 1.0 });
+            }
+            t0 += steps;
+        }
+        let ni = n as i64;
+        let h = tch::no_grad(|| {
+            let a = f32s(&b.hess_cost, &[ni, DOF as i64, DOF as i64]);
+            let bh = f32s(&b.hess_h, &[ni, DOF as i64, DOF as i64]);
+            // Each block over its largest eigenvalue along its trajectory (0 stays 0; the
+            // blocks are positive semidefinite, so the zeros the maximum starts from are
+            // below every eigenvalue that counts).
+            let scaled = |m: &Tensor| {
+                if ni == 0 {
+                    return m.shallow_clone();
+                }
+                let top = Vec::<f64>::try_from(
+                    m.linalg_eigvalsh("L")
+                        .amax(&[1i64][..], false)
+                        .to_kind(Kind::Double),
+                )
+                .expect("a vector of eigenvalues");
+                let mut per = vec![0.0f64; n_traj];
+                for (t, &j) in trans_traj.iter().enumerate() {
+                    per[j as usize] = per[j as usize].max(top[t]);
+                }
+                let s: Vec<f64> = trans_traj
+                    .iter()
+                    .map(|&j| per[j as usize].max(1e-12))
+                    .collect();
+                let s = Tensor::from_slice(&s).to_device(device).to_kind(kind);
+                m / s.reshape([ni, 1, 1])
+            };
+            let eye = Tensor::eye(DOF as i64, (Kind::Float, device));
+            scaled(&a) + scaled(&bh) * lc.eta + eye.to_kind(kind) * lc.gamma
+        });
+        Inputs {
+            images: f32s(
+                &b.images,
+                &[k_total, CHANNELS as i64, image_size, image_size],
+            ),
+            action_ids: i64s(&b.action_ids),
+            lengths: b.lengths.clone(),
+            z_star: f32s(&b.z_star, &[b.lengths.len() as i64]),
+            feasible: f32s(&b.feasible, &[b.lengths.len() as i64]),
+            n_traj: n_traj as i64,
+            traj_lengths,
+            c_index: i64s(&c_index),
+            p: f32s(&p, &[c_index.len() as i64, n_phi as i64]),
+            trans_c: i64s(&trans_c),
+            trans_v_bar: i64s(&trans_v_bar),
+            phi_prev: f32s(&phi_prev, &[ni, n_phi as i64]),
+            dphi_prev: f32s(&dphi_prev, &[ni, n_phi as i64, DOF as i64]),
+            phi_next: f32s(&phi_next, &[ni, n_phi as i64]),
+            dq: f32s(&b.dq, &[ni, DOF as i64]),
+            v: f32s(&b.v, &[ni]),
+            h,
+            weight: f32s(&weight, &[ni]),
+            transitions: ni,
+        }
+    }
+}

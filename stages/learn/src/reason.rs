@@ -1,0 +1,207 @@
+//! The reasoning network Ω (paper §IV-A, DESIGN.md §8): from the K action-object images and
+//! action symbols of a skeleton to the controller parameters ĉ_{1:K}, the exponentiated cost
+//! prediction z ∈ [0, 1] and the cost biases v̄_{1:K}.
+//!
+//! Each image goes through the same CNN; its features and the action's one-hot are the input
+//! at step k of a bidirectional GRU, so every ĉ_k sees the whole sequence. Skeletons of
+//! different K share a batch: the GRU runs once per K on the examples of that length (no
+//! padding, which the backward direction would read), and the outputs are put back in the
+//! batch's order. The `no_recurrent` variant replaces the GRU by a per-step layer of the same
+//! output width, so each step sees only its own image and symbol.
+
+use tch::Tensor;
+use tch::nn::{self, RNN};
+
+/// Sizes of Ω (DESIGN.md §8's defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ReasonConfig {
+    /// Channels of an action-object image (depth + n_O masks).
+    pub channels: i64,
+    /// Action symbols (the one-hot's width).
+    pub symbols: i64,
+    /// CNN output features.
+    pub features: i64,
+    /// GRU width per direction.
+    pub hidden: i64,
+    /// ĉ_k's size n_c.
+    pub n_c: i64,
+    /// Whether the steps are joined by the bidirectional GRU (false: `no_recurrent`).
+    pub recurrent: bool,
+}
+
+impl Default for ReasonConfig {
+    fn default() -> Self {
+        Self {
+            channels: 3,
+            symbols: schemas::skeletons::ActionId::COUNT as i64,
+            features: 128,
+            hidden: 256,
+            n_c: 64,
+            recurrent: true,
+        }
+    }
+}
+
+/// Ω's outputs for a batch of B skeletons with ΣK actions.
+#[derive(Debug)]
+pub struct Reasoned {
+    /// ΣK × n_c, example after example.
+    pub c_hat: Tensor,
+    /// ΣK.
+    pub v_bar: Tensor,
+    /// B, in [0, 1].
+    pub z: Tensor,
+}
+
+#[derive(Debug)]
+pub struct Reason {
+    cnn: nn::Sequential,
+    sequence: Sequence,
+    c_head: nn::Linear,
+    v_head: nn::Linear,
+    z_head: nn::Linear,
+    cfg: ReasonConfig,
+}
+
+#[derive(Debug)]
+enum Sequence {
+    Gru(nn::GRU),
+    /// `no_recurrent`: a per-step layer with the bidirectional GRU's output width.
+    PerStep(nn::Linear),
+}
+
+impl Reason {
+    /// The CNN: four convolutions (16, 32, 64 channels of 5 × 5, then 64 of 3 × 3, stride 2,
+    /// padding that halves the size), ReLU, then a linear layer to `features`; for 64 × 64
+    /// images the last map is 64 × 4 × 4.
+    pub fn new(p: &nn::Path, cfg: ReasonConfig, image_size: i64) -> Self {
+        let conv = |k: i64| nn::ConvConfig {
+            stride: 2,
+            padding: k / 2,
+            ..Default::default()
+        };
+        let mut side = image_size;
+        let mut cnn = nn::seq();
+        let mut ch = cfg.channels;
+        for (i, (out, k)) in [(16, 5), (32, 5), (64, 5), (64, 3)].into_iter().enumerate() {
+            cnn = cnn
+                .add(nn::conv2d(p / "cnn" / (2 * i), ch, out, k, conv(k)))
+                .add_fn(|x| x.relu());
+            ch = out;
+            side = (side + 2 * (k / 2) - k) / 2 + 1;
+        }
+        let flat = ch * side * side;
+        let cnn = cnn
+            .add_fn(|x| x.flatten(1, -1))
+            .add(nn::linear(
+                p / "cnn" / 9,
+                flat,
+                cfg.features,
+                Default::default(),
+            ))
+            .add_fn(|x| x.relu());
+        let input = cfg.features + cfg.symbols;
+        let sequence = if cfg.recurrent {
+            Sequence::Gru(nn::gru(
+                p / "gru",
+                input,
+                cfg.hidden,
+                nn::RNNConfig {
+                    bidirectional: true,
+                    batch_first: true,
+                    ..Default::default()
+                },
+            ))
+        } else {
+            Sequence::PerStep(nn::linear(
+                p / "step",
+                input,
+                2 * cfg.hidden,
+                Default::default(),
+            ))
+        };
+        let out = 2 * cfg.hidden;
+        Self {
+            cnn,
+            sequence,
+            c_head: nn::linear(p / "c_head", out, cfg.n_c, Default::default()),
+            v_head: nn::linear(p / "v_head", out, 1, Default::default()),
+            z_head: nn::linear(p / "z_head", out, 1, Default::default()),
+            cfg,
+        }
+    }
+
+    /// Ω on a batch: `images` ΣK × channels × H × W, `action_ids` ΣK (i64), `lengths` the K
+    /// of each example.
+    pub fn forward(&self, images: &Tensor, action_ids: &Tensor, lengths: &[i64]) -> Reasoned {
+        let feats = images.apply(&self.cnn);
+        let onehot = action_ids.one_hot(self.cfg.symbols).to_kind(feats.kind());
+        let x = Tensor::cat(&[feats, onehot], 1);
+        let states = match &self.sequence {
+            Sequence::PerStep(l) => x.apply(l).tanh(),
+            Sequence::Gru(gru) => by_length(&x, lengths, |xs| gru.seq(xs).0),
+        };
+        // z from the mean state of each example's steps.
+        let device = x.device();
+        let example_of: Vec<i64> = lengths
+            .iter()
+            .enumerate()
+            .flat_map(|(e, &k)| std::iter::repeat_n(e as i64, k as usize))
+            .collect();
+        let index = Tensor::from_slice(&example_of).to_device(device);
+        let b = lengths.len() as i64;
+        let sums = Tensor::zeros([b, states.size()[1]], (states.kind(), device))
+            .index_add(0, &index, &states);
+        let k = Tensor::from_slice(lengths)
+            .to_device(device)
+            .to_kind(states.kind())
+            .unsqueeze(1);
+        let z = (sums / k).apply(&self.z_head).sigmoid().squeeze_dim(1);
+        Reasoned {
+            c_hat: states.apply(&self.c_head),
+            v_bar: states.apply(&self.v_head).squeeze_dim(1),
+            z,
+        }
+    }
+}
+
+/// Runs `f` on the rows of `x` (ΣK × d, example after example, example e holding lengths[e]
+/// rows) grouped by K as (B_K × K × d) sequences, and returns its (B_K × K × d') outputs as
+/// ΣK × d' rows in `x`'s order. Shared by Ω's GRU and the adaptation network's.
+pub(crate) fn by_length(x: &Tensor, lengths: &[i64], f: impl Fn(&Tensor) -> Tensor) -> Tensor {
+    let device = x.device();
+    let mut starts = Vec::with_capacity(lengths.len());
+    let mut at = 0i64;
+    for &k in lengths {
+        starts.push(at);
+        at += k;
+    }
+    let mut ks: Vec<i64> = lengths.to_vec();
+    ks.sort_unstable();
+    ks.dedup();
+    let mut outputs = Vec::new();
+    // Row order of the concatenated outputs, to invert at the end.
+    let mut order: Vec<i64> = Vec::with_capacity(at as usize);
+    for k in ks {
+        let rows: Vec<i64> = lengths
+            .iter()
+            .zip(&starts)
+            .filter(|(l, _)| **l == k)
+            .flat_map(|(_, &s)| s..s + k)
+            .collect();
+        let n = rows.len() as i64 / k;
+        let idx = Tensor::from_slice(&rows).to_device(device);
+        let xs = x.index_select(0, &idx).reshape([n, k, -1]);
+        let ys = f(&xs);
+        let d = ys.size()[2];
+        outputs.push(ys.reshape([n * k, d]));
+        order.extend(rows);
+    }
+    let cat = Tensor::cat(&outputs, 0);
+    // inverse[r] = position of row r in `order`.
+    let mut inverse = vec![0i64; order.len()];
+    for (pos, &r) in order.iter().enumerate() {
+        inverse[r as usize] = pos as i64;
+    }
+    cat.index_select(0, &Tensor::from_slice(&inverse).to_device(device))
+}
