@@ -78,7 +78,9 @@ pub struct LossConfig {
     pub r: f64,
     /// Weight of the constraints' block in H_t, each block scaled by its largest eigenvalue
     /// along the trajectory: H_t = A_t/max_τ λ(A_τ) + η B_t/max_τ λ(B_τ) + γI with
-    /// A = ∇²f + ∇²V and B = Σ∇h∇hᵀ (paper §V-B-1).
+    /// A = ∇²f + ∇²V and B = Σ∇h∇hᵀ (paper §V-B-1). Both scaled blocks peak at 1, so η = 1
+    /// makes them commensurate; where B is active at the phase ends only (touch, grasp), a
+    /// larger η lets those few steps outweigh the rest of the trajectory.
     pub eta: f64,
     pub gamma: f64,
     pub w_z: f64,
@@ -89,7 +91,7 @@ impl Default for LossConfig {
     fn default() -> Self {
         Self {
             r: 2.0,
-            eta: 10.0,
+            eta: 1.0,
             gamma: 0.01,
             w_z: 1.0,
             w_v: 1.0,
@@ -187,6 +189,42 @@ impl Model {
             v: l_v,
             z_pred: om.z,
         }
+    }
+
+    /// Ω on one skeleton: its K action-object images (K × channels × H × W) and action ids.
+    pub fn reason(&self, images: &Tensor, action_ids: &[i64]) -> crate::reason::Reasoned {
+        let ids = Tensor::from_slice(action_ids).to_device(images.device());
+        self.reason
+            .forward(images, &ids, &[action_ids.len() as i64])
+    }
+
+    /// c_k of one execution from Ω's ĉ_{1:k} (k × n_c) and the switches' p_{1:k} = φ(q)
+    /// (k × n_φ): the adaptation network's last output, or ĉ_k without adaptation.
+    pub fn adapt(&self, c_hat: &Tensor, p: &Tensor) -> Tensor {
+        let k = c_hat.size()[0];
+        let c = match &self.adapt {
+            Some(a) => a.forward(c_hat, p, &[k]),
+            None => c_hat.shallow_clone(),
+        };
+        c.get(k - 1)
+    }
+
+    /// Δq = π(q, c) (eq. 4) for a batch of configurations, row i with parameters c[i]
+    /// (B × n_c).
+    pub fn step(&self, qs: &[[f64; world::DOF]], c: &Tensor, r: f64) -> Vec<[f64; world::DOF]> {
+        let kind = c.kind();
+        let (phi, dphi) = crate::energy::features(qs, kind);
+        let (phi, dphi) = (phi.to_device(c.device()), dphi.to_device(c.device()));
+        let dq = tch::no_grad(|| {
+            let (psi, j) = self.energy.forward_with_jacobian(&phi, c, &dphi);
+            policy(&psi, &j, r)
+                .to_kind(Kind::Double)
+                .to_device(Device::Cpu)
+        });
+        let flat = Vec::<f64>::try_from(dq.flatten(0, -1)).expect("Δq as f64");
+        flat.chunks(world::DOF)
+            .map(|row| std::array::from_fn(|j| row[j]))
+            .collect()
     }
 
     /// An Adam optimiser over every parameter.

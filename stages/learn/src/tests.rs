@@ -184,6 +184,9 @@ fn synthetic_batch() -> dataset::Batch {
     b
 }
 
+/// One part of the loss.
+type Part = fn(&crate::model::Losses) -> &Tensor;
+
 #[test]
 fn every_loss_has_the_gradient_of_its_finite_differences() {
     use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
@@ -203,7 +206,7 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
             }
         });
         let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Double);
-        let parts: [(&str, fn(&crate::model::Losses) -> &Tensor); 4] = [
+        let parts: [(&str, Part); 4] = [
             ("total", |l| &l.total),
             ("dq", |l| &l.dq),
             ("z", |l| &l.z),
