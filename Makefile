@@ -1,12 +1,15 @@
 # Two entry points for a fresh machine: `make demo` and `make test`. Both install what they
-# need into .venv: PyTorch (for libtorch, linked by tampkit-worker only) and the Rerun SDK
-# (whose `rerun` CLI the tests use to decode recordings), then build.
+# need into .venv: PyTorch (for libtorch, linked by tampkit-worker only), the Rerun SDK
+# (whose `rerun` CLI the tests use to decode recordings) and safetensors (the tests read
+# checkpoints in Python), then build.
 SHELL := /bin/bash
 TORCH_VERSION := 2.13.0
 VENV := $(CURDIR)/.venv
 TORCH_STAMP := $(VENV)/.torch-$(TORCH_VERSION)
 RERUN_VERSION := 0.36.3
 RERUN_STAMP := $(VENV)/.rerun-$(RERUN_VERSION)
+SAFETENSORS_VERSION := 0.6.2
+SAFETENSORS_STAMP := $(VENV)/.safetensors-$(SAFETENSORS_VERSION)
 # torch-sys finds libtorch by asking the python3 on PATH (LIBTORCH_USE_PYTORCH=1 is set in
 # .cargo/config.toml); the binaries get an rpath to it, so nothing is needed at run time.
 export PATH := $(VENV)/bin:$(PATH)
@@ -35,7 +38,7 @@ lint: venv
 build: venv
 	$(CARGO) build --workspace --bins --tests $(BUILD_FLAGS)
 
-venv: $(TORCH_STAMP) $(RERUN_STAMP)
+venv: $(TORCH_STAMP) $(RERUN_STAMP) $(SAFETENSORS_STAMP)
 
 $(VENV)/bin/python3:
 	python3 -m venv $(VENV)
@@ -46,6 +49,11 @@ $(TORCH_STAMP): | $(VENV)/bin/python3
 
 $(RERUN_STAMP): | $(VENV)/bin/python3
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check rerun-sdk==$(RERUN_VERSION)
+	touch $@
+
+# The checkpoints' format, read by scripts/psi_reference.py in the tests.
+$(SAFETENSORS_STAMP): | $(VENV)/bin/python3
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check safetensors==$(SAFETENSORS_VERSION) packaging==25.0
 	touch $@
 
 # Medians of a cached `tampkit run` (process start to exit) and other benchmarks.

@@ -158,3 +158,59 @@ fn artifact_in(store: &Path, stage: &str) -> pipeline::store::Artifact {
         serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap();
     pipeline::store::Artifact { dir, manifest }
 }
+
+/// Claimed: a checkpoint loads in Python with the `.venv`'s torch and safetensors under the
+/// names and shapes tampkit gave its parameters, and `scripts/psi_reference.py`, a PyTorch
+/// ψ built from it, gives tampkit's ψ on the same input to 1e-5.
+#[test]
+fn a_checkpoint_loads_in_pytorch_and_its_psi_is_tampkits() {
+    let dir = tempfile::tempdir().unwrap();
+    tch::manual_seed(5);
+    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    let ckpt = dir.path().join("model.safetensors");
+    model.save(&ckpt).unwrap();
+    let qs: Vec<[f64; world::DOF]> = (0..4)
+        .map(|k| {
+            let mut q = world::q_home();
+            q[k] += 0.2;
+            q
+        })
+        .collect();
+    let (phi, _) = learn::energy::features(&qs, Kind::Float);
+    let c = Tensor::randn([4, 64], (Kind::Float, Device::Cpu));
+    let psi = tch::no_grad(|| model.energy().forward(&phi, &c));
+    let probe = dir.path().join("probe.safetensors");
+    Tensor::write_safetensors(&[("phi", &phi), ("c", &c), ("psi", &psi)], &probe).unwrap();
+    let out = Command::new("python3")
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/psi_reference.py"))
+        .args([&ckpt, &probe])
+        .output()
+        .expect("python3 (the .venv's, first on PATH under make)");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "psi_reference.py: {stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut want: Vec<String> = model
+        .vs
+        .variables()
+        .iter()
+        .map(|(n, t)| {
+            let shape: Vec<String> = t.size().iter().map(|d| d.to_string()).collect();
+            format!("{n} {}", shape.join("x"))
+        })
+        .collect();
+    want.sort();
+    let got: Vec<String> = stdout
+        .lines()
+        .filter(|l| !l.starts_with("max "))
+        .map(str::to_string)
+        .collect();
+    assert_eq!(got, want, "the checkpoint's tensors as Python reads them");
+    assert!(
+        want.iter()
+            .any(|n| n.starts_with("omega.gru.weight_ih_l0_reverse "))
+    );
+    println!("{}", stdout.lines().last().unwrap());
+}

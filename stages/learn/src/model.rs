@@ -227,6 +227,25 @@ impl Model {
             .collect()
     }
 
+    /// Writes every parameter as safetensors, under its PyTorch-style name; `path` must end
+    /// in `.safetensors` (libtorch's own format otherwise, which Python's torch cannot read
+    /// without the C++ module loader).
+    pub fn save(&self, path: &std::path::Path) -> Result<(), tch::TchError> {
+        if path.extension().and_then(|e| e.to_str()) != Some("safetensors") {
+            return Err(tch::TchError::FileFormat(format!(
+                "{}: a checkpoint's name must end in .safetensors",
+                path.display()
+            )));
+        }
+        self.vs.save(path)
+    }
+
+    /// Reads parameters written by [`Model::save`] into this model (names and shapes must
+    /// match).
+    pub fn load(&mut self, path: &std::path::Path) -> Result<(), tch::TchError> {
+        self.vs.load(path)
+    }
+
     /// An Adam optimiser over every parameter.
     pub fn optimizer(&self, lr: f64) -> Result<nn::Optimizer, tch::TchError> {
         nn::Adam::default().build(&self.vs, lr)

@@ -1,0 +1,49 @@
+#!/usr/bin/env python3
+"""A PyTorch re-implementation of the energy network psi, checked against tampkit's.
+
+Usage: psi_reference.py CHECKPOINT PROBE
+
+CHECKPOINT: a model checkpoint written by tampkit (safetensors, PyTorch-style names; psi is
+`psi.0`, `psi.2`, ... of an nn.Sequential of Linear and Softplus layers).
+PROBE: a safetensors file with `phi` (B x 18), `c` (B x n_c) and `psi` (B x n_E), the output
+tampkit computed for them.
+
+Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
+difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
+"""
+import sys
+
+import torch
+from safetensors.torch import load_file
+
+
+def psi_module(state):
+    """nn.Sequential(Linear, Softplus, ..., Linear) from the checkpoint's psi.* tensors."""
+    layers = sorted({int(k.split(".")[1]) for k in state if k.startswith("psi.")})
+    mods = []
+    for i, idx in enumerate(layers):
+        w = state[f"psi.{idx}.weight"]
+        lin = torch.nn.Linear(w.shape[1], w.shape[0], dtype=w.dtype)
+        mods.append(lin)
+        if i + 1 < len(layers):
+            mods.append(torch.nn.Softplus())
+    net = torch.nn.Sequential(*mods)
+    net.load_state_dict({k[len("psi."):]: v for k, v in state.items() if k.startswith("psi.")})
+    return net
+
+
+def main():
+    state = load_file(sys.argv[1])
+    for name in sorted(state):
+        print(name, "x".join(str(d) for d in state[name].shape))
+    probe = load_file(sys.argv[2])
+    net = psi_module(state)
+    with torch.no_grad():
+        out = net(torch.cat([probe["phi"], probe["c"]], dim=1))
+    diff = (out - probe["psi"]).abs().max().item()
+    print(f"max |psi - tampkit psi| = {diff:.3e}")
+    return 0 if diff <= 1e-5 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
