@@ -1,5 +1,6 @@
 //! `tampkit bench`: the world model, the LGP solver and the MPC on one thread, data
-//! generation end to end, reading the training data, and a whole cached `tampkit run`; with
+//! generation end to end, reading the training data, a training step (in the worker), and a
+//! whole cached `tampkit run`; with
 //! the helpers they share
 //! (sampled scenes, one LGP solve per pair, percentiles).
 
@@ -15,6 +16,7 @@ mod data;
 mod dataset;
 mod lgp;
 mod mpc;
+mod train;
 mod world;
 
 #[derive(Subcommand)]
@@ -88,6 +90,16 @@ pub(crate) enum Bench {
         #[arg(long, default_value_t = 2)]
         epochs: u64,
     },
+    /// A training step of the `full` model at the design sizes, in `tampkit-worker`, next to
+    /// PyTorch on the same batch (`scripts/bench_train.py`, the `.venv`'s python): medians and
+    /// transitions per second.
+    Train {
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Timed steps (after 3 warm-up steps).
+        #[arg(long, default_value_t = 20)]
+        steps: usize,
+    },
     /// Wall time of a whole `tampkit run` process whose stages are all cached.
     CachedRun {
         experiment: PathBuf,
@@ -142,6 +154,7 @@ pub(crate) fn run(what: Bench, store: &Path) -> u8 {
             batch,
             epochs,
         } => dataset::run(store, &exp, &split, batch, epochs),
+        Bench::Train { threads, steps } => train::run(threads, steps),
         Bench::CachedRun { experiment, n } => cached_run::run(store, &experiment, n),
     }
 }

@@ -2,7 +2,8 @@
 //! This binary links libtorch (through `learn`), which is why it is not the `tampkit` binary.
 //!
 //! `tampkit-worker shard TASK.json` runs a shard; `tampkit-worker info` prints what libtorch
-//! can do here.
+//! can do here; `tampkit-worker bench-train THREADS STEPS [BATCH.safetensors]` times training
+//! steps for `tampkit bench train` (one `key value…` line per measurement).
 
 use std::process::ExitCode;
 
@@ -42,8 +43,30 @@ fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         },
+        ["bench-train", threads, steps, rest @ ..] if rest.len() <= 1 => {
+            let (Ok(threads), Ok(steps)) = (threads.parse::<i32>(), steps.parse::<usize>()) else {
+                eprintln!("error: bench-train THREADS STEPS: two integers");
+                return ExitCode::from(2);
+            };
+            let out = rest.first().map(std::path::Path::new);
+            match learn::bench::run(learn::bench::Shape::default(), threads, 3, steps, out) {
+                Ok(b) => {
+                    println!("transitions {}", b.transitions);
+                    println!("prepare_s {}", b.prepare_s);
+                    let s: Vec<String> = b.step_s.iter().map(|s| s.to_string()).collect();
+                    println!("step_s {}", s.join(" "));
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("error: libtorch: {e}");
+                    ExitCode::from(1)
+                }
+            }
+        }
         _ => {
-            eprintln!("usage: tampkit-worker shard TASK.json | tampkit-worker info");
+            eprintln!(
+                "usage: tampkit-worker shard TASK.json | tampkit-worker info | tampkit-worker bench-train THREADS STEPS [BATCH.safetensors]"
+            );
             ExitCode::from(2)
         }
     }

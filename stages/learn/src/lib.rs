@@ -4,6 +4,7 @@
 //! libtorch, so it only ever runs inside `tampkit-worker`, never in the `tampkit` binary.
 
 pub mod adapt;
+pub mod bench;
 pub mod energy;
 pub mod model;
 pub mod reason;

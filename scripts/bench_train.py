@@ -1,0 +1,131 @@
+#!/usr/bin/env python3
+"""PyTorch's time for the training step that `tampkit bench train` times in Rust.
+
+Usage: bench_train.py BATCH.safetensors THREADS STEPS [closed|double]
+
+BATCH: the network inputs `tampkit-worker bench-train` wrote (one batch of the design's
+shape: 32 skeletons of K = 3, one trajectory of 60 steps each). The networks are the same as
+tampkit's `full` model at the design sizes (DESIGN.md §8): a CNN per action-object image and a
+bidirectional GRU (Omega), a GRU filter (C) and a softplus MLP (psi); the loss is the same
+(L_dq with the H blocks, L_z, L_v) and the optimiser Adam. J = d psi / d q is either written
+out in closed form, as tampkit does (`closed`), or taken by double backward (`double`: one
+vector-Jacobian product per output of psi, with create_graph so that the loss trains
+through J).
+
+Prints `step_s` and the seconds of each timed step (after 3 warm-up steps).
+"""
+import sys
+import time
+
+import torch
+from safetensors.torch import load_file
+
+N_C, N_E, N_PHI, HIDDEN = 64, 32, 18, 256
+
+
+class Omega(torch.nn.Module):
+    def __init__(self, channels=3, symbols=6, side=64):
+        super().__init__()
+        layers, ch = [], channels
+        for out, k in [(16, 5), (32, 5), (64, 5), (64, 3)]:
+            layers += [torch.nn.Conv2d(ch, out, k, stride=2, padding=k // 2), torch.nn.ReLU()]
+            ch = out
+            side = (side + 2 * (k // 2) - k) // 2 + 1
+        self.cnn = torch.nn.Sequential(*layers, torch.nn.Flatten(), torch.nn.Linear(ch * side * side, 128), torch.nn.ReLU())
+        self.symbols = symbols
+        self.gru = torch.nn.GRU(128 + symbols, 256, batch_first=True, bidirectional=True)
+        self.c_head = torch.nn.Linear(512, N_C)
+        self.v_head = torch.nn.Linear(512, 1)
+        self.z_head = torch.nn.Linear(512, 1)
+
+    def forward(self, images, action_ids, b, k):
+        x = torch.cat([self.cnn(images), torch.nn.functional.one_hot(action_ids, self.symbols).float()], 1)
+        s, _ = self.gru(x.reshape(b, k, -1))
+        z = torch.sigmoid(self.z_head(s.mean(1))).squeeze(1)
+        s = s.reshape(b * k, -1)
+        return self.c_head(s), self.v_head(s).squeeze(1), z
+
+
+class Adapt(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.gru = torch.nn.GRU(N_C + N_PHI, 128, batch_first=True)
+        self.out = torch.nn.Linear(128, N_C)
+
+    def forward(self, c_hat, p, b, k):
+        h, _ = self.gru(torch.cat([c_hat, p], 1).reshape(b, k, -1))
+        return c_hat + self.out(h.reshape(b * k, -1))
+
+
+class Psi(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.l = torch.nn.ModuleList([torch.nn.Linear(N_PHI + N_C, HIDDEN), torch.nn.Linear(HIDDEN, HIDDEN), torch.nn.Linear(HIDDEN, N_E)])
+
+    def forward(self, phi, c):
+        h = torch.cat([phi, c], 1)
+        for lin in self.l[:-1]:
+            h = torch.nn.functional.softplus(lin(h))
+        return self.l[-1](h)
+
+    def with_jacobian(self, phi, c, tangent):
+        """psi and (d psi / d phi) @ tangent in closed form, as tampkit computes it."""
+        h, jac = torch.cat([phi, c], 1), tangent
+        for i, lin in enumerate(self.l[:-1]):
+            a = lin(h)
+            w = lin.weight[:, :N_PHI] @ jac if i == 0 else lin.weight @ jac
+            jac = torch.sigmoid(a).unsqueeze(-1) * w
+            h = torch.nn.functional.softplus(a)
+        return self.l[-1](h), self.l[-1].weight @ jac
+
+
+def jacobian_double(psi_net, phi, c, dphi):
+    phi = phi.detach().requires_grad_(True)
+    psi = psi_net(phi, c)
+    rows = [torch.autograd.grad(psi[:, i].sum(), phi, create_graph=True)[0] for i in range(psi.shape[1])]
+    return psi, torch.stack(rows, 1) @ dphi
+
+
+def main():
+    path, threads, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+    mode = sys.argv[4] if len(sys.argv) > 4 else "closed"
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    x = load_file(path)
+    b, k = x["lengths"].shape[0], int(x["lengths"][0])
+    assert bool((x["lengths"] == k).all()), "the benchmark batch has one K"
+    omega, adapt, psi = Omega(side=x["images"].shape[-1]), Adapt(), Psi()
+    params = list(omega.parameters()) + list(adapt.parameters()) + list(psi.parameters())
+    opt = torch.optim.Adam(params, lr=1e-3)
+    r, w_z, w_v = 2.0, 1.0, 1.0
+    n_traj = x["traj_lengths"].shape[0]
+    times = []
+    for i in range(3 + steps):
+        t0 = time.perf_counter()
+        c_hat, v_bar, z = omega(x["images"], x["action_ids"], b, k)
+        c = adapt(c_hat.index_select(0, x["c_index"]), x["p"], n_traj, k)
+        c_t = c.index_select(0, x["trans_c"])
+        if mode == "double":
+            out, j = jacobian_double(psi, x["phi_prev"], c_t, x["dphi_prev"])
+        else:
+            out, j = psi.with_jacobian(x["phi_prev"], c_t, x["dphi_prev"])
+        jt = j.transpose(1, 2)
+        m = jt @ j + r * torch.eye(j.shape[2])
+        dq = torch.cholesky_solve(-(jt @ out.unsqueeze(-1)), torch.linalg.cholesky(m)).squeeze(-1)
+        d = dq - x["dq"]
+        l_dq = ((d.unsqueeze(1) @ x["h"] @ d.unsqueeze(-1)).flatten() * x["weight"]).sum() / n_traj
+        e_next = 0.5 * psi(x["phi_next"], c_t).square().sum(-1)
+        l_v = ((v_bar.index_select(0, x["trans_v_bar"]) + e_next - x["v"]).square() * x["weight"]).sum() / n_traj
+        l_z = (z - x["z_star"]).square().mean()
+        loss = l_dq + w_z * l_z + w_v * l_v
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        loss.item()
+        if i >= 3:
+            times.append(time.perf_counter() - t0)
+    print("step_s " + " ".join(str(t) for t in times))
+
+
+if __name__ == "__main__":
+    main()
