@@ -83,7 +83,7 @@ impl Default for SolverConfig {
     fn default() -> Self {
         Self {
             inits: 6,
-            keyframe_inits: 64,
+            keyframe_inits: 128,
             init_noise_rad: 0.5,
             max_outer: 10,
             max_inner: 20,

@@ -492,7 +492,7 @@ impl Stage for Lgp {
         "lgp"
     }
     /// 4: one folder per table (`solutions/`, `solve_times/`), recordings in `recordings/`;
-    /// joint 6 in [0.5, 3.0]; the cheapest of 6 path and 64 keyframe initialisations.
+    /// joint 6 in [0.5, 3.0]; the cheapest of 6 path and up to 128 keyframe initialisations.
     fn version(&self) -> u32 {
         4
     }
