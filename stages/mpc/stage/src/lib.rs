@@ -515,8 +515,10 @@ impl Stage for Mpc {
     /// 4: one folder per table (`transitions/`, `rollouts/`, `rollout_times/`), recordings in
     /// `recordings/`; transitions v2 (active rows from the QP's duals, flags, z of the refined
     /// path), rollouts v2 (failures as rows, interior violations in `completed`).
+    /// 5: a refinement polish counts by its violation, not by its inner loop's convergence
+    /// (the same settings refine differently); KODP with the rows' curvature.
     fn version(&self) -> u32 {
-        4
+        5
     }
     fn params(&self) -> Vec<ParamSpec> {
         params()
