@@ -33,6 +33,22 @@ fn value_of(stdout: &str, key: &str) -> Option<f64> {
         .find_map(|l| l.strip_prefix(key)?.trim().parse().ok())
 }
 
+/// The standard output of `cmd` (`what` names it in errors), or None after printing why it
+/// could not run or failed.
+fn stdout_of(cmd: &mut Command, what: &str) -> Option<String> {
+    match cmd.output() {
+        Ok(o) if o.status.success() => Some(String::from_utf8_lossy(&o.stdout).into_owned()),
+        Ok(o) => {
+            eprintln!("error: {what}: {}", String::from_utf8_lossy(&o.stderr));
+            None
+        }
+        Err(e) => {
+            eprintln!("error: {what}: {e}");
+            None
+        }
+    }
+}
+
 pub(super) fn run(threads: usize, steps: usize) -> u8 {
     let worker = match pipeline::worker::locate_worker(None) {
         Ok(w) => w,
@@ -49,24 +65,13 @@ pub(super) fn run(threads: usize, steps: usize) -> u8 {
         }
     };
     let batch = dir.path().join("batch.safetensors");
-    let out = Command::new(&worker)
-        .args(["bench-train", &threads.to_string(), &steps.to_string()])
-        .arg(&batch)
-        .output();
-    let text = match out {
-        Ok(o) if o.status.success() => String::from_utf8_lossy(&o.stdout).into_owned(),
-        Ok(o) => {
-            eprintln!(
-                "error: {} bench-train: {}",
-                worker.display(),
-                String::from_utf8_lossy(&o.stderr)
-            );
-            return 1;
-        }
-        Err(e) => {
-            eprintln!("error: {}: {e}", worker.display());
-            return 1;
-        }
+    let Some(text) = stdout_of(
+        Command::new(&worker)
+            .args(["bench-train", &threads.to_string(), &steps.to_string()])
+            .arg(&batch),
+        &format!("{} bench-train", worker.display()),
+    ) else {
+        return 1;
     };
     let (Some(mut rust), Some(n), Some(prepare)) = (
         steps_of(&text),
@@ -88,38 +93,27 @@ pub(super) fn run(threads: usize, steps: usize) -> u8 {
     );
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_train.py");
     for mode in ["closed", "double"] {
-        let out = Command::new(python())
-            .arg(&script)
-            .arg(&batch)
-            .args([&threads.to_string(), &steps.to_string(), mode])
-            .output();
-        match out {
-            Ok(o) if o.status.success() => {
-                let Some(mut py) = steps_of(&String::from_utf8_lossy(&o.stdout)) else {
-                    eprintln!("error: {}: no step_s line", script.display());
-                    return 1;
-                };
-                let m = pct(&mut py, 0.5);
-                println!(
-                    "  PyTorch ({mode} J): median {:.1} ms, {:.0} transitions/s; tampkit is {:.2}× as fast",
-                    m * 1e3,
-                    n / m,
-                    m / rust_med
-                );
-            }
-            Ok(o) => {
-                eprintln!(
-                    "error: {} {mode}: {}",
-                    script.display(),
-                    String::from_utf8_lossy(&o.stderr)
-                );
-                return 1;
-            }
-            Err(e) => {
-                eprintln!("error: {}: {e}", python().display());
-                return 1;
-            }
-        }
+        let Some(out) = stdout_of(
+            Command::new(python()).arg(&script).arg(&batch).args([
+                &threads.to_string(),
+                &steps.to_string(),
+                mode,
+            ]),
+            &format!("{} {} {mode}", python().display(), script.display()),
+        ) else {
+            return 1;
+        };
+        let Some(mut py) = steps_of(&out) else {
+            eprintln!("error: {}: no step_s line", script.display());
+            return 1;
+        };
+        let m = pct(&mut py, 0.5);
+        println!(
+            "  PyTorch ({mode} J): median {:.1} ms, {:.0} transitions/s; tampkit is {:.2}× as fast",
+            m * 1e3,
+            n / m,
+            m / rust_med
+        );
     }
     0
 }

@@ -126,18 +126,30 @@ pub fn policy(psi: &Tensor, j: &Tensor, r: f64) -> Tensor {
     rhs.cholesky_solve(&l, false).squeeze_dim(-1)
 }
 
+/// φ(q) and ∂φ/∂q row-major: ∂φ_i/∂q_j at i·14 + j (nalgebra stores column-major).
+pub fn features_row_major(
+    q: &[f64; world::DOF],
+) -> (
+    [f64; world::features::N_FEATURES],
+    [f64; world::features::N_FEATURES * world::DOF],
+) {
+    let (f, j) = world::features::phi(&world::kinematics::fk(q));
+    let dof = world::DOF;
+    (
+        std::array::from_fn(|i| f[i]),
+        std::array::from_fn(|k| j[(k / dof, k % dof)]),
+    )
+}
+
 /// φ(q) and ∂φ/∂q of a batch of configurations as tensors of `kind` (B × 18, B × 18 × 14).
 pub fn features(qs: &[[f64; world::DOF]], kind: Kind) -> (Tensor, Tensor) {
     let n = world::features::N_FEATURES;
     let mut phi: Vec<f64> = Vec::with_capacity(qs.len() * n);
     let mut jac: Vec<f64> = Vec::with_capacity(qs.len() * n * world::DOF);
     for q in qs {
-        let (f, j) = world::features::phi(&world::kinematics::fk(q));
-        phi.extend(f.iter());
-        // Row-major: ∂φ_i/∂q_j at i·14 + j (nalgebra stores column-major).
-        for i in 0..n {
-            jac.extend((0..world::DOF).map(|k| j[(i, k)]));
-        }
+        let (f, j) = features_row_major(q);
+        phi.extend(f);
+        jac.extend(j);
     }
     let b = qs.len() as i64;
     (

@@ -8,7 +8,7 @@ use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
 use crate::adapt::{Adapt, AdaptConfig};
-use crate::energy::{Energy, EnergyConfig, energy, policy};
+use crate::energy::{Energy, EnergyConfig, energy, features_row_major, policy};
 use crate::reason::{Reason, ReasonConfig};
 
 /// The ablations of the paper's Table II.
@@ -344,22 +344,20 @@ impl Inputs {
                     .find(|&t| b.phase[t] == phase)
                     .unwrap_or((t0 + steps).saturating_sub(1).max(t0));
                 let q = if steps == 0 { [0.0; DOF] } else { q_at(first) };
-                let (f, _) = world::features::phi(&world::fk(&q));
-                p.extend(f.iter().map(|v| *v as f32));
+                let (f, _) = features_row_major(&q);
+                p.extend(f.map(|v| v as f32));
             }
             for t in t0..t0 + steps {
                 trans_c.push(row0 + b.phase[t]);
                 trans_v_bar.push(starts[e] + b.phase[t]);
                 trans_traj.push(j as i64);
                 let q = q_at(t);
-                let (f, jac) = world::features::phi(&world::fk(&q));
-                phi_prev.extend(f.iter().map(|v| *v as f32));
-                for r in 0..n_phi {
-                    dphi_prev.extend((0..DOF).map(|c| jac[(r, c)] as f32));
-                }
+                let (f, jac) = features_row_major(&q);
+                phi_prev.extend(f.map(|v| v as f32));
+                dphi_prev.extend(jac.map(|v| v as f32));
                 let next: [f64; DOF] = std::array::from_fn(|i| q[i] + f64::from(b.dq[t * DOF + i]));
-                let (f, _) = world::features::phi(&world::fk(&next));
-                phi_next.extend(f.iter().map(|v| *v as f32));
+                let (f, _) = features_row_major(&next);
+                phi_next.extend(f.map(|v| v as f32));
                 let bad = b.flags[t] & (flags::QP_FAILED | flags::NOT_CONVERGED) != 0;
                 weight.push(if bad { 0.0f32 } else { 1.0 });
             }
