@@ -115,7 +115,7 @@ def main():
         d = dq - x["dq"]
         l_dq = ((d.unsqueeze(1) @ x["h"] @ d.unsqueeze(-1)).flatten() * x["weight"]).sum() / n_traj
         e_next = 0.5 * psi(x["phi_next"], c_t).square().sum(-1)
-        l_v = ((v_bar.index_select(0, x["trans_v_bar"]) + e_next - x["v"]).square() * x["weight"]).sum() / n_traj
+        l_v = ((v_bar.index_select(0, x["trans_v_bar"]) + e_next - x["v"]).square() * x["v_weight"]).sum() / n_traj
         l_z = (z - x["z_star"]).square().mean()
         loss = l_dq + w_z * l_z + w_v * l_v
         opt.zero_grad()

@@ -12,7 +12,7 @@ import sys
 # I/O and recording crates, by name or by family prefix (arrow-*, polars-*, re_*, …).
 IO = {"rerun", "parquet", "tampkit-pipeline", "tampkit-schemas", "tampkit-viz", "tch", "torch-sys"}
 IO_PREFIXES = ("arrow", "polars", "re_", "parquet", "rerun", "torch", "mcap")
-STAGES = {"tampkit-scenes", "tampkit-lgp-stage", "tampkit-mpc-stage", "tampkit-learn"}
+STAGES = {"tampkit-scenes", "tampkit-lgp-stage", "tampkit-mpc-stage", "tampkit-learn", "tampkit-train"}
 BINARIES = {"tampkit", "tampkit-worker", "tampkit-catalog"}
 CORES = {"tampkit-world", "tampkit-lgp", "tampkit-mpc"}
 WORKSPACE_UP = STAGES | CORES | {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-reports", "tampkit-pipeline", "tampkit-dataset"}
@@ -37,7 +37,10 @@ RULE = {
     # Learning trains on the dataset with φ from the world crate: no solver, no optimiser.
     "tampkit-learn": BINARIES | {"tampkit-reports", "tampkit-lgp", "tampkit-mpc", "clarabel"},
     "tampkit-viz": STAGES | {"tampkit-pipeline", "tampkit-schemas", "tampkit-lgp", "tampkit-mpc"},
-    "tampkit-catalog": {"tampkit", "tampkit-worker"},
+    # The train stage's declaration is what the tampkit binary plans with: no libtorch.
+    "tampkit-train": BINARIES | {"tch", "torch-sys", "tampkit-learn", "tampkit-lgp", "tampkit-mpc", "tampkit-reports"},
+    # The catalogue is linked by the tampkit binary, which must start without libtorch.
+    "tampkit-catalog": {"tampkit", "tampkit-worker", "tampkit-learn", "tch", "torch-sys"},
 }
 
 

@@ -32,14 +32,110 @@ fn make_data(dir: &Path) -> pipeline::store::Artifact {
     artifact_in(&store, "mpc")
 }
 
+/// What one overfitting run gives.
+struct Overfit {
+    first: f64,
+    last: f64,
+    dist: f64,
+    steps: usize,
+}
+
+/// Trains the full model on one example's trajectories for `iters` Adam steps (the first
+/// `warm` on L_Δq alone), then rolls the controller π(q, c₁) out from q₀ = q_home in the
+/// kinematic model until it stops (every |Δq_j| < 1e-4) or 300 steps, and measures the
+/// touching arm's TCP distance to the goal.
+fn overfit(
+    example: &dataset::Example,
+    scene: &world::Scene,
+    lc: &LossConfig,
+    lr: f64,
+    iters: usize,
+    warm: usize,
+) -> Overfit {
+    let batch = dataset::Batch::collate(std::slice::from_ref(example));
+    tch::set_num_threads(1);
+    tch::manual_seed(0);
+    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    let x = Inputs::new(&batch, 64, lc, Device::Cpu, Kind::Float);
+    let mut opt = learn::adam::Adam::new(&model.vs, lr);
+    let first = model.losses(&x, lc).dq.double_value(&[]);
+    let mut last = first;
+    let warm_lc = LossConfig {
+        w_v: 0.0,
+        w_z: 0.0,
+        ..*lc
+    };
+    let t0 = std::time::Instant::now();
+    for it in 0..iters {
+        let l = model.losses(&x, if it < warm { &warm_lc } else { lc });
+        opt.backward_step(&l.total);
+        last = l.dq.double_value(&[]);
+        if it % 250 == 0 {
+            println!(
+                "{it}: L_dq {last:.3e} L_z {:.3e} L_v {:.3e} {:.1} s",
+                l.z.double_value(&[]),
+                l.v.double_value(&[]),
+                t0.elapsed().as_secs_f64()
+            );
+        }
+    }
+    // The rollout: Ω on the scene's images, c₁ from C at p₁ = φ(q₀), then q ← q + π(q, c₁).
+    let predictor = learn::predict::Predictor { model, r: lc.r };
+    let images = Tensor::from_slice(&batch.images).reshape([1, 3, 64, 64]);
+    let ids: Vec<i64> = example.actions.iter().map(|a| i64::from(a.id())).collect();
+    let plan = predictor.plan(&images, &[ids]).remove(0);
+    let mut q = world::q_home();
+    let c = predictor.adapt(&plan, &[q]).unsqueeze(0);
+    let left = example.actions[0] == schemas::skeletons::ActionId::TouchL;
+    let tcp_dist = |q: &[f64; world::DOF]| {
+        let (phi, _) = world::features::phi(&world::fk(q));
+        let tcp = if left {
+            phi.fixed_rows::<3>(0)
+        } else {
+            phi.fixed_rows::<3>(9)
+        };
+        (tcp - scene.goal()).norm()
+    };
+    let mut steps = 0;
+    while steps < 300 {
+        let (dq, e) = predictor.step(&[q], &c);
+        let dq = dq[0];
+        for j in 0..world::DOF {
+            q[j] += dq[j];
+        }
+        steps += 1;
+        if steps % 10 == 0 {
+            println!(
+                "step {steps}: |dq| {:.2e} E {:.3e} dist {:.4}",
+                dq.iter().fold(0.0f64, |m, v| m.max(v.abs())),
+                e[0],
+                tcp_dist(&q)
+            );
+        }
+        if dq.iter().all(|v| v.abs() < 1e-4) {
+            break;
+        }
+    }
+    let dist = tcp_dist(&q);
+    println!(
+        "{:?}: L_dq {first:.4e} -> {last:.4e} ({} transitions); TCP {dist:.4} m from the goal after {steps} steps",
+        example.actions, x.transitions
+    );
+    Overfit {
+        first,
+        last,
+        dist,
+        steps,
+    }
+}
+
 /// Claimed (issue 14): training on the 20 trajectories of one feasible touch skeleton lowers
 /// L_Δq by at least 100×, and the controller π(q, c₁) applied from q₀ = q_home brings the
-/// touching arm's TCP within 2 cm of the goal. Not met yet, so ignored: with the full loss
-/// L_Δq falls about 70× in 1,000 steps and the rollout stalls about 20 cm short; without
-/// L_v (w_v = 0) the policy passes within 2 cm at the phase's length but does not stop
-/// there. `cargo test --test learning -- --ignored --nocapture` prints the curves.
+/// touching arm's TCP within 2 cm of the goal and stops there.
+/// `TAMPKIT_OVERFIT="w_v=0.01 lr=1e-3 iters=2000 warm=0"` changes the settings for an
+/// experiment (`cargo test --test learning overfit -- --nocapture`).
 #[test]
-#[ignore = "issue 14: the overfitting target is not met yet"]
+#[ignore = "issue 14: the overfitting target is not met yet (the controller passes the goal without stopping)"]
 fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
     let dir = tempfile::tempdir().unwrap();
     let mpc = make_data(dir.path());
@@ -56,35 +152,6 @@ fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
             e.feasible && e.trajectories.len() == 20 && e.trajectories.iter().all(|t| t.completed)
         })
         .expect("a feasible touch skeleton whose 20 rollouts completed");
-    let batch = dataset::Batch::collate(std::slice::from_ref(&example));
-    let lc = LossConfig::default();
-    tch::set_num_threads(1);
-    tch::manual_seed(0);
-    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
-    let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Float);
-    let mut opt = model.optimizer(1e-3).unwrap();
-    let first = model.losses(&x, &lc).dq.double_value(&[]);
-    let mut last = first;
-    let t0 = std::time::Instant::now();
-    for it in 0..1000 {
-        let l = model.losses(&x, &lc);
-        opt.backward_step(&l.total);
-        last = l.dq.double_value(&[]);
-        if it % 100 == 0 {
-            println!(
-                "{it}: L_dq {last:.3e} L_z {:.3e} L_v {:.3e} {:.1} s",
-                l.z.double_value(&[]),
-                l.v.double_value(&[]),
-                t0.elapsed().as_secs_f64()
-            );
-        }
-    }
-    println!(
-        "L_dq {first:.4e} -> {last:.4e} ({} transitions)",
-        x.transitions
-    );
-
-    // The rollout: Ω on the scene's images, c₁ from C at p₁ = φ(q₀), then q ← q + π(q, c₁).
     let scenes = scenes::read_scenes(&artifact_in(&dir.path().join("store"), "scenes")).unwrap();
     let row = scenes
         .iter()
@@ -96,53 +163,35 @@ fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
         row.stick_yaw_rad,
         row.stick_length_m,
     );
-    let images = Tensor::from_slice(&batch.images).reshape([1, 3, 64, 64]);
-    let ids: Vec<i64> = example.actions.iter().map(|a| i64::from(a.id())).collect();
-    let plan = model.reason(&images, &ids);
-    let mut q = world::q_home();
-    let (p1, _) = learn::energy::features(&[q], Kind::Float);
-    let c = tch::no_grad(|| model.adapt(&plan.c_hat.narrow(0, 0, 1), &p1)).unsqueeze(0);
-    let left = example.actions[0] == schemas::skeletons::ActionId::TouchL;
-    let tcp_dist = |q: &[f64; world::DOF]| {
-        let (phi, _) = world::features::phi(&world::fk(q));
-        let tcp = if left {
-            phi.fixed_rows::<3>(0)
-        } else {
-            phi.fixed_rows::<3>(9)
-        };
-        (tcp - scene.goal()).norm()
-    };
-    println!("start dist {:.4}", tcp_dist(&q));
-    let mut steps = 0;
-    while steps < 200 {
-        let dq = model.step(&[q], &c, lc.r)[0];
-        for j in 0..world::DOF {
-            q[j] += dq[j];
-        }
-        steps += 1;
-        if steps % 10 == 0 {
-            println!(
-                "step {steps}: |dq| {:.2e} dist {:.4}",
-                dq.iter().fold(0.0f64, |m, v| m.max(v.abs())),
-                tcp_dist(&q)
-            );
-        }
-        if dq.iter().all(|v| v.abs() < 1e-4) {
-            break;
+    let mut lc = LossConfig::default();
+    let (mut lr, mut iters, mut warm) = (1e-3, 1000usize, 0usize);
+    for kv in std::env::var("TAMPKIT_OVERFIT").unwrap_or_default().split_whitespace() {
+        let (k, v) = kv.split_once('=').expect("key=value");
+        let f: f64 = v.parse().expect("a number");
+        match k {
+            "w_v" => lc.w_v = f,
+            "w_z" => lc.w_z = f,
+            "rest" => lc.rest = f,
+            "eta" => lc.eta = f,
+            "r" => lc.r = f,
+            "lr" => lr = f,
+            "iters" => iters = f as usize,
+            "warm" => warm = f as usize,
+            _ => panic!("unknown setting {k}"),
         }
     }
-    let dist = tcp_dist(&q);
-    println!(
-        "{:?}: TCP {dist:.4} m from the goal after {steps} steps",
-        example.actions
+    let o = overfit(&example, &scene, &lc, lr, iters, warm);
+    assert!(
+        o.last * 100.0 <= o.first,
+        "L_dq fell from {:.4e} to {:.4e} only",
+        o.first,
+        o.last
     );
     assert!(
-        last * 100.0 <= first,
-        "L_dq fell from {first:.4e} to {last:.4e} only"
-    );
-    assert!(
-        dist <= 0.02,
-        "the learnt controller stops {dist:.4} m from the goal"
+        o.dist <= 0.02,
+        "the learnt controller stops {:.4} m from the goal (after {} steps)",
+        o.dist,
+        o.steps
     );
 }
 
@@ -159,16 +208,113 @@ fn artifact_in(store: &Path, stage: &str) -> pipeline::store::Artifact {
     pipeline::store::Artifact { dir, manifest }
 }
 
-/// Claimed: a checkpoint loads in Python with the `.venv`'s torch and safetensors under the
-/// names and shapes tampkit gave its parameters, and `scripts/psi_reference.py`, a PyTorch
+/// A small experiment with a training run: four train, two validation and two test scenes,
+/// the touch skeletons, three noisy rollouts each, four epochs.
+const TRAIN_EXP: &str = "[experiment]\nseed = 4\n\n[scenes]\ntrain = 4\nval = 2\ntest = 2\nshard_size = 4\n\n[skeletons]\nmax_length = 1\n\n[lgp]\nrecord = 0\n\n[mpc]\nrollouts = 3\nrecord = 0\n\n[train]\nepochs = 4\nbatch = 4\n";
+
+fn tampkit_run(exp: &Path, store: &Path) -> std::process::Output {
+    Command::new(TAMPKIT)
+        .args(["run", exp.to_str().unwrap(), "-j", "2"])
+        .env("TAMPKIT_STORE", store)
+        .output()
+        .unwrap()
+}
+
+/// The bytes of every file of the store's one train artifact, by name.
+fn train_files(store: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    let a = artifact_in(store, "train");
+    a.manifest
+        .files
+        .iter()
+        .filter(|f| !f.name.starts_with("train_times/") && !f.name.starts_with("recordings/"))
+        .map(|f| (f.name.clone(), std::fs::read(a.dir.join(&f.name)).unwrap()))
+        .collect()
+}
+
+/// Claimed (issue 14): a training run killed with SIGKILL in the middle of an epoch resumes
+/// after its last complete epoch, and its checkpoints and metrics are the same bytes as an
+/// uninterrupted run's; the checkpoint it writes loads in Python with the `.venv`'s torch and
+/// safetensors under tampkit's names and shapes, and `scripts/psi_reference.py`, a PyTorch
 /// ψ built from it, gives tampkit's ψ on the same input to 1e-5.
 #[test]
-fn a_checkpoint_loads_in_pytorch_and_its_psi_is_tampkits() {
+fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in_pytorch() {
+    use std::os::unix::process::CommandExt;
     let dir = tempfile::tempdir().unwrap();
-    tch::manual_seed(5);
-    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
-    let ckpt = dir.path().join("model.safetensors");
-    model.save(&ckpt).unwrap();
+    let exp = dir.path().join("train.toml");
+    std::fs::write(&exp, TRAIN_EXP).unwrap();
+    let store = dir.path().join("store");
+    let out = tampkit_run(&exp, &store);
+    assert!(
+        out.status.success(),
+        "tampkit run failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let whole = train_files(&store);
+    assert!(whole.contains_key(train_stage::BEST_CHECKPOINT), "{:?}", whole.keys());
+    let art = artifact_in(&store, "train");
+    let best = dir.path().join("best.safetensors");
+    std::fs::copy(art.dir.join(train_stage::BEST_CHECKPOINT), &best).unwrap();
+    std::fs::remove_dir_all(&art.dir).unwrap();
+
+    // Again, killed (the executor and its worker, one process group) half an epoch after the
+    // first epoch's state is written.
+    let mut child = Command::new(TAMPKIT)
+        .args(["run", exp.to_str().unwrap(), "-j", "2"])
+        .env("TAMPKIT_STORE", &store)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .process_group(0)
+        .spawn()
+        .unwrap();
+    let staging = store.join("train").join(format!(".staging-{}", art.manifest.key));
+    let state_path = staging
+        .join(format!(".resume-{}", art.manifest.files[0].shard))
+        .join("state.json");
+    let t0 = std::time::Instant::now();
+    let state = loop {
+        if let Ok(text) = std::fs::read_to_string(&state_path) {
+            break serde_json::from_str::<serde_json::Value>(&text).unwrap();
+        }
+        assert!(t0.elapsed().as_secs() < 300, "no epoch state after 300 s");
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    };
+    let epoch_s = state["times"][0][1].as_f64().unwrap();
+    std::thread::sleep(std::time::Duration::from_secs_f64(epoch_s / 2.0));
+    let pgid = child.id() as i32;
+    unsafe { libc::kill(-pgid, libc::SIGKILL) };
+    child.wait().unwrap();
+    let killed_at: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&state_path).unwrap()).unwrap();
+    let done = killed_at["epoch"].as_u64().unwrap();
+    assert!(
+        (1..4).contains(&done),
+        "killed after epoch {done}: not in the middle of the run"
+    );
+    assert!(!store.join("train").join(&art.manifest.key).exists());
+
+    let out = tampkit_run(&exp, &store);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "the resumed run failed: {stderr}");
+    assert!(
+        stderr.contains(&format!("resumed after epoch {done}")),
+        "the rerun did not resume after epoch {done}: {stderr}"
+    );
+    let resumed = train_files(&store);
+    assert_eq!(
+        resumed.keys().collect::<Vec<_>>(),
+        whole.keys().collect::<Vec<_>>()
+    );
+    for (name, bytes) in &whole {
+        assert!(
+            resumed[name] == *bytes,
+            "{name} differs between the uninterrupted and the resumed run"
+        );
+    }
+    assert!(!staging.exists(), "the staging directory outlived the artifact");
+
+    // The checkpoint in PyTorch.
+    let cfg = ModelConfig::new(Variant::Full);
+    let p = learn::predict::Predictor::load(cfg, &best, 2.0, Device::Cpu).unwrap();
     let qs: Vec<[f64; world::DOF]> = (0..4)
         .map(|k| {
             let mut q = world::q_home();
@@ -177,13 +323,14 @@ fn a_checkpoint_loads_in_pytorch_and_its_psi_is_tampkits() {
         })
         .collect();
     let (phi, _) = learn::energy::features(&qs, Kind::Float);
+    tch::manual_seed(5);
     let c = Tensor::randn([4, 64], (Kind::Float, Device::Cpu));
-    let psi = tch::no_grad(|| model.energy().forward(&phi, &c));
+    let psi = tch::no_grad(|| p.model.energy().forward(&phi, &c));
     let probe = dir.path().join("probe.safetensors");
     Tensor::write_safetensors(&[("phi", &phi), ("c", &c), ("psi", &psi)], &probe).unwrap();
     let out = Command::new("python3")
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/psi_reference.py"))
-        .args([&ckpt, &probe])
+        .args([&best, &probe])
         .output()
         .expect("python3 (the .venv's, first on PATH under make)");
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -192,7 +339,8 @@ fn a_checkpoint_loads_in_pytorch_and_its_psi_is_tampkits() {
         "psi_reference.py: {stdout}{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let mut want: Vec<String> = model
+    let mut want: Vec<String> = p
+        .model
         .vs
         .variables()
         .iter()

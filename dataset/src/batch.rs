@@ -19,6 +19,9 @@ pub struct Batch {
     /// Per trajectory: its example's index in the batch and its number of steps.
     pub trajectory_example: Vec<i64>,
     pub trajectory_steps: Vec<i64>,
+    /// Per trajectory: the rollout completed its skeleton (final touch within 2 cm, no row
+    /// violated; [`crate::Trajectory::completed`]).
+    pub trajectory_completed: Vec<bool>,
     /// Per transition (N = Σ steps), trajectory after trajectory.
     pub phase: Vec<i64>,
     /// N × 14.
@@ -61,6 +64,7 @@ impl Batch {
             for t in &e.trajectories {
                 b.trajectory_example.push(i as i64);
                 b.trajectory_steps.push(t.steps() as i64);
+                b.trajectory_completed.push(t.completed);
                 b.phase.extend(t.phase.iter().map(|&p| i64::from(p)));
                 b.q_prev.extend_from_slice(&t.q_prev);
                 b.dq.extend_from_slice(&t.dq);

@@ -94,6 +94,8 @@ struct TaskResult {
     stage: usize,
     shard: String,
     result: Result<ShardRecord, String>,
+    /// Items the shard already reported while it ran ([`ShardCtx::progress`]).
+    reported: u64,
 }
 
 /// Runs every stage of `plan`; never panics on a stage's failure, which is reported.
@@ -156,6 +158,17 @@ pub fn execute(
                     };
                     // A panicking stage must not take its pool thread (and the result the
                     // scheduler waits for) with it: it becomes a failed shard.
+                    let name = task.planned.name();
+                    let reported = std::sync::atomic::AtomicU64::new(0);
+                    let report = |items: u64, note: &str| {
+                        reported.fetch_add(items, std::sync::atomic::Ordering::Relaxed);
+                        if items > 0 {
+                            progress.shard_done(name, items);
+                        }
+                        if !note.is_empty() {
+                            progress.shard_note(name, note);
+                        }
+                    };
                     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                         if cancel.is_cancelled() {
                             Err("cancelled".to_string())
@@ -167,6 +180,7 @@ pub fn execute(
                                 &task.shard,
                                 &task.staging_dir,
                                 worker_exe.as_deref(),
+                                &report,
                             )
                         } else {
                             let p = &task.planned;
@@ -178,6 +192,7 @@ pub fn execute(
                                 &task.shard,
                                 &task.staging_dir,
                                 cancel,
+                                &report,
                             )
                             .map_err(|e| e.to_string())
                         }
@@ -196,6 +211,7 @@ pub fn execute(
                         stage: task.stage,
                         shard: task.shard.id.clone(),
                         result,
+                        reported: reported.load(std::sync::atomic::Ordering::Relaxed),
                     });
                 }
             });
@@ -273,7 +289,8 @@ pub fn execute(
                 active.outstanding -= 1;
                 match done.result {
                     Ok(rec) => {
-                        progress.shard_done(planned[i].name(), rec.items);
+                        progress
+                            .shard_done(planned[i].name(), rec.items.saturating_sub(done.reported));
                         active.shards_run += 1;
                         active.staging.committed.insert(rec.id.clone(), rec);
                     }
@@ -474,6 +491,7 @@ pub fn run_shard(
     shard: &ShardSpec,
     staging_dir: &std::path::Path,
     cancel: &CancelFlag,
+    report: &(dyn Fn(u64, &str) + Sync),
 ) -> Result<ShardRecord, StageError> {
     let t0 = Instant::now();
     let out_dir = Staging::begin_shard(staging_dir, &shard.id)
@@ -485,6 +503,7 @@ pub fn run_shard(
         shard,
         out_dir: &out_dir,
         cancel,
+        report,
     };
     let outcome = match stage.run_shard(&ctx) {
         Ok(o) => o,

@@ -19,6 +19,8 @@ pub trait Progress: Sync {
         resumed_shards: usize,
     );
     fn shard_done(&self, stage: &str, items: u64);
+    /// Where a long shard stands (a training run's epoch and batch), shown beside its bar.
+    fn shard_note(&self, stage: &str, note: &str);
     fn stage_finished(&self, stage: &str, ok: bool);
     fn message(&self, text: &str);
 }
@@ -73,6 +75,11 @@ impl Progress for Bars {
     fn shard_done(&self, stage: &str, items: u64) {
         if let Some(bar) = self.bars.lock().ok().and_then(|b| b.get(stage).cloned()) {
             bar.inc(items);
+        }
+    }
+    fn shard_note(&self, stage: &str, note: &str) {
+        if let Some(bar) = self.bars.lock().ok().and_then(|b| b.get(stage).cloned()) {
+            bar.set_message(note.to_string());
         }
     }
     fn stage_finished(&self, stage: &str, ok: bool) {
@@ -158,6 +165,9 @@ impl Progress for Lines {
             eta_secs = format!("{eta:.0}"),
             "progress"
         );
+    }
+    fn shard_note(&self, stage: &str, note: &str) {
+        tracing::info!(stage, "{note}");
     }
     fn stage_finished(&self, stage: &str, ok: bool) {
         let secs = self

@@ -137,6 +137,9 @@ pub struct ShardCtx<'a> {
     /// An empty directory; the shard's files go here and nowhere else.
     pub out_dir: &'a Path,
     pub cancel: &'a CancelFlag,
+    /// Where [`ShardCtx::progress`] goes: the run's progress display in process, the
+    /// worker protocol on stderr in `tampkit-worker`.
+    pub report: &'a (dyn Fn(u64, &str) + Sync),
 }
 
 impl ShardCtx<'_> {
@@ -150,6 +153,28 @@ impl ShardCtx<'_> {
         let dir = self.out_dir.join(table);
         std::fs::create_dir_all(&dir).map_err(|e| self.io(&dir, e))?;
         Ok(dir.join(format!("{}.parquet", self.shard.id)))
+    }
+
+    /// Reports progress inside a long shard: `items` more of the shard's items are done (the
+    /// executor counts the rest when the shard commits) and `note` says where it stands
+    /// (shown beside the stage's bar).
+    pub fn progress(&self, items: u64, note: &str) {
+        (self.report)(items, note)
+    }
+
+    /// A directory private to this shard that survives a killed run: `<staging>/.resume-<id>/`
+    /// beside the shard's temporary directory. A long shard (a training run) keeps its
+    /// intermediate state here (epoch checkpoints) and picks it up when the run is resumed;
+    /// the executor never reads it, and it goes with the staging directory once the stage's
+    /// artifact is complete. Its content must be written atomically by the stage (write, then
+    /// rename), because a kill can come at any instant.
+    pub fn resume_dir(&self) -> Result<PathBuf, StageError> {
+        let staging = self.out_dir.parent().ok_or_else(|| {
+            StageError::failed(&self.config.stage, "the shard's directory has no parent")
+        })?;
+        let dir = staging.join(format!(".resume-{}", self.shard.id));
+        std::fs::create_dir_all(&dir).map_err(|e| self.io(&dir, e))?;
+        Ok(dir)
     }
 
     /// A recording of this shard: `<out_dir>/recordings/<name>.rrd`, its folder created.

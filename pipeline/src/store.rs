@@ -6,6 +6,8 @@
 //! - `<stage>/.staging-<key>/shard-<id>/`: committed shards of a run in progress; each holds
 //!   its files and a `shard.json` with their sizes and BLAKE3 hashes.
 //! - `<stage>/.staging-<key>/.tmp-<id>/`: a shard being written; discarded on resume.
+//! - `<stage>/.staging-<key>/.resume-<id>/`: a long shard's own intermediate state (a training
+//!   run's epoch checkpoints), kept on resume, gone with the staging directory.
 //! - `runs/<run-id>/run.json`: the run registry.
 //!
 //! A shard is committed by renaming its temporary directory; an artifact by hard-linking the

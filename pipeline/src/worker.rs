@@ -9,7 +9,8 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
 
 use serde::{Deserialize, Serialize};
 
@@ -69,31 +70,40 @@ pub fn run_in_worker(
     shard: &ShardSpec,
     staging_dir: &Path,
     worker_exe: Option<&Path>,
+    report: &(dyn Fn(u64, &str) + Sync),
 ) -> Result<ShardRecord, String> {
     let exe = locate_worker(worker_exe)?;
     let task = worker_task(store, p, inputs, shard, staging_dir);
     let task_path = staging_dir.join(format!(".task-{}.json", shard.id));
     crate::store::write_json_atomic(&task_path, &task).map_err(|e| e.to_string())?;
-    let output = Command::new(&exe)
+    let child = Command::new(&exe)
         .arg("shard")
         .arg(&task_path)
-        .output()
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
         .map_err(|e| format!("cannot start {}: {e}", exe.display()));
+    let status = child.and_then(|mut child| {
+        // The worker's progress lines go to `report`; the rest is kept for the error.
+        let mut last = String::new();
+        if let Some(stderr) = child.stderr.take() {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                match parse_progress(&line) {
+                    Some((items, note)) => report(items, note),
+                    None if !line.trim().is_empty() => last = line.trim().to_string(),
+                    None => {}
+                }
+            }
+        }
+        child
+            .wait()
+            .map(|status| (status, last))
+            .map_err(|e| format!("waiting for {}: {e}", exe.display()))
+    });
     let _ = std::fs::remove_file(&task_path);
-    let output = output?;
-    if !output.status.success() {
-        let stderr = String::from_utf8_lossy(&output.stderr);
-        let last = stderr
-            .lines()
-            .rev()
-            .find(|l| !l.trim().is_empty())
-            .unwrap_or("")
-            .trim()
-            .to_string();
-        return Err(format!(
-            "{WORKER_BIN} exited with {}: {last}",
-            output.status
-        ));
+    let (status, last) = status?;
+    if !status.success() {
+        return Err(format!("{WORKER_BIN} exited with {status}: {last}"));
     }
     let rec_path = staging_dir
         .join(format!("shard-{}", shard.id))
@@ -101,6 +111,22 @@ pub fn run_in_worker(
     let text =
         std::fs::read_to_string(&rec_path).map_err(|e| format!("{}: {e}", rec_path.display()))?;
     serde_json::from_str(&text).map_err(|e| format!("{}: {e}", rec_path.display()))
+}
+
+/// A progress line of the worker protocol: `tampkit-progress <items> <note>`.
+const PROGRESS_PREFIX: &str = "tampkit-progress ";
+
+fn parse_progress(line: &str) -> Option<(u64, &str)> {
+    let rest = line.strip_prefix(PROGRESS_PREFIX)?;
+    let (items, note) = rest.split_once(' ').unwrap_or((rest, ""));
+    Some((items.parse().ok()?, note))
+}
+
+/// The worker side of [`crate::stage::ShardCtx::progress`]: one protocol line on stderr,
+/// which [`run_in_worker`] hands to the run's progress display.
+pub fn report_progress(items: u64, note: &str) {
+    let note = note.replace('\n', " ");
+    eprintln!("{PROGRESS_PREFIX}{items} {note}");
 }
 
 /// The worker side: reads a task file and runs its shard. Returns a message on failure.
@@ -148,6 +174,7 @@ pub fn serve_task(registry: &Registry, task_path: &Path) -> Result<ShardRecord, 
         &task.shard,
         &task.staging_dir,
         &cancel,
+        &report_progress,
     )
     .map_err(|e| e.to_string())
 }

@@ -9,12 +9,14 @@
 //! Tables so far: [`scenes`] (scene parameters and initial images per split), [`skeletons`]
 //! (the symbolic search's action sequences), [`solutions`] (the LGP optimiser's result per
 //! scene × skeleton, with its sibling `solve_times`), [`transitions`] (the noisy MPC rollouts'
-//! steps with their Hessians, with the siblings `rollouts` and `rollout_times`).
+//! steps with their Hessians, with the siblings `rollouts` and `rollout_times`), [`training`]
+//! (a training run's per-epoch metrics, with its sibling `train_times`).
 
 pub mod parquet_io;
 pub mod scenes;
 pub mod skeletons;
 pub mod solutions;
+pub mod training;
 pub mod transitions;
 
 pub use arrow::record_batch::RecordBatch;

@@ -244,7 +244,7 @@ pub fn times_to_batch(rows: &[SolveTimeRow]) -> Result<RecordBatch> {
     build(&times_schema(), columns)
 }
 
-fn column<'a, A: Array + 'static>(
+pub(crate) fn column<'a, A: Array + 'static>(
     batch: &'a RecordBatch,
     table: &str,
     name: &str,

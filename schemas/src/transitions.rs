@@ -298,7 +298,7 @@ pub fn times_schema() -> SchemaDef {
     SchemaDef::new(TIMES_NAME, TIMES_VERSION, fields)
 }
 
-fn build(def: &SchemaDef, columns: Vec<Arc<dyn Array>>) -> Result<RecordBatch> {
+pub(crate) fn build(def: &SchemaDef, columns: Vec<Arc<dyn Array>>) -> Result<RecordBatch> {
     RecordBatch::try_new(def.arrow_schema(), columns).map_err(|e| SchemaError::Build {
         table: def.name.into(),
         message: e.to_string(),
@@ -306,31 +306,31 @@ fn build(def: &SchemaDef, columns: Vec<Arc<dyn Array>>) -> Result<RecordBatch> {
 }
 
 /// Column builders over rows of one type.
-struct Cols<'a, R>(&'a [R]);
+pub(crate) struct Cols<'a, R>(pub(crate) &'a [R]);
 
 impl<'a, R> Cols<'a, R> {
-    fn str(&self, get: fn(&R) -> &str) -> Arc<dyn Array> {
+    pub(crate) fn str(&self, get: fn(&R) -> &str) -> Arc<dyn Array> {
         Arc::new(StringArray::from_iter_values(self.0.iter().map(get)))
     }
-    fn u32(&self, get: fn(&R) -> u32) -> Arc<dyn Array> {
+    pub(crate) fn u32(&self, get: fn(&R) -> u32) -> Arc<dyn Array> {
         Arc::new(UInt32Array::from_iter_values(self.0.iter().map(get)))
     }
-    fn f64(&self, get: fn(&R) -> f64) -> Arc<dyn Array> {
+    pub(crate) fn f64(&self, get: fn(&R) -> f64) -> Arc<dyn Array> {
         Arc::new(Float64Array::from_iter_values(self.0.iter().map(get)))
     }
-    fn bool(&self, get: fn(&R) -> bool) -> Arc<dyn Array> {
+    pub(crate) fn bool(&self, get: fn(&R) -> bool) -> Arc<dyn Array> {
         Arc::new(BooleanArray::from(
             self.0.iter().map(get).collect::<Vec<bool>>(),
         ))
     }
-    fn list(&self, get: fn(&R) -> &[f64]) -> Arc<dyn Array> {
+    pub(crate) fn list(&self, get: fn(&R) -> &[f64]) -> Arc<dyn Array> {
         Arc::new(list_array(
             self.0.iter().map(get),
             DataType::Float64,
             |v: Vec<f64>| Arc::new(Float64Array::from(v)),
         ))
     }
-    fn strs(&self, get: fn(&R) -> &[String]) -> Arc<dyn Array> {
+    pub(crate) fn strs(&self, get: fn(&R) -> &[String]) -> Arc<dyn Array> {
         Arc::new(list_array(
             self.0.iter().map(get),
             DataType::Utf8,

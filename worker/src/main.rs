@@ -17,7 +17,9 @@ fn main() -> ExitCode {
     {
         ["shard", task] => {
             pipeline::init_logging(false, "warn");
-            let registry = catalog::registry();
+            // The catalogue's stages, with the heavy half of those that link libtorch.
+            let mut registry = catalog::registry();
+            registry.register(learn::train::stage());
             match pipeline::worker::serve_task(&registry, std::path::Path::new(task)) {
                 Ok(rec) => {
                     println!("{}", rec.id);

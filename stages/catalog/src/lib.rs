@@ -1,6 +1,7 @@
 //! The catalogue of stages: one place that registers every stage, shared by the `tampkit`
 //! binary and `tampkit-worker` so that both see the same plan. Stages whose implementation
-//! links libtorch are declared here by their light half; the worker swaps in the heavy half.
+//! links libtorch are declared here by their light half (`train_stage`); the worker swaps in
+//! the heavy half (`learn::train::stage()`, registered by `tampkit-worker`).
 
 use pipeline::Registry;
 
@@ -11,5 +12,6 @@ pub fn registry() -> Registry {
     r.register(lgp_stage::skeletons::stage());
     r.register(lgp_stage::stage());
     r.register(mpc_stage::stage());
+    r.register(train_stage::declaration());
     r
 }

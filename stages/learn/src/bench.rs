@@ -56,6 +56,7 @@ pub fn synthetic_batch(shape: Shape) -> dataset::Batch {
         b.v1_star.push(1.0);
         b.trajectory_example.push(e as i64);
         b.trajectory_steps.push(t as i64);
+        b.trajectory_completed.push(true);
         for s in 0..t {
             b.phase.push((s / shape.steps_per_phase) as i64);
             b.q_prev
@@ -86,7 +87,7 @@ pub fn time_steps(
     warmup: usize,
     steps: usize,
 ) -> Result<Vec<f64>, tch::TchError> {
-    let mut opt = model.optimizer(1e-3)?;
+    let mut opt = crate::adam::Adam::new(&model.vs, 1e-3);
     let mut out = Vec::with_capacity(steps);
     for i in 0..warmup + steps {
         let t0 = Instant::now();
@@ -165,6 +166,7 @@ fn write_inputs(x: &Inputs, path: &Path) -> Result<(), tch::TchError> {
         ("v", &x.v),
         ("h", &x.h),
         ("weight", &x.weight),
+        ("v_weight", &x.v_weight),
     ];
     Tensor::write_safetensors(&named, path)
 }

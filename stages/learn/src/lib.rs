@@ -1,13 +1,19 @@
-//! The learning stage's libtorch side (DESIGN.md §8): the energy network and its policy
-//! (`energy`), and the runtime probe that proves the toolchain (PyTorch wheel in `.venv`,
-//! rpath to its `lib/`) and reports which devices training can use. Everything here links
-//! libtorch, so it only ever runs inside `tampkit-worker`, never in the `tampkit` binary.
+//! The learning stage's libtorch side (DESIGN.md §8): the networks Ω (`reason`), C
+//! (`adapt`), ψ and the policy of eq. 4 (`energy`), the model and its loss per variant
+//! (`model`), Adam with a state that can be saved (`adam`), the `train` stage's training run
+//! (`train`), inference for the evaluation (`predict`), the training benchmark (`bench`) and
+//! the runtime probe that proves the toolchain (PyTorch wheel in `.venv`, rpath to its
+//! `lib/`). Everything here links libtorch, so it only ever runs inside `tampkit-worker` (and
+//! the tests), never in the `tampkit` binary.
 
+pub mod adam;
 pub mod adapt;
 pub mod bench;
 pub mod energy;
 pub mod model;
+pub mod predict;
 pub mod reason;
+pub mod train;
 #[cfg(test)]
 mod tests;
 

@@ -4,7 +4,7 @@
 //! steps and averaged over the batch's trajectories (the paper's per-trajectory L^(i)); L_z is
 //! averaged over the batch's skeletons, feasible or not, so infeasible skeletons train L_z only.
 
-use tch::nn::{self, OptimizerConfig};
+use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 use crate::adapt::{Adapt, AdaptConfig};
@@ -85,6 +85,13 @@ pub struct LossConfig {
     pub gamma: f64,
     pub w_z: f64,
     pub w_v: f64,
+    /// Weight of the rest rows of L_Δq: at the state where a trajectory completed phase k, the
+    /// phase's controller must stay (Δq = 0), because the executor switches to phase k + 1
+    /// only once it has converged there (paper §IV: controllers that stabilise each phase).
+    /// The MPC data has no step that says so: its next step already belongs to phase k + 1.
+    /// One row per completed phase, in the identity metric (see `Inputs::new`); 0 leaves them
+    /// out.
+    pub rest: f64,
 }
 
 impl Default for LossConfig {
@@ -95,6 +102,7 @@ impl Default for LossConfig {
             gamma: 0.01,
             w_z: 1.0,
             w_v: 1.0,
+            rest: 1.0,
         }
     }
 }
@@ -178,7 +186,7 @@ impl Model {
             let l_dq = (quad * &x.weight).sum(d.kind()) / n;
             let e_next = energy(&self.energy.forward(&x.phi_next, &c_t));
             let v_bar = om.v_bar.index_select(0, &x.trans_v_bar);
-            let l_v = ((v_bar + e_next - &x.v).square() * &x.weight).sum(d.kind()) / n;
+            let l_v = ((v_bar + e_next - &x.v).square() * &x.v_weight).sum(d.kind()) / n;
             (l_dq, l_v)
         };
         let total = &l_dq + &l_z * lc.w_z + &l_v * lc.w_v;
@@ -191,11 +199,15 @@ impl Model {
         }
     }
 
-    /// Ω on one skeleton: its K action-object images (K × channels × H × W) and action ids.
-    pub fn reason(&self, images: &Tensor, action_ids: &[i64]) -> crate::reason::Reasoned {
-        let ids = Tensor::from_slice(action_ids).to_device(images.device());
-        self.reason
-            .forward(images, &ids, &[action_ids.len() as i64])
+    /// Ω on a batch of skeletons: their action-object images (ΣK × channels × H × W,
+    /// skeleton after skeleton), action ids (ΣK) and lengths K.
+    pub fn reason_batch(
+        &self,
+        images: &Tensor,
+        action_ids: &Tensor,
+        lengths: &[i64],
+    ) -> crate::reason::Reasoned {
+        self.reason.forward(images, action_ids, lengths)
     }
 
     /// c_k of one execution from Ω's ĉ_{1:k} (k × n_c) and the switches' p_{1:k} = φ(q)
@@ -207,24 +219,6 @@ impl Model {
             None => c_hat.shallow_clone(),
         };
         c.get(k - 1)
-    }
-
-    /// Δq = π(q, c) (eq. 4) for a batch of configurations, row i with parameters c[i]
-    /// (B × n_c).
-    pub fn step(&self, qs: &[[f64; world::DOF]], c: &Tensor, r: f64) -> Vec<[f64; world::DOF]> {
-        let kind = c.kind();
-        let (phi, dphi) = crate::energy::features(qs, kind);
-        let (phi, dphi) = (phi.to_device(c.device()), dphi.to_device(c.device()));
-        let dq = tch::no_grad(|| {
-            let (psi, j) = self.energy.forward_with_jacobian(&phi, c, &dphi);
-            policy(&psi, &j, r)
-                .to_kind(Kind::Double)
-                .to_device(Device::Cpu)
-        });
-        let flat = Vec::<f64>::try_from(dq.flatten(0, -1)).expect("Δq as f64");
-        flat.chunks(world::DOF)
-            .map(|row| std::array::from_fn(|j| row[j]))
-            .collect()
     }
 
     /// Writes every parameter as safetensors, under its PyTorch-style name; `path` must end
@@ -245,11 +239,6 @@ impl Model {
     pub fn load(&mut self, path: &std::path::Path) -> Result<(), tch::TchError> {
         self.vs.load(path)
     }
-
-    /// An Adam optimiser over every parameter.
-    pub fn optimizer(&self, lr: f64) -> Result<nn::Optimizer, tch::TchError> {
-        nn::Adam::default().build(&self.vs, lr)
-    }
 }
 
 /// A batch as the network's tensors: the skeletons' images and labels, and per transition
@@ -267,7 +256,7 @@ pub struct Inputs {
     pub traj_lengths: Vec<i64>,
     /// Per (trajectory, phase): the row of Ω's outputs (its example's phase).
     pub c_index: Tensor,
-    /// Per (trajectory, phase): p_k = φ(q) at the switch into the phase.
+    /// Per (trajectory, phase): p_k = φ(q) at the switch into the phase (before its noise).
     pub p: Tensor,
     /// Per transition: its (trajectory, phase) row and its example's Ω row for v̄_{k(t)}.
     pub trans_c: Tensor,
@@ -278,9 +267,15 @@ pub struct Inputs {
     pub dq: Tensor,
     pub v: Tensor,
     pub h: Tensor,
-    /// 1, or 0 for a step whose Δq** is not the step's answer (QP failed or cut short).
+    /// L_Δq's weight per row: 1, or 0 for a step whose Δq** is not the step's answer (QP
+    /// failed or cut short); [`LossConfig::rest`] for a rest row.
     pub weight: Tensor,
+    /// L_v's weight per row: the step's L_Δq weight, 0 for a rest row.
+    pub v_weight: Tensor,
+    /// The data's transitions (the rows before the rest rows).
     pub transitions: i64,
+    /// Rows in all: the transitions, then one rest row per completed phase.
+    pub rows: i64,
 }
 
 impl Inputs {
@@ -323,8 +318,13 @@ impl Inputs {
         let mut dphi_prev = Vec::with_capacity(n * n_phi * DOF);
         let mut phi_next = Vec::with_capacity(n * n_phi);
         let mut weight = Vec::with_capacity(n);
+        // (last step of the phase, its c row, its v̄ row, trajectory) per rest row.
+        let mut rest: Vec<(usize, i64, i64, usize)> = Vec::new();
         let q_at =
             |t: usize| -> [f64; DOF] { std::array::from_fn(|j| f64::from(b.q_prev[t * DOF + j])) };
+        let q_after = |t: usize| -> [f64; DOF] {
+            std::array::from_fn(|j| f64::from(b.q_prev[t * DOF + j]) + f64::from(b.dq[t * DOF + j]))
+        };
         let mut t0 = 0usize;
         for (j, (&e, &steps)) in b
             .trajectory_example
@@ -338,12 +338,18 @@ impl Inputs {
             let row0 = c_index.len() as i64;
             for phase in 0..k {
                 c_index.push(starts[e] + phase);
-                // The first step of the phase (or the trajectory's last, for a phase it
-                // never reached: no transition uses that c).
-                let first = (t0..t0 + steps)
-                    .find(|&t| b.phase[t] == phase)
-                    .unwrap_or((t0 + steps).saturating_sub(1).max(t0));
-                let q = if steps == 0 { [0.0; DOF] } else { q_at(first) };
+                // p_k: the configuration at the switch into phase k before that step's noise,
+                // as the executor observes it: x_0 = q_home for the first phase (every
+                // rollout starts there), q_{t−1} + Δq**_{t−1} after the last step of the
+                // phase before. A phase the trajectory never reached gets its last state (no
+                // transition uses that c).
+                let first = (t0..t0 + steps).find(|&t| b.phase[t] == phase);
+                let q = match first {
+                    Some(t) if t == t0 => world::q_home(),
+                    Some(t) => q_after(t - 1),
+                    None if steps == 0 => world::q_home(),
+                    None => q_after(t0 + steps - 1),
+                };
                 let (f, _) = features_row_major(&q);
                 p.extend(f.map(|v| v as f32));
             }
@@ -355,14 +361,43 @@ impl Inputs {
                 let (f, jac) = features_row_major(&q);
                 phi_prev.extend(f.map(|v| v as f32));
                 dphi_prev.extend(jac.map(|v| v as f32));
-                let next: [f64; DOF] = std::array::from_fn(|i| q[i] + f64::from(b.dq[t * DOF + i]));
-                let (f, _) = features_row_major(&next);
+                let (f, _) = features_row_major(&q_after(t));
                 phi_next.extend(f.map(|v| v as f32));
                 let bad = b.flags[t] & (flags::QP_FAILED | flags::NOT_CONVERGED) != 0;
                 weight.push(if bad { 0.0f32 } else { 1.0 });
             }
+            // Rest rows: where the trajectory completed a phase (moved on to the next one,
+            // or, for the last phase, completed the skeleton), Δq = 0 under that phase's c.
+            for phase in 0..k {
+                let last = (t0..t0 + steps).rev().find(|&t| b.phase[t] == phase);
+                let done = if phase + 1 < k {
+                    (t0..t0 + steps).any(|t| b.phase[t] > phase)
+                } else {
+                    b.trajectory_completed[j]
+                };
+                if let (Some(t), true) = (last, done) {
+                    rest.push((t, row0 + phase, starts[e] + phase, j));
+                }
+            }
             t0 += steps;
         }
+        let mut v_weight = weight.clone();
+        let mut dq_rows = b.dq.clone();
+        for &(t, c_row, v_row, _) in &rest {
+            let q = q_after(t);
+            let (f, jac) = features_row_major(&q);
+            phi_prev.extend(f.map(|v| v as f32));
+            dphi_prev.extend(jac.map(|v| v as f32));
+            phi_next.extend(f.map(|v| v as f32));
+            trans_c.push(c_row);
+            trans_v_bar.push(v_row);
+            dq_rows.extend([0.0f32; DOF]);
+            weight.push(weight[t] * lc.rest as f32);
+            v_weight.push(0.0);
+        }
+        let mut v_rows = b.v.clone();
+        v_rows.extend(std::iter::repeat_n(0.0f32, rest.len()));
+        let rows = (n + rest.len()) as i64;
         let ni = n as i64;
         let h = tch::no_grad(|| {
             let a = f32s(&b.hess_cost, &[ni, DOF as i64, DOF as i64]);
@@ -391,8 +426,15 @@ impl Inputs {
                 let s = Tensor::from_slice(&s).to_device(device).to_kind(kind);
                 m / s.reshape([ni, 1, 1])
             };
-            let eye = Tensor::eye(DOF as i64, (Kind::Float, device));
-            scaled(&a) + scaled(&bh) * lc.eta + eye.to_kind(kind) * lc.gamma
+            let eye = Tensor::eye(DOF as i64, (Kind::Float, device)).to_kind(kind);
+            // The rest rows in the identity metric: the stored H of the phase's last step
+            // weighs the directions along the path, where the cost is flat, by γ only, which
+            // would let a controller that does not stop cost almost nothing.
+            let rest_h = eye.unsqueeze(0).repeat([rest.len() as i64, 1, 1]);
+            Tensor::cat(
+                &[scaled(&a) + scaled(&bh) * lc.eta + &eye * lc.gamma, rest_h],
+                0,
+            )
         });
         Inputs {
             images: f32s(
@@ -409,14 +451,16 @@ impl Inputs {
             p: f32s(&p, &[c_index.len() as i64, n_phi as i64]),
             trans_c: i64s(&trans_c),
             trans_v_bar: i64s(&trans_v_bar),
-            phi_prev: f32s(&phi_prev, &[ni, n_phi as i64]),
-            dphi_prev: f32s(&dphi_prev, &[ni, n_phi as i64, DOF as i64]),
-            phi_next: f32s(&phi_next, &[ni, n_phi as i64]),
-            dq: f32s(&b.dq, &[ni, DOF as i64]),
-            v: f32s(&b.v, &[ni]),
+            phi_prev: f32s(&phi_prev, &[rows, n_phi as i64]),
+            dphi_prev: f32s(&dphi_prev, &[rows, n_phi as i64, DOF as i64]),
+            phi_next: f32s(&phi_next, &[rows, n_phi as i64]),
+            dq: f32s(&dq_rows, &[rows, DOF as i64]),
+            v: f32s(&v_rows, &[rows]),
             h,
-            weight: f32s(&weight, &[ni]),
+            weight: f32s(&weight, &[rows]),
+            v_weight: f32s(&v_weight, &[rows]),
             transitions: ni,
+            rows,
         }
     }
 }

@@ -157,6 +157,8 @@ fn synthetic_batch() -> dataset::Batch {
     b.v1_star = vec![0.5, f32::INFINITY];
     b.trajectory_example = vec![0, 0];
     b.trajectory_steps = vec![5, 3];
+    // The first completed its skeleton (two rest rows), the second did not (none).
+    b.trajectory_completed = vec![true, false];
     b.phase = vec![0, 0, 0, 1, 1, 0, 0, 0];
     let n = b.phase.len();
     for t in 0..n {
@@ -206,6 +208,8 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
             }
         });
         let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Double);
+        // The rest rows of the first trajectory's two completed phases are in the loss too.
+        assert_eq!((x.transitions, x.rows), (8, 10));
         let parts: [(&str, Part); 4] = [
             ("total", |l| &l.total),
             ("dq", |l| &l.dq),
@@ -268,5 +272,62 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
                 );
             }
         }
+    }
+}
+
+/// Claimed: [`crate::adam::Adam`] takes PyTorch's Adam steps (libtorch's `torch::optim::Adam`
+/// through tch, the same defaults), and its state written out and read back into a fresh
+/// optimiser continues the same trajectory of parameters bit for bit.
+#[test]
+fn adam_matches_libtorchs_and_resumes_from_its_state() {
+    use tch::nn::OptimizerConfig;
+    let make = || {
+        let (vs, e) = network(11);
+        (vs, e)
+    };
+    let q = config(2);
+    let (phi, _) = features(std::slice::from_ref(&q), Kind::Double);
+    let loss_of = |e: &Energy| e.forward(&phi, &params(1, 64)).square().sum(Kind::Double);
+    let (vs_a, e_a) = make();
+    let (vs_b, e_b) = make();
+    let mut ours = crate::adam::Adam::new(&vs_a, 1e-2);
+    let mut theirs = nn::Adam::default().build(&vs_b, 1e-2).unwrap();
+    for _ in 0..5 {
+        ours.backward_step(&loss_of(&e_a));
+        theirs.backward_step(&loss_of(&e_b));
+    }
+    let vb = vs_b.variables();
+    let mut worst = 0.0f64;
+    for (name, a) in vs_a.variables() {
+        let d = (&a - &vb[&name]).abs().max().double_value(&[]);
+        worst = worst.max(d);
+    }
+    assert!(worst < 1e-12, "parameters differ from libtorch's Adam by {worst:e}");
+
+    // Resume: a second model continued from the first one's parameters and state.
+    let state = ours.state();
+    let (vs_c, e_c) = make();
+    tch::no_grad(|| {
+        let va = vs_a.variables();
+        for (name, mut p) in vs_c.variables() {
+            p.copy_(&va[&name]);
+        }
+    });
+    let mut resumed = crate::adam::Adam::new(&vs_c, 1e-2);
+    let named: std::collections::BTreeMap<String, Tensor> = state
+        .into_iter()
+        .map(|(n, t)| (n, t.copy()))
+        .collect();
+    resumed.load_state(&named).unwrap();
+    for _ in 0..3 {
+        ours.backward_step(&loss_of(&e_a));
+        resumed.backward_step(&loss_of(&e_c));
+    }
+    let vc = vs_c.variables();
+    for (name, a) in vs_a.variables() {
+        assert!(
+            a.equal(&vc[&name]),
+            "{name} differs after resuming from the state"
+        );
     }
 }

@@ -1,0 +1,107 @@
+//! Inference for the evaluation (DESIGN.md §9): Ω once on a scene's images for every
+//! skeleton, then per step π(q, c_k) and E_{c_k}(q) batched over many episodes at once, and
+//! C at each switch. No gradients are kept.
+
+use std::path::Path;
+
+use tch::{Device, Kind, Tensor};
+
+use crate::energy::{energy, features, policy};
+use crate::model::{Model, ModelConfig};
+
+/// Ω's outputs for one skeleton: ĉ_{1:K} (K × n_c), z and v̄_{1:K}.
+#[derive(Debug)]
+pub struct SkeletonPlan {
+    pub c_hat: Tensor,
+    pub z: f64,
+    pub v_bar: Vec<f64>,
+}
+
+/// A trained model ready for inference.
+pub struct Predictor {
+    pub model: Model,
+    /// R = r·I of the policy (the training run's `r`).
+    pub r: f64,
+}
+
+impl Predictor {
+    /// A model of `cfg` with the parameters of a checkpoint the train stage wrote.
+    pub fn load(
+        cfg: ModelConfig,
+        checkpoint: &Path,
+        r: f64,
+        device: Device,
+    ) -> Result<Self, tch::TchError> {
+        let mut model = Model::new(cfg, device);
+        model.load(checkpoint)?;
+        Ok(Self { model, r })
+    }
+
+    /// Ω on several skeletons of one scene in one batch: `images` (ΣK × channels × H × W,
+    /// skeleton after skeleton) and each skeleton's action ids.
+    pub fn plan(&self, images: &Tensor, actions: &[Vec<i64>]) -> Vec<SkeletonPlan> {
+        let device = self.model.vs.device();
+        let lengths: Vec<i64> = actions.iter().map(|a| a.len() as i64).collect();
+        let ids: Vec<i64> = actions.iter().flatten().copied().collect();
+        let om = tch::no_grad(|| {
+            self.model.reason_batch(
+                &images.to_device(device),
+                &Tensor::from_slice(&ids).to_device(device),
+                &lengths,
+            )
+        });
+        let z = to_f64(&om.z);
+        let v_bar = to_f64(&om.v_bar);
+        let mut at = 0i64;
+        lengths
+            .iter()
+            .zip(z)
+            .map(|(&k, z)| {
+                let plan = SkeletonPlan {
+                    c_hat: om.c_hat.narrow(0, at, k),
+                    z,
+                    v_bar: v_bar[at as usize..(at + k) as usize].to_vec(),
+                };
+                at += k;
+                plan
+            })
+            .collect()
+    }
+
+    /// c_k of one episode at its switch into phase k (0-based): C over ĉ_{1:k+1} and the
+    /// observations p_{1:k+1} = φ(q) at the switches so far (one row of `qs` per switch).
+    pub fn adapt(&self, plan: &SkeletonPlan, qs: &[[f64; world::DOF]]) -> Tensor {
+        let k = qs.len() as i64;
+        let kind = plan.c_hat.kind();
+        let (p, _) = features(qs, kind);
+        tch::no_grad(|| {
+            self.model
+                .adapt(&plan.c_hat.narrow(0, 0, k), &p.to_device(plan.c_hat.device()))
+        })
+    }
+
+    /// Δq = π(q_i, c_i) and E_{c_i}(q_i) for a batch of episodes: `qs[i]` with parameters row
+    /// i of `c` (B × n_c).
+    pub fn step(&self, qs: &[[f64; world::DOF]], c: &Tensor) -> (Vec<[f64; world::DOF]>, Vec<f64>) {
+        let (phi, dphi) = features(qs, c.kind());
+        let (phi, dphi) = (phi.to_device(c.device()), dphi.to_device(c.device()));
+        let (dq, e) = tch::no_grad(|| {
+            let (psi, j) = self
+                .model
+                .energy()
+                .forward_with_jacobian(&phi, c, &dphi);
+            (policy(&psi, &j, self.r), energy(&psi))
+        });
+        let flat = to_f64(&dq.flatten(0, -1));
+        let dq = flat
+            .chunks(world::DOF)
+            .map(|row| std::array::from_fn(|j| row[j]))
+            .collect();
+        (dq, to_f64(&e))
+    }
+}
+
+fn to_f64(t: &Tensor) -> Vec<f64> {
+    Vec::<f64>::try_from(t.to_kind(Kind::Double).to_device(Device::Cpu).flatten(0, -1))
+        .expect("a tensor of numbers")
+}

@@ -1,0 +1,225 @@
+//! The `train` stage's declaration: its config section, inputs and shards, with no libtorch.
+//!
+//! The `tampkit` binary plans with this half (through `catalog`), so that `status`, `runs` and
+//! a cached `run` never load libtorch; the stage needs a worker, and `tampkit-worker`
+//! registers `learn::train::stage()` in its place, which wraps this declaration and runs the
+//! training. One stage instance is one training run: one (variant, seed), one shard.
+//!
+//! The settings, with their defaults (DESIGN.md §8, paper §V-B and §VI-A):
+//! `variant`, `seed`, `epochs`, `batch` (trajectories per batch), `lr` (Adam), `beta` (the
+//! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `rest`, the widths
+//! `n_c`, `n_e`, `psi_hidden`, `gru_hidden`, `adapt_hidden`, `cnn_features`, and `device`
+//! and `threads`. `threads` is part of the key: libtorch's CPU reductions split their work by
+//! thread, so the thread count is part of what makes a checkpoint's bytes.
+
+use pipeline::{
+    Inputs, ParamSpec, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError,
+};
+
+pub const NAME: &str = "train";
+/// Code version of the stage (bump when the same settings train differently).
+pub const VERSION: u32 = 1;
+pub const VARIANTS: [&str; 4] = ["full", "mse", "no_adaptation", "no_recurrent"];
+pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
+
+/// The files of a train artifact besides its tables: the kept (best-validation) epoch's
+/// parameters, and the last epoch's.
+pub const BEST_CHECKPOINT: &str = "checkpoints/best.safetensors";
+pub const LAST_CHECKPOINT: &str = "checkpoints/last.safetensors";
+
+/// A resolved `train` section.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrainConfig {
+    pub variant: String,
+    pub seed: u32,
+    pub epochs: usize,
+    /// Trajectories per batch: examples are added to a batch until it holds this many
+    /// (infeasible examples, which have none, ride along).
+    pub batch: usize,
+    pub lr: f64,
+    pub beta: f64,
+    pub r: f64,
+    pub eta: f64,
+    pub gamma: f64,
+    pub w_z: f64,
+    pub w_v: f64,
+    pub rest: f64,
+    pub n_c: i64,
+    pub n_e: i64,
+    pub psi_hidden: i64,
+    pub gru_hidden: i64,
+    pub adapt_hidden: i64,
+    pub cnn_features: i64,
+    pub device: String,
+    pub threads: i32,
+}
+
+impl TrainConfig {
+    pub fn from_config(c: &StageConfig) -> Result<Self, StageError> {
+        Ok(Self {
+            variant: c.str("variant")?.to_string(),
+            seed: c.int("seed")? as u32,
+            epochs: c.usize("epochs")?,
+            batch: c.usize("batch")?,
+            lr: c.float("lr")?,
+            beta: c.float("beta")?,
+            r: c.float("r")?,
+            eta: c.float("eta")?,
+            gamma: c.float("gamma")?,
+            w_z: c.float("w_z")?,
+            w_v: c.float("w_v")?,
+            rest: c.float("rest")?,
+            n_c: c.int("n_c")?,
+            n_e: c.int("n_e")?,
+            psi_hidden: c.int("psi_hidden")?,
+            gru_hidden: c.int("gru_hidden")?,
+            adapt_hidden: c.int("adapt_hidden")?,
+            cnn_features: c.int("cnn_features")?,
+            device: c.str("device")?.to_string(),
+            threads: c.int("threads")? as i32,
+        })
+    }
+
+    /// The run's one shard id: `<variant>-s<seed>`.
+    pub fn run_id(&self) -> String {
+        format!("{}-s{}", self.variant, self.seed)
+    }
+}
+
+pub fn params() -> Vec<ParamSpec> {
+    vec![
+        ParamSpec::choice(
+            "variant",
+            &VARIANTS,
+            "full",
+            "the network and loss (Table II): full, mse (identity for H_t), no_adaptation (c_k = ĉ_k), no_recurrent (Ω without the bidirectional GRU)",
+        ),
+        ParamSpec::int(
+            "seed",
+            0,
+            i64::from(i32::MAX),
+            0,
+            "the run's seed: the initial parameters and every epoch's order",
+        ),
+        ParamSpec::int(
+            "epochs",
+            1,
+            10_000,
+            10,
+            "epochs over the train split (paper: 100); the epoch with the lowest validation loss is kept",
+        ),
+        ParamSpec::int(
+            "batch",
+            1,
+            4096,
+            32,
+            "MPC trajectories per batch (DESIGN.md §8: 32)",
+        ),
+        ParamSpec::float("lr", 1e-7, 1.0, 1e-3, "Adam's learning rate"),
+        // z regresses z* = exp(−V₁) of feasible skeletons and 0 of infeasible ones, so where
+        // the network is unsure it predicts about P(feasible)·E[z* | feasible] (≈ 0.65 on the
+        // medium data): 0.25 splits such cases near even odds, and it is below z* of 99 % of
+        // the feasible skeletons (0.5 would be below 83 %).
+        ParamSpec::float(
+            "beta",
+            1e-6,
+            1.0,
+            0.25,
+            "feasibility threshold: a skeleton is predicted feasible when z > beta",
+        ),
+        ParamSpec::float(
+            "r",
+            1e-9,
+            1e6,
+            2.0,
+            "R = r·I of the policy (eq. 4); the data's control cost w‖Δq‖² is ½ΔqᵀRΔq with r = 2w",
+        ),
+        ParamSpec::float(
+            "eta",
+            0.0,
+            1e6,
+            1.0,
+            "weight of the constraints' block ∇h∇hᵀ in H_t, each block scaled by its largest eigenvalue along the trajectory",
+        ),
+        ParamSpec::float("gamma", 0.0, 1e6, 0.01, "γ·I in H_t"),
+        ParamSpec::float("w_z", 0.0, 1e6, 1.0, "weight of L_z (feasibility)"),
+        ParamSpec::float("w_v", 0.0, 1e6, 1.0, "weight of L_v (cost-to-go)"),
+        ParamSpec::float(
+            "rest",
+            0.0,
+            1e6,
+            1.0,
+            "weight of L_Δq's rest rows (Δq = 0 where a trajectory completed a phase: the phase's controller must converge there); 0 leaves them out",
+        ),
+        ParamSpec::int("n_c", 1, 4096, 64, "size of the controller parameters c_k"),
+        ParamSpec::int("n_e", 1, 4096, 32, "ψ's output size n_E"),
+        ParamSpec::int("psi_hidden", 1, 8192, 256, "width of ψ's two hidden layers"),
+        ParamSpec::int(
+            "gru_hidden",
+            1,
+            8192,
+            256,
+            "width of Ω's bidirectional GRU, per direction",
+        ),
+        ParamSpec::int("adapt_hidden", 1, 8192, 128, "width of C's GRU"),
+        ParamSpec::int(
+            "cnn_features",
+            1,
+            8192,
+            128,
+            "features of Ω's CNN per action-object image",
+        ),
+        ParamSpec::choice(
+            "device",
+            &DEVICES,
+            "cpu",
+            "where to train; cuda fails with a clear error where libtorch sees no GPU",
+        ),
+        ParamSpec::int(
+            "threads",
+            1,
+            256,
+            1,
+            "libtorch's CPU threads (part of the key: the same seed and thread count give the same bytes)",
+        ),
+    ]
+}
+
+/// The declaration the `tampkit` binary plans with; its shard runs only in the worker.
+pub struct Declaration;
+
+pub fn declaration() -> std::sync::Arc<dyn Stage> {
+    std::sync::Arc::new(Declaration)
+}
+
+impl Stage for Declaration {
+    fn name(&self) -> &'static str {
+        NAME
+    }
+    fn version(&self) -> u32 {
+        VERSION
+    }
+    fn params(&self) -> Vec<ParamSpec> {
+        params()
+    }
+    fn inputs(&self) -> Vec<&'static str> {
+        vec!["scenes", "skeletons", "lgp", "mpc"]
+    }
+    fn needs_worker(&self) -> bool {
+        true
+    }
+    fn shards(&self, config: &StageConfig, _inputs: &Inputs) -> Result<Vec<ShardSpec>, StageError> {
+        let c = TrainConfig::from_config(config)?;
+        Ok(vec![ShardSpec {
+            id: c.run_id(),
+            items: c.epochs as u64,
+            params: serde_json::Value::Null,
+        }])
+    }
+    fn run_shard(&self, _ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
+        Err(StageError::failed(
+            NAME,
+            "the train stage links libtorch and runs in tampkit-worker only; this binary has its declaration",
+        ))
+    }
+}
