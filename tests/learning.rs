@@ -165,7 +165,10 @@ fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
     );
     let mut lc = LossConfig::default();
     let (mut lr, mut iters, mut warm) = (1e-3, 1000usize, 0usize);
-    for kv in std::env::var("TAMPKIT_OVERFIT").unwrap_or_default().split_whitespace() {
+    for kv in std::env::var("TAMPKIT_OVERFIT")
+        .unwrap_or_default()
+        .split_whitespace()
+    {
         let (k, v) = kv.split_once('=').expect("key=value");
         let f: f64 = v.parse().expect("a number");
         match k {
@@ -250,7 +253,11 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
         String::from_utf8_lossy(&out.stderr)
     );
     let whole = train_files(&store);
-    assert!(whole.contains_key(train_stage::BEST_CHECKPOINT), "{:?}", whole.keys());
+    assert!(
+        whole.contains_key(train_stage::BEST_CHECKPOINT),
+        "{:?}",
+        whole.keys()
+    );
     let art = artifact_in(&store, "train");
     let best = dir.path().join("best.safetensors");
     std::fs::copy(art.dir.join(train_stage::BEST_CHECKPOINT), &best).unwrap();
@@ -266,7 +273,9 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
         .process_group(0)
         .spawn()
         .unwrap();
-    let staging = store.join("train").join(format!(".staging-{}", art.manifest.key));
+    let staging = store
+        .join("train")
+        .join(format!(".staging-{}", art.manifest.key));
     let state_path = staging
         .join(format!(".resume-{}", art.manifest.files[0].shard))
         .join("state.json");
@@ -310,7 +319,10 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
             "{name} differs between the uninterrupted and the resumed run"
         );
     }
-    assert!(!staging.exists(), "the staging directory outlived the artifact");
+    assert!(
+        !staging.exists(),
+        "the staging directory outlived the artifact"
+    );
 
     // The checkpoint in PyTorch.
     let cfg = ModelConfig::new(Variant::Full);

@@ -191,8 +191,10 @@ pub fn execute(
                                 &task.inputs,
                                 &task.shard,
                                 &task.staging_dir,
-                                cancel,
-                                &report,
+                                &Signals {
+                                    cancel,
+                                    report: &report,
+                                },
                             )
                             .map_err(|e| e.to_string())
                         }
@@ -481,6 +483,14 @@ fn finish(
     }
 }
 
+/// What a running shard listens to and talks to: the run's cancel flag, and where its
+/// progress reports go ([`ShardCtx::progress`]).
+#[derive(Clone, Copy)]
+pub struct Signals<'a> {
+    pub cancel: &'a CancelFlag,
+    pub report: &'a (dyn Fn(u64, &str) + Sync),
+}
+
 /// Runs one shard in this process and commits it. The same function runs inside
 /// `tampkit-worker`, so both paths write identical bytes.
 pub fn run_shard(
@@ -490,9 +500,9 @@ pub fn run_shard(
     inputs: &Inputs,
     shard: &ShardSpec,
     staging_dir: &std::path::Path,
-    cancel: &CancelFlag,
-    report: &(dyn Fn(u64, &str) + Sync),
+    signals: &Signals<'_>,
 ) -> Result<ShardRecord, StageError> {
+    let Signals { cancel, report } = *signals;
     let t0 = Instant::now();
     let out_dir = Staging::begin_shard(staging_dir, &shard.id)
         .map_err(|e| StageError::failed(stage.name(), e))?;

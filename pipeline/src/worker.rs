@@ -8,8 +8,8 @@
 //! submit the same command as a job.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 use serde::{Deserialize, Serialize};
@@ -173,8 +173,10 @@ pub fn serve_task(registry: &Registry, task_path: &Path) -> Result<ShardRecord, 
         &inputs,
         &task.shard,
         &task.staging_dir,
-        &cancel,
-        &report_progress,
+        &crate::exec::Signals {
+            cancel: &cancel,
+            report: &report_progress,
+        },
     )
     .map_err(|e| e.to_string())
 }

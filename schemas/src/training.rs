@@ -66,7 +66,13 @@ pub struct TimeRow {
     pub val_s: f64,
 }
 
-const U32_COLUMNS: [&str; 5] = ["examples", "feasible", "trajectories", "transitions", "epoch"];
+const U32_COLUMNS: [&str; 5] = [
+    "examples",
+    "feasible",
+    "trajectories",
+    "transitions",
+    "epoch",
+];
 const F64_COLUMNS: [&str; 6] = [
     "loss",
     "l_dq",

@@ -13,9 +13,9 @@ pub mod energy;
 pub mod model;
 pub mod predict;
 pub mod reason;
-pub mod train;
 #[cfg(test)]
 mod tests;
+pub mod train;
 
 use tch::{Device, Kind, Tensor};
 

@@ -75,8 +75,10 @@ impl Predictor {
         let kind = plan.c_hat.kind();
         let (p, _) = features(qs, kind);
         tch::no_grad(|| {
-            self.model
-                .adapt(&plan.c_hat.narrow(0, 0, k), &p.to_device(plan.c_hat.device()))
+            self.model.adapt(
+                &plan.c_hat.narrow(0, 0, k),
+                &p.to_device(plan.c_hat.device()),
+            )
         })
     }
 
@@ -86,10 +88,7 @@ impl Predictor {
         let (phi, dphi) = features(qs, c.kind());
         let (phi, dphi) = (phi.to_device(c.device()), dphi.to_device(c.device()));
         let (dq, e) = tch::no_grad(|| {
-            let (psi, j) = self
-                .model
-                .energy()
-                .forward_with_jacobian(&phi, c, &dphi);
+            let (psi, j) = self.model.energy().forward_with_jacobian(&phi, c, &dphi);
             (policy(&psi, &j, self.r), energy(&psi))
         });
         let flat = to_f64(&dq.flatten(0, -1));
@@ -102,6 +101,10 @@ impl Predictor {
 }
 
 fn to_f64(t: &Tensor) -> Vec<f64> {
-    Vec::<f64>::try_from(t.to_kind(Kind::Double).to_device(Device::Cpu).flatten(0, -1))
-        .expect("a tensor of numbers")
+    Vec::<f64>::try_from(
+        t.to_kind(Kind::Double)
+            .to_device(Device::Cpu)
+            .flatten(0, -1),
+    )
+    .expect("a tensor of numbers")
 }

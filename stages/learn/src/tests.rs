@@ -302,7 +302,10 @@ fn adam_matches_libtorchs_and_resumes_from_its_state() {
         let d = (&a - &vb[&name]).abs().max().double_value(&[]);
         worst = worst.max(d);
     }
-    assert!(worst < 1e-12, "parameters differ from libtorch's Adam by {worst:e}");
+    assert!(
+        worst < 1e-12,
+        "parameters differ from libtorch's Adam by {worst:e}"
+    );
 
     // Resume: a second model continued from the first one's parameters and state.
     let state = ours.state();
@@ -314,10 +317,8 @@ fn adam_matches_libtorchs_and_resumes_from_its_state() {
         }
     });
     let mut resumed = crate::adam::Adam::new(&vs_c, 1e-2);
-    let named: std::collections::BTreeMap<String, Tensor> = state
-        .into_iter()
-        .map(|(n, t)| (n, t.copy()))
-        .collect();
+    let named: std::collections::BTreeMap<String, Tensor> =
+        state.into_iter().map(|(n, t)| (n, t.copy())).collect();
     resumed.load_state(&named).unwrap();
     for _ in 0..3 {
         ours.backward_step(&loss_of(&e_a));

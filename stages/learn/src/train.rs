@@ -164,7 +164,13 @@ impl Sums {
 
     fn row(&self, c: &TrainConfig, epoch: u32, split: &str) -> MetricsRow {
         let per = |s: f64, n: u64| if n == 0 { 0.0 } else { s / n as f64 };
-        let rate = |k: u64, n: u64| if n == 0 { f64::NAN } else { k as f64 / n as f64 };
+        let rate = |k: u64, n: u64| {
+            if n == 0 {
+                f64::NAN
+            } else {
+                k as f64 / n as f64
+            }
+        };
         let (l_dq, l_z, l_v) = (
             per(self.l_dq, self.trajectories),
             per(self.l_z, self.examples),
@@ -184,10 +190,7 @@ impl Sums {
             l_z,
             l_v,
             true_feasible: rate(self.true_feasible, self.feasible),
-            true_infeasible: rate(
-                self.true_infeasible,
-                self.examples - self.feasible,
-            ),
+            true_infeasible: rate(self.true_infeasible, self.examples - self.feasible),
             best: false,
         }
     }
@@ -504,7 +507,9 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         let val_s = t1.elapsed().as_secs_f64();
         let val_loss = v.row(&run.cfg, epoch, "val").loss;
         if !val_loss.is_finite() {
-            return Err(fail(format!("epoch {epoch}: the validation loss is {val_loss}")));
+            return Err(fail(format!(
+                "epoch {epoch}: the validation loss is {val_loss}"
+            )));
         }
         state.metrics.push(Row {
             epoch,
@@ -544,10 +549,16 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
     // The outputs: the last and the kept epoch's parameters, the test split at the kept epoch.
     let ckpt_dir = ctx.out_dir.join("checkpoints");
     std::fs::create_dir_all(&ckpt_dir).map_err(|e| fail(format!("{}: {e}", ckpt_dir.display())))?;
-    write_atomic(&ctx.out_dir.join(LAST_CHECKPOINT), &params_sorted(&run.model))?;
+    write_atomic(
+        &ctx.out_dir.join(LAST_CHECKPOINT),
+        &params_sorted(&run.model),
+    )?;
     let best = read_named(&resume.join(BEST))?;
     copy_params(&run.model, &best)?;
-    write_atomic(&ctx.out_dir.join(BEST_CHECKPOINT), &params_sorted(&run.model))?;
+    write_atomic(
+        &ctx.out_dir.join(BEST_CHECKPOINT),
+        &params_sorted(&run.model),
+    )?;
     let mut rows: Vec<MetricsRow> = state
         .metrics
         .iter()
