@@ -40,13 +40,14 @@ struct Overfit {
     steps: usize,
 }
 
-/// Trains the full model on one example's trajectories for `iters` Adam steps (the first
+/// Trains a model of `variant` on one example's trajectories for `iters` Adam steps (the first
 /// `warm` on L_Δq alone), then rolls the controller π(q, c₁) out from q₀ = q_home in the
 /// kinematic model until it stops (every |Δq_j| < 1e-4) or 300 steps, and measures the
 /// touching arm's TCP distance to the goal.
 fn overfit(
     example: &dataset::Example,
     scene: &world::Scene,
+    variant: Variant,
     lc: &LossConfig,
     lr: f64,
     iters: usize,
@@ -55,7 +56,7 @@ fn overfit(
     let batch = dataset::Batch::collate(std::slice::from_ref(example));
     tch::set_num_threads(1);
     tch::manual_seed(0);
-    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    let model = Model::new(ModelConfig::new(variant), Device::Cpu);
     let x = Inputs::new(&batch, 64, lc, Device::Cpu, Kind::Float);
     let mut opt = learn::adam::Adam::new(&model.vs, lr);
     let first = model.losses(&x, lc).dq.double_value(&[]);
@@ -132,8 +133,12 @@ fn overfit(
 /// Claimed (issue 14): training on the 20 trajectories of one feasible touch skeleton lowers
 /// L_Δq by at least 100×, and the controller π(q, c₁) applied from q₀ = q_home brings the
 /// touching arm's TCP within 2 cm of the goal and stops there.
-/// `TAMPKIT_OVERFIT="w_v=0.01 lr=1e-3 iters=2000 warm=0"` changes the settings for an
-/// experiment (`cargo test --test learning overfit -- --nocapture`).
+/// Not met yet, so ignored: L_Δq falls 250–800× and the controller passes within 1–3 cm of
+/// the goal at the data's 20th step, but it does not stop there (the data's paths keep their
+/// speed up to the phase end); with the rest rows 30× heavier it slows down and ends 7 cm
+/// away. `TAMPKIT_OVERFIT="variant=mse w_v=0.001 rest=1 gamma=0.01 lr=1e-3 iters=1000"`
+/// changes the settings for an experiment (`cargo test --test learning overfit --
+/// --include-ignored --nocapture`).
 #[test]
 #[ignore = "issue 14: the overfitting target is not met yet (the controller passes the goal without stopping)"]
 fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
@@ -165,13 +170,19 @@ fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
     );
     let mut lc = LossConfig::default();
     let (mut lr, mut iters, mut warm) = (1e-3, 1000usize, 0usize);
+    let mut variant = Variant::Full;
     for kv in std::env::var("TAMPKIT_OVERFIT")
         .unwrap_or_default()
         .split_whitespace()
     {
         let (k, v) = kv.split_once('=').expect("key=value");
+        if k == "variant" {
+            variant = Variant::parse(v).expect("a variant");
+            continue;
+        }
         let f: f64 = v.parse().expect("a number");
         match k {
+            "gamma" => lc.gamma = f,
             "w_v" => lc.w_v = f,
             "w_z" => lc.w_z = f,
             "rest" => lc.rest = f,
@@ -183,7 +194,7 @@ fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
             _ => panic!("unknown setting {k}"),
         }
     }
-    let o = overfit(&example, &scene, &lc, lr, iters, warm);
+    let o = overfit(&example, &scene, variant, &lc, lr, iters, warm);
     assert!(
         o.last * 100.0 <= o.first,
         "L_dq fell from {:.4e} to {:.4e} only",

@@ -12,7 +12,7 @@
 //! | `split` | utf8 | `train` (the epoch's batches, each loss before its update), `val` (after the epoch) or `test` (the kept epoch's model) |
 //! | `examples` | u32 | scene × skeleton examples seen, feasible or not |
 //! | `feasible` | u32 | of them LGP-feasible (z* > 0) |
-//! | `trajectories` | u32 | MPC rollouts in the losses |
+//! | `trajectories` | u32 | MPC rollouts in L_Δq and L_v (not those with a v** below −0.01, a broken cost-to-go) |
 //! | `transitions` | u32 | their steps |
 //! | `loss` | f64 | L = L_Δq + w_z L_z + w_v L_v, each part as below |
 //! | `l_dq` | f64 | L_Δq summed over a trajectory's steps, mean over trajectories |

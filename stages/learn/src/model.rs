@@ -1,7 +1,8 @@
 //! The whole network (Ω, C, ψ) and its training loss (paper §V-B, DESIGN.md §8), per variant.
 //!
 //! L = L_Δq + w_z L_z + w_v L_v per batch: L_Δq and L_v are summed over each trajectory's
-//! steps and averaged over the batch's trajectories (the paper's per-trajectory L^(i)); L_z is
+//! steps and averaged over the batch's trajectories that carry labels (the paper's
+//! per-trajectory L^(i); see [`V_FLOOR`]); L_z is
 //! averaged over the batch's skeletons, feasible or not, so infeasible skeletons train L_z only.
 
 use tch::nn;
@@ -182,7 +183,7 @@ impl Model {
                     .matmul(&d.unsqueeze(-1))
                     .flatten(0, -1)
             };
-            let n = x.n_traj as f64;
+            let n = (x.n_traj - x.broken_trajectories).max(1) as f64;
             let l_dq = (quad * &x.weight).sum(d.kind()) / n;
             let e_next = energy(&self.energy.forward(&x.phi_next, &c_t));
             let v_bar = om.v_bar.index_select(0, &x.trans_v_bar);
@@ -276,7 +277,13 @@ pub struct Inputs {
     pub transitions: i64,
     /// Rows in all: the transitions, then one rest row per completed phase.
     pub rows: i64,
+    /// Trajectories left out of L_Δq and L_v because a v** is below [`V_FLOOR`].
+    pub broken_trajectories: i64,
 }
+
+/// The lowest v** taken as a cost-to-go: costs are non-negative, and the KODP model's own
+/// error near the path is far below 0.01 (the data's median v** is 0.16).
+pub const V_FLOOR: f64 = -0.01;
 
 impl Inputs {
     /// `kind`: of the float tensors (the parameters' kind: f32 to train, f64 in tests).
@@ -318,6 +325,7 @@ impl Inputs {
         let mut dphi_prev = Vec::with_capacity(n * n_phi * DOF);
         let mut phi_next = Vec::with_capacity(n * n_phi);
         let mut weight = Vec::with_capacity(n);
+        let mut broken_trajectories = 0i64;
         // (last step of the phase, its c row, its v̄ row, trajectory) per rest row.
         let mut rest: Vec<(usize, i64, i64, usize)> = Vec::new();
         let q_at =
@@ -353,6 +361,11 @@ impl Inputs {
                 let (f, _) = features_row_major(&q);
                 p.extend(f.map(|v| v as f32));
             }
+            // A cost-to-go is a sum of non-negative costs: a trajectory with a v** below
+            // V_FLOOR was driven by a broken quadratic model (they reach −7e6 in the medium
+            // data), so neither its steps nor its values are labels; it trains L_z only.
+            let broken = (t0..t0 + steps).any(|t| f64::from(b.v[t]) < V_FLOOR);
+            broken_trajectories += i64::from(broken);
             for t in t0..t0 + steps {
                 trans_c.push(row0 + b.phase[t]);
                 trans_v_bar.push(starts[e] + b.phase[t]);
@@ -364,7 +377,7 @@ impl Inputs {
                 let (f, _) = features_row_major(&q_after(t));
                 phi_next.extend(f.map(|v| v as f32));
                 let bad = b.flags[t] & (flags::QP_FAILED | flags::NOT_CONVERGED) != 0;
-                weight.push(if bad { 0.0f32 } else { 1.0 });
+                weight.push(if bad || broken { 0.0f32 } else { 1.0 });
             }
             // Rest rows: where the trajectory completed a phase (moved on to the next one,
             // or, for the last phase, completed the skeleton), Δq = 0 under that phase's c.
@@ -461,6 +474,7 @@ impl Inputs {
             v_weight: f32s(&v_weight, &[rows]),
             transitions: ni,
             rows,
+            broken_trajectories,
         }
     }
 }

@@ -210,6 +210,17 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
         let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Double);
         // The rest rows of the first trajectory's two completed phases are in the loss too.
         assert_eq!((x.transitions, x.rows), (8, 10));
+        // A v** below the floor takes its whole trajectory (the second: rows 5..8) out of
+        // L_Δq and L_v.
+        let mut broken = batch.clone();
+        broken.v[6] = -1.0;
+        let xb = Inputs::new(&broken, 64, &lc, Device::Cpu, Kind::Double);
+        assert_eq!((x.broken_trajectories, xb.broken_trajectories), (0, 1));
+        let w = |x: &Inputs| Vec::<f64>::try_from(x.weight.narrow(0, 0, 8)).unwrap();
+        let mut want = w(&x);
+        assert!(want[5..].iter().any(|&v| v > 0.0));
+        want[5..].fill(0.0);
+        assert_eq!(w(&xb), want);
         let parts: [(&str, Part); 4] = [
             ("total", |l| &l.total),
             ("dq", |l| &l.dq),

@@ -141,7 +141,7 @@ struct Sums {
 impl Sums {
     fn add(&mut self, x: &Inputs, l: &Losses, beta: f64) {
         let n_ex = x.lengths.len() as u64;
-        let n_traj = x.n_traj as u64;
+        let n_traj = (x.n_traj - x.broken_trajectories) as u64;
         self.examples += n_ex;
         self.trajectories += n_traj;
         self.transitions += x.transitions as u64;
