@@ -234,6 +234,50 @@ fn tampkit_run(exp: &Path, store: &Path) -> std::process::Output {
         .unwrap()
 }
 
+/// The learning curves recording decodes with Rerun 0.36.3's own CLI (from the `.venv`) and
+/// holds every curve of both splits on an `epoch` timeline.
+fn check_curves(art: &pipeline::store::Artifact) {
+    let rerun = Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/rerun");
+    let rrd = art
+        .manifest
+        .files
+        .iter()
+        .find(|f| f.name.ends_with(".rrd"))
+        .expect("a recording in the train artifact");
+    let path = art.dir.join(&rrd.name);
+    let verify = Command::new(&rerun)
+        .args(["rrd", "verify"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        verify.status.success(),
+        "{}",
+        String::from_utf8_lossy(&verify.stderr)
+    );
+    let print = Command::new(&rerun)
+        .args(["rrd", "print", "-vv"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    let listing = String::from_utf8_lossy(&print.stdout);
+    for entity in [
+        "/plots/loss/train",
+        "/plots/loss/val",
+        "/plots/l_dq/val",
+        "/plots/l_v/train",
+        "/plots/l_z/test",
+        "/summary",
+    ] {
+        assert!(listing.contains(entity), "no {entity} in {}", rrd.name);
+    }
+    assert!(
+        listing.contains("epoch"),
+        "no epoch timeline in {}",
+        rrd.name
+    );
+}
+
 /// The bytes of every file of the store's one train artifact, by name.
 fn train_files(store: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
     let a = artifact_in(store, "train");
@@ -270,6 +314,7 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
         whole.keys()
     );
     let art = artifact_in(&store, "train");
+    check_curves(&art);
     let best = dir.path().join("best.safetensors");
     std::fs::copy(art.dir.join(train_stage::BEST_CHECKPOINT), &best).unwrap();
     std::fs::remove_dir_all(&art.dir).unwrap();
