@@ -343,3 +343,50 @@ fn adam_matches_libtorchs_and_resumes_from_its_state() {
         );
     }
 }
+
+/// Claimed: the batched inference gives each skeleton and each episode what it gets alone —
+/// Ω on two skeletons of different K in one call equals Ω on each, and Δq, E for three
+/// episodes in one call equal three single calls (f64, to 1e-12).
+#[test]
+fn batched_inference_equals_one_at_a_time() {
+    use crate::model::{Model, ModelConfig, Variant};
+    use crate::predict::Predictor;
+    tch::manual_seed(3);
+    let mut model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    model.vs.double();
+    let p = Predictor { model, r: R };
+    let side = 64;
+    let images = Tensor::rand([3, 3, side, side], (Kind::Double, Device::Cpu));
+    let both = p.plan(&images, &[vec![3, 4], vec![1]]);
+    let first = p.plan(&images.narrow(0, 0, 2), &[vec![3, 4]]);
+    let second = p.plan(&images.narrow(0, 2, 1), &[vec![1]]);
+    for (a, b) in [(&both[0], &first[0]), (&both[1], &second[0])] {
+        let d = (&a.c_hat - &b.c_hat).abs().max().double_value(&[]);
+        assert!(d < 1e-12, "ĉ differs by {d:e}");
+        assert!((a.z - b.z).abs() < 1e-12);
+        assert_eq!(a.v_bar.len(), b.v_bar.len());
+        assert!(
+            a.v_bar
+                .iter()
+                .zip(&b.v_bar)
+                .all(|(x, y)| (x - y).abs() < 1e-12)
+        );
+    }
+    let qs = [config(0), config(1), config(2)];
+    let cs: Vec<Tensor> = (0..3)
+        .map(|k| p.adapt(&both[0], &qs[..1 + k % 2]))
+        .collect();
+    let c = Tensor::stack(&cs, 0);
+    let (dq, e) = p.step(&qs, &c);
+    for i in 0..3 {
+        let (dq1, e1) = p.step(&qs[i..=i], &cs[i].unsqueeze(0));
+        let d = dq[i]
+            .iter()
+            .zip(&dq1[0])
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(
+            d < 1e-12 && (e[i] - e1[0]).abs() < 1e-12,
+            "episode {i}: Δq by {d:e}"
+        );
+    }
+}
