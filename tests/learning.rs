@@ -430,3 +430,50 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
     );
     println!("{}", stdout.lines().last().unwrap());
 }
+
+#[test]
+#[ignore]
+fn tmp_dump_examples() {
+    let store = pipeline::store::Store::at(Path::new("/work/main/.tampkit"));
+    let key = std::fs::read_dir("/work/main/.tampkit/mpc")
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .find(|n| !n.starts_with('.'))
+        .unwrap();
+    let ds = dataset::Dataset::open(
+        dataset::Sources::of_mpc(&store, &key).unwrap(),
+        dataset::DatasetConfig {
+            split: Some("test".into()),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    for e in ds.examples().take(25) {
+        let e = e.unwrap();
+        let masks: Vec<String> = e
+            .images
+            .iter()
+            .map(|im| {
+                let n = 4096;
+                format!(
+                    "{:.0}/{:.0}/{:.2}",
+                    im[n..2 * n].iter().sum::<f32>(),
+                    im[2 * n..].iter().sum::<f32>(),
+                    im[..n].iter().sum::<f32>() / n as f32
+                )
+            })
+            .collect();
+        println!(
+            "{} {} sk{} {:?} feas {} z {:.3} traj {} {:?}",
+            e.split,
+            e.scene,
+            e.skeleton,
+            e.actions,
+            e.feasible,
+            e.z_star,
+            e.trajectories.len(),
+            masks
+        );
+    }
+}

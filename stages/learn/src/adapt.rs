@@ -41,10 +41,7 @@ impl Adapt {
             p / "gru",
             cfg.n_c + cfg.n_p,
             cfg.hidden,
-            nn::RNNConfig {
-                batch_first: true,
-                ..Default::default()
-            },
+            crate::init::gru(cfg.hidden, false),
         );
         let out = nn::linear(
             p / "out",

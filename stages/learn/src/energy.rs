@@ -51,12 +51,17 @@ impl Energy {
         let mut width = cfg.n_phi + cfg.n_c;
         let hidden = (0..cfg.layers)
             .map(|k| {
-                let l = nn::linear(p / (2 * k), width, cfg.hidden, Default::default());
+                let l = nn::linear(p / (2 * k), width, cfg.hidden, crate::init::linear(width));
                 width = cfg.hidden;
                 l
             })
             .collect();
-        let out = nn::linear(p / (2 * cfg.layers), width, cfg.n_e, Default::default());
+        let out = nn::linear(
+            p / (2 * cfg.layers),
+            width,
+            cfg.n_e,
+            crate::init::linear(width),
+        );
         Self { hidden, out, cfg }
     }
 

@@ -10,6 +10,7 @@ pub mod adam;
 pub mod adapt;
 pub mod bench;
 pub mod energy;
+pub mod init;
 pub mod model;
 pub mod predict;
 pub mod reason;

@@ -9,6 +9,7 @@
 //! batch's order. The `no_recurrent` variant replaces the GRU by a per-step layer of the same
 //! output width, so each step sees only its own image and symbol.
 
+use crate::init;
 use tch::Tensor;
 use tch::nn::{self, RNN};
 
@@ -75,17 +76,18 @@ impl Reason {
     /// padding that halves the size), ReLU, then a linear layer to `features`; for 64 × 64
     /// images the last map is 64 × 4 × 4.
     pub fn new(p: &nn::Path, cfg: ReasonConfig, image_size: i64) -> Self {
-        let conv = |k: i64| nn::ConvConfig {
-            stride: 2,
-            padding: k / 2,
-            ..Default::default()
-        };
         let mut side = image_size;
         let mut cnn = nn::seq();
         let mut ch = cfg.channels;
         for (i, (out, k)) in [(16, 5), (32, 5), (64, 5), (64, 3)].into_iter().enumerate() {
             cnn = cnn
-                .add(nn::conv2d(p / "cnn" / (2 * i), ch, out, k, conv(k)))
+                .add(nn::conv2d(
+                    p / "cnn" / (2 * i),
+                    ch,
+                    out,
+                    k,
+                    init::conv(ch, k, 2, k / 2),
+                ))
                 .add_fn(|x| x.relu());
             ch = out;
             side = (side + 2 * (k / 2) - k) / 2 + 1;
@@ -97,7 +99,7 @@ impl Reason {
                 p / "cnn" / 9,
                 flat,
                 cfg.features,
-                Default::default(),
+                init::linear(flat),
             ))
             .add_fn(|x| x.relu());
         let input = cfg.features + cfg.symbols;
@@ -106,27 +108,23 @@ impl Reason {
                 p / "gru",
                 input,
                 cfg.hidden,
-                nn::RNNConfig {
-                    bidirectional: true,
-                    batch_first: true,
-                    ..Default::default()
-                },
+                init::gru(cfg.hidden, true),
             ))
         } else {
             Sequence::PerStep(nn::linear(
                 p / "step",
                 input,
                 2 * cfg.hidden,
-                Default::default(),
+                init::linear(input),
             ))
         };
         let out = 2 * cfg.hidden;
         Self {
             cnn,
             sequence,
-            c_head: nn::linear(p / "c_head", out, cfg.n_c, Default::default()),
-            v_head: nn::linear(p / "v_head", out, 1, Default::default()),
-            z_head: nn::linear(p / "z_head", out, 1, Default::default()),
+            c_head: nn::linear(p / "c_head", out, cfg.n_c, init::linear(out)),
+            v_head: nn::linear(p / "v_head", out, 1, init::linear(out)),
+            z_head: nn::linear(p / "z_head", out, 1, init::linear(out)),
             cfg,
         }
     }

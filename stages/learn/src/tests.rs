@@ -301,6 +301,16 @@ fn adam_matches_libtorchs_and_resumes_from_its_state() {
     let loss_of = |e: &Energy| e.forward(&phi, &params(1, 64)).square().sum(Kind::Double);
     let (vs_a, e_a) = make();
     let (vs_b, e_b) = make();
+    // The same start by copy (the tests share libtorch's generator across threads).
+    let same_start = |dst: &nn::VarStore| {
+        tch::no_grad(|| {
+            let va = vs_a.variables();
+            for (name, mut p) in dst.variables() {
+                p.copy_(&va[&name]);
+            }
+        })
+    };
+    same_start(&vs_b);
     let mut ours = crate::adam::Adam::new(&vs_a, 1e-2);
     let mut theirs = nn::Adam::default().build(&vs_b, 1e-2).unwrap();
     for _ in 0..5 {
@@ -321,12 +331,7 @@ fn adam_matches_libtorchs_and_resumes_from_its_state() {
     // Resume: a second model continued from the first one's parameters and state.
     let state = ours.state();
     let (vs_c, e_c) = make();
-    tch::no_grad(|| {
-        let va = vs_a.variables();
-        for (name, mut p) in vs_c.variables() {
-            p.copy_(&va[&name]);
-        }
-    });
+    same_start(&vs_c);
     let mut resumed = crate::adam::Adam::new(&vs_c, 1e-2);
     let named: std::collections::BTreeMap<String, Tensor> =
         state.into_iter().map(|(n, t)| (n, t.copy())).collect();
@@ -389,4 +394,44 @@ fn batched_inference_equals_one_at_a_time() {
             "episode {i}: Δq by {d:e}"
         );
     }
+}
+
+/// Claimed: every layer starts as PyTorch would start it — weights and biases uniform in
+/// ±1/√fan_in (±1/√hidden for the GRUs), filling their bound (largest |w| above 0.9 of it),
+/// except the adaptation network's output layer, which starts at zero.
+#[test]
+fn parameters_start_with_pytorchs_default_bounds() {
+    use crate::model::{Model, ModelConfig, Variant};
+    tch::manual_seed(1);
+    let m = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    let mut checked = 0;
+    for (name, t) in m.vs.variables() {
+        if name.starts_with("adapt.out") {
+            assert_eq!(t.abs().max().double_value(&[]), 0.0, "{name}");
+            continue;
+        }
+        let fan = if name.contains(".gru.") {
+            if name.starts_with("omega") { 256 } else { 128 }
+        } else {
+            // A weight's fan-in is its size over its first dimension; a bias has its
+            // weight's.
+            let w = name.replace(".bias", ".weight");
+            let size = m.vs.variables()[&w].size();
+            size[1..].iter().product::<i64>()
+        };
+        let bound = 1.0 / (fan as f64).sqrt();
+        let top = t.abs().max().double_value(&[]);
+        assert!(
+            top <= bound * (1.0 + 1e-6),
+            "{name}: |w| up to {top}, bound {bound}"
+        );
+        if t.numel() >= 64 {
+            assert!(
+                top > 0.9 * bound,
+                "{name}: |w| only up to {top}, bound {bound}"
+            );
+        }
+        checked += 1;
+    }
+    assert!(checked > 20, "{checked} tensors checked");
 }

@@ -18,7 +18,8 @@ use pipeline::{
 
 pub const NAME: &str = "train";
 /// Code version of the stage (bump when the same settings train differently).
-pub const VERSION: u32 = 1;
+/// 2: PyTorch's default initialisation (`learn::init`) instead of tch's.
+pub const VERSION: u32 = 2;
 pub const VARIANTS: [&str; 4] = ["full", "mse", "no_adaptation", "no_recurrent"];
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
 
