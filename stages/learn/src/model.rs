@@ -102,7 +102,7 @@ impl Default for LossConfig {
             eta: 1.0,
             gamma: 0.01,
             w_z: 1.0,
-            w_v: 1.0,
+            w_v: 0.01,
             rest: 1.0,
         }
     }

@@ -144,7 +144,10 @@ pub fn params() -> Vec<ParamSpec> {
         ),
         ParamSpec::float("gamma", 0.0, 1e6, 0.01, "γ·I in H_t"),
         ParamSpec::float("w_z", 0.0, 1e6, 1.0, "weight of L_z (feasibility)"),
-        ParamSpec::float("w_v", 0.0, 1e6, 1.0, "weight of L_v (cost-to-go)"),
+        // L_v sums ~45 squared residuals per trajectory into v̄ and E, so at w_v = 1 its
+        // gradient in Ω's shared layers is ~40× L_z's and z does not learn at all on the
+        // medium data (the constant prediction for six epochs); at w_v = 0 it does within two.
+        ParamSpec::float("w_v", 0.0, 1e6, 0.01, "weight of L_v (cost-to-go)"),
         ParamSpec::float(
             "rest",
             0.0,
