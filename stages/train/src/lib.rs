@@ -144,10 +144,12 @@ pub fn params() -> Vec<ParamSpec> {
         ),
         ParamSpec::float("gamma", 0.0, 1e6, 0.01, "γ·I in H_t"),
         ParamSpec::float("w_z", 0.0, 1e6, 1.0, "weight of L_z (feasibility)"),
-        // L_v sums ~45 squared residuals per trajectory into v̄ and E, so at w_v = 1 its
-        // gradient in Ω's shared layers is ~40× L_z's and z does not learn at all on the
-        // medium data (the constant prediction for six epochs); at w_v = 0 it does within two.
-        ParamSpec::float("w_v", 0.0, 1e6, 0.01, "weight of L_v (cost-to-go)"),
+        // Off by default for now: on the medium data, with L_v on (w_v = 1 for six epochs,
+        // 0.01 for two), Ω's z stays at the constant prediction; with it off, z learns within
+        // one epoch. The v** labels have outliers (up to 10 against a median of 0.16), whose
+        // gradient spikes through v̄ and E may hold Adam's step for Ω's shared layers down;
+        // a robust L_v is the open remedy. Set w_v > 0 to train the paper's L_v.
+        ParamSpec::float("w_v", 0.0, 1e6, 0.0, "weight of L_v (cost-to-go)"),
         ParamSpec::float(
             "rest",
             0.0,
