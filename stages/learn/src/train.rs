@@ -425,13 +425,6 @@ fn copy_params(model: &Model, named: &BTreeMap<String, Tensor>) -> Result<(), St
     Ok(())
 }
 
-fn write_json_atomic<T: Serialize>(path: &Path, value: &T) -> Result<(), StageError> {
-    let tmp = path.with_extension("json.tmp");
-    let text = serde_json::to_vec_pretty(value).map_err(fail)?;
-    std::fs::write(&tmp, text).map_err(|e| fail(format!("{}: {e}", tmp.display())))?;
-    std::fs::rename(&tmp, path).map_err(|e| fail(format!("{}: {e}", path.display())))
-}
-
 fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
     let cfg = TrainConfig::from_config(ctx.config)?;
     let device = device(&cfg.device)?;
@@ -530,7 +523,7 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         let prev = state.epoch;
         state.epoch = epoch;
         run.save_state(&resume.join(epoch_file(epoch)))?;
-        write_json_atomic(&state_path, &state)?;
+        pipeline::store::write_json_atomic(&state_path, &state).map_err(fail)?;
         if prev > 0 {
             let _ = std::fs::remove_file(resume.join(epoch_file(prev)));
         }
