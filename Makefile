@@ -1,7 +1,7 @@
 # Two entry points for a fresh machine: `make demo` and `make test`. Both install what they
 # need into .venv: PyTorch (for libtorch, linked by tampkit-worker only), the Rerun SDK
-# (whose `rerun` CLI the tests use to decode recordings) and safetensors (the tests read
-# checkpoints in Python), then build.
+# (whose `rerun` CLI the tests use to decode recordings), safetensors (the tests read
+# checkpoints in Python) and mcap (they read the episodes' MCAP files), then build.
 SHELL := /bin/bash
 TORCH_VERSION := 2.13.0
 VENV := $(CURDIR)/.venv
@@ -10,6 +10,8 @@ RERUN_VERSION := 0.36.3
 RERUN_STAMP := $(VENV)/.rerun-$(RERUN_VERSION)
 SAFETENSORS_VERSION := 0.6.2
 SAFETENSORS_STAMP := $(VENV)/.safetensors-$(SAFETENSORS_VERSION)
+MCAP_VERSION := 1.6.0
+MCAP_STAMP := $(VENV)/.mcap-$(MCAP_VERSION)
 # torch-sys finds libtorch by asking the python3 on PATH (LIBTORCH_USE_PYTORCH=1 is set in
 # .cargo/config.toml); the binaries get an rpath to it, so nothing is needed at run time.
 export PATH := $(VENV)/bin:$(PATH)
@@ -38,7 +40,7 @@ lint: venv
 build: venv
 	$(CARGO) build --workspace --bins --tests $(BUILD_FLAGS)
 
-venv: $(TORCH_STAMP) $(RERUN_STAMP) $(SAFETENSORS_STAMP)
+venv: $(TORCH_STAMP) $(RERUN_STAMP) $(SAFETENSORS_STAMP) $(MCAP_STAMP)
 
 $(VENV)/bin/python3:
 	python3 -m venv $(VENV)
@@ -54,6 +56,11 @@ $(RERUN_STAMP): | $(VENV)/bin/python3
 # The checkpoints' format, read by scripts/psi_reference.py in the tests.
 $(SAFETENSORS_STAMP): | $(VENV)/bin/python3
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check safetensors==$(SAFETENSORS_VERSION) packaging==25.0
+	touch $@
+
+# The MCAP reader (with zstd), which the tests use to read the eval stage's episodes.
+$(MCAP_STAMP): | $(VENV)/bin/python3
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check mcap==$(MCAP_VERSION)
 	touch $@
 
 # Medians of a cached `tampkit run` (process start to exit) and other benchmarks.

@@ -12,7 +12,7 @@ import sys
 # I/O and recording crates, by name or by family prefix (arrow-*, polars-*, re_*, …).
 IO = {"rerun", "parquet", "tampkit-pipeline", "tampkit-schemas", "tampkit-viz", "tch", "torch-sys"}
 IO_PREFIXES = ("arrow", "polars", "re_", "parquet", "rerun", "torch", "mcap")
-STAGES = {"tampkit-scenes", "tampkit-lgp-stage", "tampkit-mpc-stage", "tampkit-learn", "tampkit-train", "tampkit-sim", "tampkit-eval"}
+STAGES = {"tampkit-scenes", "tampkit-lgp-stage", "tampkit-mpc-stage", "tampkit-learn", "tampkit-train", "tampkit-sim", "tampkit-eval", "tampkit-eval-stage"}
 BINARIES = {"tampkit", "tampkit-worker", "tampkit-catalog"}
 CORES = {"tampkit-world", "tampkit-lgp", "tampkit-mpc"}
 WORKSPACE_UP = STAGES | CORES | {"tampkit", "tampkit-worker", "tampkit-catalog", "tampkit-reports", "tampkit-pipeline", "tampkit-dataset"}
@@ -39,6 +39,8 @@ RULE = {
     "tampkit-viz": STAGES | {"tampkit-pipeline", "tampkit-schemas", "tampkit-lgp", "tampkit-mpc"},
     # The train stage's declaration is what the tampkit binary plans with: no libtorch.
     "tampkit-train": BINARIES | {"tch", "torch-sys", "tampkit-learn", "tampkit-lgp", "tampkit-mpc", "tampkit-reports"},
+    # So is the eval stage's declaration.
+    "tampkit-eval-stage": BINARIES | {"tch", "torch-sys", "tampkit-learn", "tampkit-eval", "tampkit-lgp", "tampkit-mpc", "tampkit-reports"},
     # The physics world is linked by the tampkit binary (check-sim): no libtorch, no solver;
     # the executor that runs learnt controllers in it lives in a stage above both.
     "tampkit-sim": BINARIES | {"tch", "torch-sys", "tampkit-learn", "tampkit-lgp", "tampkit-mpc", "tampkit-reports", "clarabel", "tampkit-pipeline"},

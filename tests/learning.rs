@@ -264,6 +264,20 @@ fn tampkit_run(exp: &Path, store: &Path) -> std::process::Output {
         .unwrap()
 }
 
+/// Writes `text` as an experiment in `dir` and runs it on a store there; (experiment, store).
+fn run_experiment(dir: &Path, text: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let exp = dir.join("exp.toml");
+    std::fs::write(&exp, text).unwrap();
+    let store = dir.join("store");
+    let out = tampkit_run(&exp, &store);
+    assert!(
+        out.status.success(),
+        "tampkit run failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (exp, store)
+}
+
 /// The learning curves recording decodes with Rerun 0.36.3's own CLI (from the `.venv`) and
 /// holds every curve of both splits on an `epoch` timeline.
 fn check_curves(art: &pipeline::store::Artifact) {
@@ -328,15 +342,7 @@ fn train_files(store: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
 fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in_pytorch() {
     use std::os::unix::process::CommandExt;
     let dir = tempfile::tempdir().unwrap();
-    let exp = dir.path().join("train.toml");
-    std::fs::write(&exp, TRAIN_EXP).unwrap();
-    let store = dir.path().join("store");
-    let out = tampkit_run(&exp, &store);
-    assert!(
-        out.status.success(),
-        "tampkit run failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (exp, store) = run_experiment(dir.path(), TRAIN_EXP);
     let whole = train_files(&store);
     assert!(
         whole.contains_key(train_stage::BEST_CHECKPOINT),
@@ -490,9 +496,13 @@ fn executed_episodes_end_the_same_batched_or_alone_and_phases_end_at_their_time_
         .enumerate()
         .map(|(i, (a, p))| eval::EpisodeSpec {
             scene,
-            actions: a.clone(),
-            plan: p,
+            candidates: vec![eval::Candidate {
+                skeleton: i as u32,
+                actions: a.clone(),
+                plan: p,
+            }],
             seed: 100 + i as u64,
+            rec: None,
         })
         .collect();
     let crit = sim::replay::Criteria::default();
@@ -507,7 +517,7 @@ fn executed_episodes_end_the_same_batched_or_alone_and_phases_end_at_their_time_
         let together = eval::execute(&pred, &specs, &cfg, sim_cfg, &crit);
         for (i, spec) in specs.iter().enumerate() {
             let alone = eval::execute(&pred, std::slice::from_ref(spec), &cfg, sim_cfg, &crit);
-            let (a, b) = (&alone[0], &together[i]);
+            let (a, b) = (&alone[0].outcome, &together[i].outcome);
             assert_eq!(
                 (a.success, a.phases_completed, a.steps, &a.failure),
                 (b.success, b.phases_completed, b.steps, &b.failure),
@@ -526,10 +536,282 @@ fn executed_episodes_end_the_same_batched_or_alone_and_phases_end_at_their_time_
                 // Every phase it entered ran its 7 steps.
                 assert_eq!(
                     b.steps,
-                    7 * (b.phases_completed + usize::from(!b.success)).min(spec.actions.len()),
+                    7 * (b.phases_completed + usize::from(!b.success))
+                        .min(spec.candidates[0].actions.len()),
                     "{b:?}"
                 );
             }
+        }
+    }
+}
+
+/// An experiment with grasps and handovers for the evaluation: three train, one validation and
+/// two test scenes, skeletons up to K = 2, one rollout each, one epoch. The model is barely
+/// trained: what is checked is how its episodes are run and written, not their success.
+const EVAL_EXP: &str = "[experiment]\nseed = 6\n\n[scenes]\ntrain = 3\nval = 1\ntest = 2\nshard_size = 2\n\n[skeletons]\nmax_length = 2\n\n[lgp]\nrecord = 0\n\n[mpc]\nrollouts = 1\nrecord = 0\n\n[train]\nepochs = 1\nbatch = 4\n\n[eval]\nshard_scenes = 1\n";
+
+/// The episodes of the store's eval artifact with `key`, and what the Python `mcap` reader
+/// (`scripts/check_mcap.py`, the `.venv`'s package) finds in its MCAP files, by file.
+fn eval_output(store: &Path, key: &str) -> (Vec<schemas::episodes::EpisodeRow>, serde_json::Value) {
+    let dir = store.join("eval").join(key);
+    let manifest: pipeline::store::Manifest =
+        serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap();
+    let art = pipeline::store::Artifact { dir, manifest };
+    let rows = pipeline::stage::read_table(
+        &art,
+        &schemas::episodes::schema(),
+        schemas::episodes::from_batch,
+    )
+    .unwrap();
+    let files: Vec<_> = art
+        .files_ending(".mcap")
+        .iter()
+        .map(|f| art.dir.join(&f.name))
+        .collect();
+    assert_eq!(files.len(), art.manifest.shards, "one MCAP file per shard");
+    let out = Command::new("python3")
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_mcap.py"))
+        .args(&files)
+        .output()
+        .expect("python3 (the .venv's, first on PATH under make)");
+    assert!(
+        out.status.success(),
+        "check_mcap.py: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (rows, serde_json::from_slice(&out.stdout).unwrap())
+}
+
+/// The key `tampkit status` gives the eval stage under `sets`.
+fn eval_key(exp: &Path, store: &Path, sets: &[&str]) -> String {
+    let mut args = vec!["status", exp.to_str().unwrap()];
+    for s in sets {
+        args.extend(["--set", s]);
+    }
+    let out = Command::new(TAMPKIT)
+        .args(&args)
+        .env("TAMPKIT_STORE", store)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    text.lines()
+        .find_map(|l| l.strip_prefix("eval"))
+        .and_then(|l| l.split_whitespace().next())
+        .unwrap_or_else(|| panic!("no eval line in {text}"))
+        .to_string()
+}
+
+/// Claimed (issue 15): the `eval` stage writes one `episodes` row per LGP-feasible test
+/// skeleton (modes `open_loop` and `skeletons`) or per test scene (`restarts`), and one MCAP
+/// file per shard that the Python `mcap` reader reads: Foxglove's schema names for the
+/// transforms and joint states, JSON Schema and JSON encodings, zstd chunks, every message
+/// with its schema's required fields, and per episode one `/tf`, `/joint_states` and
+/// `/phase` message per state (the initial state of each attempt and one per step),
+/// one `/cost_to_go` per step of a learnt controller and none open loop. The open-loop
+/// replay of LGP paths succeeds on every test skeleton.
+#[test]
+fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
+    let dir = tempfile::tempdir().unwrap();
+    let (exp, store) = run_experiment(dir.path(), EVAL_EXP);
+    let lgp_rows = lgp_stage::read_solutions(&artifact_in(&store, "lgp")).unwrap();
+    let feasible: Vec<(u32, u32)> = lgp_rows
+        .iter()
+        .filter(|r| r.split == "test" && r.feasible)
+        .map(|r| (r.scene, r.skeleton))
+        .collect();
+    assert!(feasible.len() >= 4, "{feasible:?}");
+    for mode in ["open_loop", "skeletons", "restarts"] {
+        let sets = [
+            format!("eval.mode={mode}"),
+            "eval.disturbance=0.03".to_string(),
+        ];
+        let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
+        let mut args = vec!["run", exp.to_str().unwrap(), "-j", "2"];
+        for s in &sets {
+            args.extend(["--set", s]);
+        }
+        let out = Command::new(TAMPKIT)
+            .args(&args)
+            .env("TAMPKIT_STORE", &store)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{mode}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let (rows, mcap) = eval_output(&store, &eval_key(&exp, &store, &sets));
+        let mut got: Vec<(u32, u32)> = rows.iter().map(|r| (r.scene, r.skeleton)).collect();
+        got.sort();
+        if mode == "restarts" {
+            assert_eq!(
+                rows.iter().map(|r| r.scene).collect::<Vec<_>>(),
+                vec![0, 1],
+                "{mode}: one episode per scene"
+            );
+            for r in &rows {
+                assert!(r.restarts <= 3, "{r:?}");
+                if r.skeleton != schemas::episodes::NO_SKELETON {
+                    assert!(
+                        r.z > 0.25,
+                        "executed a skeleton not predicted feasible: {r:?}"
+                    );
+                }
+            }
+        } else {
+            assert_eq!(got, feasible, "{mode}: one episode per feasible skeleton");
+        }
+        if mode == "open_loop" {
+            let failed: Vec<_> = rows.iter().filter(|r| !r.success).collect();
+            assert!(failed.is_empty(), "LGP paths failed in physics: {failed:?}");
+        }
+        // The episodes of the files in shard order are the rows in shard order.
+        let files = mcap.as_object().unwrap();
+        let mut episodes = Vec::new();
+        for (path, f) in files {
+            assert_eq!(f["compression"], serde_json::json!(["zstd"]), "{path}");
+            assert_eq!(f["counts"], f["summary_counts"], "{path}");
+            for (topic, schema) in [
+                ("/tf", "foxglove.FrameTransforms"),
+                ("/joint_states", "foxglove.JointStates"),
+                ("/episode", "tampkit.Episode"),
+                ("/phase", "tampkit.Phase"),
+                ("/outcome", "tampkit.Outcome"),
+            ] {
+                assert_eq!(
+                    f["channels"][topic],
+                    serde_json::json!([schema, "json"]),
+                    "{path}"
+                );
+                assert_eq!(f["schemas"][schema], "jsonschema", "{path}");
+            }
+            episodes.extend(f["episodes"].as_array().unwrap().iter().cloned());
+        }
+        assert_eq!(episodes.len(), rows.len(), "{mode}");
+        for (e, r) in episodes.iter().zip(&rows) {
+            let n = |t: &str| e["counts"][t].as_u64().unwrap_or(0);
+            // An episode without a candidate has no state to show.
+            let states = if r.skeleton == schemas::episodes::NO_SKELETON {
+                0
+            } else {
+                u64::from(r.steps + 1 + r.restarts)
+            };
+            assert_eq!(
+                (n("/tf"), n("/joint_states"), n("/phase")),
+                (states, states, states),
+                "{mode} {r:?}"
+            );
+            let steps = if mode == "open_loop" {
+                0
+            } else {
+                u64::from(r.steps)
+            };
+            assert_eq!(n("/cost_to_go"), steps, "{mode} {r:?}");
+            assert_eq!((n("/episode"), n("/outcome")), (1, 1));
+            assert_eq!(e["success"].as_bool(), Some(r.success));
+        }
+    }
+}
+
+/// Claimed (issue 15, eq. 6): a scene-level episode follows, at every step, the candidate of
+/// least Ṽ = E + v̄_k among those consistent with what it has executed (every candidate
+/// evaluated after a phase shares the completed phases' actions); after a failure it restarts
+/// from q_home with a skeleton that has not failed, until its restarts or candidates run out,
+/// and its steps are those of all attempts.
+#[test]
+fn scene_episodes_follow_the_least_cost_to_go_and_restart_without_the_failed_skeleton() {
+    use schemas::skeletons::ActionId;
+    tch::set_num_threads(1);
+    tch::manual_seed(11);
+    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    let pred = learn::predict::Predictor { model, r: 2.0 };
+    let skeletons: Vec<Vec<ActionId>> = vec![
+        vec![ActionId::TouchL],
+        vec![ActionId::GraspR, ActionId::TouchStickEnd1],
+        vec![ActionId::GraspR, ActionId::TouchStickEnd2],
+        vec![ActionId::GraspL, ActionId::TouchStickEnd2],
+        vec![ActionId::TouchR],
+    ];
+    let ids: Vec<Vec<i64>> = skeletons
+        .iter()
+        .map(|s| s.iter().map(|a| i64::from(a.id())).collect())
+        .collect();
+    let k: i64 = ids.iter().map(|a| a.len() as i64).sum();
+    let images = Tensor::rand([k, 3, 64, 64], (Kind::Float, Device::Cpu));
+    let plans = pred.plan(&images, &ids);
+    let scene = world::Scene::new([0.2, 0.5], [-0.2, 0.4], 0.4, 0.5);
+    let spec = |seed| eval::EpisodeSpec {
+        scene,
+        candidates: skeletons
+            .iter()
+            .zip(&plans)
+            .enumerate()
+            .map(|(i, (a, p))| eval::Candidate {
+                skeleton: i as u32,
+                actions: a.clone(),
+                plan: p,
+            })
+            .collect(),
+        seed,
+        rec: None,
+    };
+    let specs = vec![spec(1), spec(2)];
+    let sim_cfg = sim::physics::SimConfig::default();
+    // Phases end at 15 steps; grasps always close (reach 1 m), and no touch is close enough
+    // to succeed, so every attempt fails at its end.
+    let crit = sim::replay::Criteria {
+        grasp_reach_m: 1.0,
+        goal_m: 0.0,
+        slip_m: 10.0,
+    };
+    for restarts in [0usize, 2, 10] {
+        let cfg = eval::ExecConfig {
+            phase_steps: 15,
+            converged_dq_rad: 0.0,
+            noise_std: 0.03,
+            restarts,
+            trace: true,
+            ..eval::ExecConfig::default()
+        };
+        for r in eval::execute(&pred, &specs, &cfg, sim_cfg, &crit) {
+            assert!(!r.outcome.success);
+            assert_eq!(r.restarts, restarts.min(skeletons.len() - 1), "{r:?}");
+            let mut attempts: Vec<(u32, usize)> = Vec::new();
+            for (n, s) in r.trace.iter().enumerate() {
+                if s.candidates.is_empty() {
+                    // An attempt's initial state.
+                    assert_eq!(s.q, world::q_home(), "state {n}");
+                    continue;
+                }
+                let (best, _) =
+                    s.candidates
+                        .iter()
+                        .fold((u32::MAX, f64::INFINITY), |(b, v), (k, _, val)| {
+                            if *val < v { (*k, *val) } else { (b, v) }
+                        });
+                assert_eq!(s.skeleton, best, "state {n}: {:?}", s.candidates);
+                for (k, _, _) in &s.candidates {
+                    let a = &skeletons[*k as usize];
+                    let done = &skeletons[s.skeleton as usize][..s.phase];
+                    assert!(
+                        a.len() > s.phase && &a[..s.phase] == done,
+                        "state {n}: candidate {k} ({a:?}) after {done:?}"
+                    );
+                }
+                match attempts.last_mut() {
+                    Some((sk, a)) if *a == s.attempt as usize => *sk = s.skeleton,
+                    _ => attempts.push((s.skeleton, s.attempt as usize)),
+                }
+            }
+            // Each attempt ended with a skeleton no earlier attempt ended with.
+            let mut ended: Vec<u32> = attempts.iter().map(|a| a.0).collect();
+            assert_eq!(attempts.len(), r.restarts + 1);
+            ended.sort();
+            ended.dedup();
+            assert_eq!(ended.len(), attempts.len(), "{attempts:?}");
+            let states = r.trace.len();
+            assert_eq!(states, r.outcome.steps + 1 + r.restarts);
         }
     }
 }

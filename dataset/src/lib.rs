@@ -172,6 +172,8 @@ pub struct DatasetConfig {
     pub weights: HWeights,
     /// Read the next shard in a thread while the current one is consumed.
     pub prefetch: bool,
+    /// Fill [`Example::lgp_q`] (the open-loop replay of LGP paths needs it; training not).
+    pub lgp_paths: bool,
 }
 
 impl Default for DatasetConfig {
@@ -180,6 +182,7 @@ impl Default for DatasetConfig {
             split: None,
             weights: HWeights::default(),
             prefetch: true,
+            lgp_paths: false,
         }
     }
 }
@@ -252,6 +255,9 @@ pub struct Example {
     /// rollouts could not start: then `mpc_failure` says why).
     pub trajectories: Vec<Trajectory>,
     pub mpc_failure: String,
+    /// The LGP path q_1..q_{KT} (KT × 14, row-major) of a feasible skeleton when
+    /// [`DatasetConfig::lgp_paths`] asks for it; empty otherwise.
+    pub lgp_q: Vec<f64>,
 }
 
 impl Example {

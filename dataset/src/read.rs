@@ -210,9 +210,17 @@ impl Reader {
             schemas::parquet_io::file_metadata(&path, schemas::solutions::META_ROW_CATALOGUE)?
                 .unwrap_or_default();
         let def = schemas::solutions::schema(&catalogue);
-        let cols = ["split", "scene", "skeleton", "feasible", "cost", "z"];
+        let mut cols = vec!["split", "scene", "skeleton", "feasible", "cost", "z"];
+        if self.cfg.lgp_paths {
+            cols.push("q");
+        }
         let mut out = Vec::new();
         for b in schemas::parquet_io::read_columns(&path, &def, &cols, BATCH_ROWS)? {
+            let q = if self.cfg.lgp_paths {
+                Some(f64_list(&b, &p, "q")?)
+            } else {
+                None
+            };
             let split: &StringArray = column(&b, &p, "split")?;
             let scene: &UInt32Array = column(&b, &p, "scene")?;
             let skeleton: &UInt32Array = column(&b, &p, "skeleton")?;
@@ -264,6 +272,10 @@ impl Reader {
                     height: img.height,
                     trajectories: Vec::new(),
                     mpc_failure: String::new(),
+                    lgp_q: match q {
+                        Some((v, o)) if feasible => v[o[i] as usize..o[i + 1] as usize].to_vec(),
+                        _ => Vec::new(),
+                    },
                 });
             }
         }

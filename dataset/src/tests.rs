@@ -39,6 +39,7 @@ fn example(scene: u32, actions: Vec<ActionId>, trajectories: Vec<Trajectory>) ->
         height: 2,
         trajectories,
         mpc_failure: String::new(),
+        lgp_q: Vec::new(),
     }
 }
 

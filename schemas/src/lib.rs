@@ -10,8 +10,10 @@
 //! (the symbolic search's action sequences), [`solutions`] (the LGP optimiser's result per
 //! scene × skeleton, with its sibling `solve_times`), [`transitions`] (the noisy MPC rollouts'
 //! steps with their Hessians, with the siblings `rollouts` and `rollout_times`), [`training`]
-//! (a training run's per-epoch metrics, with its sibling `train_times`).
+//! (a training run's per-epoch metrics, with its sibling `train_times`), [`episodes`] (the
+//! evaluation's episodes in the physics world).
 
+pub mod episodes;
 pub mod parquet_io;
 pub mod scenes;
 pub mod skeletons;

@@ -20,6 +20,7 @@ fn main() -> ExitCode {
             // The catalogue's stages, with the heavy half of those that link libtorch.
             let mut registry = catalog::registry();
             registry.register(learn::train::stage());
+            registry.register(eval::stage::stage());
             match pipeline::worker::serve_task(&registry, std::path::Path::new(task)) {
                 Ok(rec) => {
                     println!("{}", rec.id);

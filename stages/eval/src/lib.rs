@@ -3,9 +3,20 @@
 //! asked), the phase switching when the controller has converged or its time is up, C turning
 //! ĉ_{k+1} into c_{k+1} from φ(q) at the switch. Episodes advance together, so that the
 //! networks run on batches; each has its own physics world.
+//!
+//! An episode has candidate skeletons. With one, it carries that skeleton out (Table II).
+//! With several (eq. 6), every step it evaluates Ṽ = E_{c_k}(q) + v̄_k of each candidate
+//! consistent with what has been executed (the same actions in the completed phases) and
+//! follows the one with the least. After a failure it may restart from the initial
+//! configuration, in a fresh world, without the skeleton that failed.
+//!
+//! [`stage`] is the `eval` stage's run (the worker's half of `eval_stage`).
+
+pub mod stage;
 
 use learn::predict::{Predictor, SkeletonPlan};
 use schemas::skeletons::ActionId;
+use sim::mcap_log::TraceStep;
 use sim::physics::SimConfig;
 use sim::replay::{Criteria, Episode, Outcome};
 use tch::Tensor;
@@ -28,6 +39,11 @@ pub struct ExecConfig {
     /// Each episode draws its noise from its own stream, seeded by this and the episode's
     /// own seed ([`EpisodeSpec::seed`]), so that an episode ends the same in any batch.
     pub seed: u64,
+    /// Restarts from the initial configuration after a failed attempt, while candidates
+    /// that have not failed remain.
+    pub restarts: usize,
+    /// Keep every state of every episode ([`EpisodeResult::trace`]).
+    pub trace: bool,
 }
 
 impl Default for ExecConfig {
@@ -38,17 +54,98 @@ impl Default for ExecConfig {
             phase_steps: 60,
             noise_std: 0.0,
             seed: 0,
+            restarts: 0,
+            trace: false,
         }
     }
 }
 
-/// One episode to run: a skeleton in a scene, with Ω's plan for it.
-pub struct EpisodeSpec<'p> {
-    pub scene: Scene,
+/// A skeleton an episode may carry out, with Ω's plan for it.
+pub struct Candidate<'p> {
+    pub skeleton: u32,
     pub actions: Vec<ActionId>,
     pub plan: &'p SkeletonPlan,
+}
+
+/// One episode to run in a scene.
+pub struct EpisodeSpec<'p> {
+    pub scene: Scene,
+    /// One for a given skeleton; those predicted feasible for a scene-level episode. None
+    /// makes an episode that fails at once.
+    pub candidates: Vec<Candidate<'p>>,
     /// The episode's own noise seed (from its scene and skeleton, say).
     pub seed: u64,
+    /// Log every step here (arms, stick, Ṽ of the candidates on `sim_time`).
+    pub rec: Option<&'p viz::Recording>,
+}
+
+/// How an episode went.
+#[derive(Debug, Clone)]
+pub struct EpisodeResult {
+    /// Of the last attempt (its `steps` counts every attempt's).
+    pub outcome: Outcome,
+    /// The candidate executed last; None when there was none.
+    pub chosen: Option<usize>,
+    /// Times the followed candidate changed within an attempt.
+    pub switches: usize,
+    pub restarts: usize,
+    /// Every state, the initial one first (with [`ExecConfig::trace`]).
+    pub trace: Vec<TraceStep>,
+}
+
+/// An episode under way.
+struct Running<'a, 'p> {
+    spec: &'a EpisodeSpec<'p>,
+    ep: Episode<'p>,
+    /// The actions of the completed phases.
+    done: Vec<ActionId>,
+    /// q at the start and at every switch so far (C's observations).
+    switch_q: Vec<[f64; DOF]>,
+    /// c of each candidate in the current phase, made at the phase's start.
+    c: Vec<Option<Tensor>>,
+    failed: Vec<bool>,
+    chosen: usize,
+    /// Whether the current attempt has chosen yet (its first choice is no switch).
+    chose: bool,
+    in_phase: usize,
+    switches: usize,
+    restarts: usize,
+    steps_before: usize,
+    rng: world::rng::SplitMix64,
+    trace: Vec<TraceStep>,
+}
+
+fn fresh_episode<'p>(
+    spec: &EpisodeSpec<'p>,
+    actions: &[ActionId],
+    q0: &[f64; DOF],
+    sim: SimConfig,
+) -> Episode<'p> {
+    Episode::new(&spec.scene, actions, q0, sim, spec.rec).expect("a recording")
+}
+
+impl<'a, 'p> Running<'a, 'p> {
+    fn consistent(&self, i: usize) -> bool {
+        let a = &self.spec.candidates[i].actions;
+        !self.failed[i] && a.len() > self.done.len() && a[..self.done.len()] == self.done[..]
+    }
+
+    fn record(&mut self, cands: Vec<(u32, String, f64)>, keep: bool) {
+        if !keep {
+            return;
+        }
+        let k = self.spec.candidates[self.chosen].skeleton;
+        let step = self.ep.trace_step(k, self.restarts as u32, cands);
+        self.trace.push(step);
+    }
+}
+
+fn joined(actions: &[ActionId]) -> String {
+    actions
+        .iter()
+        .map(|a| a.name())
+        .collect::<Vec<_>>()
+        .join("-")
 }
 
 /// Runs every episode of `specs` from q_home to its end, all advancing step by step together.
@@ -58,48 +155,123 @@ pub fn execute(
     cfg: &ExecConfig,
     sim: SimConfig,
     crit: &Criteria,
-) -> Vec<Outcome> {
+) -> Vec<EpisodeResult> {
     let q0 = world::q_home();
     let (lo, hi) = world::kinematics::q_limits();
-    let mut eps: Vec<Episode<'_>> = specs
-        .iter()
-        .map(|s| Episode::new(&s.scene, &s.actions, &q0, sim, None).expect("no recording"))
-        .collect();
-    let mut switches: Vec<Vec<[f64; DOF]>> = vec![vec![q0]; specs.len()];
-    let mut c: Vec<Tensor> = specs
-        .iter()
-        .zip(&switches)
-        .map(|(s, p)| pred.adapt(s.plan, p))
-        .collect();
-    let mut in_phase = vec![0usize; specs.len()];
-    let mut out: Vec<Option<Outcome>> = vec![None; specs.len()];
-    let mut rngs: Vec<world::rng::SplitMix64> = specs
-        .iter()
-        .map(|s| world::rng::SplitMix64::new(cfg.seed ^ s.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)))
-        .collect();
     let converged = cfg.converged_dq_rad.max(3.0 * cfg.noise_std);
+    let mut out: Vec<Option<EpisodeResult>> = vec![None; specs.len()];
+    let mut run: Vec<Option<Running<'_, '_>>> = specs
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            if s.candidates.is_empty() {
+                out[i] = Some(EpisodeResult {
+                    outcome: Outcome {
+                        success: false,
+                        final_distance_m: f64::NAN,
+                        phases_completed: 0,
+                        steps: 0,
+                        goal_pressed: false,
+                        failure: "no skeleton predicted feasible".into(),
+                    },
+                    chosen: None,
+                    switches: 0,
+                    restarts: 0,
+                    trace: Vec::new(),
+                });
+                return None;
+            }
+            let ep = fresh_episode(s, &s.candidates[0].actions, &q0, sim);
+            Some(Running {
+                spec: s,
+                ep,
+                done: Vec::new(),
+                switch_q: vec![q0],
+                c: (0..s.candidates.len()).map(|_| None).collect(),
+                failed: vec![false; s.candidates.len()],
+                chosen: 0,
+                chose: false,
+                in_phase: 0,
+                switches: 0,
+                restarts: 0,
+                steps_before: 0,
+                rng: world::rng::SplitMix64::new(
+                    cfg.seed ^ s.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+                ),
+                trace: Vec::new(),
+            })
+        })
+        .collect();
+    for r in run.iter_mut().flatten() {
+        r.record(Vec::new(), cfg.trace);
+    }
     loop {
-        let active: Vec<usize> = (0..specs.len()).filter(|&i| out[i].is_none()).collect();
-        if active.is_empty() {
+        // The disturbance first (the arm displaced), then the controllers' answers from there:
+        // one row per (active episode, consistent candidate).
+        let mut rows: Vec<(usize, usize)> = Vec::new();
+        let mut qs: Vec<[f64; DOF]> = Vec::new();
+        let mut cs: Vec<Tensor> = Vec::new();
+        let mut noisy: Vec<Option<[f64; DOF]>> = vec![None; specs.len()];
+        for (i, r) in run.iter_mut().enumerate() {
+            let Some(r) = r else { continue };
+            let mut q = *r.ep.q();
+            if cfg.noise_std > 0.0 {
+                for j in 0..DOF {
+                    q[j] = (q[j] + cfg.noise_std * r.rng.gaussian()).clamp(lo[j], hi[j]);
+                }
+            }
+            noisy[i] = Some(q);
+            for k in 0..r.spec.candidates.len() {
+                if !r.consistent(k) {
+                    continue;
+                }
+                let c = r.c[k]
+                    .get_or_insert_with(|| pred.adapt(r.spec.candidates[k].plan, &r.switch_q));
+                cs.push(c.shallow_clone());
+                qs.push(q);
+                rows.push((i, k));
+            }
+        }
+        if rows.is_empty() {
             break;
         }
-        // The disturbance first (the arm displaced), then the controller's answer from there.
-        let qs: Vec<[f64; DOF]> = active
-            .iter()
-            .map(|&i| {
-                let mut q = *eps[i].q();
-                if cfg.noise_std > 0.0 {
-                    for j in 0..DOF {
-                        q[j] = (q[j] + cfg.noise_std * rngs[i].gaussian()).clamp(lo[j], hi[j]);
-                    }
+        let (dqs, es) = pred.step(&qs, &Tensor::stack(&cs, 0));
+        let mut at = 0;
+        while at < rows.len() {
+            let i = rows[at].0;
+            let mut end = at;
+            while end < rows.len() && rows[end].0 == i {
+                end += 1;
+            }
+            let r = run[i].as_mut().expect("an active episode");
+            let phase = r.done.len();
+            // Ṽ = E_{c_k}(q) + v̄_k of each candidate; the least is followed.
+            let v: Vec<(usize, f64)> = (at..end)
+                .map(|row| {
+                    let k = rows[row].1;
+                    (k, es[row] + r.spec.candidates[k].plan.v_bar[phase])
+                })
+                .collect();
+            // The first of equals; a NaN Ṽ is never the least.
+            let pick = (0..v.len()).fold(0, |p, n| if v[n].1 < v[p].1 { n } else { p });
+            let k = v[pick].0;
+            if k != r.chosen || !r.chose {
+                if r.chose {
+                    r.switches += 1;
                 }
-                q
-            })
-            .collect();
-        let cs: Vec<Tensor> = active.iter().map(|&i| c[i].shallow_clone()).collect();
-        let (dqs, _) = pred.step(&qs, &Tensor::stack(&cs, 0));
-        for ((&i, q), dq) in active.iter().zip(&qs).zip(&dqs) {
-            let mut next = *q;
+                r.chosen = k;
+                r.chose = true;
+                r.ep.switch_actions(&r.spec.candidates[k].actions);
+            }
+            if let Some(rec) = r.spec.rec {
+                for &(kk, val) in &v {
+                    let cand = &r.spec.candidates[kk];
+                    let _ = rec.log_scalar(&format!("plots/v_tilde/sk{:02}", cand.skeleton), val);
+                }
+            }
+            let q = noisy[i].expect("a noisy q");
+            let dq = &dqs[at + pick];
+            let mut next = q;
             // NaN counts as not converged (f64::max would drop it).
             let mut largest = 0.0f64;
             for j in 0..DOF {
@@ -111,17 +283,60 @@ pub fn execute(
                 };
                 next[j] = (q[j] + d).clamp(lo[j], hi[j]);
             }
-            eps[i].step(&next).expect("no recording");
-            in_phase[i] += 1;
-            if (largest.is_nan() || largest >= converged) && in_phase[i] < cfg.phase_steps {
+            r.ep.step(&next).expect("a recording");
+            r.in_phase += 1;
+            let cands: Vec<(u32, String, f64)> = if cfg.trace {
+                v.iter()
+                    .map(|&(kk, val)| {
+                        let c = &r.spec.candidates[kk];
+                        (c.skeleton, joined(&c.actions), val)
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            r.record(cands, cfg.trace);
+            at = end;
+            if (largest.is_nan() || largest >= converged) && r.in_phase < cfg.phase_steps {
                 continue;
             }
-            match eps[i].end_phase(crit) {
-                Some(o) => out[i] = Some(o),
+            let action = r.ep.action();
+            match r.ep.end_phase(crit) {
                 None => {
-                    switches[i].push(*eps[i].q());
-                    c[i] = pred.adapt(specs[i].plan, &switches[i]);
-                    in_phase[i] = 0;
+                    r.done.push(action);
+                    r.switch_q.push(*r.ep.q());
+                    r.c.iter_mut().for_each(|c| *c = None);
+                    r.in_phase = 0;
+                }
+                Some(mut o) => {
+                    r.failed[r.chosen] = true;
+                    let left = (0..r.spec.candidates.len()).any(|k| !r.failed[k]);
+                    if !o.success && r.restarts < cfg.restarts && left {
+                        // Back to the initial configuration, the stick where it lay.
+                        r.steps_before += o.steps;
+                        r.restarts += 1;
+                        let first = (0..r.spec.candidates.len())
+                            .find(|&k| !r.failed[k])
+                            .expect("a candidate left");
+                        r.chosen = first;
+                        r.chose = false;
+                        r.ep = fresh_episode(r.spec, &r.spec.candidates[first].actions, &q0, sim);
+                        r.done.clear();
+                        r.switch_q = vec![q0];
+                        r.c.iter_mut().for_each(|c| *c = None);
+                        r.in_phase = 0;
+                        r.record(Vec::new(), cfg.trace);
+                        continue;
+                    }
+                    o.steps += r.steps_before;
+                    let r = run[i].take().expect("an active episode");
+                    out[i] = Some(EpisodeResult {
+                        outcome: o,
+                        chosen: Some(r.chosen),
+                        switches: r.switches,
+                        restarts: r.restarts,
+                        trace: r.trace,
+                    });
                 }
             }
         }

@@ -6,6 +6,7 @@
 use schemas::skeletons::ActionId;
 use world::{Arm, DOF, Scene};
 
+use crate::mcap_log::TraceStep;
 use crate::physics::{SimConfig, SimWorld};
 
 /// What decides an episode's success (DESIGN.md §9).
@@ -106,6 +107,43 @@ impl<'a> Episode<'a> {
 
     pub fn action(&self) -> ActionId {
         self.actions[self.phase]
+    }
+
+    /// Carries on with `actions` from here (the skeleton followed changed, eq. 6): those of
+    /// the completed phases must be the ones executed. A new action of the current phase
+    /// begins now; a hand opened for a grasp no longer pursued stays open (it passes through
+    /// the stick, as a hand does after a handover).
+    pub fn switch_actions(&mut self, actions: &[ActionId]) {
+        assert!(
+            actions.len() > self.phase && actions[..self.phase] == self.actions[..self.phase],
+            "a switch from {:?} in phase {} to {actions:?}",
+            self.actions,
+            self.phase + 1
+        );
+        let changed = actions[self.phase] != self.actions[self.phase];
+        self.actions = actions.to_vec();
+        if changed {
+            self.begin_phase();
+        }
+    }
+
+    /// The state now, for a trace: `skeleton` being executed in `attempt`, with the
+    /// candidates' (skeleton, actions, Ṽ).
+    pub fn trace_step(
+        &self,
+        skeleton: u32,
+        attempt: u32,
+        candidates: Vec<(u32, String, f64)>,
+    ) -> TraceStep {
+        TraceStep {
+            q: *self.q(),
+            stick: self.world.stick_pose(),
+            phase: self.phase,
+            action: self.action().name(),
+            skeleton,
+            attempt,
+            candidates,
+        }
     }
 
     /// The configuration the arms are at.
@@ -226,6 +264,22 @@ pub fn replay(
     crit: &Criteria,
     rec: Option<&viz::Recording>,
 ) -> Result<Outcome, viz::VizError> {
+    replay_traced(scene, actions, q0, path, sim, crit, rec, None).map(|(o, _)| o)
+}
+
+/// [`replay`], with every state kept (the initial one first) when `skeleton` names the
+/// skeleton the path belongs to.
+#[allow(clippy::too_many_arguments)]
+pub fn replay_traced(
+    scene: &Scene,
+    actions: &[ActionId],
+    q0: &[f64; DOF],
+    path: &[[f64; DOF]],
+    sim: SimConfig,
+    crit: &Criteria,
+    rec: Option<&viz::Recording>,
+    skeleton: Option<u32>,
+) -> Result<(Outcome, Vec<TraceStep>), viz::VizError> {
     assert!(
         !actions.is_empty() && path.len().is_multiple_of(actions.len()),
         "a path of {} steps for {} actions",
@@ -234,12 +288,20 @@ pub fn replay(
     );
     let t_phase = path.len() / actions.len();
     let mut e = Episode::new(scene, actions, q0, sim, rec)?;
+    let mut trace = Vec::new();
+    let mut keep = |e: &Episode<'_>| {
+        if let Some(k) = skeleton {
+            trace.push(e.trace_step(k, 0, Vec::new()));
+        }
+    };
+    keep(&e);
     for phase in path.chunks(t_phase) {
         for q in phase {
             e.step(q)?;
+            keep(&e);
         }
         if let Some(o) = e.end_phase(crit) {
-            return Ok(o);
+            return Ok((o, trace));
         }
     }
     unreachable!("the last phase ends the episode")

@@ -1,0 +1,338 @@
+//! The `eval` stage's declaration: its config section, inputs and shards, with no libtorch.
+//!
+//! One stage instance is one (trained model, disturbance, mode): the `train` artifact's kept
+//! checkpoint executed in the physics world on the scenes of one split (DESIGN.md §9, paper
+//! §VI-B). The `tampkit` binary plans with this half (through `catalog`); `tampkit-worker`
+//! registers `eval::stage::stage()` in its place, which runs the episodes.
+//!
+//! Shards are blocks of `shard_scenes` scenes inside each `scenes` shard of the split, so a
+//! shard reads one file of each input and a killed evaluation resumes by the block.
+
+use pipeline::config::Value;
+use pipeline::{
+    Inputs, ParamSpec, ShardCtx, ShardOutcome, ShardSpec, Stage, StageConfig, StageError,
+};
+use serde_json::json;
+
+pub const NAME: &str = "eval";
+/// Code version of the stage (bump when the same settings give other episodes).
+pub const VERSION: u32 = 1;
+pub use schemas::episodes::MODES;
+pub const SPLITS: [&str; 3] = ["train", "val", "test"];
+pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
+/// The MCAP file of a shard: `mcap/<shard>.mcap`.
+pub const MCAP_DIR: &str = "mcap";
+
+/// A resolved `eval` section.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalConfig {
+    pub mode: String,
+    pub disturbance: f64,
+    pub split: String,
+    /// The first this many scenes of the split; 0 for all.
+    pub scenes: usize,
+    pub shard_scenes: usize,
+    pub max_dq: f64,
+    pub converged_dq: f64,
+    pub phase_steps: usize,
+    pub restarts: usize,
+    pub grasp_reach: f64,
+    pub goal_radius: f64,
+    pub slip: f64,
+    pub record: usize,
+    pub mcap: bool,
+    pub device: String,
+    pub threads: i32,
+}
+
+impl EvalConfig {
+    pub fn from_config(c: &StageConfig) -> Result<Self, StageError> {
+        Ok(Self {
+            mode: c.str("mode")?.to_string(),
+            disturbance: c.float("disturbance")?,
+            split: c.str("split")?.to_string(),
+            scenes: c.usize("scenes")?,
+            shard_scenes: c.usize("shard_scenes")?,
+            max_dq: c.float("max_dq")?,
+            converged_dq: c.float("converged_dq")?,
+            phase_steps: c.usize("phase_steps")?,
+            restarts: c.usize("restarts")?,
+            grasp_reach: c.float("grasp_reach")?,
+            goal_radius: c.float("goal_radius")?,
+            slip: c.float("slip")?,
+            record: c.usize("record")?,
+            mcap: c.bool("mcap")?,
+            device: c.str("device")?.to_string(),
+            threads: c.int("threads")? as i32,
+        })
+    }
+}
+
+pub fn params() -> Vec<ParamSpec> {
+    vec![
+        ParamSpec::choice(
+            "mode",
+            &MODES,
+            "skeletons",
+            "skeletons: every LGP-feasible skeleton of every scene (Table II); scene: the skeleton chosen by eq. 6 among those predicted feasible, re-chosen every step; restarts: scene, restarted from the initial configuration after a failure (the failed skeleton left out); open_loop: the LGP paths replayed (the simulator's check)",
+        ),
+        ParamSpec::float(
+            "disturbance",
+            0.0,
+            1.0,
+            0.0,
+            "std (rad) of the Gaussian noise added to q before every step (paper: 0.03); 0 for none",
+        ),
+        ParamSpec::choice("split", &SPLITS, "test", "the scenes evaluated"),
+        ParamSpec::int(
+            "scenes",
+            0,
+            1_000_000,
+            0,
+            "evaluate the first this many scenes of the split; 0 for all",
+        ),
+        ParamSpec::int(
+            "shard_scenes",
+            1,
+            100_000,
+            25,
+            "scenes per shard (a shard is a block inside one scenes shard)",
+        ),
+        ParamSpec::float(
+            "max_dq",
+            1e-6,
+            10.0,
+            0.1,
+            "velocity limit: the largest |Δq_j| of a control step (rad)",
+        ),
+        ParamSpec::float(
+            "converged_dq",
+            1e-9,
+            1.0,
+            1e-3,
+            "a phase's controller has converged when every |Δq_j| is below this (or 3·disturbance)",
+        ),
+        ParamSpec::int(
+            "phase_steps",
+            1,
+            100_000,
+            60,
+            "time limit of a phase in control steps (the data's phases have 20)",
+        ),
+        ParamSpec::int(
+            "restarts",
+            0,
+            100,
+            3,
+            "restarts from the initial configuration in mode restarts (paper: 3)",
+        ),
+        ParamSpec::float(
+            "grasp_reach",
+            1e-4,
+            1.0,
+            0.03,
+            "a grasp closes only with the TCP this close to the stick's axis (m)",
+        ),
+        ParamSpec::float(
+            "goal_radius",
+            1e-4,
+            10.0,
+            0.10,
+            "success: TCP or stick end this close to the goal at the end (m; paper: 0.1)",
+        ),
+        ParamSpec::float(
+            "slip",
+            1e-5,
+            1.0,
+            0.02,
+            "a held stick may slip this far in the grasp and still count as held (m)",
+        ),
+        ParamSpec::int(
+            "record",
+            0,
+            100_000,
+            2,
+            "episodes per shard recorded for Rerun (arms, stick, Ṽ curves on sim_time)",
+        ),
+        ParamSpec::boolean(
+            "mcap",
+            true,
+            "write every episode of a shard to mcap/<shard>.mcap",
+        ),
+        ParamSpec::choice(
+            "device",
+            &DEVICES,
+            "cpu",
+            "where the networks run; cuda fails with a clear error where libtorch sees no GPU",
+        ),
+        ParamSpec::int("threads", 1, 256, 1, "libtorch's CPU threads per shard"),
+    ]
+}
+
+fn int_of(v: Option<&Value>) -> Option<usize> {
+    match v {
+        Some(Value::Int(i)) if *i >= 0 => Some(*i as usize),
+        _ => None,
+    }
+}
+
+/// The blocks of the split: (scenes shard id, first scene, end scene) in shard order, from
+/// the `scenes` artifact's settings (each of its shards holds `shard_size` scenes of a split).
+pub fn blocks(
+    c: &EvalConfig,
+    scenes: &pipeline::store::Artifact,
+) -> Result<Vec<(String, usize, usize)>, StageError> {
+    let cfg = &scenes.manifest.config;
+    let bad = |what: &str| StageError::Input {
+        artifact: "scenes".into(),
+        message: format!("its manifest has no integer `{what}` setting"),
+    };
+    let n = int_of(cfg.get(c.split.as_str())).ok_or_else(|| bad(&c.split))?;
+    let size = int_of(cfg.get("shard_size"))
+        .ok_or_else(|| bad("shard_size"))?
+        .max(1);
+    let n = if c.scenes > 0 { n.min(c.scenes) } else { n };
+    let mut out = Vec::new();
+    let mut first = 0;
+    while first < n {
+        let shard = format!("{}-{:05}", c.split, first / size);
+        let shard_end = ((first / size) + 1) * size;
+        let end = (first + c.shard_scenes).min(shard_end).min(n);
+        out.push((shard, first, end));
+        first = end;
+    }
+    Ok(out)
+}
+
+/// What one shard evaluates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Block {
+    /// The `scenes` (and `lgp`) shard holding the scenes.
+    pub shard: String,
+    pub first: u32,
+    pub end: u32,
+}
+
+impl Block {
+    pub fn of(spec: &ShardSpec) -> Result<Self, StageError> {
+        let p = &spec.params;
+        let bad = || StageError::failed(NAME, format!("shard {}: malformed params {p}", spec.id));
+        Ok(Self {
+            shard: p["shard"].as_str().ok_or_else(bad)?.to_string(),
+            first: p["first"].as_u64().ok_or_else(bad)? as u32,
+            end: p["end"].as_u64().ok_or_else(bad)? as u32,
+        })
+    }
+}
+
+/// The declaration the `tampkit` binary plans with; its shards run only in the worker.
+pub struct Declaration;
+
+pub fn declaration() -> std::sync::Arc<dyn Stage> {
+    std::sync::Arc::new(Declaration)
+}
+
+impl Stage for Declaration {
+    fn name(&self) -> &'static str {
+        NAME
+    }
+    fn version(&self) -> u32 {
+        VERSION
+    }
+    fn params(&self) -> Vec<ParamSpec> {
+        params()
+    }
+    fn inputs(&self) -> Vec<&'static str> {
+        vec!["scenes", "skeletons", "lgp", "train"]
+    }
+    fn uses_seed(&self) -> bool {
+        true
+    }
+    fn needs_worker(&self) -> bool {
+        true
+    }
+    fn shards(&self, config: &StageConfig, inputs: &Inputs) -> Result<Vec<ShardSpec>, StageError> {
+        let c = EvalConfig::from_config(config)?;
+        Ok(blocks(&c, inputs.get("scenes")?)?
+            .into_iter()
+            .map(|(shard, first, end)| ShardSpec {
+                id: format!("{shard}-{first:05}"),
+                items: (end - first) as u64,
+                params: json!({"shard": shard, "first": first, "end": end}),
+            })
+            .collect())
+    }
+    fn run_shard(&self, _ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
+        Err(StageError::failed(
+            NAME,
+            "the eval stage links libtorch and runs in tampkit-worker only; this binary has its declaration",
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Claimed: blocks cover the split's scenes once each, in order, never across a scenes
+    /// shard, and `scenes` cuts the split short.
+    #[test]
+    fn blocks_cover_the_split_within_scene_shards() {
+        let mut config = std::collections::BTreeMap::new();
+        config.insert("test".to_string(), Value::Int(230));
+        config.insert("shard_size".to_string(), Value::Int(100));
+        let art = pipeline::store::Artifact {
+            dir: "/nowhere".into(),
+            manifest: pipeline::store::Manifest {
+                format: 1,
+                stage: "scenes".into(),
+                version: 1,
+                key: "k".into(),
+                config,
+                seed: None,
+                inputs: Default::default(),
+                files: vec![],
+                rows: Default::default(),
+                shards: 3,
+                timings: Default::default(),
+                project_version: String::new(),
+            },
+        };
+        let mut c = EvalConfig {
+            mode: "skeletons".into(),
+            disturbance: 0.0,
+            split: "test".into(),
+            scenes: 0,
+            shard_scenes: 40,
+            max_dq: 0.1,
+            converged_dq: 1e-3,
+            phase_steps: 60,
+            restarts: 3,
+            grasp_reach: 0.03,
+            goal_radius: 0.1,
+            slip: 0.02,
+            record: 0,
+            mcap: true,
+            device: "cpu".into(),
+            threads: 1,
+        };
+        let b = blocks(&c, &art).unwrap();
+        let want: Vec<(String, usize, usize)> = [
+            ("test-00000", 0, 40),
+            ("test-00000", 40, 80),
+            ("test-00000", 80, 100),
+            ("test-00001", 100, 140),
+            ("test-00001", 140, 180),
+            ("test-00001", 180, 200),
+            ("test-00002", 200, 230),
+        ]
+        .iter()
+        .map(|(s, a, b)| (s.to_string(), *a, *b))
+        .collect();
+        assert_eq!(b, want);
+        c.scenes = 50;
+        assert_eq!(blocks(&c, &art).unwrap().last().unwrap().2, 50);
+        c.split = "val".into();
+        assert!(blocks(&c, &art).unwrap_err().to_string().contains("`val`"));
+    }
+}
