@@ -16,6 +16,7 @@ mod data;
 mod dataset;
 mod lgp;
 mod mpc;
+mod sim;
 mod train;
 mod world;
 
@@ -100,6 +101,20 @@ pub(crate) enum Bench {
         #[arg(long, default_value_t = 20)]
         steps: usize,
     },
+    /// The executor of the eval stage: policy steps per second of a design-size model with
+    /// one physics world per episode, episodes batched, in `--jobs` worker processes at once;
+    /// medians, and the projected time of 4,700 episodes.
+    Sim {
+        #[arg(long, default_value_t = 2)]
+        jobs: usize,
+        /// Episodes in all (split between the jobs).
+        #[arg(long, default_value_t = 250)]
+        episodes: usize,
+        #[arg(long, default_value_t = 20)]
+        phase_steps: usize,
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+    },
     /// Wall time of a whole `tampkit run` process whose stages are all cached.
     CachedRun {
         experiment: PathBuf,
@@ -155,6 +170,12 @@ pub(crate) fn run(what: Bench, store: &Path) -> u8 {
             epochs,
         } => dataset::run(store, &exp, &split, batch, epochs),
         Bench::Train { threads, steps } => train::run(threads, steps),
+        Bench::Sim {
+            jobs,
+            episodes,
+            phase_steps,
+            repeats,
+        } => sim::run(jobs, episodes, phase_steps, repeats),
         Bench::CachedRun { experiment, n } => cached_run::run(store, &experiment, n),
     }
 }

@@ -3,7 +3,8 @@
 //!
 //! `tampkit-worker shard TASK.json` runs a shard; `tampkit-worker info` prints what libtorch
 //! can do here; `tampkit-worker bench-train THREADS STEPS [BATCH.safetensors]` times training
-//! steps for `tampkit bench train` (one `key value…` line per measurement).
+//! steps for `tampkit bench train` and `tampkit-worker bench-sim THREADS EPISODES PHASE_STEPS
+//! REPEATS` the executor for `tampkit bench sim` (one `key value…` line per measurement).
 
 use std::process::ExitCode;
 
@@ -66,9 +67,29 @@ fn main() -> ExitCode {
                 }
             }
         }
+        ["bench-sim", threads, episodes, phase_steps, repeats] => {
+            let parsed = (
+                threads.parse::<i32>(),
+                episodes.parse::<usize>(),
+                phase_steps.parse::<usize>(),
+                repeats.parse::<usize>(),
+            );
+            let (Ok(threads), Ok(episodes), Ok(phase_steps), Ok(repeats)) = parsed else {
+                eprintln!("error: bench-sim THREADS EPISODES PHASE_STEPS REPEATS: four integers");
+                return ExitCode::from(2);
+            };
+            let b = eval::bench::run(threads, episodes, phase_steps, repeats);
+            let join = |v: &[f64]| v.iter().map(f64::to_string).collect::<Vec<_>>().join(" ");
+            println!("episodes {}", b.episodes);
+            println!("steps {}", b.steps);
+            println!("execute_s {}", join(&b.execute_s));
+            println!("network_s {}", join(&b.network_s));
+            println!("physics_s {}", join(&b.physics_s));
+            ExitCode::SUCCESS
+        }
         _ => {
             eprintln!(
-                "usage: tampkit-worker shard TASK.json | tampkit-worker info | tampkit-worker bench-train THREADS STEPS [BATCH.safetensors]"
+                "usage: tampkit-worker shard TASK.json | tampkit-worker info | tampkit-worker bench-train THREADS STEPS [BATCH.safetensors] | tampkit-worker bench-sim THREADS EPISODES PHASE_STEPS REPEATS"
             );
             ExitCode::from(2)
         }

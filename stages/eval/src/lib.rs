@@ -10,8 +10,10 @@
 //! follows the one with the least. After a failure it may restart from the initial
 //! configuration, in a fresh world, without the skeleton that failed.
 //!
-//! [`stage`] is the `eval` stage's run (the worker's half of `eval_stage`).
+//! [`stage`] is the `eval` stage's run (the worker's half of `eval_stage`); [`bench`] times
+//! the executor (`tampkit bench sim`).
 
+pub mod bench;
 pub mod stage;
 
 use learn::predict::{Predictor, SkeletonPlan};
@@ -27,8 +29,12 @@ use world::{DOF, Scene};
 pub struct ExecConfig {
     /// Velocity limit: the largest |Δq_j| of a step (rad per control period).
     pub max_dq_rad: f64,
-    /// A phase's controller has converged when every |Δq_j| of its step is below this, or
-    /// below 3·`noise_std` under disturbance (the controller then keeps answering the noise).
+    /// A phase's controller has converged when every |Δq_j| of its step is below this.
+    /// Under disturbance the controller keeps answering the noise, so there it is the mean
+    /// motion over the last [`CONVERGED_WINDOW`] steps, (q_t − q_{t−W})/W, that must be below
+    /// the larger of this and half the noise's std in every joint: noise alone held by a
+    /// controller moves a joint's mean by about a fifth of σ, a phase under way by more
+    /// than σ.
     pub converged_dq_rad: f64,
     /// A phase ends after this many steps whether or not it converged (the data's phases have
     /// 20).
@@ -59,6 +65,9 @@ impl Default for ExecConfig {
         }
     }
 }
+
+/// Steps over which convergence under disturbance is judged ([`ExecConfig::converged_dq_rad`]).
+pub const CONVERGED_WINDOW: usize = 10;
 
 /// A skeleton an episode may carry out, with Ω's plan for it.
 pub struct Candidate<'p> {
@@ -108,6 +117,8 @@ struct Running<'a, 'p> {
     /// Whether the current attempt has chosen yet (its first choice is no switch).
     chose: bool,
     in_phase: usize,
+    /// q after each step of the phase, the last `CONVERGED_WINDOW` + 1 (under disturbance).
+    recent: std::collections::VecDeque<[f64; DOF]>,
     switches: usize,
     restarts: usize,
     steps_before: usize,
@@ -158,7 +169,7 @@ pub fn execute(
 ) -> Vec<EpisodeResult> {
     let q0 = world::q_home();
     let (lo, hi) = world::kinematics::q_limits();
-    let converged = cfg.converged_dq_rad.max(3.0 * cfg.noise_std);
+    let noisy_converged = cfg.converged_dq_rad.max(0.5 * cfg.noise_std);
     let mut out: Vec<Option<EpisodeResult>> = vec![None; specs.len()];
     let mut run: Vec<Option<Running<'_, '_>>> = specs
         .iter()
@@ -192,6 +203,7 @@ pub fn execute(
                 chosen: 0,
                 chose: false,
                 in_phase: 0,
+                recent: std::collections::VecDeque::new(),
                 switches: 0,
                 restarts: 0,
                 steps_before: 0,
@@ -297,9 +309,23 @@ pub fn execute(
             };
             r.record(cands, cfg.trace);
             at = end;
-            if (largest.is_nan() || largest >= converged) && r.in_phase < cfg.phase_steps {
+            let done = if cfg.noise_std > 0.0 {
+                r.recent.push_back(*r.ep.q());
+                if r.recent.len() > CONVERGED_WINDOW + 1 {
+                    r.recent.pop_front();
+                }
+                let (first, last) = (r.recent[0], r.recent[r.recent.len() - 1]);
+                let w = CONVERGED_WINDOW as f64;
+                r.recent.len() == CONVERGED_WINDOW + 1
+                    && (0..DOF).all(|j| ((last[j] - first[j]) / w).abs() < noisy_converged)
+            } else {
+                // Written so that NaN is never converged.
+                largest < cfg.converged_dq_rad
+            };
+            if !done && r.in_phase < cfg.phase_steps {
                 continue;
             }
+            r.recent.clear();
             let action = r.ep.action();
             match r.ep.end_phase(crit) {
                 None => {
