@@ -20,9 +20,10 @@ CARGO ?= cargo
 .PHONY: demo test build lint venv bench clean-store
 
 demo: build
-	./target/debug/tampkit run experiments/smoke.toml --out out/smoke
+	./target/debug/tampkit run experiments/smoke.toml
+	./target/debug/tampkit report experiments/smoke.toml
 	@echo
-	@echo "outputs: out/smoke/<stage>/ (links into the store .tampkit/), out/smoke/run.json"
+	@echo "runs:    ./target/debug/tampkit runs   (the sweep's points, their artifacts in .tampkit/)"
 	@echo "again:   ./target/debug/tampkit run experiments/smoke.toml   (everything cached)"
 
 test: build

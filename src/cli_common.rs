@@ -8,7 +8,7 @@ use pipeline::exec::Outcome;
 use pipeline::registry::RunRecord;
 use pipeline::run;
 
-#[derive(Args)]
+#[derive(Args, Clone)]
 pub(crate) struct ExpArgs {
     /// Experiment file (TOML).
     pub(crate) experiment: PathBuf,
@@ -91,6 +91,23 @@ pub(crate) fn plan_of(exp: &ExpArgs) -> Result<pipeline::plan::Plan, u8> {
             eprintln!("error: {e}");
             e.exit_code() as u8
         })
+}
+
+/// The overrides of each point of the experiment's sweep (one empty point without one);
+/// every point's plan is checked, and a bad one is printed and gives the exit code.
+pub(crate) fn sweep_points_of(exp: &ExpArgs) -> Result<Vec<Vec<String>>, u8> {
+    let req = run::RunRequest {
+        experiment: exp.experiment.clone(),
+        overrides: exp.overrides.clone(),
+        store: PathBuf::new(),
+        options: Default::default(),
+        out: None,
+        sweep: None,
+    };
+    run::sweep_points(&catalog::registry(), &req).map_err(|e| {
+        eprintln!("error: {e}");
+        e.exit_code() as u8
+    })
 }
 
 /// The complete artifact of `name` for the plan's key, and the stage's resolved settings.

@@ -13,6 +13,7 @@ mod bench;
 mod check_lgp;
 mod check_sim;
 mod cli_common;
+mod report;
 
 use cli_common::{ExpArgs, jobs_or_cores, plan_of, print_record, project_version};
 use pipeline::CancelFlag;
@@ -105,6 +106,16 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         count: usize,
     },
+    /// The paper's tables from an experiment's (or a run's, or a sweep's) eval and train
+    /// artifacts, beside the paper's numbers: printed, and written as Markdown, CSV and HTML
+    /// under <store>/report/<key>/.
+    Report {
+        /// An experiment file, a run id (or prefix, or `latest`) or a sweep id.
+        what: String,
+    },
+    /// Two reports side by side (experiment files, run or sweep ids), with B − A per cell,
+    /// marked where it exceeds the seeds' spread.
+    Compare { a: String, b: String },
     /// Show one run (id, unique id prefix, or `latest`).
     Show {
         run: String,
@@ -143,6 +154,8 @@ fn main() -> ExitCode {
         Command::Status { exp } => status(&exp, &store_root),
         Command::Runs { experiment, limit } => runs(&store_root, experiment.as_deref(), limit),
         Command::Show { run, json } => show(&store_root, &run, json),
+        Command::Report { what } => report::report(&store_root, &what),
+        Command::Compare { a, b } => report::compare(&store_root, &a, &b),
         Command::CheckLgp { exp, substeps } => check_lgp::run(&store_root, &exp, substeps),
         Command::CheckSim {
             exp,
@@ -195,11 +208,23 @@ fn run_cmd(
             project_version: project_version().to_string(),
         },
         out: out.clone(),
+        sweep: None,
     };
     let progress = pipeline::progress::for_stderr();
-    match run::run(&registry, &req, progress.as_ref(), &cancel) {
-        Ok(rec) => {
-            print_record(&rec);
+    match run::run_sweep(&registry, &req, progress.as_ref(), &cancel) {
+        Ok(recs) => {
+            for rec in &recs {
+                if let Some(sw) = &rec.sweep {
+                    println!(
+                        "point {}/{} of {}: {}",
+                        sw.point + 1,
+                        sw.points,
+                        sw.id,
+                        sw.overrides.join(", ")
+                    );
+                }
+                print_record(rec);
+            }
             if let Some(out) = out {
                 println!(
                     "outputs: {}/<stage>/ (links into {}), {}/run.json",
@@ -223,11 +248,41 @@ fn run_cmd(
 }
 
 fn status(exp: &ExpArgs, store: &Path) -> u8 {
-    let plan = match plan_of(exp) {
+    let points = match cli_common::sweep_points_of(exp) {
         Ok(p) => p,
         Err(code) => return code,
     };
-    for s in pipeline::plan::status(&plan, &Store::at(store)) {
+    let sweep = !(points.len() == 1 && points[0].is_empty());
+    let mut shown: std::collections::BTreeSet<(String, String)> = Default::default();
+    for (i, p) in points.iter().enumerate() {
+        let mut e = exp.clone();
+        e.overrides.extend(p.iter().cloned());
+        let plan = match plan_of(&e) {
+            Ok(p) => p,
+            Err(code) => return code,
+        };
+        if sweep {
+            println!("point {}/{}: {}", i + 1, points.len(), p.join(", "));
+        }
+        // In a sweep each stage instance is listed once, at the first point that has it.
+        status_of(&plan, store, &mut shown, sweep);
+    }
+    0
+}
+
+fn status_of(
+    plan: &pipeline::plan::Plan,
+    store: &Path,
+    shown: &mut std::collections::BTreeSet<(String, String)>,
+    sweep: bool,
+) {
+    for s in pipeline::plan::status(plan, &Store::at(store)) {
+        if !shown.insert((s.name.to_string(), s.key.clone())) {
+            println!("  {:<10} {:<22} (shared, above)", s.name, s.key);
+            continue;
+        }
+        let pad = if sweep { "  " } else { "" };
+        print!("{pad}");
         let partial = if s.committed_shards > 0 {
             format!(" ({} shards committed, will resume)", s.committed_shards)
         } else {
@@ -248,7 +303,6 @@ fn status(exp: &ExpArgs, store: &Path) -> u8 {
             ),
         }
     }
-    0
 }
 
 fn runs(store: &Path, experiment: Option<&str>, limit: usize) -> u8 {
@@ -265,7 +319,9 @@ fn runs(store: &Path, experiment: Option<&str>, limit: usize) -> u8 {
         "{:<26} {:<11} {:<20} {:>9}  stages (ran/cached)",
         "run", "status", "started", "wall"
     );
-    for r in all.iter().filter(|r| matches(r)).take(limit) {
+    // A sweep is one entry (at its newest point), its points below it.
+    let mut seen = std::collections::BTreeSet::new();
+    let line = |r: &RunRecord, indent: &str| {
         let ran = r
             .stages
             .iter()
@@ -277,7 +333,7 @@ fn runs(store: &Path, experiment: Option<&str>, limit: usize) -> u8 {
             .filter(|s| s.outcome == Outcome::Cached)
             .count();
         println!(
-            "{:<26} {:<11} {:<20} {:>7.2} s  {ran}/{cached}  {}{}",
+            "{indent}{:<w$} {:<11} {:<20} {:>7.2} s  {ran}/{cached}  {}{}",
             r.id,
             r.shown_status(),
             r.started_at,
@@ -287,8 +343,40 @@ fn runs(store: &Path, experiment: Option<&str>, limit: usize) -> u8 {
                 String::new()
             } else {
                 format!(" --set {}", r.overrides.join(" --set "))
-            }
+            },
+            w = 26 - indent.len()
         );
+    };
+    for r in all.iter().filter(|r| matches(r)).take(limit) {
+        let Some(sw) = &r.sweep else {
+            line(r, "");
+            continue;
+        };
+        if !seen.insert(sw.id.clone()) {
+            continue;
+        }
+        let mut points: Vec<&RunRecord> = all
+            .iter()
+            .filter(|p| p.sweep.as_ref().is_some_and(|q| q.id == sw.id))
+            .collect();
+        points.sort_by_key(|p| p.sweep.as_ref().map(|q| q.point));
+        let ok = points
+            .iter()
+            .filter(|p| p.shown_status() == "succeeded")
+            .count();
+        let wall: f64 = points.iter().filter_map(|p| p.wall_secs).sum();
+        println!(
+            "{:<26} {:<11} {:<20} {:>7.2} s  {ok} of {} points succeeded  {}",
+            sw.id,
+            "sweep",
+            points.first().map_or("", |p| p.started_at.as_str()),
+            wall,
+            sw.points,
+            r.experiment.display()
+        );
+        for p in points {
+            line(p, "  ");
+        }
     }
     0
 }

@@ -73,9 +73,10 @@ fn overfit(
         last = l.dq.double_value(&[]);
         if it % 250 == 0 {
             println!(
-                "{it}: L_dq {last:.3e} L_z {:.3e} L_v {:.3e} {:.1} s",
+                "{it}: L_dq {last:.3e} L_z {:.3e} L_v {:.3e} E_end {:.3e} {:.1} s",
                 l.z.double_value(&[]),
                 l.v.double_value(&[]),
+                l.end.double_value(&[]),
                 t0.elapsed().as_secs_f64()
             );
         }
@@ -215,6 +216,9 @@ fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
             "w_v" => lc.w_v = f,
             "w_z" => lc.w_z = f,
             "rest" => lc.rest = f,
+            "w_end" => lc.w_end = f,
+            "rest_copies" => lc.rest_copies = f as usize,
+            "rest_noise" => lc.rest_noise = f,
             "eta" => lc.eta = f,
             "r" => lc.r = f,
             "lr" => lr = f,
@@ -814,4 +818,135 @@ fn scene_episodes_follow_the_least_cost_to_go_and_restart_without_the_failed_ske
             assert_eq!(states, r.outcome.steps + 1 + r.restarts);
         }
     }
+}
+
+/// Claimed (issue 16): an experiment with a `[sweep]` runs every point (`tampkit runs` lists
+/// it as one sweep), and `tampkit report` computes every cell from the run's artifacts: the
+/// same store with one episode's outcome flipped in a copy of its eval artifact gives a Table
+/// II cell that differs by exactly one episode's share; the HTML page has its plots, and
+/// `tampkit compare` of a report with itself differs nowhere.
+#[test]
+fn a_sweep_runs_every_point_and_its_report_follows_the_artifacts() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = format!(
+        "{EVAL_EXP}\n[sweep]\neval.disturbance = [0.0, 0.03]\neval.mode = [\"skeletons\", \"scene\"]\n"
+    );
+    let (exp, store) = run_experiment(dir.path(), &text);
+    let tampkit = |store: &Path, args: &[&str]| {
+        let out = Command::new(TAMPKIT)
+            .args(args)
+            .env("TAMPKIT_STORE", store)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).to_string()
+    };
+    let runs = tampkit(&store, &["runs"]);
+    assert!(runs.contains("4 of 4 points succeeded"), "{runs}");
+    let exp_s = exp.to_str().unwrap();
+    let printed = tampkit(&store, &["report", exp_s]);
+    assert!(
+        printed.contains("Table II") && printed.contains("report:"),
+        "{printed}"
+    );
+    let report_dir = |store: &Path| {
+        let d: Vec<_> = std::fs::read_dir(store.join("report"))
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| !p.file_name().unwrap().to_string_lossy().starts_with('.'))
+            .collect();
+        assert_eq!(d.len(), 1, "{d:?}");
+        d[0].clone()
+    };
+    let rd = report_dir(&store);
+    let html = std::fs::read_to_string(rd.join("report.html")).unwrap();
+    assert!(
+        html.contains("<svg") && html.contains("Table II"),
+        "no plot or table"
+    );
+    let csv = |d: &Path| -> std::collections::BTreeMap<String, f64> {
+        std::fs::read_to_string(d.join("report.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .filter_map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                Some((format!("{}|{}|{}", f[0], f[1], f[2]), f[3].parse().ok()?))
+            })
+            .collect()
+    };
+    let before = csv(&rd);
+    let cell = "table2|full (no disturbance)|total";
+    assert!(before.contains_key(cell), "{before:?}");
+
+    // A copy of the store with the first episode of the undisturbed `skeletons` evaluation
+    // flipped, its file's hash updated in the manifest.
+    let copy = dir.path().join("copy");
+    assert!(
+        Command::new("cp")
+            .arg("-a")
+            .arg(&store)
+            .arg(&copy)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let mut flipped = None;
+    for entry in std::fs::read_dir(copy.join("eval")).unwrap().flatten() {
+        let mpath = entry.path().join("manifest.json");
+        let Ok(bytes) = std::fs::read(&mpath) else {
+            continue;
+        };
+        let mut manifest: pipeline::store::Manifest = serde_json::from_slice(&bytes).unwrap();
+        let art = pipeline::store::Artifact {
+            dir: entry.path(),
+            manifest: manifest.clone(),
+        };
+        let rows = pipeline::stage::read_table(
+            &art,
+            &schemas::episodes::schema(),
+            schemas::episodes::from_batch,
+        )
+        .unwrap();
+        if rows[0].mode != "skeletons" || rows[0].disturbance != 0.0 || flipped.is_some() {
+            continue;
+        }
+        let f = art.table_files(schemas::episodes::NAME)[0].name.clone();
+        let path = art.dir.join(&f);
+        let batch = schemas::read_batches(&path, &schemas::episodes::schema()).unwrap();
+        let mut first = schemas::episodes::from_batch(&batch[0]).unwrap();
+        first[0].success = !first[0].success;
+        let b = schemas::episodes::to_batch(&first).unwrap();
+        schemas::write_batches(&path, &schemas::episodes::schema(), &[b], 1 << 16).unwrap();
+        let (len, hash) = pipeline::store::hash_file(&path).unwrap();
+        for e in manifest.files.iter_mut().filter(|e| e.name == f) {
+            e.bytes = len;
+            e.blake3 = hash.clone();
+        }
+        std::fs::write(&mpath, serde_json::to_vec_pretty(&manifest).unwrap()).unwrap();
+        flipped = Some((first[0].success, rows.len()));
+    }
+    let (now_success, n) = flipped.expect("an undisturbed skeletons evaluation");
+    tampkit(&copy, &["report", exp_s]);
+    let after = csv(&report_dir(&copy));
+    let step = if now_success { 100.0 } else { -100.0 } / n as f64;
+    assert!(
+        (after[cell] - before[cell] - step).abs() < 1e-9,
+        "{cell}: {} then {} (one of {n} episodes flipped)",
+        before[cell],
+        after[cell]
+    );
+    let same: Vec<_> = before
+        .keys()
+        .filter(|k| !k.starts_with("table2|full (no"))
+        .filter(|k| after.get(*k) != before.get(*k))
+        .collect();
+    assert!(same.is_empty(), "other cells changed: {same:?}");
+    let cmp = tampkit(&store, &["compare", exp_s, exp_s]);
+    assert!(cmp.contains("B − A") && !cmp.contains(" *"), "{cmp}");
 }

@@ -286,6 +286,29 @@ pub struct Experiment {
     pub named_sections: Vec<String>,
     /// Where each `section.key` was set (file line or override), for messages.
     pub origins: BTreeMap<String, Origin>,
+    /// The `[sweep]` axes, in the order the file (then `--set sweep.…`) gives them.
+    pub sweep: Vec<SweepAxis>,
+}
+
+/// The section of an experiment file that lists the values of swept settings:
+/// `[sweep]` with `train.variant = ["full", "mse"]` (or `[sweep.train]` with
+/// `variant = [...]`), expanded into one experiment per point of the grid.
+pub const SWEEP: &str = "sweep";
+
+/// One axis of a sweep: `section.key` over `values`, each checked like the setting itself.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SweepAxis {
+    pub section: String,
+    pub key: String,
+    pub values: Vec<Value>,
+    pub origin: Origin,
+}
+
+impl SweepAxis {
+    /// `section.key=value` of the axis at `value`, as an override.
+    pub fn override_at(&self, i: usize) -> String {
+        format!("{}.{}={}", self.section, self.key, self.values[i])
+    }
 }
 
 impl Experiment {
@@ -344,6 +367,10 @@ impl Experiment {
         let mut exp = Self::defaults(path, specs);
         for (section, item) in doc.as_table().iter() {
             let key_span = doc.as_table().key(section).and_then(|k| k.span());
+            if section == SWEEP {
+                exp.sweep = parse_sweep(item, specs, &origin_at, key_span)?;
+                continue;
+            }
             let Some(spec) = specs.iter().find(|s| s.name == section) else {
                 return Err(ConfigError::UnknownSection {
                     origin: origin_at(key_span),
@@ -401,7 +428,27 @@ impl Experiment {
             sections,
             named_sections: Vec::new(),
             origins: BTreeMap::new(),
+            sweep: Vec::new(),
         }
+    }
+
+    /// The grid of the sweep: one list of overrides per point, the first axis varying
+    /// slowest; one empty point without a sweep.
+    pub fn sweep_points(&self) -> Vec<Vec<String>> {
+        let mut points: Vec<Vec<String>> = vec![Vec::new()];
+        for axis in &self.sweep {
+            points = points
+                .into_iter()
+                .flat_map(|p| {
+                    (0..axis.values.len()).map(move |i| {
+                        let mut q = p.clone();
+                        q.push(axis.override_at(i));
+                        q
+                    })
+                })
+                .collect();
+        }
+        points
     }
 
     /// Applies one `section.key=value` override; the value is TOML (`3`, `0.5`, `[0, 1]`,
@@ -423,6 +470,26 @@ impl Experiment {
             .trim()
             .split_once('.')
             .ok_or_else(|| bad(format!("`{path}` must be section.key")))?;
+        if section == SWEEP {
+            let (sec, k) = key
+                .split_once('.')
+                .ok_or_else(|| bad(format!("`{path}` must be sweep.section.key")))?;
+            let raw = match format!("v = {}", value.trim()).parse::<toml_edit::DocumentMut>() {
+                Ok(doc) => doc.get("v").and_then(|i| i.as_value()).map(Raw::from_toml),
+                Err(_) => None,
+            };
+            let raw = raw.ok_or_else(|| bad(format!("`{path}` takes a TOML array of values")))?;
+            let axis = sweep_axis(specs, sec, k, &raw, &origin)?;
+            match self
+                .sweep
+                .iter_mut()
+                .find(|a| a.section == axis.section && a.key == axis.key)
+            {
+                Some(a) => *a = axis,
+                None => self.sweep.push(axis),
+            }
+            return Ok(());
+        }
         let Some(spec) = specs.iter().find(|s| s.name == section) else {
             return Err(ConfigError::UnknownSection {
                 origin,
@@ -441,6 +508,9 @@ impl Experiment {
         let v = check(spec, key, &raw, &origin)?;
         self.origins.insert(format!("{section}.{key}"), origin);
         self.set(section, key, v);
+        // A setting fixed on the command line is no longer swept.
+        self.sweep
+            .retain(|a| !(a.section == section && a.key == key));
         if section != "experiment" && !self.named_sections.iter().any(|s| s == section) {
             self.named_sections.push(section.to_string());
         }
@@ -478,6 +548,90 @@ impl Experiment {
 }
 
 /// Checks one raw value against its section's spec.
+/// The `[sweep]` table: `section.key = [values]`, as dotted keys or sub-tables.
+fn parse_sweep(
+    item: &toml_edit::Item,
+    specs: &[SectionSpec<'_>],
+    origin_at: &dyn Fn(Option<std::ops::Range<usize>>) -> Origin,
+    span: Option<std::ops::Range<usize>>,
+) -> Result<Vec<SweepAxis>, ConfigError> {
+    let invalid = |origin: Origin, message: String| ConfigError::Invalid { origin, message };
+    let table = item.as_table_like().ok_or_else(|| {
+        invalid(
+            origin_at(span.clone()),
+            "`sweep` must be a table ([sweep], with section.key = [values])".into(),
+        )
+    })?;
+    let mut out = Vec::new();
+    for (section, sub) in table.iter() {
+        let sec_span = table
+            .key(section)
+            .and_then(|k| k.span())
+            .or_else(|| span.clone());
+        let sub = sub.as_table_like().ok_or_else(|| {
+            invalid(
+                origin_at(sec_span.clone()),
+                format!("sweep axis `{section}` must be section.key = [values]"),
+            )
+        })?;
+        for (key, value) in sub.iter() {
+            let origin = origin_at(
+                sub.key(key)
+                    .and_then(|k| k.span())
+                    .or_else(|| sec_span.clone()),
+            );
+            let raw = match value {
+                toml_edit::Item::Value(v) => Raw::from_toml(v),
+                _ => Raw::Other("a table"),
+            };
+            out.push(sweep_axis(specs, section, key, &raw, &origin)?);
+        }
+    }
+    Ok(out)
+}
+
+/// One axis: `raw` must be a non-empty array whose every item the setting accepts.
+fn sweep_axis(
+    specs: &[SectionSpec<'_>],
+    section: &str,
+    key: &str,
+    raw: &Raw,
+    origin: &Origin,
+) -> Result<SweepAxis, ConfigError> {
+    let Some(spec) = specs.iter().find(|s| s.name == section) else {
+        return Err(ConfigError::UnknownSection {
+            origin: origin.clone(),
+            section: section.into(),
+            allowed: specs.iter().map(|s| s.name).collect::<Vec<_>>().join(", "),
+        });
+    };
+    let Raw::Array(items) = raw else {
+        return Err(ConfigError::Invalid {
+            origin: origin.clone(),
+            message: format!(
+                "sweep axis `{section}.{key}` must be an array of values, found {}",
+                raw.describe()
+            ),
+        });
+    };
+    if items.is_empty() {
+        return Err(ConfigError::Invalid {
+            origin: origin.clone(),
+            message: format!("sweep axis `{section}.{key}` has no values"),
+        });
+    }
+    let values = items
+        .iter()
+        .map(|r| check(spec, key, r, origin))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(SweepAxis {
+        section: section.into(),
+        key: key.into(),
+        values,
+        origin: origin.clone(),
+    })
+}
+
 fn check(
     spec: &SectionSpec<'_>,
     key: &str,
@@ -659,5 +813,88 @@ mod tests {
         );
         let msg = load("", &["scenes.nope=1"]).unwrap_err().to_string();
         assert!(msg.contains("unknown key `scenes.nope`"), "{msg}");
+    }
+
+    /// Claimed (issue 16): `[sweep]` axes, as dotted keys or sub-tables, expand into their
+    /// grid with the first axis slowest, each value checked like the setting (a bad one named
+    /// with its file line); `--set sweep.…` replaces or adds an axis, and a plain `--set` of a
+    /// swept key fixes it.
+    #[test]
+    fn sweeps_expand_into_checked_points_and_overrides_reach_their_axes() {
+        let text = "[scenes]\ntrain = 3\n\n[sweep]\nscenes.train = [1, 2]\nscenes.device = [\"cpu\", \"cuda\"]\n\n[sweep.experiment]\nseed = [4]\n";
+        let e = load(text, &[]).unwrap();
+        let want: Vec<Vec<&str>> = vec![
+            vec![
+                "scenes.train=1",
+                "scenes.device=\"cpu\"",
+                "experiment.seed=4",
+            ],
+            vec![
+                "scenes.train=1",
+                "scenes.device=\"cuda\"",
+                "experiment.seed=4",
+            ],
+            vec![
+                "scenes.train=2",
+                "scenes.device=\"cpu\"",
+                "experiment.seed=4",
+            ],
+            vec![
+                "scenes.train=2",
+                "scenes.device=\"cuda\"",
+                "experiment.seed=4",
+            ],
+        ];
+        let want: Vec<Vec<String>> = want
+            .into_iter()
+            .map(|p| p.into_iter().map(String::from).collect())
+            .collect();
+        assert_eq!(e.sweep_points(), want);
+        // Each point is an ordinary experiment with its overrides.
+        let p = load(text, &["scenes.train=2", "scenes.device=\"cuda\""]).unwrap();
+        assert_eq!(p.sections["scenes"]["train"], Value::Int(2));
+        assert_eq!(p.sections["scenes"]["device"], Value::Str("cuda".into()));
+        let e = load(text, &["sweep.scenes.train=[5, 6, 7]"]).unwrap();
+        assert_eq!(e.sweep_points().len(), 6);
+        let e = load(text, &["scenes.train=9"]).unwrap();
+        assert_eq!(e.sweep_points().len(), 2);
+        assert_eq!(e.sections["scenes"]["train"], Value::Int(9));
+        assert_eq!(
+            load("", &[]).unwrap().sweep_points(),
+            vec![Vec::<String>::new()]
+        );
+        let msg = load("[sweep]\nscenes.train = [1, 700]\n", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("e.toml:2") && msg.contains("out of range"),
+            "{msg}"
+        );
+        let msg = load("[sweep]\n\nscenes.trian = [1]\n", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("e.toml:3") && msg.contains("unknown key `scenes.trian`"),
+            "{msg}"
+        );
+        let msg = load("[sweep]\nscenes.train = 4\n", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("must be an array"), "{msg}");
+        let msg = load("[sweep]\nscens.train = [4]\n", &[])
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("unknown section [scens]"), "{msg}");
+        let msg = load("", &["sweep.scenes.device=[\"tpu\"]"])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("--set sweep.scenes.device") && msg.contains("\"cpu\", \"cuda\""),
+            "{msg}"
+        );
+        let msg = load("", &["sweep.scenes.train=[]"])
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("has no values"), "{msg}");
     }
 }

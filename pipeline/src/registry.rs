@@ -36,6 +36,19 @@ pub struct RunRecord {
     pub wall_secs: Option<f64>,
     pub status: RunStatus,
     pub stages: Vec<StageReport>,
+    /// The sweep this run is a point of; None for a run of one point.
+    #[serde(default)]
+    pub sweep: Option<SweepRef>,
+}
+
+/// A run's place in a sweep: the sweep's id (the first point's run id), this point's index
+/// and overrides, and the number of points.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SweepRef {
+    pub id: String,
+    pub point: usize,
+    pub points: usize,
+    pub overrides: Vec<String>,
 }
 
 impl RunRecord {

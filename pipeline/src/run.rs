@@ -22,6 +22,8 @@ pub struct RunRequest {
     pub store: PathBuf,
     pub options: RunOptions,
     pub out: Option<PathBuf>,
+    /// Set for a point of a sweep ([`run_sweep`] fills it).
+    pub sweep: Option<registry::SweepRef>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -100,6 +102,7 @@ pub fn run(
         wall_secs: None,
         status: RunStatus::Running,
         stages: Vec::new(),
+        sweep: req.sweep.clone(),
     };
     registry::save(&store, &rec).map_err(|e| RunError::Input(e.to_string()))?;
     rec.stages = execute(&plan, &store, &req.options, cancel, progress);
@@ -131,6 +134,51 @@ pub fn run(
         ))),
         _ => Ok(rec),
     }
+}
+
+/// The points of the request's sweep, each its overrides after the request's own (one point
+/// of no extra overrides without a sweep). Every point's plan is built here, so that a bad
+/// value anywhere in the grid is refused before anything runs.
+pub fn sweep_points(registry: &Registry, req: &RunRequest) -> Result<Vec<Vec<String>>, RunError> {
+    let (exp, _) = prepare(registry, &req.experiment, &req.overrides)?;
+    let points = exp.sweep_points();
+    for p in &points {
+        let mut o = req.overrides.clone();
+        o.extend(p.iter().cloned());
+        prepare(registry, &req.experiment, &o)?;
+    }
+    Ok(points)
+}
+
+/// Runs every point of the request's sweep in turn (stages the points share run once, the
+/// later points find them cached), each recorded as its own run with its place in the sweep
+/// (`sweep-<id>`); stops at the first point that fails or is interrupted.
+pub fn run_sweep(
+    registry: &Registry,
+    req: &RunRequest,
+    progress: &dyn Progress,
+    cancel: &CancelFlag,
+) -> Result<Vec<RunRecord>, RunError> {
+    let points = sweep_points(registry, req)?;
+    if points.len() == 1 && points[0].is_empty() {
+        return run(registry, req, progress, cancel).map(|r| vec![r]);
+    }
+    let id = format!("sweep-{}", registry::new_run_id());
+    let mut out: Vec<RunRecord> = Vec::new();
+    for (i, p) in points.iter().enumerate() {
+        let mut r = req.clone();
+        r.overrides.extend(p.iter().cloned());
+        // `--out DIR`: each point's links under DIR/point-<n>/.
+        r.out = req.out.as_ref().map(|o| o.join(format!("point-{}", i + 1)));
+        r.sweep = Some(registry::SweepRef {
+            id: id.clone(),
+            point: i,
+            points: points.len(),
+            overrides: p.clone(),
+        });
+        out.push(run(registry, &r, progress, cancel)?);
+    }
+    Ok(out)
 }
 
 /// `--out DIR`: `DIR/<stage>/` holds links to the artifact's files, `DIR/run.json` the record.

@@ -1,8 +1,13 @@
 //! Reports: the paper's tables beside tampkit's numbers (DESIGN.md §10).
 //!
-//! So far this crate holds the paper's own numbers as data ([`paper`]), transcribed from
-//! paper.md §VI-B, so that every later table prints them next to ours. The report stage
-//! reads artifacts through `schemas` only and never imports a stage crate.
+//! The paper's own numbers as data ([`paper`]), transcribed from paper.md §VI-B; the tables
+//! computed from a sweep's eval artifacts beside them ([`tables`]); Markdown, CSV, HTML with
+//! SVG plots and polars frames ([`render`]); the report written content-addressed into the
+//! store ([`report`]). Artifacts are read through `schemas` only; no stage crate is imported.
+
+pub mod render;
+pub mod report;
+pub mod tables;
 
 /// A published value: mean ± std over the paper's training seeds, in percent unless noted.
 #[derive(Debug, Clone, Copy, PartialEq)]

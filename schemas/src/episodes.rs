@@ -13,7 +13,7 @@
 //! | `variant` | utf8 | the model's variant (`lgp` for the open-loop replay of LGP paths) |
 //! | `train_seed` | u32 | the training run's seed (0 for `lgp`) |
 //! | `disturbance` | f64 | std (rad) of the noise added to q before every step; 0 for none |
-//! | `mode` | utf8 | `skeletons` (every LGP-feasible skeleton, Table II), `scene` (eq. 6), `restarts` (eq. 6, restarted on failure), `open_loop` (LGP paths) |
+//! | `mode` | utf8 | `skeletons` (every LGP-feasible skeleton, Table II), `scene` (eq. 6), `restarts` (eq. 6, restarted on failure), `switching` (eq. 6 under Fig. 3's scripted disturbance), `open_loop` (LGP paths) |
 //! | `success` | bool | every action completed and the final distance below the goal radius |
 //! | `final_distance_m` | f64 | TCP or stick end to the goal at the end; NaN when the last phase was not reached |
 //! | `phases_completed` | u32 | phases of the last attempt completed |
@@ -23,6 +23,20 @@
 //! | `z` | f64 | Ω's predicted feasibility of the skeleton executed (NaN for `lgp`) |
 //! | `goal_pressed` | bool | the goal button's sensor saw something in the last phase |
 //! | `failure` | utf8 | why the last attempt failed; empty on success |
+
+//!
+//! `predictions` (its sibling): Ω's outputs on every skeleton of every evaluated scene, the
+//! feasibility classifier and ranking of Table I, beside LGP's labels.
+//!
+//! | column | type | meaning |
+//! |---|---|---|
+//! | `split`, `scene`, `skeleton`, `length` | utf8, u32, u32, u32 | which skeleton of which scene |
+//! | `lgp_feasible` | bool | LGP found it feasible |
+//! | `lgp_cost` | f64 | LGP's V₁* (+∞ when infeasible) |
+//! | `z_star` | f64 | the label z* (0 when infeasible) |
+//! | `z` | f64 | Ω's predicted z |
+//! | `v_bar` | f64 | Ω's v̄₁ (the first phase's cost-to-go offset) |
+//! | `beta` | f64 | the training run's feasibility threshold: predicted feasible when z > beta |
 
 use arrow::array::{BooleanArray, Float64Array, RecordBatch, StringArray, UInt32Array};
 use arrow::datatypes::{DataType, Field};
@@ -34,7 +48,7 @@ pub const NAME: &str = "episodes";
 pub const VERSION: u32 = 1;
 
 /// The modes of the `eval` stage, in the order of DESIGN.md §9.
-pub const MODES: [&str; 4] = ["skeletons", "scene", "restarts", "open_loop"];
+pub const MODES: [&str; 5] = ["skeletons", "scene", "restarts", "switching", "open_loop"];
 
 /// `skeleton` of an episode in which no skeleton was chosen.
 pub const NO_SKELETON: u32 = u32::MAX;
@@ -184,12 +198,88 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<EpisodeRow>> {
         .collect())
 }
 
+pub const PREDICTIONS_NAME: &str = "predictions";
+pub const PREDICTIONS_VERSION: u32 = 1;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictionRow {
+    pub split: String,
+    pub scene: u32,
+    pub skeleton: u32,
+    pub length: u32,
+    pub lgp_feasible: bool,
+    pub lgp_cost: f64,
+    pub z_star: f64,
+    pub z: f64,
+    pub v_bar: f64,
+    pub beta: f64,
+}
+
+const PRED_F64: [&str; 5] = ["lgp_cost", "z_star", "z", "v_bar", "beta"];
+
+pub fn predictions_schema() -> SchemaDef {
+    let f = |n: &str, t: DataType| Field::new(n, t, false);
+    let mut fields = vec![
+        f("split", DataType::Utf8),
+        f("scene", DataType::UInt32),
+        f("skeleton", DataType::UInt32),
+        f("length", DataType::UInt32),
+        f("lgp_feasible", DataType::Boolean),
+    ];
+    fields.extend(PRED_F64.iter().map(|n| f(n, DataType::Float64)));
+    SchemaDef::new(PREDICTIONS_NAME, PREDICTIONS_VERSION, fields)
+}
+
+pub fn predictions_to_batch(rows: &[PredictionRow]) -> Result<RecordBatch> {
+    let c = Cols(rows);
+    build(
+        &predictions_schema(),
+        vec![
+            c.str(|r| &r.split),
+            c.u32(|r| r.scene),
+            c.u32(|r| r.skeleton),
+            c.u32(|r| r.length),
+            c.bool(|r| r.lgp_feasible),
+            c.f64(|r| r.lgp_cost),
+            c.f64(|r| r.z_star),
+            c.f64(|r| r.z),
+            c.f64(|r| r.v_bar),
+            c.f64(|r| r.beta),
+        ],
+    )
+}
+
+pub fn predictions_from_batch(batch: &RecordBatch) -> Result<Vec<PredictionRow>> {
+    let c = Columns::new(batch, PREDICTIONS_NAME);
+    let split = c.str("split")?;
+    let us: Vec<&UInt32Array> = ["scene", "skeleton", "length"]
+        .iter()
+        .map(|n| c.u32(n))
+        .collect::<Result<_>>()?;
+    let fs: Vec<&Float64Array> = PRED_F64.iter().map(|n| c.f64(n)).collect::<Result<_>>()?;
+    let feasible = c.bool("lgp_feasible")?;
+    Ok((0..batch.num_rows())
+        .map(|i| PredictionRow {
+            split: split.value(i).to_string(),
+            scene: us[0].value(i),
+            skeleton: us[1].value(i),
+            length: us[2].value(i),
+            lgp_feasible: feasible.value(i),
+            lgp_cost: fs[0].value(i),
+            z_star: fs[1].value(i),
+            z: fs[2].value(i),
+            v_bar: fs[3].value(i),
+            beta: fs[4].value(i),
+        })
+        .collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// Claimed: an episode row survives its Arrow batch (NaN distance included), and a batch
-    /// of another table is refused by this schema.
+    /// Claimed: an episode row and a prediction row survive their Arrow batches (NaN distance
+    /// and an infinite cost included), and each schema refuses a batch of another table.
     #[test]
     fn episodes_round_trip() {
         let row = EpisodeRow {
@@ -224,5 +314,20 @@ mod tests {
         assert_eq!(clean(&back[0]), clean(&row));
         let other = crate::training::times_to_batch(&[]).unwrap();
         assert!(schema().check("e", &other.schema()).is_err());
+        let p = PredictionRow {
+            split: "test".into(),
+            scene: 1,
+            skeleton: 3,
+            length: 2,
+            lgp_feasible: false,
+            lgp_cost: f64::INFINITY,
+            z_star: 0.0,
+            z: 0.125,
+            v_bar: 0.5,
+            beta: 0.25,
+        };
+        let pb = predictions_to_batch(std::slice::from_ref(&p)).unwrap();
+        assert_eq!(predictions_from_batch(&pb).unwrap(), vec![p]);
+        assert!(predictions_schema().check("p", &b.schema()).is_err());
     }
 }

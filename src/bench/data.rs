@@ -24,6 +24,7 @@ pub(super) fn run(exp: ExpArgs, jobs: usize, keep: bool) -> u8 {
             project_version: project_version().to_string(),
         },
         out: None,
+        sweep: None,
     };
     let progress = pipeline::progress::for_stderr();
     let result = pipeline::run::run(&registry, &req, progress.as_ref(), &CancelFlag::default());

@@ -50,6 +50,59 @@ pub struct ExecConfig {
     pub restarts: usize,
     /// Keep every state of every episode ([`EpisodeResult::trace`]).
     pub trace: bool,
+    /// A scripted disturbance over the first steps of each attempt (Fig. 3).
+    pub script: Option<Script>,
+}
+
+/// The switching scenario of paper Fig. 3: for the first `steps` steps of an attempt one arm
+/// is held where it is and the other is pulled towards the stick, whatever the controller
+/// commands.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Script {
+    pub steps: usize,
+    pub frozen: world::Arm,
+    pub pulled: world::Arm,
+    /// How far the pulled arm's TCP moves towards the stick's centre per step (m).
+    pub pull_m: f64,
+}
+
+impl Script {
+    /// Fig. 3's: the right arm held, the left pulled 2 cm a step, for 20 steps.
+    pub fn fig3() -> Self {
+        Self {
+            steps: 20,
+            frozen: world::Arm::Right,
+            pulled: world::Arm::Left,
+            pull_m: 0.02,
+        }
+    }
+
+    /// `next` overridden for the arm held at `q` and the arm pulled from `q` towards `target`:
+    /// the pulled arm's joints move by the damped least-squares step of its TCP Jacobian.
+    fn apply(&self, q: &[f64; DOF], next: &mut [f64; DOF], target: &nalgebra::Vector3<f64>) {
+        let fr = 7 * self.frozen as usize;
+        next[fr..fr + 7].copy_from_slice(&q[fr..fr + 7]);
+        let robot = world::fk(q);
+        let jac = world::kinematics::all_jacobians(&robot);
+        let arm = self.pulled as usize;
+        let tcp = robot.arm(self.pulled).tcp().pos;
+        let to = target - tcp;
+        let step = if to.norm() > self.pull_m {
+            to * (self.pull_m / to.norm())
+        } else {
+            to
+        };
+        let mut jm = nalgebra::SMatrix::<f64, 3, 7>::zeros();
+        for c in 0..7 {
+            jm.set_column(c, &jac.pos[arm][7][c]);
+        }
+        let jjt = jm * jm.transpose() + nalgebra::Matrix3::identity() * 1e-4;
+        let dq = jm.transpose() * jjt.try_inverse().expect("a damped 3 × 3 inverse") * step;
+        let off = 7 * arm;
+        for c in 0..7 {
+            next[off + c] = q[off + c] + dq[c];
+        }
+    }
 }
 
 impl Default for ExecConfig {
@@ -62,6 +115,7 @@ impl Default for ExecConfig {
             seed: 0,
             restarts: 0,
             trace: false,
+            script: None,
         }
     }
 }
@@ -294,6 +348,15 @@ pub fn execute(
                     largest.max(d.abs())
                 };
                 next[j] = (q[j] + d).clamp(lo[j], hi[j]);
+            }
+            if let Some(sc) = &cfg.script
+                && r.ep.world.steps() < sc.steps
+            {
+                let at = r.ep.world.stick_pose().pos;
+                sc.apply(r.ep.q(), &mut next, &at);
+                for j in 0..DOF {
+                    next[j] = next[j].clamp(lo[j], hi[j]);
+                }
             }
             r.ep.step(&next).expect("a recording");
             r.in_phase += 1;

@@ -174,6 +174,8 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         (tcfg.variant.clone(), tcfg.seed)
     };
     let ctx_progress = |n: u64, note: &str| ctx.progress(n, note);
+    // Ω's outputs on every skeleton (learnt modes only).
+    let mut predictions: Vec<schemas::episodes::PredictionRow> = Vec::new();
     let results: Vec<(Meta, Outcome, Vec<TraceStep>)> = if open_loop {
         replay_all(ctx, &cfg, &examples, &worlds, sim_cfg, &crit)?
     } else {
@@ -226,6 +228,21 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
             for (&i, p) in idx.iter().zip(pred.plan(&images, &ids)) {
                 plans[i] = Some(p);
             }
+        }
+        for (e, p) in examples.iter().zip(&plans) {
+            let p = p.as_ref().expect("a plan per example");
+            predictions.push(schemas::episodes::PredictionRow {
+                split: e.split.clone(),
+                scene: e.scene,
+                skeleton: e.skeleton,
+                length: e.actions.len() as u32,
+                lgp_feasible: e.feasible,
+                lgp_cost: e.v1_star,
+                z_star: e.z_star,
+                z: p.z,
+                v_bar: p.v_bar[0],
+                beta: tcfg.beta,
+            });
         }
         ctx.cancel.check()?;
         // The episodes: one per LGP-feasible skeleton, or one per scene over the skeletons
@@ -291,6 +308,7 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
                 0
             },
             trace: cfg.mcap,
+            script: (cfg.mode == "switching").then(crate::Script::fig3),
         };
         ctx_progress(0, &format!("{} episodes", specs.len()));
         let out = crate::execute(&pred, &specs, &exec, sim_cfg, &crit);
@@ -379,7 +397,14 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         log.finish().map_err(fail)?;
     }
     let batch = schemas::episodes::to_batch(&rows).map_err(fail)?;
-    ctx.write_table(&schemas::episodes::schema(), batch)
+    if predictions.is_empty() {
+        return ctx.write_table(&schemas::episodes::schema(), batch);
+    }
+    let pb = schemas::episodes::predictions_to_batch(&predictions).map_err(fail)?;
+    ctx.write_tables(&[
+        (&schemas::episodes::schema(), &batch),
+        (&schemas::episodes::predictions_schema(), &pb),
+    ])
 }
 
 /// The id of an episode: `<split>-<scene>-sk<skeleton>`, or `<split>-<scene>` at scene level.

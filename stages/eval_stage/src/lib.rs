@@ -16,7 +16,8 @@ use serde_json::json;
 
 pub const NAME: &str = "eval";
 /// Code version of the stage (bump when the same settings give other episodes).
-pub const VERSION: u32 = 1;
+/// 2: a `predictions` table beside the episodes.
+pub const VERSION: u32 = 2;
 pub use schemas::episodes::MODES;
 pub const SPLITS: [&str; 3] = ["train", "val", "test"];
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
@@ -74,7 +75,7 @@ pub fn params() -> Vec<ParamSpec> {
             "mode",
             &MODES,
             "skeletons",
-            "skeletons: every LGP-feasible skeleton of every scene (Table II); scene: the skeleton chosen by eq. 6 among those predicted feasible, re-chosen every step; restarts: scene, restarted from the initial configuration after a failure (the failed skeleton left out); open_loop: the LGP paths replayed (the simulator's check)",
+            "skeletons: every LGP-feasible skeleton of every scene (Table II); scene: the skeleton chosen by eq. 6 among those predicted feasible, re-chosen every step; restarts: scene, restarted from the initial configuration after a failure (the failed skeleton left out); switching: scene under Fig. 3's scripted disturbance (right arm held, left arm pulled towards the stick for the first 20 steps); open_loop: the LGP paths replayed (the simulator's check)",
         ),
         ParamSpec::float(
             "disturbance",

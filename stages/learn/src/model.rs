@@ -99,6 +99,16 @@ pub struct LossConfig {
     /// One row per completed phase, in the identity metric (see `Inputs::new`); 0 leaves them
     /// out.
     pub rest: f64,
+    /// Weight of E_{c_k} at the rest rows (the states where a trajectory completed phase k):
+    /// the phase's energy is zero where the phase ends, so that the controller's descent on E
+    /// has its minimum there (paper §IV-B: E is the phase's cost-to-go, v̄_k the rest).
+    /// Unlike L_v along the path, it fixes E's value at one point and not its slope.
+    pub w_end: f64,
+    /// Noisy copies of each rest row: at q_end + ε (ε ~ N(0, `rest_noise`²) per joint) the
+    /// phase's controller steps back, Δq = −ε, so that q_end is an attractor of the phase's
+    /// field and not only a point where it vanishes. 0 copies leaves the rest rows as they are.
+    pub rest_copies: usize,
+    pub rest_noise: f64,
 }
 
 impl Default for LossConfig {
@@ -111,6 +121,9 @@ impl Default for LossConfig {
             w_v: 0.001,
             v_delta: 0.1,
             rest: 1.0,
+            w_end: 0.0,
+            rest_copies: 0,
+            rest_noise: 0.03,
         }
     }
 }
@@ -131,6 +144,8 @@ pub struct Losses {
     pub dq: Tensor,
     pub z: Tensor,
     pub v: Tensor,
+    /// Σ E_{c_k} over the rest rows per trajectory ([`LossConfig::w_end`]).
+    pub end: Tensor,
     /// Ω's z per skeleton (B), for the feasibility accuracy.
     pub z_pred: Tensor,
 }
@@ -174,8 +189,8 @@ impl Model {
         let (om, c) = self.parameters(x);
         let l_z = (&om.z - &x.z_star).square().mean(om.z.kind());
         let zero = || Tensor::zeros([], (om.z.kind(), om.z.device()));
-        let (l_dq, l_v) = if x.n_traj == 0 {
-            (zero(), zero())
+        let (l_dq, l_v, l_end) = if x.n_traj == 0 {
+            (zero(), zero(), zero())
         } else {
             let c_t = c.index_select(0, &x.trans_c);
             let (psi, j) = self
@@ -195,14 +210,22 @@ impl Model {
             let e_next = energy(&self.energy.forward(&x.phi_next, &c_t));
             let v_bar = om.v_bar.index_select(0, &x.trans_v_bar);
             let l_v = (huber(&(v_bar + e_next - &x.v), lc.v_delta) * &x.v_weight).sum(d.kind()) / n;
-            (l_dq, l_v)
+            let rest = x.rows - x.transitions;
+            let l_end = if rest > 0 {
+                let e_rest = energy(&psi.narrow(0, x.transitions, rest));
+                (e_rest * x.weight.narrow(0, x.transitions, rest)).sum(d.kind()) / n
+            } else {
+                zero()
+            };
+            (l_dq, l_v, l_end)
         };
-        let total = &l_dq + &l_z * lc.w_z + &l_v * lc.w_v;
+        let total = &l_dq + &l_z * lc.w_z + &l_v * lc.w_v + &l_end * lc.w_end;
         Losses {
             total,
             dq: l_dq,
             z: l_z,
             v: l_v,
+            end: l_end,
             z_pred: om.z,
         }
     }
@@ -411,21 +434,34 @@ impl Inputs {
         }
         let mut v_weight = weight.clone();
         let mut dq_rows = b.dq.clone();
-        for &(t, c_row, v_row, _) in &rest {
-            let q = q_after(t);
-            let (f, jac) = features_row_major(&q);
-            phi_prev.extend(f.map(|v| v as f32));
-            dphi_prev.extend(jac.map(|v| v as f32));
-            phi_next.extend(f.map(|v| v as f32));
-            trans_c.push(c_row);
-            trans_v_bar.push(v_row);
-            dq_rows.extend([0.0f32; DOF]);
-            weight.push(weight[t] * lc.rest as f32);
-            v_weight.push(0.0);
+        let rest_rows = rest.len() * (1 + lc.rest_copies);
+        for (r, &(t, c_row, v_row, _)) in rest.iter().enumerate() {
+            let mut rng =
+                world::rng::SplitMix64::new(0x5EED ^ (r as u64).wrapping_mul(0x9E37_79B9));
+            for copy in 0..=lc.rest_copies {
+                let mut q = q_after(t);
+                let mut back = [0.0f32; DOF];
+                if copy > 0 {
+                    for j in 0..DOF {
+                        let e = lc.rest_noise * rng.gaussian();
+                        q[j] += e;
+                        back[j] = -e as f32;
+                    }
+                }
+                let (f, jac) = features_row_major(&q);
+                phi_prev.extend(f.map(|v| v as f32));
+                dphi_prev.extend(jac.map(|v| v as f32));
+                phi_next.extend(f.map(|v| v as f32));
+                trans_c.push(c_row);
+                trans_v_bar.push(v_row);
+                dq_rows.extend(back);
+                weight.push(weight[t] * lc.rest as f32);
+                v_weight.push(0.0);
+            }
         }
         let mut v_rows = b.v.clone();
-        v_rows.extend(std::iter::repeat_n(0.0f32, rest.len()));
-        let rows = (n + rest.len()) as i64;
+        v_rows.extend(std::iter::repeat_n(0.0f32, rest_rows));
+        let rows = (n + rest_rows) as i64;
         let ni = n as i64;
         let h = tch::no_grad(|| {
             let a = f32s(&b.hess_cost, &[ni, DOF as i64, DOF as i64]);
@@ -458,7 +494,7 @@ impl Inputs {
             // The rest rows in the identity metric: the stored H of the phase's last step
             // weighs the directions along the path, where the cost is flat, by γ only, which
             // would let a controller that does not stop cost almost nothing.
-            let rest_h = eye.unsqueeze(0).repeat([rest.len() as i64, 1, 1]);
+            let rest_h = eye.unsqueeze(0).repeat([rest_rows as i64, 1, 1]);
             Tensor::cat(
                 &[scaled(&a) + scaled(&bh) * lc.eta + &eye * lc.gamma, rest_h],
                 0,

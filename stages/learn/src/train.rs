@@ -108,6 +108,8 @@ pub fn loss_config(c: &TrainConfig) -> LossConfig {
         w_v: c.w_v,
         v_delta: c.v_delta,
         rest: c.rest,
+        w_end: 0.0,
+        ..LossConfig::default()
     }
 }
 
