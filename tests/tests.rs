@@ -1430,3 +1430,80 @@ fn lgp_paths_replay_in_physics_and_fail_when_the_stick_is_elsewhere() {
         "{grasping} grasping, {touching} touching paths"
     );
 }
+
+/// Claimed (issue 17): runs started at the same moment on one store — four of the same
+/// experiment and one with another `--set` that shares its upstream stage — all succeed,
+/// their artifacts are byte-identical to a lone run's, every shard is computed by exactly
+/// one of them (the others wait and find it cached), and nothing is left in a staging area.
+#[test]
+fn concurrent_runs_on_one_store_compute_each_shard_once() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment("small.toml", SMALL);
+    let lone = sb.path("lone");
+    ok(sb.tampkit_in(&lone, &["run", exp.to_str().unwrap()]));
+    let store = sb.store();
+    let mut children: Vec<std::process::Child> = (0..4)
+        .map(|_| spawn_slow_run(&store, &exp, "2", "30"))
+        .collect();
+    children.push(
+        Command::new(TAMPKIT)
+            .args([
+                "run",
+                exp.to_str().unwrap(),
+                "-j",
+                "2",
+                "--set",
+                "skeletons.max_length=2",
+            ])
+            .env("TAMPKIT_STORE", &store)
+            .env("TAMPKIT_TEST_SHARD_DELAY_MS", "30")
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    for c in children {
+        let out = c.wait_with_output().unwrap();
+        assert!(
+            out.status.success(),
+            "a concurrent run failed: {}",
+            text(&out)
+        );
+    }
+    for stage in ["scenes", "skeletons"] {
+        let alone = artifact_dirs(&lone, stage);
+        assert_eq!(alone.len(), 1);
+        let key = alone[0].file_name().unwrap().to_owned();
+        let shared = store.join(stage).join(&key);
+        assert_eq!(
+            data_files(&shared),
+            data_files(&alone[0]),
+            "{stage}: the concurrent runs' artifact differs from a lone run's"
+        );
+        assert!(
+            hidden_entries(&store.join(stage))
+                .iter()
+                .all(|e| e.starts_with(".lock-")),
+            "{stage}: {:?}",
+            hidden_entries(&store.join(stage))
+        );
+    }
+    // Every shard of every artifact was computed by one run.
+    let mut shards_run: BTreeMap<(String, String), (usize, usize)> = BTreeMap::new();
+    for rec in pipeline::registry::list(&pipeline::store::Store::at(&store)) {
+        for s in &rec.stages {
+            let e = shards_run
+                .entry((s.stage.clone(), s.key.clone()))
+                .or_default();
+            e.0 += s.shards_run;
+            e.1 = e.1.max(s.shards_total);
+        }
+    }
+    assert_eq!(shards_run.len(), 3, "{shards_run:?}");
+    for ((stage, key), (run, total)) in &shards_run {
+        assert_eq!(
+            run, total,
+            "{stage} {key}: {run} shards computed for {total}"
+        );
+    }
+}

@@ -71,6 +71,8 @@ enum State {
 }
 
 struct Active {
+    /// Held until the stage is finished (see [`crate::store::StageLock`]).
+    _lock: crate::store::StageLock,
     staging: Staging,
     order: Vec<String>,
     outstanding: usize,
@@ -325,6 +327,17 @@ fn activate(
     report: &mut StageReport,
 ) -> (State, Vec<ShardSpec>) {
     let name = p.name();
+    // Another run computing this artifact (same stage, same key) finishes first; then it is
+    // cached here, or its committed shards are resumed.
+    let lock = match store.lock(name, &p.key, &|holder| {
+        progress.message(&format!(
+            "{name} ({}): waiting for the run that is computing it ({holder})",
+            p.key
+        ))
+    }) {
+        Ok(l) => l,
+        Err(e) => return (fail(report, e.to_string()), Vec::new()),
+    };
     store.sweep_trash(name);
     if !forced {
         match store.lookup(name, &p.key, p.stage.version()) {
@@ -383,6 +396,7 @@ fn activate(
     let outstanding = shards.len() - resumed.len();
     let order: Vec<String> = shards.iter().map(|s| s.id.clone()).collect();
     let active = Active {
+        _lock: lock,
         staging,
         order,
         outstanding,

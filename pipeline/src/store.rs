@@ -329,7 +329,10 @@ impl Store {
             .stage_dir(stage)
             .join(format!(".trash-{key}-{}", std::process::id()));
         fs::rename(&dir, &trash).map_err(io_err(&dir))?;
-        fs::remove_dir_all(&trash).map_err(io_err(&trash))
+        match fs::remove_dir_all(&trash) {
+            Err(e) if e.kind() != io::ErrorKind::NotFound => Err(io_err(&trash)(e)),
+            _ => Ok(()),
+        }
     }
 
     /// All complete manifests of a stage (for `status` reasons), newest first.
@@ -353,10 +356,66 @@ impl Store {
             .flatten()
             .flatten()
         {
-            if e.file_name().to_string_lossy().starts_with(".trash-") {
+            let name = e.file_name().to_string_lossy().to_string();
+            // `.trash-<key>-<pid>`: a live process is still removing its own.
+            let alive = name
+                .rsplit('-')
+                .next()
+                .and_then(|p| p.parse::<u32>().ok())
+                .is_some_and(|p| {
+                    p != std::process::id() && Path::new(&format!("/proc/{p}")).exists()
+                });
+            if name.starts_with(".trash-") && !alive {
                 let _ = fs::remove_dir_all(e.path());
             }
         }
+    }
+}
+
+/// The exclusive right to compute one artifact (stage and key) in this store: an advisory
+/// lock (`flock`, which Linux's NFS client maps onto the server's byte-range locks) on
+/// `<store>/<stage>/.lock-<key>`, held from the cache lookup until the artifact is committed
+/// or the stage has failed. The kernel releases it when its process dies, however it dies,
+/// so a dead run's lock never blocks the next one; the file only says who holds it.
+#[derive(Debug)]
+pub struct StageLock {
+    _file: fs::File,
+}
+
+impl Store {
+    /// The lock of (`stage`, `key`), waiting for a run that holds it; `waiting` is told who
+    /// that is before the wait.
+    pub fn lock(&self, stage: &str, key: &str, waiting: &dyn Fn(&str)) -> Result<StageLock> {
+        let dir = self.stage_dir(stage);
+        fs::create_dir_all(&dir).map_err(io_err(&dir))?;
+        let path = dir.join(format!(".lock-{key}"));
+        let mut file = fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io_err(&path))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(fs::TryLockError::WouldBlock) => {
+                let mut holder = String::new();
+                let _ = file.read_to_string(&mut holder);
+                waiting(holder.trim());
+                file.lock().map_err(io_err(&path))?;
+            }
+            Err(fs::TryLockError::Error(e)) => return Err(io_err(&path)(e)),
+        }
+        let host = fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+        let me = format!(
+            "pid {} on {} since {}",
+            std::process::id(),
+            host.trim(),
+            utc_now()
+        );
+        file.set_len(0).map_err(io_err(&path))?;
+        file.write_all(me.as_bytes()).map_err(io_err(&path))?;
+        Ok(StageLock { _file: file })
     }
 }
 

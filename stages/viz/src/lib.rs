@@ -25,6 +25,122 @@ pub enum VizError {
     Rerun { path: String, message: String },
 }
 
+/// A blueprint id as the viewer's entity paths spell it (8-4-4-4-12 hex digits).
+fn uuid_text(b: &[u8; 16]) -> String {
+    let h: String = b.iter().map(|x| format!("{x:02x}")).collect();
+    format!(
+        "{}-{}-{}-{}-{}",
+        &h[..8],
+        &h[8..12],
+        &h[12..16],
+        &h[16..20],
+        &h[20..]
+    )
+}
+
+/// The layout every recording opens with (sent first into its file): the 3D view of `world`
+/// large on the left, seen from where the scene's camera stands, looking where it looks; on
+/// the right the plots above the text documents; the blueprint and selection panels folded
+/// away (a click opens them). The ids are fixed, so the same recording
+/// gets the same blueprint.
+fn send_blueprint(rec: &RecordingStream, app_id: &'static str) -> rerun::RecordingStreamResult<()> {
+    use rerun::blueprint::components as bpc;
+    use rerun::external::re_sdk_types::blueprint::archetypes as bpa;
+    let id = |n: u8| {
+        [
+            0x7a, 0x6b, 0x70, 0x74, 0, 0, 0x40, 0, 0x80, 0, 0, 0, 0, 0, 0, n,
+        ]
+    };
+    let (v3d, plots, text, column, root) = (id(1), id(2), id(3), id(4), id(5));
+    let (bp, storage) = RecordingStreamBuilder::new(app_id)
+        .recording_id(format!("{app_id}-blueprint"))
+        .blueprint()
+        .memory()?;
+    // The viewer tells blueprint data by this timeline.
+    bp.set_time_sequence("blueprint", 0);
+    let camera = world::render::Camera::new(1, 1);
+    let target = camera.pos + camera.rot.column(2) * 1.2;
+    bp.log(
+        format!("view/{}", uuid_text(&v3d)),
+        &bpa::ViewBlueprint::new("3D")
+            .with_display_name("world")
+            .with_space_origin("/world"),
+    )?;
+    bp.log(
+        format!("view/{}/ViewContents", uuid_text(&v3d)),
+        &bpa::ViewContents::new(["$origin/**"]),
+    )?;
+    bp.log(
+        format!("view/{}/EyeControls3D", uuid_text(&v3d)),
+        &bpa::EyeControls3D::new()
+            .with_kind(bpc::Eye3DKind::Orbital)
+            .with_position(to_f32(&camera.pos))
+            .with_look_target(to_f32(&target))
+            .with_eye_up([0.0f32, 0.0, 1.0]),
+    )?;
+    bp.log(
+        format!("view/{}", uuid_text(&plots)),
+        &bpa::ViewBlueprint::new("TimeSeries")
+            .with_display_name("plots")
+            .with_space_origin("/plots"),
+    )?;
+    bp.log(
+        format!("view/{}/ViewContents", uuid_text(&plots)),
+        &bpa::ViewContents::new(["$origin/**"]),
+    )?;
+    bp.log(
+        format!("view/{}", uuid_text(&text)),
+        &bpa::ViewBlueprint::new("TextDocument")
+            .with_display_name("text")
+            .with_space_origin("/"),
+    )?;
+    bp.log(
+        format!("view/{}/ViewContents", uuid_text(&text)),
+        &bpa::ViewContents::new(["+ /summary", "+ /outcome", "+ /solution", "+ /rollout"]),
+    )?;
+    bp.log(
+        format!("container/{}", uuid_text(&column)),
+        &bpa::ContainerBlueprint::new(bpc::ContainerKind::Vertical)
+            .with_contents([
+                format!("view/{}", uuid_text(&plots)),
+                format!("view/{}", uuid_text(&text)),
+            ])
+            .with_row_shares([2.0f32, 1.0]),
+    )?;
+    bp.log(
+        format!("container/{}", uuid_text(&root)),
+        &bpa::ContainerBlueprint::new(bpc::ContainerKind::Horizontal)
+            .with_contents([
+                format!("view/{}", uuid_text(&v3d)),
+                format!("container/{}", uuid_text(&column)),
+            ])
+            .with_col_shares([3.0f32, 1.0]),
+    )?;
+    bp.log(
+        "viewport",
+        &bpa::ViewportBlueprint::new()
+            .with_root_container(bpc::RootContainer(rerun::datatypes::Uuid { bytes: root }))
+            .with_auto_layout(bpc::AutoLayout(true.into()))
+            .with_auto_views(bpc::AutoViews(false.into())),
+    )?;
+    for panel in ["blueprint_panel", "selection_panel"] {
+        bp.log(
+            panel,
+            &bpa::PanelBlueprint::new().with_state(bpc::PanelState::Collapsed),
+        )?;
+    }
+    let msgs = storage.take();
+    if let Some(first) = msgs.first() {
+        let cmd = rerun::external::re_log_types::BlueprintActivationCommand {
+            blueprint_id: first.store_id().clone(),
+            make_active: true,
+            make_default: true,
+        };
+        rec.send_blueprint(msgs, cmd);
+    }
+    Ok(())
+}
+
 /// A recording being written to an `.rrd` file.
 pub struct Recording {
     pub stream: RecordingStream,
@@ -37,13 +153,15 @@ impl Recording {
     /// the same shard are the same recording to the viewer.
     pub fn create(app_id: &'static str, recording_id: &str, path: &Path) -> Result<Self, VizError> {
         let p = path.display().to_string();
+        let err = |e: &dyn std::fmt::Display| VizError::Rerun {
+            path: p.clone(),
+            message: e.to_string(),
+        };
         let stream = RecordingStreamBuilder::new(app_id)
             .recording_id(recording_id.to_string())
             .save(path)
-            .map_err(|e| VizError::Rerun {
-                path: p.clone(),
-                message: e.to_string(),
-            })?;
+            .map_err(|e| err(&e))?;
+        send_blueprint(&stream, app_id).map_err(|e| err(&e))?;
         Ok(Self { stream, path: p })
     }
 
