@@ -17,7 +17,7 @@ MCAP_STAMP := $(VENV)/.mcap-$(MCAP_VERSION)
 export PATH := $(VENV)/bin:$(PATH)
 CARGO ?= cargo
 
-.PHONY: demo test build lint venv bench clean-store
+.PHONY: demo test build lint venv bench clean-store slurm
 
 demo: build
 	./target/debug/tampkit run experiments/smoke.toml
@@ -26,7 +26,7 @@ demo: build
 	@echo "runs:    ./target/debug/tampkit runs   (the sweep's points, their artifacts in .tampkit/)"
 	@echo "again:   ./target/debug/tampkit run experiments/smoke.toml   (everything cached)"
 
-test: build
+test: build slurm
 	$(CARGO) test --workspace --no-fail-fast 2>&1 | tee target/test.log; exit $${PIPESTATUS[0]}
 
 # What CI checks beyond the tests: the dependency rule of ARCHITECTURE.md, formatting, and
@@ -63,6 +63,16 @@ $(SAFETENSORS_STAMP): | $(VENV)/bin/python3
 $(MCAP_STAMP): | $(VENV)/bin/python3
 	$(VENV)/bin/pip install --quiet --disable-pip-version-check mcap==$(MCAP_VERSION)
 	touch $@
+
+# The Slurm test starts its own one-node cluster (scripts/slurm_cluster.sh) from Debian 12's
+# packages; installed here when missing (about 12 s).
+SLURM_PACKAGES := munge slurmctld slurmd slurm-client
+slurm:
+	@if ! command -v munged > /dev/null || ! command -v slurmctld > /dev/null || ! command -v slurmd > /dev/null || ! command -v sbatch > /dev/null; then \
+		SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+		DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q $(SLURM_PACKAGES) || \
+		{ $$SUDO apt-get update -q && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -q $(SLURM_PACKAGES); }; \
+	fi
 
 # Medians of a cached `tampkit run` (process start to exit) and other benchmarks.
 bench: build

@@ -60,6 +60,16 @@ enum Command {
         /// Only say what would run (same as `tampkit status`).
         #[arg(long)]
         dry_run: bool,
+        /// Where shards run: here (`local`), or each as a Slurm job of `tampkit-worker
+        /// shard` (`slurm`: the store must be on a path every node mounts the same way).
+        #[arg(long, default_value = "local", value_parser = ["local", "slurm"])]
+        backend: String,
+        /// Slurm partition (the cluster's default if not given).
+        #[arg(long)]
+        partition: Option<String>,
+        /// More `sbatch` options, one per flag: --slurm-opt=--time=30 --slurm-opt=--mem=8G.
+        #[arg(long = "slurm-opt", value_name = "OPT", allow_hyphen_values = true)]
+        slurm_opt: Vec<String>,
     },
     /// Say for each stage: cached, stale (and why) or missing. Runs nothing.
     Status {
@@ -144,11 +154,26 @@ fn main() -> ExitCode {
             isolate,
             out,
             dry_run,
+            backend,
+            partition,
+            slurm_opt,
         } => {
+            let slurm = (backend == "slurm").then_some(pipeline::slurm::SlurmOptions {
+                partition,
+                extra: slurm_opt,
+            });
             if dry_run {
                 status(&exp, &store_root)
             } else {
-                run_cmd(exp, &store_root, jobs_or_cores(jobs), force, isolate, out)
+                run_cmd(
+                    exp,
+                    &store_root,
+                    jobs_or_cores(jobs),
+                    force,
+                    isolate,
+                    out,
+                    slurm,
+                )
             }
         }
         Command::Status { exp } => status(&exp, &store_root),
@@ -182,6 +207,7 @@ fn run_cmd(
     force: Vec<String>,
     isolate: Vec<String>,
     out: Option<PathBuf>,
+    slurm: Option<pipeline::slurm::SlurmOptions>,
 ) -> u8 {
     let registry = catalog::registry();
     let cancel = CancelFlag::default();
@@ -206,6 +232,7 @@ fn run_cmd(
             isolate,
             worker_exe: None,
             project_version: project_version().to_string(),
+            slurm,
         },
         out: out.clone(),
         sweep: None,
@@ -276,10 +303,26 @@ fn status_of(
     shown: &mut std::collections::BTreeSet<(String, String)>,
     sweep: bool,
 ) {
+    // With a Slurm cluster configured (SLURM_CONF), the queue's jobs of each stage.
+    let slurm = std::env::var_os("SLURM_CONF").is_some();
     for s in pipeline::plan::status(plan, &Store::at(store)) {
         if !shown.insert((s.name.to_string(), s.key.clone())) {
             println!("  {:<10} {:<22} (shared, above)", s.name, s.key);
             continue;
+        }
+        if slurm {
+            match pipeline::slurm::queued(&s.name, &s.key) {
+                Ok(jobs) if !jobs.is_empty() => {
+                    let mut by: std::collections::BTreeMap<&str, usize> = Default::default();
+                    for (_, st) in &jobs {
+                        *by.entry(st.as_str()).or_default() += 1;
+                    }
+                    let text: Vec<String> = by.iter().map(|(k, n)| format!("{n} {k}")).collect();
+                    println!("{:<10} {:<22} slurm: {}", s.name, s.key, text.join(", "));
+                }
+                Ok(_) => {}
+                Err(e) => println!("{:<10} {:<22} slurm: {e}", s.name, s.key),
+            }
         }
         let pad = if sweep { "  " } else { "" };
         print!("{pad}");

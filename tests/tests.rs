@@ -1507,3 +1507,146 @@ fn concurrent_runs_on_one_store_compute_each_shard_once() {
         );
     }
 }
+
+/// A one-node Slurm cluster under a temporary directory (`scripts/slurm_cluster.sh`),
+/// stopped when dropped.
+struct Cluster {
+    dir: tempfile::TempDir,
+}
+
+impl Cluster {
+    fn start() -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/slurm_cluster.sh");
+        let out = Command::new(&script)
+            .arg("start")
+            .arg(dir.path())
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "the test cluster did not start (munge, slurmctld, slurmd, slurm-client installed? `make test` installs them): {}",
+            text(&out)
+        );
+        Cluster { dir }
+    }
+    fn conf(&self) -> PathBuf {
+        self.dir.path().join("slurm.conf")
+    }
+    fn client(&self, args: &[&str]) -> String {
+        let out = Command::new(args[0])
+            .args(&args[1..])
+            .env("SLURM_CONF", self.conf())
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&out.stdout).to_string()
+    }
+}
+
+impl Drop for Cluster {
+    fn drop(&mut self) {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/slurm_cluster.sh");
+        let _ = Command::new(&script)
+            .arg("stop")
+            .arg(self.dir.path())
+            .output();
+    }
+}
+
+/// The data stages of a small experiment (scenes, skeletons up to K = 2, lgp, one noisy
+/// rollout each), the smoke experiment's data half at a quarter of its size.
+const DATA: &str = "[experiment]\nseed = 2\n\n[scenes]\ntrain = 4\nval = 2\ntest = 2\nshard_size = 2\n\n[skeletons]\nmax_length = 2\n\n[lgp]\nrecord = 0\n\n[mpc]\nrollouts = 1\nrecord = 0\n";
+
+/// Claimed (issue 17): the same experiment run through a one-node Slurm cluster (every shard
+/// a job of `tampkit-worker shard`) gives artifacts byte-identical to the local backend's,
+/// one job per shard recorded in the run; a job cancelled mid-run (`scancel`) fails the run
+/// with that job's log named, and the rerun submits only the shards that are missing.
+#[test]
+fn slurm_runs_give_the_local_bytes_and_resume_after_a_cancelled_job() {
+    let cluster = Cluster::start();
+    let sb = Sandbox::new();
+    let exp = sb.experiment("data.toml", DATA);
+    let local = sb.path("local");
+    ok(sb.tampkit_in(&local, &["run", exp.to_str().unwrap()]));
+    let run_slurm = |store: &Path, delay: &str| {
+        Command::new(TAMPKIT)
+            .args([
+                "run",
+                exp.to_str().unwrap(),
+                "--backend",
+                "slurm",
+                "-j",
+                "4",
+            ])
+            .env("TAMPKIT_STORE", store)
+            .env("TAMPKIT_WORKER", worker_exe())
+            .env("SLURM_CONF", cluster.conf())
+            .env("TAMPKIT_TEST_SHARD_DELAY_MS", delay)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let remote = sb.path("remote");
+    let out = run_slurm(&remote, "0").wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    for stage in ["scenes", "skeletons", "lgp", "mpc"] {
+        let (a, b) = (artifact_dirs(&local, stage), artifact_dirs(&remote, stage));
+        assert_eq!(a.len(), 1);
+        assert_eq!(
+            data_files(&a[0]),
+            data_files(&b[0]),
+            "{stage}: the Slurm run's artifact differs from the local one's"
+        );
+    }
+    let rec = pipeline::registry::find(&pipeline::store::Store::at(&remote), "latest").unwrap();
+    for s in &rec.stages {
+        assert_eq!(s.jobs.len(), s.shards_run, "{}: {:?}", s.stage, s.jobs);
+        assert!(s.shards_run > 0, "{}", s.stage);
+    }
+
+    // Again in a fresh store, every shard slow; one running scenes job cancelled.
+    let store = sb.path("again");
+    let child = run_slurm(&store, "1500");
+    let scenes_key = artifact_dirs(&local, "scenes")[0]
+        .file_name()
+        .unwrap()
+        .to_string_lossy()
+        .to_string();
+    let name = format!("tampkit-scenes-{scenes_key}");
+    let t0 = Instant::now();
+    let victim = loop {
+        let q = cluster.client(&["squeue", "-h", "-n", &name, "-t", "RUNNING", "-o", "%i"]);
+        if let Some(id) = q.split_whitespace().next() {
+            break id.to_string();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "no scenes job running after 60 s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    cluster.client(&["scancel", &victim]);
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(&format!("Slurm job {victim} ended CANCELLED"))
+            && stderr.contains(".slurm-"),
+        "the error does not name the cancelled job and its log: {stderr}"
+    );
+    let out = run_slurm(&store, "0").wait_with_output().unwrap();
+    assert!(out.status.success(), "the rerun failed: {}", text(&out));
+    let rec = pipeline::registry::find(&pipeline::store::Store::at(&store), "latest").unwrap();
+    let scenes = rec.stages.iter().find(|s| s.stage == "scenes").unwrap();
+    assert!(
+        scenes.shards_resumed > 0
+            && scenes.shards_run + scenes.shards_resumed == scenes.shards_total,
+        "the rerun resubmitted committed shards: {scenes:?}"
+    );
+    assert_eq!(scenes.jobs.len(), scenes.shards_run);
+    assert_eq!(
+        data_files(&artifact_dirs(&store, "scenes")[0]),
+        data_files(&artifact_dirs(&local, "scenes")[0])
+    );
+}

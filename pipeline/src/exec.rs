@@ -32,6 +32,8 @@ pub struct RunOptions {
     /// The worker binary; default: `tampkit-worker` beside the current executable.
     pub worker_exe: Option<PathBuf>,
     pub project_version: String,
+    /// Run every shard as a Slurm job (the worker's command) instead of here.
+    pub slurm: Option<crate::slurm::SlurmOptions>,
 }
 
 /// How one stage of a run ended.
@@ -59,6 +61,9 @@ pub struct StageReport {
     /// Set if the cached artifact was corrupt and recomputed.
     pub recovered: Option<String>,
     pub error: Option<String>,
+    /// Slurm job ids of the shards this run submitted (the Slurm backend).
+    #[serde(default)]
+    pub jobs: Vec<String>,
 }
 
 // A stage's state lives in one Vec entry per stage; boxing the artifact would buy nothing.
@@ -98,6 +103,8 @@ struct TaskResult {
     result: Result<ShardRecord, String>,
     /// Items the shard already reported while it ran ([`ShardCtx::progress`]).
     reported: u64,
+    /// The Slurm job that ran it.
+    job: Option<String>,
 }
 
 /// Runs every stage of `plan`; never panics on a stage's failure, which is reported.
@@ -131,6 +138,7 @@ pub fn execute(
             rows: BTreeMap::new(),
             recovered: None,
             error: None,
+            jobs: Vec::new(),
         })
         .collect();
 
@@ -140,6 +148,7 @@ pub fn execute(
     let rx_work = Arc::new(Mutex::new(rx_work));
     let (tx_done, rx_done) = mpsc::channel::<TaskResult>();
     let worker_exe = opts.worker_exe.clone();
+    let slurm = opts.slurm.clone();
 
     std::thread::scope(|scope| {
         for _ in 0..jobs {
@@ -148,6 +157,7 @@ pub fn execute(
             let tx_done = tx_done.clone();
             let store = store.clone();
             let worker_exe = worker_exe.clone();
+            let slurm = slurm.clone();
             scope.spawn(move || {
                 loop {
                     // One token per queued task; a closed channel ends the thread.
@@ -171,9 +181,27 @@ pub fn execute(
                             progress.shard_note(name, note);
                         }
                     };
+                    let job: Mutex<Option<String>> = Mutex::new(None);
                     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                         if cancel.is_cancelled() {
                             Err("cancelled".to_string())
+                        } else if let Some(sl) = &slurm {
+                            crate::slurm::run_in_slurm(
+                                &store,
+                                &task.planned,
+                                &task.inputs,
+                                &task.shard,
+                                &task.staging_dir,
+                                worker_exe.as_deref(),
+                                sl,
+                                cancel,
+                                &|id| {
+                                    if let Ok(mut j) = job.lock() {
+                                        *j = Some(id.to_string());
+                                    }
+                                    progress.shard_note(name, &format!("Slurm job {id}"));
+                                },
+                            )
                         } else if task.in_worker {
                             worker::run_in_worker(
                                 &store,
@@ -216,6 +244,7 @@ pub fn execute(
                         shard: task.shard.id.clone(),
                         result,
                         reported: reported.load(std::sync::atomic::Ordering::Relaxed),
+                        job: job.lock().ok().and_then(|j| j.clone()),
                     });
                 }
             });
@@ -289,6 +318,7 @@ pub fn execute(
             let Ok(done) = rx_done.recv() else { break };
             in_flight -= 1;
             let i = done.stage;
+            reports[i].jobs.extend(done.job.clone());
             if let State::Running(active) = &mut states[i] {
                 active.outstanding -= 1;
                 match done.result {

@@ -17,6 +17,7 @@ pub mod plan;
 pub mod progress;
 pub mod registry;
 pub mod run;
+pub mod slurm;
 pub mod stage;
 pub mod store;
 pub mod time;

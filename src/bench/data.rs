@@ -22,6 +22,7 @@ pub(super) fn run(exp: ExpArgs, jobs: usize, keep: bool) -> u8 {
             isolate: Vec::new(),
             worker_exe: None,
             project_version: project_version().to_string(),
+            slurm: None,
         },
         out: None,
         sweep: None,
