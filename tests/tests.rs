@@ -1481,9 +1481,7 @@ fn concurrent_runs_on_one_store_compute_each_shard_once() {
             "{stage}: the concurrent runs' artifact differs from a lone run's"
         );
         assert!(
-            hidden_entries(&store.join(stage))
-                .iter()
-                .all(|e| e.starts_with(".lock-")),
+            hidden_entries(&store.join(stage)).is_empty(),
             "{stage}: {:?}",
             hidden_entries(&store.join(stage))
         );

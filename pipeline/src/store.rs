@@ -372,9 +372,14 @@ impl Store {
     }
 }
 
+/// The folder of the per-artifact lock files ([`StageLock`]); they stay, empty of meaning
+/// while nobody holds them (removing one while another run waits on it would let a third
+/// take a second lock on a new file).
+pub const LOCKS: &str = ".locks";
+
 /// The exclusive right to compute one artifact (stage and key) in this store: an advisory
 /// lock (`flock`, which Linux's NFS client maps onto the server's byte-range locks) on
-/// `<store>/<stage>/.lock-<key>`, held from the cache lookup until the artifact is committed
+/// `<store>/.locks/<stage>-<key>`, held from the cache lookup until the artifact is committed
 /// or the stage has failed. The kernel releases it when its process dies, however it dies,
 /// so a dead run's lock never blocks the next one; the file only says who holds it.
 #[derive(Debug)]
@@ -386,9 +391,9 @@ impl Store {
     /// The lock of (`stage`, `key`), waiting for a run that holds it; `waiting` is told who
     /// that is before the wait.
     pub fn lock(&self, stage: &str, key: &str, waiting: &dyn Fn(&str)) -> Result<StageLock> {
-        let dir = self.stage_dir(stage);
+        let dir = self.root.join(LOCKS);
         fs::create_dir_all(&dir).map_err(io_err(&dir))?;
-        let path = dir.join(format!(".lock-{key}"));
+        let path = dir.join(format!("{stage}-{key}"));
         let mut file = fs::OpenOptions::new()
             .read(true)
             .write(true)
