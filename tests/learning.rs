@@ -56,7 +56,9 @@ fn overfit(
     let batch = dataset::Batch::collate(std::slice::from_ref(example));
     tch::set_num_threads(1);
     tch::manual_seed(0);
-    let model = Model::new(ModelConfig::new(variant), Device::Cpu);
+    let mut cfg = ModelConfig::new(variant);
+    cfg.energy.anchored = std::env::var("TAMPKIT_OVERFIT").is_ok_and(|s| s.contains("anchored=1"));
+    let model = Model::new(cfg, Device::Cpu);
     let x = Inputs::new(&batch, 64, lc, Device::Cpu, Kind::Float);
     let mut opt = learn::adam::Adam::new(&model.vs, lr);
     let first = model.losses(&x, lc).dq.double_value(&[]);
@@ -163,13 +165,14 @@ fn overfit(
 /// L_Δq by at least 100×, and the controller π(q, c₁) applied from q₀ = q_home brings the
 /// touching arm's TCP within 2 cm of the goal and stops there.
 /// Not met yet, so ignored. With the stage's defaults and 1,000 Adam steps, L_Δq falls 2.6×
-/// for `full` (the rest is in the data's transitions, not the rest rows: 8.6e-3 against
-/// 1.5e-3 per trajectory, with or without L_v) and 7× for `mse`; the rollout passes 2–8 cm
-/// from the goal at the data's 20th step and does not stop there (the data's paths keep
-/// their speed up to the phase end). `TAMPKIT_OVERFIT="variant=mse w_v=0.001 rest=1
-/// gamma=0.01 lr=1e-3 iters=1000 warm=0"`
-/// changes the settings for an experiment (`cargo test --test learning overfit --
-/// --include-ignored --nocapture`).
+/// and the rollout passes the goal at the data's 20th step without stopping (E stays nearly
+/// constant along it: a learnt potential with no well at the goal). With an anchored ψ whose
+/// zero φ*(c) is pulled to the phases' end features (`anchored=1 w_target=1`), L_Δq falls
+/// 3.6× and the rollout is 0.5 cm from the goal at step 20 and converges there (2 cm after
+/// 300 steps); the anchor alone (`w_target=0`) changes nothing. Settings:
+/// `TAMPKIT_OVERFIT="variant=mse w_v=0.001 rest=1 gamma=0.01 lr=1e-3 iters=1000 warm=0
+/// anchored=1 w_target=1 w_end=1 rest_copies=20 noise=0.003"` (`cargo test --test learning
+/// overfit -- --include-ignored --nocapture`).
 #[test]
 #[ignore = "issue 14: the overfitting target is not met yet (L_Δq stalls, the controller passes the goal without stopping)"]
 fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
@@ -219,6 +222,8 @@ fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
             "w_end" => lc.w_end = f,
             "rest_copies" => lc.rest_copies = f as usize,
             "rest_noise" => lc.rest_noise = f,
+            "w_target" => lc.w_target = f,
+            "anchored" => {}
             "eta" => lc.eta = f,
             "r" => lc.r = f,
             "lr" => lr = f,

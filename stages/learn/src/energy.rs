@@ -22,6 +22,10 @@ pub struct EnergyConfig {
     pub layers: usize,
     /// Output features n_E.
     pub n_e: i64,
+    /// ψ(φ, c) = f(φ, c) − f(φ*(c), c) with a learnt target φ*(c) (a linear head on c): E
+    /// has its zero, the controller's fixed point, at φ*. An experiment beside the paper's
+    /// plain MLP (issue 14); off by default.
+    pub anchored: bool,
 }
 
 impl Default for EnergyConfig {
@@ -32,6 +36,7 @@ impl Default for EnergyConfig {
             hidden: 256,
             layers: 2,
             n_e: 32,
+            anchored: false,
         }
     }
 }
@@ -43,6 +48,8 @@ impl Default for EnergyConfig {
 pub struct Energy {
     hidden: Vec<nn::Linear>,
     out: nn::Linear,
+    /// φ*(c) of an anchored ψ.
+    target: Option<nn::Linear>,
     cfg: EnergyConfig,
 }
 
@@ -62,7 +69,39 @@ impl Energy {
             cfg.n_e,
             crate::init::linear(width),
         );
-        Self { hidden, out, cfg }
+        let target = cfg.anchored.then(|| {
+            nn::linear(
+                p / "target",
+                cfg.n_c,
+                cfg.n_phi,
+                crate::init::linear(cfg.n_c),
+            )
+        });
+        Self {
+            hidden,
+            out,
+            target,
+            cfg,
+        }
+    }
+
+    /// φ*(c) of an anchored ψ (B × n_φ).
+    pub fn target(&self, c: &Tensor) -> Option<Tensor> {
+        self.target.as_ref().map(|t| c.apply(t))
+    }
+
+    /// f(φ, c): the MLP itself.
+    fn mlp(&self, phi: &Tensor, c: &Tensor) -> Tensor {
+        let mut h = Tensor::cat(&[phi, c], 1);
+        for l in &self.hidden {
+            h = h.apply(l).softplus();
+        }
+        h.apply(&self.out)
+    }
+
+    /// What an anchored ψ subtracts: f(φ*(c), c); None when not anchored.
+    fn offset(&self, c: &Tensor) -> Option<Tensor> {
+        self.target(c).map(|t| self.mlp(&t, c))
     }
 
     pub fn config(&self) -> EnergyConfig {
@@ -71,11 +110,11 @@ impl Energy {
 
     /// ψ for a batch: `phi` (B × n_φ) and `c` (B × n_c) → B × n_E.
     pub fn forward(&self, phi: &Tensor, c: &Tensor) -> Tensor {
-        let mut h = Tensor::cat(&[phi, c], 1);
-        for l in &self.hidden {
-            h = h.apply(l).softplus();
+        let f = self.mlp(phi, c);
+        match self.offset(c) {
+            Some(o) => f - o,
+            None => f,
         }
-        h.apply(&self.out)
     }
 
     /// ψ and its Jacobian along `tangent` (B × n_φ × m) for a batch: (∂ψ/∂φ)·tangent,
@@ -103,7 +142,10 @@ impl Energy {
             jac = a.sigmoid().unsqueeze(-1) * w;
             h = a.softplus();
         }
-        let psi = h.apply(&self.out);
+        let psi = match self.offset(c) {
+            Some(o) => h.apply(&self.out) - o,
+            None => h.apply(&self.out),
+        };
         let j = if first {
             self.out.ws.narrow(1, 0, n_phi).matmul(&jac)
         } else {

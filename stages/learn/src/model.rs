@@ -109,6 +109,9 @@ pub struct LossConfig {
     /// field and not only a point where it vanishes. 0 copies leaves the rest rows as they are.
     pub rest_copies: usize,
     pub rest_noise: f64,
+    /// Weight of ‖φ*(c_k) − φ(q_end)‖² at the rest rows for an anchored ψ (the phase's fixed
+    /// point where its trajectories ended); 0 leaves φ* to L_Δq.
+    pub w_target: f64,
 }
 
 impl Default for LossConfig {
@@ -124,6 +127,7 @@ impl Default for LossConfig {
             w_end: 0.0,
             rest_copies: 0,
             rest_noise: 0.03,
+            w_target: 0.0,
         }
     }
 }
@@ -144,7 +148,8 @@ pub struct Losses {
     pub dq: Tensor,
     pub z: Tensor,
     pub v: Tensor,
-    /// Σ E_{c_k} over the rest rows per trajectory ([`LossConfig::w_end`]).
+    /// The rest rows' terms per trajectory, weighted: w_end·ΣE_{c_k} plus, for an anchored ψ,
+    /// w_target·Σ‖φ* − φ(q_end)‖² ([`LossConfig::w_end`], [`LossConfig::w_target`]).
     pub end: Tensor,
     /// Ω's z per skeleton (B), for the feasibility accuracy.
     pub z_pred: Tensor,
@@ -213,13 +218,23 @@ impl Model {
             let rest = x.rows - x.transitions;
             let l_end = if rest > 0 {
                 let e_rest = energy(&psi.narrow(0, x.transitions, rest));
-                (e_rest * x.weight.narrow(0, x.transitions, rest)).sum(d.kind()) / n
+                let w = x.weight.narrow(0, x.transitions, rest);
+                let mut l = (e_rest * &w).sum(d.kind()) / n * lc.w_end;
+                if let Some(t) = self.energy.target(&c_t.narrow(0, x.transitions, rest))
+                    && lc.w_target > 0.0
+                {
+                    let miss = (t - x.phi_prev.narrow(0, x.transitions, rest))
+                        .square()
+                        .sum_dim_intlist(1, false, d.kind());
+                    l += (miss * &w).sum(d.kind()) / n * lc.w_target;
+                }
+                l
             } else {
                 zero()
             };
             (l_dq, l_v, l_end)
         };
-        let total = &l_dq + &l_z * lc.w_z + &l_v * lc.w_v + &l_end * lc.w_end;
+        let total = &l_dq + &l_z * lc.w_z + &l_v * lc.w_v + &l_end;
         Losses {
             total,
             dq: l_dq,

@@ -62,6 +62,44 @@ fn to_matrix(t: &Tensor) -> DMatrix<f64> {
     DMatrix::from_row_slice(s[s.len() - 2] as usize, s[s.len() - 1] as usize, &v)
 }
 
+/// Claimed: an anchored ψ vanishes at its target φ*(c), its closed-form J equals central
+/// differences of ψ∘φ, and forward and forward_with_jacobian give the same ψ.
+#[test]
+fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
+    tch::manual_seed(4);
+    let mut vs = nn::VarStore::new(Device::Cpu);
+    let cfg = EnergyConfig {
+        anchored: true,
+        ..EnergyConfig::default()
+    };
+    let e = Energy::new(&(vs.root() / "psi"), cfg);
+    vs.double();
+    for k in 0..3 {
+        let (q, c) = (config(k), params(k, 64));
+        let target = e.target(&c).expect("an anchored ψ has a target");
+        let at = tch::no_grad(|| e.forward(&target, &c))
+            .abs()
+            .max()
+            .double_value(&[]);
+        assert!(at < 1e-12, "ψ(φ*(c), c) = {at:.2e}, not 0");
+        let (phi, dphi) = features(&[q], Kind::Double);
+        let (psi, dpsi) = e.forward_with_jacobian(&phi, &c, &dphi);
+        let away = tch::no_grad(|| e.forward(&phi, &c));
+        assert!((&psi - &away).abs().max().double_value(&[]) < 1e-12);
+        assert!(
+            away.abs().max().double_value(&[]) > 1e-3,
+            "ψ vanishes away from φ* too"
+        );
+        let j = to_matrix(&dpsi.squeeze_dim(0));
+        let fd = jacobian_fd(&e, &q, &c);
+        let err = (&j - &fd).amax() / fd.amax();
+        assert!(
+            err < 1e-6,
+            "configuration {k}: J differs from central differences by {err:.2e}"
+        );
+    }
+}
+
 #[test]
 fn the_closed_form_jacobian_is_that_of_psi_of_phi() {
     let (_vs, e) = network(1);
