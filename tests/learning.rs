@@ -491,13 +491,7 @@ fn executed_episodes_end_the_same_batched_or_alone_and_phases_end_at_their_time_
         vec![ActionId::GraspR, ActionId::TouchStickEnd1],
         vec![ActionId::TouchR],
     ];
-    let ids: Vec<Vec<i64>> = skeletons
-        .iter()
-        .map(|s| s.iter().map(|a| i64::from(a.id())).collect())
-        .collect();
-    let k: i64 = ids.iter().map(|a| a.len() as i64).sum();
-    let images = Tensor::rand([k, 3, 64, 64], (Kind::Float, Device::Cpu));
-    let plans = pred.plan(&images, &ids);
+    let plans = eval::bench::random_plans(&pred, &skeletons);
     let scene = world::Scene::new([0.2, 0.5], [-0.2, 0.4], 0.4, 0.5);
     let specs: Vec<eval::EpisodeSpec<'_>> = skeletons
         .iter()
@@ -742,13 +736,7 @@ fn scene_episodes_follow_the_least_cost_to_go_and_restart_without_the_failed_ske
         vec![ActionId::GraspL, ActionId::TouchStickEnd2],
         vec![ActionId::TouchR],
     ];
-    let ids: Vec<Vec<i64>> = skeletons
-        .iter()
-        .map(|s| s.iter().map(|a| i64::from(a.id())).collect())
-        .collect();
-    let k: i64 = ids.iter().map(|a| a.len() as i64).sum();
-    let images = Tensor::rand([k, 3, 64, 64], (Kind::Float, Device::Cpu));
-    let plans = pred.plan(&images, &ids);
+    let plans = eval::bench::random_plans(&pred, &skeletons);
     let scene = world::Scene::new([0.2, 0.5], [-0.2, 0.4], 0.4, 0.5);
     let spec = |seed| eval::EpisodeSpec {
         scene,

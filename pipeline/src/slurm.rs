@@ -16,7 +16,7 @@ use crate::exec::worker_task;
 use crate::plan::PlannedStage;
 use crate::stage::{CancelFlag, Inputs, ShardSpec};
 use crate::store::{ShardRecord, Store};
-use crate::worker::locate_worker;
+use crate::worker::{committed_record, locate_worker, record_path, write_task};
 
 /// How jobs are submitted.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -108,8 +108,7 @@ pub fn run_in_slurm(
     let staging_dir = abs(staging_dir);
     let mut task = worker_task(store, p, inputs, shard, &staging_dir);
     task.store = abs(&task.store);
-    let task_path = staging_dir.join(format!(".task-{}.json", shard.id));
-    crate::store::write_json_atomic(&task_path, &task).map_err(|e| e.to_string())?;
+    let task_path = write_task(&staging_dir, &task)?;
     let log = log_path(&staging_dir, &shard.id);
     let mut cmd = Command::new("sbatch");
     cmd.arg("--parsable")
@@ -155,10 +154,7 @@ pub fn run_in_slurm(
     if cancelled {
         return Err("cancelled".into());
     }
-    let rec_path = staging_dir
-        .join(format!("shard-{}", shard.id))
-        .join("shard.json");
-    if state != "COMPLETED" || !rec_path.exists() {
+    if state != "COMPLETED" || !record_path(&staging_dir, &shard.id).exists() {
         let last = std::fs::read_to_string(&log)
             .ok()
             .and_then(|t| {
@@ -174,9 +170,7 @@ pub fn run_in_slurm(
         ));
     }
     let _ = std::fs::remove_file(&log);
-    let text =
-        std::fs::read_to_string(&rec_path).map_err(|e| format!("{}: {e}", rec_path.display()))?;
-    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", rec_path.display()))
+    committed_record(&staging_dir, &shard.id)
 }
 
 /// Jobs of a stage (by job name) that the queue still holds: (id, state) pairs.

@@ -460,6 +460,11 @@ impl Staging {
         Ok(Self { dir, committed })
     }
 
+    /// Where committed shard `id` lives in the staging directory `dir`.
+    pub fn shard_dir(dir: &Path, id: &str) -> PathBuf {
+        dir.join(format!("shard-{id}"))
+    }
+
     /// A fresh, empty directory for shard `id` to write into.
     pub fn begin_shard(dir: &Path, id: &str) -> Result<PathBuf> {
         let tmp = dir.join(format!(".tmp-{id}"));
@@ -501,7 +506,7 @@ impl Staging {
         };
         write_json_atomic(&tmp.join("shard.json"), &rec)?;
         sync_dir(&tmp);
-        let done = dir.join(format!("shard-{id}"));
+        let done = Self::shard_dir(dir, id);
         fs::rename(&tmp, &done).map_err(io_err(&done))?;
         sync_dir(dir);
         Ok(rec)
@@ -527,7 +532,7 @@ impl Staging {
                 path: self.dir.clone(),
                 message: format!("shard {id} is not committed"),
             })?;
-            let shard_dir = self.dir.join(format!("shard-{id}"));
+            let shard_dir = Self::shard_dir(&self.dir, id);
             for f in &rec.files {
                 let dst = final_tmp.join(&f.name);
                 if let Some(parent) = dst.parent() {

@@ -62,6 +62,25 @@ pub fn locate_worker(explicit: Option<&Path>) -> Result<PathBuf, String> {
     ))
 }
 
+/// Writes `task` as the task file of its shard in `staging_dir` (`.task-<shard>.json`).
+pub fn write_task(staging_dir: &Path, task: &WorkerTask) -> Result<PathBuf, String> {
+    let path = staging_dir.join(format!(".task-{}.json", task.shard.id));
+    crate::store::write_json_atomic(&path, task).map_err(|e| e.to_string())?;
+    Ok(path)
+}
+
+/// Where a worker commits shard `id`'s record (`shard-<id>/shard.json`).
+pub fn record_path(staging_dir: &Path, id: &str) -> PathBuf {
+    crate::store::Staging::shard_dir(staging_dir, id).join("shard.json")
+}
+
+/// The record a worker committed for shard `id`.
+pub fn committed_record(staging_dir: &Path, id: &str) -> Result<ShardRecord, String> {
+    let path = record_path(staging_dir, id);
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
 /// Runs one shard in a worker process and returns its committed record.
 pub fn run_in_worker(
     store: &Store,
@@ -73,9 +92,10 @@ pub fn run_in_worker(
     report: &(dyn Fn(u64, &str) + Sync),
 ) -> Result<ShardRecord, String> {
     let exe = locate_worker(worker_exe)?;
-    let task = worker_task(store, p, inputs, shard, staging_dir);
-    let task_path = staging_dir.join(format!(".task-{}.json", shard.id));
-    crate::store::write_json_atomic(&task_path, &task).map_err(|e| e.to_string())?;
+    let task_path = write_task(
+        staging_dir,
+        &worker_task(store, p, inputs, shard, staging_dir),
+    )?;
     let child = Command::new(&exe)
         .arg("shard")
         .arg(&task_path)
@@ -105,12 +125,7 @@ pub fn run_in_worker(
     if !status.success() {
         return Err(format!("{WORKER_BIN} exited with {status}: {last}"));
     }
-    let rec_path = staging_dir
-        .join(format!("shard-{}", shard.id))
-        .join("shard.json");
-    let text =
-        std::fs::read_to_string(&rec_path).map_err(|e| format!("{}: {e}", rec_path.display()))?;
-    serde_json::from_str(&text).map_err(|e| format!("{}: {e}", rec_path.display()))
+    committed_record(staging_dir, &shard.id)
 }
 
 /// A progress line of the worker protocol: `tampkit-progress <items> <note>`.

@@ -8,7 +8,7 @@
 //! | `scene` | u32 | scene index within the split |
 //! | `skeleton` | u32 | the skeleton executed last (in scene modes, the one chosen at the end); `u32::MAX` when none was predicted feasible |
 //! | `length` | u32 | its K (0 when none) |
-//! | `actions` | utf8 | its actions, `-`-joined (`graspR-touchS2`; empty when none) |
+//! | `actions` | utf8 | its actions by their logic names, `-`-joined (`grasp(R)-touchStick(end2)`; empty when none) |
 //! | `lgp_feasible` | bool | LGP found that skeleton feasible |
 //! | `variant` | utf8 | the model's variant (`lgp` for the open-loop replay of LGP paths) |
 //! | `train_seed` | u32 | the training run's seed (0 for `lgp`) |

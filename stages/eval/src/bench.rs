@@ -39,6 +39,21 @@ fn skeletons() -> [Vec<ActionId>; 3] {
     ]
 }
 
+/// Ω's plans for `skeletons` on random action-object images (3 × 64 × 64 each), in one batch:
+/// what a model needs to run episodes without a scene's images (benchmarks, tests).
+pub fn random_plans(
+    pred: &Predictor,
+    skeletons: &[Vec<ActionId>],
+) -> Vec<learn::predict::SkeletonPlan> {
+    let ids: Vec<Vec<i64>> = skeletons
+        .iter()
+        .map(|s| s.iter().map(|a| i64::from(a.id())).collect())
+        .collect();
+    let k: i64 = ids.iter().map(|a| a.len() as i64).sum();
+    let images = Tensor::rand([k, 3, 64, 64], (Kind::Float, Device::Cpu));
+    pred.plan(&images, &ids)
+}
+
 /// Times `episodes` episodes of `phase_steps` steps per phase, `repeats` times, on `threads`
 /// libtorch threads.
 pub fn run(threads: i32, episodes: usize, phase_steps: usize, repeats: usize) -> SimBench {
@@ -49,13 +64,7 @@ pub fn run(threads: i32, episodes: usize, phase_steps: usize, repeats: usize) ->
         r: 2.0,
     };
     let sk = skeletons();
-    let ids: Vec<Vec<i64>> = sk
-        .iter()
-        .map(|s| s.iter().map(|a| i64::from(a.id())).collect())
-        .collect();
-    let k: i64 = ids.iter().map(|a| a.len() as i64).sum();
-    let images = Tensor::rand([k, 3, 64, 64], (Kind::Float, Device::Cpu));
-    let plans = pred.plan(&images, &ids);
+    let plans = random_plans(&pred, &sk);
     let mut rng = world::rng::SplitMix64::new(7);
     let scenes: Vec<world::Scene> = (0..episodes)
         .map(|_| {

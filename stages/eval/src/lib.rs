@@ -205,7 +205,8 @@ impl<'a, 'p> Running<'a, 'p> {
     }
 }
 
-fn joined(actions: &[ActionId]) -> String {
+/// A skeleton's actions by their logic names, `-`-joined (`grasp(R)-touchStick(end2)`).
+pub(crate) fn joined(actions: &[ActionId]) -> String {
     actions
         .iter()
         .map(|a| a.name())

@@ -15,7 +15,7 @@ use schemas::episodes::{EpisodeRow, NO_SKELETON};
 use sim::mcap_log::{EpisodeInfo, McapLog, TraceStep};
 use sim::physics::SimConfig;
 use sim::replay::{Criteria, Outcome};
-use tch::{Device, Kind, Tensor};
+use tch::{Kind, Tensor};
 use train_stage::TrainConfig;
 use world::{DOF, Scene};
 
@@ -72,29 +72,9 @@ fn train_config(train: &pipeline::store::Artifact) -> Result<TrainConfig, StageE
     })
 }
 
-fn device(name: &str) -> Result<Device, StageError> {
-    match name {
-        "cpu" => Ok(Device::Cpu),
-        "cuda" if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
-        "cuda" => Err(fail(format!(
-            "eval.device = \"cuda\", but the linked libtorch sees no CUDA device ({} devices); set eval.device = \"cpu\"",
-            tch::Cuda::device_count()
-        ))),
-        other => Err(fail(format!("unknown device `{other}`"))),
-    }
-}
-
 /// An episode's noise seed: its scene and skeleton (scene-level episodes: skeleton `NO_SKELETON`).
 fn episode_seed(scene: u32, skeleton: u32) -> u64 {
     (u64::from(scene) << 32) | u64::from(skeleton)
-}
-
-fn joined(e: &Example) -> String {
-    e.actions
-        .iter()
-        .map(|a| a.name())
-        .collect::<Vec<_>>()
-        .join("-")
 }
 
 /// What a row needs besides the outcome.
@@ -180,7 +160,7 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         replay_all(ctx, &cfg, &examples, &worlds, sim_cfg, &crit)?
     } else {
         tch::set_num_threads(cfg.threads);
-        let dev = device(&cfg.device)?;
+        let dev = learn::train::device(NAME, &cfg.device)?;
         let image_size = i64::from(examples[0].width);
         let model_cfg = learn::train::model_config(&tcfg, image_size)?;
         let ckpt = train
@@ -268,9 +248,13 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         let recs = recordings(
             ctx,
             &cfg,
-            groups
-                .iter()
-                .map(|(s, g)| episode_id(&cfg, *s, g, &examples, scene_level)),
+            groups.iter().map(|(s, g)| {
+                let k = g
+                    .first()
+                    .filter(|_| !scene_level)
+                    .map(|&i| examples[i].skeleton);
+                episode_id(&cfg, *s, k)
+            }),
         )?;
         let specs: Vec<EpisodeSpec<'_>> = groups
             .iter()
@@ -352,7 +336,7 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
                 scene: m.scene,
                 skeleton: e.map_or(NO_SKELETON, |e| e.skeleton),
                 length: e.map_or(0, |e| e.actions.len() as u32),
-                actions: e.map_or_else(String::new, joined),
+                actions: e.map_or_else(String::new, |e| crate::joined(&e.actions)),
                 lgp_feasible: e.is_some_and(|e| e.feasible),
                 variant: variant.clone(),
                 train_seed,
@@ -379,11 +363,11 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
             let w = &worlds[&m.scene];
             let g = w.goal();
             let info = EpisodeInfo {
-                id: if cfg.mode == "skeletons" || open_loop {
-                    format!("{}-{:05}-sk{:02}", cfg.split, m.scene, row.skeleton)
-                } else {
-                    format!("{}-{:05}", cfg.split, m.scene)
-                },
+                id: episode_id(
+                    &cfg,
+                    m.scene,
+                    (cfg.mode == "skeletons" || open_loop).then_some(row.skeleton),
+                ),
                 split: cfg.split.clone(),
                 scene: m.scene,
                 mode: cfg.mode.clone(),
@@ -407,19 +391,12 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
     ])
 }
 
-/// The id of an episode: `<split>-<scene>-sk<skeleton>`, or `<split>-<scene>` at scene level.
-fn episode_id(
-    cfg: &EvalConfig,
-    scene: u32,
-    group: &[usize],
-    examples: &[Example],
-    scene_level: bool,
-) -> String {
-    match group.first() {
-        Some(&i) if !scene_level => {
-            format!("{}-{scene:05}-sk{:02}", cfg.split, examples[i].skeleton)
-        }
-        _ => format!("{}-{scene:05}", cfg.split),
+/// The id of an episode: `<split>-<scene>-sk<skeleton>` for one skeleton's, `<split>-<scene>`
+/// for a scene-level one.
+fn episode_id(cfg: &EvalConfig, scene: u32, skeleton: Option<u32>) -> String {
+    match skeleton {
+        Some(k) => format!("{}-{scene:05}-sk{k:02}", cfg.split),
+        None => format!("{}-{scene:05}", cfg.split),
     }
 }
 
@@ -456,7 +433,7 @@ fn replay_all(
         cfg,
         feasible
             .iter()
-            .map(|&i| episode_id(cfg, examples[i].scene, &[i], examples, false)),
+            .map(|&i| episode_id(cfg, examples[i].scene, Some(examples[i].skeleton))),
     )?;
     let q0 = world::q_home();
     let mut out = Vec::with_capacity(feasible.len());

@@ -113,13 +113,15 @@ pub fn loss_config(c: &TrainConfig) -> LossConfig {
     }
 }
 
-/// The device the settings ask for, or why it cannot be had.
-pub fn device(name: &str) -> Result<Device, StageError> {
+/// The device the settings of stage `stage` ask for, or why it cannot be had (the stage's
+/// `device` setting named in the error).
+pub fn device(stage: &str, name: &str) -> Result<Device, StageError> {
+    let fail = |e: String| StageError::failed(stage, e);
     match name {
         "cpu" => Ok(Device::Cpu),
         "cuda" if tch::Cuda::is_available() => Ok(Device::Cuda(0)),
         "cuda" => Err(fail(format!(
-            "train.device = \"cuda\", but the linked libtorch sees no CUDA device ({} devices; a CPU-only PyTorch wheel in .venv, or no GPU on this machine); set train.device = \"cpu\"",
+            "{stage}.device = \"cuda\", but the linked libtorch sees no CUDA device ({} devices; a CPU-only PyTorch wheel in .venv, or no GPU on this machine); set {stage}.device = \"cpu\"",
             tch::Cuda::device_count()
         ))),
         other => Err(fail(format!("unknown device `{other}`"))),
@@ -430,7 +432,7 @@ fn copy_params(model: &Model, named: &BTreeMap<String, Tensor>) -> Result<(), St
 
 fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
     let cfg = TrainConfig::from_config(ctx.config)?;
-    let device = device(&cfg.device)?;
+    let device = device(NAME, &cfg.device)?;
     tch::set_num_threads(cfg.threads);
     let sources = Sources {
         scenes: ctx.inputs.get("scenes")?.clone(),
