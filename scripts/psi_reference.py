@@ -4,7 +4,8 @@
 Usage: psi_reference.py CHECKPOINT PROBE
 
 CHECKPOINT: a model checkpoint written by tampkit (safetensors, PyTorch-style names; psi is
-`psi.0`, `psi.2`, ... of an nn.Sequential of Linear and Softplus layers).
+`psi.0`, `psi.2`, ... of an nn.Sequential of Linear and Softplus layers, f(phi, c), and an
+anchored psi has `psi.target`, a Linear from c to phi*(c): psi = f(phi, c) - f(phi*(c), c)).
 PROBE: a safetensors file with `phi` (B x 18), `c` (B x n_c) and `psi` (B x n_E), the output
 tampkit computed for them.
 
@@ -19,7 +20,9 @@ from safetensors.torch import load_file
 
 def psi_module(state):
     """nn.Sequential(Linear, Softplus, ..., Linear) from the checkpoint's psi.* tensors."""
-    layers = sorted({int(k.split(".")[1]) for k in state if k.startswith("psi.")})
+    layers = sorted(
+        {int(k.split(".")[1]) for k in state if k.startswith("psi.") and k.split(".")[1].isdigit()}
+    )
     mods = []
     for i, idx in enumerate(layers):
         w = state[f"psi.{idx}.weight"]
@@ -28,8 +31,20 @@ def psi_module(state):
         if i + 1 < len(layers):
             mods.append(torch.nn.Softplus())
     net = torch.nn.Sequential(*mods)
-    net.load_state_dict({k[len("psi."):]: v for k, v in state.items() if k.startswith("psi.")})
+    net.load_state_dict(
+        {k[len("psi."):]: v for k, v in state.items() if k.startswith("psi.") and k.split(".")[1].isdigit()}
+    )
     return net
+
+
+def target_module(state):
+    """phi*(c) of an anchored psi, or None."""
+    if "psi.target.weight" not in state:
+        return None
+    w = state["psi.target.weight"]
+    lin = torch.nn.Linear(w.shape[1], w.shape[0], dtype=w.dtype)
+    lin.load_state_dict({"weight": w, "bias": state["psi.target.bias"]})
+    return lin
 
 
 def main():
@@ -37,9 +52,13 @@ def main():
     for name in sorted(state):
         print(name, "x".join(str(d) for d in state[name].shape))
     probe = load_file(sys.argv[2])
-    net = psi_module(state)
+    net, target = psi_module(state), target_module(state)
+    phi, c = probe["phi"], probe["c"]
     with torch.no_grad():
-        out = net(torch.cat([probe["phi"], probe["c"]], dim=1))
+        out = net(torch.cat([phi, c], dim=1))
+        if target is not None:
+            out = out - net(torch.cat([target(c), c], dim=1))
+    print("anchored" if target is not None else "plain")
     diff = (out - probe["psi"]).abs().max().item()
     print(f"max |psi - tampkit psi| = {diff:.3e}")
     return 0 if diff <= 1e-5 else 1

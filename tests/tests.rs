@@ -1555,10 +1555,11 @@ impl Drop for Cluster {
 /// rollout each), the smoke experiment's data half at a quarter of its size.
 const DATA: &str = "[experiment]\nseed = 2\n\n[scenes]\ntrain = 4\nval = 2\ntest = 2\nshard_size = 2\n\n[skeletons]\nmax_length = 2\n\n[lgp]\nrecord = 0\n\n[mpc]\nrollouts = 1\nrecord = 0\n";
 
-/// Claimed (issue 17): the same experiment run through a one-node Slurm cluster (every shard
-/// a job of `tampkit-worker shard`) gives artifacts byte-identical to the local backend's,
-/// one job per shard recorded in the run; a job cancelled mid-run (`scancel`) fails the run
-/// with that job's log named, and the rerun submits only the shards that are missing.
+/// Claimed (issue 17): the same experiment run through a one-node Slurm cluster (every stage a
+/// job array of `tampkit-worker shard`) gives artifacts byte-identical to the local
+/// backend's, one job per shard recorded in the run; an array element cancelled mid-run
+/// (`scancel`) fails the run with that job's log named, and the rerun submits only the
+/// shards that are missing.
 #[test]
 fn slurm_runs_give_the_local_bytes_and_resume_after_a_cancelled_job() {
     let cluster = Cluster::start();
@@ -1647,4 +1648,132 @@ fn slurm_runs_give_the_local_bytes_and_resume_after_a_cancelled_job() {
         data_files(&artifact_dirs(&store, "scenes")[0]),
         data_files(&artifact_dirs(&local, "scenes")[0])
     );
+}
+
+/// The smoke experiment at a fifth of its scenes, one epoch, and its sweep's two
+/// `skeletons` points (without and with disturbance): every stage, train and eval included.
+const SMOKE_SMALL: [&str; 12] = [
+    "--set",
+    "scenes.train=8",
+    "--set",
+    "scenes.val=2",
+    "--set",
+    "scenes.test=2",
+    "--set",
+    "scenes.shard_size=4",
+    "--set",
+    "train.epochs=1",
+    "--set",
+    "eval.mode=skeletons",
+];
+
+/// Claimed (issue 17): the smoke experiment file run through the one-node cluster gives every
+/// stage's tables byte-identical to the local backend's, the libtorch stages (train, eval)
+/// included; and a stage is submitted before its inputs are complete, with job dependencies
+/// on their arrays (train starts while mpc's jobs still run, every shard slowed down).
+#[test]
+fn the_smoke_experiment_through_slurm_gives_the_local_tables_with_stages_chained_by_dependencies() {
+    let cluster = Cluster::start();
+    let sb = Sandbox::new();
+    let exp = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments/smoke.toml");
+    let exp = exp.to_str().unwrap();
+    let local = sb.path("local");
+    let mut args = vec!["run", exp];
+    args.extend(SMOKE_SMALL);
+    ok(sb.tampkit_in(&local, &args));
+    let remote = sb.path("remote");
+    args.extend(["--backend", "slurm", "-j", "4"]);
+    let out = Command::new(TAMPKIT)
+        .args(&args)
+        .env("TAMPKIT_STORE", &remote)
+        .env("TAMPKIT_WORKER", worker_exe())
+        .env("SLURM_CONF", cluster.conf())
+        .env("TAMPKIT_TEST_SHARD_DELAY_MS", "1000")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    for stage in ["scenes", "skeletons", "lgp", "mpc", "train", "eval"] {
+        let (a, b) = (artifact_dirs(&local, stage), artifact_dirs(&remote, stage));
+        let want = if stage == "eval" { 2 } else { 1 };
+        assert_eq!((a.len(), b.len()), (want, want), "{stage}");
+        for (a, b) in a.iter().zip(&b) {
+            assert_eq!(a.file_name(), b.file_name(), "{stage}: another key");
+            let files = data_files(a);
+            assert!(!files.is_empty(), "{stage}: no tables");
+            assert_eq!(
+                files,
+                data_files(b),
+                "{stage}: the Slurm run's tables differ from the local ones"
+            );
+        }
+    }
+    let timing = |stage: &str, field: &str| {
+        let path = artifact_dirs(&remote, stage)[0].join("manifest.json");
+        let m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        m["timings"][field].as_str().unwrap().to_string()
+    };
+    let (mpc_done, train_start) = (timing("mpc", "completed_at"), timing("train", "started_at"));
+    assert!(
+        train_start < mpc_done,
+        "train was submitted at {train_start} only after mpc completed at {mpc_done}: no job dependency"
+    );
+
+    // Again in a fresh store, one point: an mpc job cancelled while train's array (and
+    // eval's behind it) waits on mpc's. The run fails naming that job, the dependents are
+    // reported as not run, and nothing is left in the queue.
+    let store = sb.path("again");
+    let mpc_key = artifact_dirs(&local, "mpc")[0]
+        .file_name()
+        .unwrap()
+        .to_string_lossy()
+        .to_string();
+    let mut args = args.clone();
+    args.extend(["--set", "eval.disturbance=0.0"]);
+    let child = Command::new(TAMPKIT)
+        .args(&args)
+        .env("TAMPKIT_STORE", &store)
+        .env("TAMPKIT_WORKER", worker_exe())
+        .env("SLURM_CONF", cluster.conf())
+        .env("TAMPKIT_TEST_SHARD_DELAY_MS", "3000")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let name = format!("tampkit-mpc-{mpc_key}");
+    let t0 = Instant::now();
+    let victim = loop {
+        let q = cluster.client(&["squeue", "-h", "-n", &name, "-t", "RUNNING", "-o", "%i"]);
+        if let Some(id) = q.split_whitespace().next() {
+            break id.to_string();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no mpc job running after 120 s"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    cluster.client(&["scancel", &victim]);
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(1), "{}", text(&out));
+    assert!(
+        String::from_utf8_lossy(&out.stderr)
+            .contains(&format!("Slurm job {victim} ended CANCELLED")),
+        "{}",
+        text(&out)
+    );
+    let rec = pipeline::registry::find(&pipeline::store::Store::at(&store), "latest").unwrap();
+    for stage in ["train", "eval"] {
+        let s = rec.stages.iter().find(|s| s.stage == stage).unwrap();
+        assert!(
+            s.outcome == pipeline::exec::Outcome::Skipped
+                && s.error
+                    .as_deref()
+                    .is_some_and(|e| e.contains("did not complete"))
+                && !s.jobs.is_empty(),
+            "{stage} was not submitted early and then reported as not run: {s:?}"
+        );
+    }
+    let left = cluster.client(&["squeue", "-h", "-o", "%i %j %T"]);
+    assert!(left.trim().is_empty(), "jobs left in the queue: {left}");
 }

@@ -86,6 +86,8 @@ struct Active {
     inputs: Arc<Inputs>,
     shards_run: usize,
     failed: Option<String>,
+    /// The job array of its shards (the Slurm backend), which dependents wait on.
+    array: Option<String>,
 }
 
 struct Task {
@@ -148,7 +150,6 @@ pub fn execute(
     let rx_work = Arc::new(Mutex::new(rx_work));
     let (tx_done, rx_done) = mpsc::channel::<TaskResult>();
     let worker_exe = opts.worker_exe.clone();
-    let slurm = opts.slurm.clone();
 
     std::thread::scope(|scope| {
         for _ in 0..jobs {
@@ -157,7 +158,6 @@ pub fn execute(
             let tx_done = tx_done.clone();
             let store = store.clone();
             let worker_exe = worker_exe.clone();
-            let slurm = slurm.clone();
             scope.spawn(move || {
                 loop {
                     // One token per queued task; a closed channel ends the thread.
@@ -181,32 +181,14 @@ pub fn execute(
                             progress.shard_note(name, note);
                         }
                     };
-                    let job: Mutex<Option<String>> = Mutex::new(None);
                     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                         if cancel.is_cancelled() {
                             Err("cancelled".to_string())
-                        } else if let Some(sl) = &slurm {
-                            crate::slurm::run_in_slurm(
-                                &store,
-                                &task.planned,
-                                &task.inputs,
-                                &task.shard,
-                                &task.staging_dir,
-                                worker_exe.as_deref(),
-                                sl,
-                                cancel,
-                                &|id| {
-                                    if let Ok(mut j) = job.lock() {
-                                        *j = Some(id.to_string());
-                                    }
-                                    progress.shard_note(name, &format!("Slurm job {id}"));
-                                },
-                            )
                         } else if task.in_worker {
                             worker::run_in_worker(
                                 &store,
+                                plan,
                                 &task.planned,
-                                &task.inputs,
                                 &task.shard,
                                 &task.staging_dir,
                                 worker_exe.as_deref(),
@@ -244,11 +226,13 @@ pub fn execute(
                         shard: task.shard.id.clone(),
                         result,
                         reported: reported.load(std::sync::atomic::Ordering::Relaxed),
-                        job: job.lock().ok().and_then(|j| j.clone()),
+                        job: None,
                     });
                 }
             });
         }
+        // The Slurm backend's array watchers report through this one.
+        let tx_arrays = tx_done.clone();
         drop(tx_done);
 
         let mut in_flight = 0usize;
@@ -259,14 +243,35 @@ pub fn execute(
                     continue;
                 }
                 let deps: Vec<usize> = planned[i].inputs.values().copied().collect();
-                if deps.iter().any(|d| {
-                    matches!(states[*d], State::Finished)
-                        && !matches!(reports[*d].outcome, Outcome::Cached | Outcome::Ran)
-                }) {
+                if deps
+                    .iter()
+                    .any(|d| upstream_failed(&states[*d], &reports[*d]))
+                {
                     states[i] = State::Finished; // upstream failed: stays Skipped
                     continue;
                 }
-                if !deps.iter().all(|d| matches!(states[*d], State::Done(_))) {
+                // Locally a stage starts once its inputs are complete. On Slurm it is submitted
+                // once those its shard list reads are, and its jobs wait on the arrays of the
+                // rest (`after`).
+                let done = |d: &usize| matches!(states[*d], State::Done(_));
+                let after: Vec<String> = deps
+                    .iter()
+                    .filter_map(|d| match &states[*d] {
+                        State::Running(a) => a.array.clone(),
+                        _ => None,
+                    })
+                    .collect();
+                let ready = deps.iter().all(done)
+                    || (opts.slurm.is_some()
+                        && deps.iter().all(|d| {
+                            done(d) || matches!(&states[*d], State::Running(a) if a.array.is_some())
+                        })
+                        && planned[i]
+                            .stage
+                            .shard_inputs()
+                            .iter()
+                            .all(|a| planned[i].inputs.get(*a).is_some_and(done)));
+                if !ready {
                     continue;
                 }
                 if cancel.is_cancelled() {
@@ -292,16 +297,60 @@ pub fn execute(
                     &mut reports[i],
                 );
                 states[i] = state;
-                if let State::Running(active) = &states[i] {
+                if let State::Running(active) = &mut states[i] {
                     let tasks = queued_tasks(i, &planned[i], active, shards, opts);
                     let k = tasks.len();
-                    if let Ok(mut q) = queue.lock() {
-                        q.extend(tasks);
+                    if let Some(sl) = opts.slurm.as_ref().filter(|_| k > 0) {
+                        let shards: Vec<ShardSpec> = tasks.into_iter().map(|t| t.shard).collect();
+                        match crate::slurm::submit_array(
+                            store,
+                            plan,
+                            &planned[i],
+                            &shards,
+                            &active.staging.dir,
+                            &after,
+                            jobs,
+                            worker_exe.as_deref(),
+                            sl,
+                        ) {
+                            Ok(array) => {
+                                progress.shard_note(
+                                    planned[i].name(),
+                                    &format!("Slurm job array {}", array.id),
+                                );
+                                active.array = Some(array.id.clone());
+                                let tx = tx_arrays.clone();
+                                scope.spawn(move || {
+                                    crate::slurm::watch_array(
+                                        &array,
+                                        cancel,
+                                        &mut |shard, job, result| {
+                                            let _ = tx.send(TaskResult {
+                                                stage: i,
+                                                shard: shard.to_string(),
+                                                result,
+                                                reported: 0,
+                                                job: Some(job),
+                                            });
+                                        },
+                                    )
+                                });
+                                in_flight += k;
+                            }
+                            Err(e) => {
+                                active.outstanding = 0;
+                                active.failed = Some(format!("submitting its jobs: {e}"));
+                            }
+                        }
+                    } else {
+                        if let Ok(mut q) = queue.lock() {
+                            q.extend(tasks);
+                        }
+                        for _ in 0..k {
+                            let _ = tx_work.send(());
+                        }
+                        in_flight += k;
                     }
-                    for _ in 0..k {
-                        let _ = tx_work.send(());
-                    }
-                    in_flight += k;
                 }
                 // A stage with nothing left to run (all resumed) finalizes at once.
                 if let State::Running(active) = &states[i]
@@ -336,8 +385,26 @@ pub fn execute(
                 }
                 if active.outstanding == 0 {
                     let s = std::mem::replace(&mut states[i], State::Finished);
-                    states[i] =
-                        finish(&planned[i], plan, store, s, opts, progress, &mut reports[i]);
+                    // Submitted before an input that then failed (or is failing: Slurm
+                    // kills the jobs that depend on a failed one): its jobs never ran.
+                    let failed_input = planned[i]
+                        .inputs
+                        .iter()
+                        .find(|(_, d)| !matches!(states[**d], State::Done(_)));
+                    states[i] = match failed_input {
+                        Some((a, _)) => {
+                            progress.stage_finished(planned[i].name(), false);
+                            reports[i].error =
+                                Some(format!("not run: its input `{a}` did not complete"));
+                            State::Finished
+                        }
+                        None => {
+                            finish(&planned[i], plan, store, s, opts, progress, &mut reports[i])
+                        }
+                    };
+                    if !matches!(states[i], State::Done(_)) {
+                        cancel_dependents(i, &planned, &states);
+                    }
                 }
             }
         }
@@ -435,6 +502,7 @@ fn activate(
         inputs: Arc::new(inputs),
         shards_run: 0,
         failed: None,
+        array: None,
     };
     (State::Running(Box::new(active)), shards)
 }
@@ -460,6 +528,25 @@ fn queued_tasks(
             in_worker,
         })
         .collect()
+}
+
+/// Whether a stage ended without its artifact (failed, cancelled or skipped).
+fn upstream_failed(state: &State, report: &StageReport) -> bool {
+    matches!(state, State::Finished) && !matches!(report.outcome, Outcome::Cached | Outcome::Ran)
+}
+
+/// Cancels the job arrays of the submitted stages that read stage `i`'s artifact, which will
+/// not come (Slurm kills the dependents of a failed job itself, not those of a failed
+/// assembly). Their elements then come back as failed and the stages as not run.
+fn cancel_dependents(i: usize, planned: &[Arc<PlannedStage>], states: &[State]) {
+    for (j, p) in planned.iter().enumerate() {
+        if let State::Running(a) = &states[j]
+            && let Some(id) = &a.array
+            && p.inputs.values().any(|d| *d == i)
+        {
+            let _ = std::process::Command::new("scancel").arg(id).output();
+        }
+    }
 }
 
 fn fail(report: &mut StageReport, e: String) -> State {
@@ -589,11 +676,12 @@ fn test_delay() {
     }
 }
 
-/// Builds the worker task for a shard (also used by cluster backends later).
+/// Builds the worker task for a shard. Its inputs are named by (stage, key, version) from
+/// the plan, so a task can be written before its inputs are complete (a cluster backend).
 pub fn worker_task(
     store: &Store,
+    plan: &Plan,
     p: &PlannedStage,
-    inputs: &Inputs,
     shard: &ShardSpec,
     staging_dir: &std::path::Path,
 ) -> WorkerTask {
@@ -603,21 +691,19 @@ pub fn worker_task(
         version: p.stage.version(),
         key: p.key.clone(),
         config: p.config.clone(),
-        inputs: inputs
-            .artifacts
+        inputs: p
+            .inputs
             .iter()
-            .map(|(a, art)| {
+            .map(|(a, i)| {
+                let up = &plan.stages[*i];
                 (
                     a.clone(),
-                    (
-                        art.manifest.stage.clone(),
-                        art.manifest.key.clone(),
-                        art.manifest.version,
-                    ),
+                    (up.name().to_string(), up.key.clone(), up.stage.version()),
                 )
             })
             .collect(),
         shard: shard.clone(),
         staging_dir: staging_dir.to_path_buf(),
+        input_wait_s: 0,
     }
 }

@@ -244,6 +244,12 @@ pub trait Stage: Send + Sync {
     fn params(&self) -> Vec<ParamSpec>;
     /// Names of the artifacts this stage reads.
     fn inputs(&self) -> Vec<&'static str>;
+    /// The inputs [`Stage::shards`] reads to list the shards (by default all of them). A
+    /// cluster backend submits a stage's jobs as soon as these are complete, with job
+    /// dependencies on the rest, whose jobs are then still running.
+    fn shard_inputs(&self) -> Vec<&'static str> {
+        self.inputs()
+    }
     /// Names of the artifacts this stage writes (one artifact per stage so far: its name).
     fn outputs(&self) -> Vec<&'static str> {
         vec![self.name()]

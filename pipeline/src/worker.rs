@@ -34,6 +34,11 @@ pub struct WorkerTask {
     pub inputs: BTreeMap<String, (String, String, u32)>,
     pub shard: ShardSpec,
     pub staging_dir: PathBuf,
+    /// How long to wait for an input artifact that is not committed yet (seconds): a cluster
+    /// job released by its dependency can start before the submitting process has assembled
+    /// the upstream artifact from the shards its jobs committed.
+    #[serde(default)]
+    pub input_wait_s: u64,
 }
 
 /// Where the worker binary is: `$TAMPKIT_WORKER`, else beside the running executable.
@@ -84,8 +89,8 @@ pub fn committed_record(staging_dir: &Path, id: &str) -> Result<ShardRecord, Str
 /// Runs one shard in a worker process and returns its committed record.
 pub fn run_in_worker(
     store: &Store,
+    plan: &crate::plan::Plan,
     p: &PlannedStage,
-    inputs: &Inputs,
     shard: &ShardSpec,
     staging_dir: &Path,
     worker_exe: Option<&Path>,
@@ -94,7 +99,7 @@ pub fn run_in_worker(
     let exe = locate_worker(worker_exe)?;
     let task_path = write_task(
         staging_dir,
-        &worker_task(store, p, inputs, shard, staging_dir),
+        &worker_task(store, plan, p, shard, staging_dir),
     )?;
     let child = Command::new(&exe)
         .arg("shard")
@@ -163,10 +168,25 @@ pub fn serve_task(registry: &Registry, task_path: &Path) -> Result<ShardRecord, 
     }
     let store = Store::at(&task.store);
     let mut inputs = Inputs::default();
+    let t0 = std::time::Instant::now();
     for (artifact, (stage_name, key, version)) in &task.inputs {
-        match store.lookup(stage_name, key, *version) {
+        let lookup = loop {
+            match store.lookup(stage_name, key, *version) {
+                Lookup::Missing if t0.elapsed().as_secs() < task.input_wait_s => {
+                    std::thread::sleep(std::time::Duration::from_millis(250));
+                }
+                other => break other,
+            }
+        };
+        match lookup {
             Lookup::Complete(a) => {
                 inputs.artifacts.insert(artifact.clone(), a);
+            }
+            Lookup::Missing if task.input_wait_s > 0 => {
+                return Err(format!(
+                    "input {artifact} ({stage_name}/{key}) is not in the store {} s after this job started: the submitting `tampkit run` assembles it when its jobs have ended; is that process still running?",
+                    task.input_wait_s
+                ));
             }
             Lookup::Missing => {
                 return Err(format!(

@@ -14,10 +14,11 @@
 //! | `feasible` | u32 | of them LGP-feasible (z* > 0) |
 //! | `trajectories` | u32 | MPC rollouts in L_Δq and L_v (not those with a v** below −0.01, a broken cost-to-go) |
 //! | `transitions` | u32 | their steps |
-//! | `loss` | f64 | L = L_Δq + w_z L_z + w_v L_v, each part as below |
+//! | `loss` | f64 | L = L_Δq + w_z L_z + w_v L_v + L_end, each part as below |
 //! | `l_dq` | f64 | L_Δq summed over a trajectory's steps, mean over trajectories |
 //! | `l_z` | f64 | (z − z*)², mean over examples |
 //! | `l_v` | f64 | L_v summed over a trajectory's steps, mean over trajectories |
+//! | `l_end` | f64 | the rest rows' terms, weighted (an anchored ψ's w_target‖φ* − φ(q_end)‖²), mean over trajectories |
 //! | `true_feasible` | f64 | fraction of the feasible examples with z > β (NaN without any) |
 //! | `true_infeasible` | f64 | fraction of the infeasible examples with z ≤ β (NaN without any) |
 //! | `best` | bool | this row's epoch is the kept one (lowest validation loss) |
@@ -32,7 +33,8 @@ use crate::transitions::{Cols, build};
 use crate::{Result, SchemaDef};
 
 pub const NAME: &str = "train_metrics";
-pub const VERSION: u32 = 1;
+/// 2: `l_end`.
+pub const VERSION: u32 = 2;
 pub const TIMES_NAME: &str = "train_times";
 pub const TIMES_VERSION: u32 = 1;
 
@@ -51,6 +53,7 @@ pub struct MetricsRow {
     pub l_dq: f64,
     pub l_z: f64,
     pub l_v: f64,
+    pub l_end: f64,
     pub true_feasible: f64,
     pub true_infeasible: f64,
     pub best: bool,
@@ -73,11 +76,12 @@ const U32_COLUMNS: [&str; 5] = [
     "transitions",
     "epoch",
 ];
-const F64_COLUMNS: [&str; 6] = [
+const F64_COLUMNS: [&str; 7] = [
     "loss",
     "l_dq",
     "l_z",
     "l_v",
+    "l_end",
     "true_feasible",
     "true_infeasible",
 ];
@@ -132,6 +136,7 @@ pub fn to_batch(rows: &[MetricsRow]) -> Result<RecordBatch> {
         c.f64(|r| r.l_dq),
         c.f64(|r| r.l_z),
         c.f64(|r| r.l_v),
+        c.f64(|r| r.l_end),
         c.f64(|r| r.true_feasible),
         c.f64(|r| r.true_infeasible),
         c.bool(|r| r.best),
@@ -177,8 +182,9 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<MetricsRow>> {
             l_dq: fs[1].value(i),
             l_z: fs[2].value(i),
             l_v: fs[3].value(i),
-            true_feasible: fs[4].value(i),
-            true_infeasible: fs[5].value(i),
+            l_end: fs[4].value(i),
+            true_feasible: fs[5].value(i),
+            true_infeasible: fs[6].value(i),
             best: best.value(i),
         })
         .collect())
@@ -205,6 +211,7 @@ mod tests {
             l_dq: 0.5,
             l_z: 0.125,
             l_v: 0.625,
+            l_end: 0.0625,
             true_feasible: 0.9375,
             true_infeasible: f64::NAN,
             best: true,

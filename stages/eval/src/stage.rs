@@ -41,6 +41,9 @@ impl Stage for Eval {
     fn inputs(&self) -> Vec<&'static str> {
         eval_stage::Declaration.inputs()
     }
+    fn shard_inputs(&self) -> Vec<&'static str> {
+        eval_stage::Declaration.shard_inputs()
+    }
     fn uses_seed(&self) -> bool {
         true
     }

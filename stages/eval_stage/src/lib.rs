@@ -246,6 +246,9 @@ impl Stage for Declaration {
     fn inputs(&self) -> Vec<&'static str> {
         vec!["scenes", "skeletons", "lgp", "train"]
     }
+    fn shard_inputs(&self) -> Vec<&'static str> {
+        vec!["scenes"]
+    }
     fn uses_seed(&self) -> bool {
         true
     }

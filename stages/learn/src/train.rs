@@ -54,6 +54,9 @@ impl Stage for Train {
     fn inputs(&self) -> Vec<&'static str> {
         train_stage::Declaration.inputs()
     }
+    fn shard_inputs(&self) -> Vec<&'static str> {
+        train_stage::Declaration.shard_inputs()
+    }
     fn needs_worker(&self) -> bool {
         true
     }
@@ -94,6 +97,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         n_c: c.n_c,
         hidden: c.psi_hidden,
         n_e: c.n_e,
+        anchored: c.anchored,
         ..m.energy
     };
     Ok(m)
@@ -108,7 +112,7 @@ pub fn loss_config(c: &TrainConfig) -> LossConfig {
         w_v: c.w_v,
         v_delta: c.v_delta,
         rest: c.rest,
-        w_end: 0.0,
+        w_target: c.w_target,
         ..LossConfig::default()
     }
 }
@@ -139,6 +143,7 @@ struct Sums {
     l_dq: f64,
     l_z: f64,
     l_v: f64,
+    l_end: f64,
     true_feasible: u64,
     true_infeasible: u64,
 }
@@ -152,6 +157,7 @@ impl Sums {
         self.transitions += x.transitions as u64;
         self.l_dq += l.dq.double_value(&[]) * n_traj as f64;
         self.l_v += l.v.double_value(&[]) * n_traj as f64;
+        self.l_end += l.end.double_value(&[]) * n_traj as f64;
         self.l_z += l.z.double_value(&[]) * n_ex as f64;
         let z = Vec::<f64>::try_from(l.z_pred.to_kind(Kind::Double).to_device(Device::Cpu))
             .unwrap_or_default();
@@ -176,10 +182,11 @@ impl Sums {
                 k as f64 / n as f64
             }
         };
-        let (l_dq, l_z, l_v) = (
+        let (l_dq, l_z, l_v, l_end) = (
             per(self.l_dq, self.trajectories),
             per(self.l_z, self.examples),
             per(self.l_v, self.trajectories),
+            per(self.l_end, self.trajectories),
         );
         MetricsRow {
             variant: c.variant.clone(),
@@ -190,10 +197,11 @@ impl Sums {
             feasible: self.feasible as u32,
             trajectories: self.trajectories as u32,
             transitions: self.transitions as u32,
-            loss: l_dq + c.w_z * l_z + c.w_v * l_v,
+            loss: l_dq + c.w_z * l_z + c.w_v * l_v + l_end,
             l_dq,
             l_z,
             l_v,
+            l_end,
             true_feasible: rate(self.true_feasible, self.feasible),
             true_infeasible: rate(self.true_infeasible, self.examples - self.feasible),
             best: false,
@@ -612,6 +620,7 @@ fn record_curves(
             ("l_dq", r.l_dq),
             ("l_z", r.l_z),
             ("l_v", r.l_v),
+            ("l_end", r.l_end),
             ("true_feasible", r.true_feasible),
             ("true_infeasible", r.true_infeasible),
         ] {

@@ -7,7 +7,8 @@
 //!
 //! The settings, with their defaults (DESIGN.md §8, paper §V-B and §VI-A):
 //! `variant`, `seed`, `epochs`, `batch` (trajectories per batch), `lr` (Adam), `beta` (the
-//! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `v_delta`, `rest`, the widths
+//! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `v_delta`, `rest`, `anchored` and
+//! `w_target` (an anchored ψ, beside the paper), the widths
 //! `n_c`, `n_e`, `psi_hidden`, `gru_hidden`, `adapt_hidden`, `cnn_features`, and `device`
 //! and `threads`. `threads` is part of the key: libtorch's CPU reductions split their work by
 //! thread, so the thread count is part of what makes a checkpoint's bytes.
@@ -47,6 +48,8 @@ pub struct TrainConfig {
     pub w_v: f64,
     pub v_delta: f64,
     pub rest: f64,
+    pub anchored: bool,
+    pub w_target: f64,
     pub n_c: i64,
     pub n_e: i64,
     pub psi_hidden: i64,
@@ -73,6 +76,8 @@ impl TrainConfig {
             w_v: c.float("w_v")?,
             v_delta: c.float("v_delta")?,
             rest: c.float("rest")?,
+            anchored: c.bool("anchored")?,
+            w_target: c.float("w_target")?,
             n_c: c.int("n_c")?,
             n_e: c.int("n_e")?,
             psi_hidden: c.int("psi_hidden")?,
@@ -167,6 +172,22 @@ pub fn params() -> Vec<ParamSpec> {
             1.0,
             "weight of L_Δq's rest rows (Δq = 0 where a trajectory completed a phase: the phase's controller must converge there); 0 leaves them out",
         ),
+        // The paper's ψ is a plain MLP; trained on the data's constant-speed phases, its energy
+        // has no minimum where a phase ends, and the controller drifts through the goal
+        // (issue 14's notes). Anchoring fixes E's zero at a learnt target φ*(c), and w_target
+        // pulls φ* to the phase's end features.
+        ParamSpec::boolean(
+            "anchored",
+            false,
+            "ψ(φ, c) = f(φ, c) − f(φ*(c), c) with φ*(c) a linear head on c, so that E_c has its zero (the controller's fixed point) at φ*; false is the paper's plain MLP",
+        ),
+        ParamSpec::float(
+            "w_target",
+            0.0,
+            1e6,
+            1.0,
+            "weight of ‖φ*(c_k) − φ(q_end)‖² at the rest rows (anchored ψ only): the fixed point at the features where the phase's trajectories end",
+        ),
         ParamSpec::int("n_c", 1, 4096, 64, "size of the controller parameters c_k"),
         ParamSpec::int("n_e", 1, 4096, 32, "ψ's output size n_E"),
         ParamSpec::int("psi_hidden", 1, 8192, 256, "width of ψ's two hidden layers"),
@@ -220,6 +241,9 @@ impl Stage for Declaration {
     }
     fn inputs(&self) -> Vec<&'static str> {
         vec!["scenes", "skeletons", "lgp", "mpc"]
+    }
+    fn shard_inputs(&self) -> Vec<&'static str> {
+        vec![]
     }
     fn needs_worker(&self) -> bool {
         true

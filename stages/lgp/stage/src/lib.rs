@@ -521,6 +521,9 @@ impl Stage for Lgp {
     fn inputs(&self) -> Vec<&'static str> {
         vec!["scenes", "skeletons"]
     }
+    fn shard_inputs(&self) -> Vec<&'static str> {
+        vec!["scenes"]
+    }
     fn shards(&self, _config: &StageConfig, inputs: &Inputs) -> Result<Vec<ShardSpec>, StageError> {
         let scenes = inputs.get("scenes")?;
         Ok(scenes

@@ -526,6 +526,9 @@ impl Stage for Mpc {
     fn inputs(&self) -> Vec<&'static str> {
         vec!["scenes", "skeletons", "lgp"]
     }
+    fn shard_inputs(&self) -> Vec<&'static str> {
+        vec!["lgp"]
+    }
     fn shards(&self, _config: &StageConfig, inputs: &Inputs) -> Result<Vec<ShardSpec>, StageError> {
         let lgp = inputs.get("lgp")?;
         Ok(lgp
