@@ -233,6 +233,7 @@ fn run_cmd(
             worker_exe: None,
             project_version: project_version().to_string(),
             slurm,
+            ..RunOptions::default()
         },
         out: out.clone(),
         sweep: None,

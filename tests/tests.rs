@@ -1103,6 +1103,44 @@ fn force_recomputes_and_out_links_the_artifacts() {
     assert_eq!(run["forced"][0], "scenes");
 }
 
+/// Claimed: `--force STAGE` on a sweep recomputes each of the stage's artifacts once: a stage
+/// every point shares (scenes) runs in the first point and is cached in the next, while a
+/// stage on the sweep's axis (skeletons) runs in every point, each point having its own key.
+#[test]
+fn force_on_a_sweep_recomputes_a_shared_stage_once() {
+    let sb = Sandbox::new();
+    let exp = sb.experiment(
+        "sweep.toml",
+        &format!("{SMALL}\n[sweep]\nskeletons.max_length = [1, 2]\n"),
+    );
+    ok(sb.tampkit(&["run", exp.to_str().unwrap()]));
+    ok(sb.tampkit(&[
+        "run",
+        exp.to_str().unwrap(),
+        "--force",
+        "scenes",
+        "--force",
+        "skeletons",
+    ]));
+    let mut recs = pipeline::registry::list(&pipeline::store::Store::at(&sb.store()));
+    recs.retain(|r| !r.forced.is_empty());
+    recs.sort_by_key(|r| r.sweep.as_ref().map(|s| s.point));
+    let outcome = |r: &pipeline::registry::RunRecord, stage: &str| {
+        r.stages
+            .iter()
+            .find(|s| s.stage == stage)
+            .unwrap()
+            .outcome
+            .clone()
+    };
+    use pipeline::exec::Outcome::{Cached, Ran};
+    let got: Vec<_> = recs
+        .iter()
+        .map(|r| (outcome(r, "scenes"), outcome(r, "skeletons")))
+        .collect();
+    assert_eq!(got, [(Ran, Ran), (Cached, Ran)]);
+}
+
 #[test]
 fn polars_reads_the_scenes_artifact_with_the_documented_columns() {
     let sb = Sandbox::new();

@@ -27,6 +27,9 @@ pub struct RunOptions {
     pub jobs: usize,
     /// Stages to recompute (with everything downstream of them).
     pub force: Vec<String>,
+    /// (stage, key) pairs already recomputed under `force` by an earlier point of the same
+    /// sweep: cached for the later points, not recomputed again.
+    pub forced_done: Vec<(String, String)>,
     /// Stages to run in worker processes even if they could run in process.
     pub isolate: Vec<String>,
     /// The worker binary; default: `tampkit-worker` beside the current executable.
@@ -121,7 +124,11 @@ pub fn execute(
     let mut forced = vec![false; n];
     for f in &opts.force {
         for i in plan.downstream_of(f).unwrap_or_default() {
-            forced[i] = true;
+            let p = &plan.stages[i];
+            forced[i] = !opts
+                .forced_done
+                .iter()
+                .any(|(s, k)| s == p.name() && *k == p.key);
         }
     }
     let planned: Vec<Arc<PlannedStage>> = plan.stages.iter().cloned().map(Arc::new).collect();

@@ -165,8 +165,10 @@ pub fn run_sweep(
     }
     let id = format!("sweep-{}", registry::new_run_id());
     let mut out: Vec<RunRecord> = Vec::new();
+    let mut forced_done: Vec<(String, String)> = Vec::new();
     for (i, p) in points.iter().enumerate() {
         let mut r = req.clone();
+        r.options.forced_done.clone_from(&forced_done);
         r.overrides.extend(p.iter().cloned());
         // `--out DIR`: each point's links under DIR/point-<n>/.
         r.out = req.out.as_ref().map(|o| o.join(format!("point-{}", i + 1)));
@@ -176,7 +178,12 @@ pub fn run_sweep(
             points: points.len(),
             overrides: p.clone(),
         });
-        out.push(run(registry, &r, progress, cancel)?);
+        let rec = run(registry, &r, progress, cancel)?;
+        // A stage forced once is forced once: the next points find it cached.
+        for s in rec.stages.iter().filter(|s| s.outcome == Outcome::Ran) {
+            forced_done.push((s.stage.clone(), s.key.clone()));
+        }
+        out.push(rec);
     }
     Ok(out)
 }

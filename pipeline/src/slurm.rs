@@ -199,11 +199,7 @@ pub type ElementDone<'a> = dyn FnMut(&str, String, Result<ShardRecord, String>) 
 /// Waits for every element of `array`, telling `done` each one's shard, job id and the
 /// record its worker committed (or why there is none) as it ends. Cancels the array when
 /// `cancel` is set; the cancelled elements then end with "cancelled".
-pub fn watch_array(
-    array: &Array,
-    cancel: &CancelFlag,
-    done: &mut ElementDone<'_>,
-) {
+pub fn watch_array(array: &Array, cancel: &CancelFlag, done: &mut ElementDone<'_>) {
     let mut open: Vec<usize> = (0..array.shards.len()).collect();
     let mut cancelled = false;
     let mut misses = 0;

@@ -23,6 +23,7 @@ pub(super) fn run(exp: ExpArgs, jobs: usize, keep: bool) -> u8 {
             worker_exe: None,
             project_version: project_version().to_string(),
             slurm: None,
+            ..RunOptions::default()
         },
         out: None,
         sweep: None,
