@@ -26,6 +26,10 @@ pub struct EnergyConfig {
     /// has its zero, the controller's fixed point, at φ*. An experiment beside the paper's
     /// plain MLP (issue 14); off by default.
     pub anchored: bool,
+    /// The target φ*(c) enters ψ detached: only the target loss at the phases' ends
+    /// ([`crate::model::LossConfig::w_target`]) trains it, not L_Δq, which would move the
+    /// fixed point to wherever a time-invariant field fits the constant-speed data best.
+    pub detach_target: bool,
 }
 
 impl Default for EnergyConfig {
@@ -37,6 +41,7 @@ impl Default for EnergyConfig {
             layers: 2,
             n_e: 32,
             anchored: false,
+            detach_target: false,
         }
     }
 }
@@ -101,7 +106,14 @@ impl Energy {
 
     /// What an anchored ψ subtracts: f(φ*(c), c); None when not anchored.
     fn offset(&self, c: &Tensor) -> Option<Tensor> {
-        self.target(c).map(|t| self.mlp(&t, c))
+        self.target(c).map(|t| {
+            let t = if self.cfg.detach_target {
+                t.detach()
+            } else {
+                t
+            };
+            self.mlp(&t, c)
+        })
     }
 
     pub fn config(&self) -> EnergyConfig {

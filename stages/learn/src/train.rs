@@ -98,6 +98,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         hidden: c.psi_hidden,
         n_e: c.n_e,
         anchored: c.anchored,
+        detach_target: c.target_fit == "end",
         ..m.energy
     };
     Ok(m)

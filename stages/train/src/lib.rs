@@ -7,8 +7,8 @@
 //!
 //! The settings, with their defaults (DESIGN.md §8, paper §V-B and §VI-A):
 //! `variant`, `seed`, `epochs`, `batch` (trajectories per batch), `lr` (Adam), `beta` (the
-//! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `v_delta`, `rest`, `anchored` and
-//! `w_target` (an anchored ψ, beside the paper), the widths
+//! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `v_delta`, `rest`, `anchored`,
+//! `w_target` and `target_fit` (an anchored ψ, beside the paper), the widths
 //! `n_c`, `n_e`, `psi_hidden`, `gru_hidden`, `adapt_hidden`, `cnn_features`, and `device`
 //! and `threads`. `threads` is part of the key: libtorch's CPU reductions split their work by
 //! thread, so the thread count is part of what makes a checkpoint's bytes.
@@ -21,9 +21,11 @@ pub const NAME: &str = "train";
 /// Code version of the stage (bump when the same settings train differently).
 /// 2: PyTorch's default initialisation (`learn::init`) instead of tch's.
 /// 3: L_v is a Huber loss (`v_delta`).
-pub const VERSION: u32 = 3;
+/// 4: the kept epoch's validation loss includes the rest rows' terms (`l_end`).
+pub const VERSION: u32 = 4;
 pub const VARIANTS: [&str; 4] = ["full", "mse", "no_adaptation", "no_recurrent"];
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
+pub const TARGET_FITS: [&str; 2] = ["joint", "end"];
 
 /// The files of a train artifact besides its tables: the kept (best-validation) epoch's
 /// parameters, and the last epoch's.
@@ -50,6 +52,7 @@ pub struct TrainConfig {
     pub rest: f64,
     pub anchored: bool,
     pub w_target: f64,
+    pub target_fit: String,
     pub n_c: i64,
     pub n_e: i64,
     pub psi_hidden: i64,
@@ -78,6 +81,7 @@ impl TrainConfig {
             rest: c.float("rest")?,
             anchored: c.bool("anchored")?,
             w_target: c.float("w_target")?,
+            target_fit: c.str("target_fit")?.to_string(),
             n_c: c.int("n_c")?,
             n_e: c.int("n_e")?,
             psi_hidden: c.int("psi_hidden")?,
@@ -187,6 +191,12 @@ pub fn params() -> Vec<ParamSpec> {
             1e6,
             1.0,
             "weight of ‖φ*(c_k) − φ(q_end)‖² at the rest rows (anchored ψ only): the fixed point at the features where the phase's trajectories end",
+        ),
+        ParamSpec::choice(
+            "target_fit",
+            &TARGET_FITS,
+            "joint",
+            "what trains an anchored ψ's target φ*(c): `end`, only the w_target term at the phases' ends (φ* detached in ψ); `joint`, L_Δq as well",
         ),
         ParamSpec::int("n_c", 1, 4096, 64, "size of the controller parameters c_k"),
         ParamSpec::int("n_e", 1, 4096, 32, "ψ's output size n_E"),
