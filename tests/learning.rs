@@ -47,7 +47,7 @@ struct Overfit {
 fn overfit(
     example: &dataset::Example,
     scene: &world::Scene,
-    variant: Variant,
+    cfg: ModelConfig,
     lc: &LossConfig,
     lr: f64,
     iters: usize,
@@ -56,8 +56,6 @@ fn overfit(
     let batch = dataset::Batch::collate(std::slice::from_ref(example));
     tch::set_num_threads(1);
     tch::manual_seed(0);
-    let mut cfg = ModelConfig::new(variant);
-    cfg.energy.anchored = std::env::var("TAMPKIT_OVERFIT").is_ok_and(|s| s.contains("anchored=1"));
     let model = Model::new(cfg, Device::Cpu);
     let x = Inputs::new(&batch, 64, lc, Device::Cpu, Kind::Float);
     let mut opt = learn::adam::Adam::new(&model.vs, lr);
@@ -164,15 +162,12 @@ fn overfit(
 /// Claimed (issue 14): training on the 20 trajectories of one feasible touch skeleton lowers
 /// L_Δq by at least 100×, and the controller π(q, c₁) applied from q₀ = q_home brings the
 /// touching arm's TCP within 2 cm of the goal and stops there.
-/// Not met yet, so ignored. With the stage's defaults and 1,000 Adam steps, L_Δq falls 2.6×
-/// and the rollout passes the goal at the data's 20th step without stopping (E stays nearly
-/// constant along it: a learnt potential with no well at the goal). With an anchored ψ whose
-/// zero φ*(c) is pulled to the phases' end features (`anchored=1 w_target=1`), L_Δq falls
-/// 3.6× and the rollout is 0.5 cm from the goal at step 20 and converges there (2 cm after
-/// 300 steps); the anchor alone (`w_target=0`) changes nothing. Settings:
-/// `TAMPKIT_OVERFIT="variant=mse w_v=0.001 rest=1 gamma=0.01 lr=1e-3 iters=1000 warm=0
-/// anchored=1 w_target=1 w_end=1 rest_copies=20 noise=0.003"` (`cargo test --test learning
-/// overfit -- --include-ignored --nocapture`).
+/// The model and loss are the train stage's defaults; TAMPKIT_OVERFIT overrides any train
+/// setting and the harness's own (`iters`, `warm`, `noise` for the data's MPC noise, and
+/// `w_end`, `rest_copies`, `rest_noise`, loss knobs that are no settings), e.g.
+/// `TAMPKIT_OVERFIT="anchored=1 w_target=1 target_fit=end iters=3000"` (`cargo test --test
+/// learning overfit -- --include-ignored --nocapture`). Ignored while its 100× is not met:
+/// the measurements are in issue 14's notes.
 #[test]
 #[ignore = "issue 14: the overfitting target is not met yet (L_Δq stalls, the controller passes the goal without stopping)"]
 fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
@@ -204,36 +199,53 @@ fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
         .find(|s| s.split == example.split && s.scene == example.scene)
         .unwrap();
     let scene = scenes::world_scene(row);
-    let mut lc = LossConfig::default();
-    let (mut lr, mut iters, mut warm) = (1e-3, 1000usize, 0usize);
-    let mut variant = Variant::Full;
+    // The train stage's settings (defaults, then `key=value` of TAMPKIT_OVERFIT), plus the
+    // harness's own: iters, warm, noise (above), and LossConfig's knobs that are no settings.
+    let mut values: std::collections::BTreeMap<String, pipeline::Value> = train_stage::params()
+        .into_iter()
+        .map(|p| (p.key.to_string(), p.default))
+        .collect();
+    let (mut iters, mut warm) = (1000usize, 0usize);
+    let mut extra: Vec<(String, f64)> = Vec::new();
     for kv in settings.split_whitespace() {
         let (k, v) = kv.split_once('=').expect("key=value");
-        if k == "variant" {
-            variant = Variant::parse(v).expect("a variant");
-            continue;
-        }
-        let f: f64 = v.parse().expect("a number");
-        match k {
-            "gamma" => lc.gamma = f,
-            "w_v" => lc.w_v = f,
-            "w_z" => lc.w_z = f,
-            "rest" => lc.rest = f,
-            "w_end" => lc.w_end = f,
-            "rest_copies" => lc.rest_copies = f as usize,
-            "rest_noise" => lc.rest_noise = f,
-            "w_target" => lc.w_target = f,
-            "anchored" => {}
-            "eta" => lc.eta = f,
-            "r" => lc.r = f,
-            "lr" => lr = f,
-            "iters" => iters = f as usize,
-            "warm" => warm = f as usize,
-            "noise" => {}
+        let f = || v.parse::<f64>().expect("a number");
+        match (k, values.get(k)) {
+            ("iters", _) => iters = f() as usize,
+            ("warm", _) => warm = f() as usize,
+            ("noise", _) => {}
+            ("w_end" | "rest_copies" | "rest_noise", _) => extra.push((k.to_string(), f())),
+            (_, Some(pipeline::Value::Bool(_))) => {
+                values.insert(k.into(), pipeline::Value::Bool(v == "1" || v == "true"));
+            }
+            (_, Some(pipeline::Value::Int(_))) => {
+                values.insert(k.into(), pipeline::Value::Int(f() as i64));
+            }
+            (_, Some(pipeline::Value::Float(_))) => {
+                values.insert(k.into(), pipeline::Value::Float(f()));
+            }
+            (_, Some(pipeline::Value::Str(_))) => {
+                values.insert(k.into(), pipeline::Value::Str(v.into()));
+            }
             _ => panic!("unknown setting {k}"),
         }
     }
-    let o = overfit(&example, &scene, variant, &lc, lr, iters, warm);
+    let tc = train_stage::TrainConfig::from_config(&pipeline::StageConfig {
+        stage: "train".into(),
+        values,
+        seed: 0,
+    })
+    .unwrap();
+    let cfg = learn::train::model_config(&tc, 64).unwrap();
+    let mut lc = learn::train::loss_config(&tc);
+    for (k, f) in extra {
+        match k.as_str() {
+            "w_end" => lc.w_end = f,
+            "rest_copies" => lc.rest_copies = f as usize,
+            _ => lc.rest_noise = f,
+        }
+    }
+    let o = overfit(&example, &scene, cfg, &lc, tc.lr, iters, warm);
     assert!(
         o.last * 100.0 <= o.first,
         "L_dq fell from {:.4e} to {:.4e} only",
@@ -426,7 +438,16 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
     );
 
     // The checkpoint in PyTorch.
-    let cfg = ModelConfig::new(Variant::Full);
+    // The model the stage's settings describe (an anchored ψ by default, whose target head
+    // the Python side must read too).
+    let tc = train_stage::TrainConfig::from_config(&pipeline::StageConfig {
+        stage: "train".into(),
+        values: art.manifest.config.clone(),
+        seed: 0,
+    })
+    .unwrap();
+    assert!(tc.anchored, "the stage's default ψ is anchored");
+    let cfg = learn::train::model_config(&tc, 64).unwrap();
     let p = learn::predict::Predictor::load(cfg, &best, 2.0, Device::Cpu).unwrap();
     let qs: Vec<[f64; world::DOF]> = (0..4)
         .map(|k| {
@@ -463,9 +484,13 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
         })
         .collect();
     want.sort();
+    assert!(
+        stdout.lines().any(|l| l == "anchored"),
+        "psi_reference.py did not build the anchored ψ: {stdout}"
+    );
     let got: Vec<String> = stdout
         .lines()
-        .filter(|l| !l.starts_with("max "))
+        .filter(|l| !l.starts_with("max ") && *l != "anchored")
         .map(str::to_string)
         .collect();
     assert_eq!(got, want, "the checkpoint's tensors as Python reads them");

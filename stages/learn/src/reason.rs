@@ -28,6 +28,10 @@ pub struct ReasonConfig {
     pub n_c: i64,
     /// Whether the steps are joined by the bidirectional GRU (false: `no_recurrent`).
     pub recurrent: bool,
+    /// Two channels of pixel coordinates (x and y in [−1, 1]) beside each image, so that the
+    /// convolutions see where they are ("CoordConv"): the controller's target is a position
+    /// read off the image.
+    pub coords: bool,
 }
 
 impl Default for ReasonConfig {
@@ -39,6 +43,7 @@ impl Default for ReasonConfig {
             hidden: 256,
             n_c: 64,
             recurrent: true,
+            coords: false,
         }
     }
 }
@@ -78,7 +83,7 @@ impl Reason {
     pub fn new(p: &nn::Path, cfg: ReasonConfig, image_size: i64) -> Self {
         let mut side = image_size;
         let mut cnn = nn::seq();
-        let mut ch = cfg.channels;
+        let mut ch = cfg.channels + if cfg.coords { 2 } else { 0 };
         for (i, (out, k)) in [(16, 5), (32, 5), (64, 5), (64, 3)].into_iter().enumerate() {
             cnn = cnn
                 .add(nn::conv2d(
@@ -132,7 +137,11 @@ impl Reason {
     /// Ω on a batch: `images` ΣK × channels × H × W, `action_ids` ΣK (i64), `lengths` the K
     /// of each example.
     pub fn forward(&self, images: &Tensor, action_ids: &Tensor, lengths: &[i64]) -> Reasoned {
-        let feats = images.apply(&self.cnn);
+        let feats = if self.cfg.coords {
+            with_coords(images).apply(&self.cnn)
+        } else {
+            images.apply(&self.cnn)
+        };
         let onehot = action_ids.one_hot(self.cfg.symbols).to_kind(feats.kind());
         let x = Tensor::cat(&[feats, onehot], 1);
         let states = match &self.sequence {
@@ -202,4 +211,54 @@ pub(crate) fn by_length(x: &Tensor, lengths: &[i64], f: impl Fn(&Tensor) -> Tens
         inverse[r as usize] = pos as i64;
     }
     cat.index_select(0, &Tensor::from_slice(&inverse).to_device(device))
+}
+
+/// `images` (N × C × H × W) with two more channels: the column's and the row's coordinate,
+/// each from −1 to 1.
+fn with_coords(images: &Tensor) -> Tensor {
+    let (n, _, h, w) = images.size4().expect("images are N × C × H × W");
+    let opts = (images.kind(), images.device());
+    let xs = Tensor::linspace(-1.0, 1.0, w, opts)
+        .view([1, 1, 1, w])
+        .expand([n, 1, h, w], false);
+    let ys = Tensor::linspace(-1.0, 1.0, h, opts)
+        .view([1, 1, h, 1])
+        .expand([n, 1, h, w], false);
+    Tensor::cat(&[images, &xs, &ys], 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Claimed: the coordinate channels follow the images' channels, x running −1 → 1 along
+    /// each row and y along each column, the same for every image of the batch; and an Ω
+    /// with `coords` takes images of the plain channel count.
+    #[test]
+    fn coordinate_channels_are_the_pixel_positions() {
+        let images = Tensor::ones([2, 3, 4, 5], (tch::Kind::Float, tch::Device::Cpu));
+        let x = with_coords(&images);
+        assert_eq!(x.size(), [2, 5, 4, 5]);
+        let at = |n: i64, c: i64, r: i64, col: i64| x.double_value(&[n, c, r, col]);
+        assert_eq!(at(1, 2, 3, 4), 1.0, "an image channel is kept");
+        for col in 0..5 {
+            let want = -1.0 + 0.5 * col as f64;
+            assert!((at(0, 3, 2, col) - want).abs() < 1e-6);
+            assert!((at(1, 3, 0, col) - want).abs() < 1e-6);
+        }
+        for row in 0..4 {
+            let want = -1.0 + 2.0 * row as f64 / 3.0;
+            assert!((at(1, 4, row, 1) - want).abs() < 1e-6);
+        }
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let cfg = ReasonConfig {
+            coords: true,
+            ..ReasonConfig::default()
+        };
+        let omega = Reason::new(&vs.root(), cfg, 64);
+        let images = Tensor::zeros([3, 3, 64, 64], (tch::Kind::Float, tch::Device::Cpu));
+        let ids = Tensor::from_slice(&[0i64, 1, 2]);
+        let out = omega.forward(&images, &ids, &[1, 2]);
+        assert_eq!(out.c_hat.size(), [3, cfg.n_c]);
+    }
 }

@@ -86,6 +86,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         features: c.cnn_features,
         hidden: c.gru_hidden,
         n_c: c.n_c,
+        coords: c.coords,
         ..m.reason
     };
     m.adapt = AdaptConfig {

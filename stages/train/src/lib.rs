@@ -8,7 +8,7 @@
 //! The settings, with their defaults (DESIGN.md §8, paper §V-B and §VI-A):
 //! `variant`, `seed`, `epochs`, `batch` (trajectories per batch), `lr` (Adam), `beta` (the
 //! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `v_delta`, `rest`, `anchored`,
-//! `w_target` and `target_fit` (an anchored ψ, beside the paper), the widths
+//! `w_target` and `target_fit` (an anchored ψ, beside the paper), `coords` (CoordConv), the widths
 //! `n_c`, `n_e`, `psi_hidden`, `gru_hidden`, `adapt_hidden`, `cnn_features`, and `device`
 //! and `threads`. `threads` is part of the key: libtorch's CPU reductions split their work by
 //! thread, so the thread count is part of what makes a checkpoint's bytes.
@@ -25,7 +25,7 @@ pub const NAME: &str = "train";
 pub const VERSION: u32 = 4;
 pub const VARIANTS: [&str; 4] = ["full", "mse", "no_adaptation", "no_recurrent"];
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
-pub const TARGET_FITS: [&str; 2] = ["joint", "end"];
+pub const TARGET_FITS: [&str; 2] = ["end", "joint"];
 
 /// The files of a train artifact besides its tables: the kept (best-validation) epoch's
 /// parameters, and the last epoch's.
@@ -53,6 +53,7 @@ pub struct TrainConfig {
     pub anchored: bool,
     pub w_target: f64,
     pub target_fit: String,
+    pub coords: bool,
     pub n_c: i64,
     pub n_e: i64,
     pub psi_hidden: i64,
@@ -82,6 +83,7 @@ impl TrainConfig {
             anchored: c.bool("anchored")?,
             w_target: c.float("w_target")?,
             target_fit: c.str("target_fit")?.to_string(),
+            coords: c.bool("coords")?,
             n_c: c.int("n_c")?,
             n_e: c.int("n_e")?,
             psi_hidden: c.int("psi_hidden")?,
@@ -178,11 +180,12 @@ pub fn params() -> Vec<ParamSpec> {
         ),
         // The paper's ψ is a plain MLP; trained on the data's constant-speed phases, its energy
         // has no minimum where a phase ends, and the controller drifts through the goal
-        // (issue 14's notes). Anchoring fixes E's zero at a learnt target φ*(c), and w_target
-        // pulls φ* to the phase's end features.
+        // (issue 14's notes). Anchoring fixes E's zero at a learnt target φ*(c), w_target pulls
+        // φ* to the phases' end features, and `end` keeps L_Δq from moving it (the physics
+        // evaluation's numbers for each are in issue 14's notes).
         ParamSpec::boolean(
             "anchored",
-            false,
+            true,
             "ψ(φ, c) = f(φ, c) − f(φ*(c), c) with φ*(c) a linear head on c, so that E_c has its zero (the controller's fixed point) at φ*; false is the paper's plain MLP",
         ),
         ParamSpec::float(
@@ -195,8 +198,13 @@ pub fn params() -> Vec<ParamSpec> {
         ParamSpec::choice(
             "target_fit",
             &TARGET_FITS,
-            "joint",
+            "end",
             "what trains an anchored ψ's target φ*(c): `end`, only the w_target term at the phases' ends (φ* detached in ψ); `joint`, L_Δq as well",
+        ),
+        ParamSpec::boolean(
+            "coords",
+            true,
+            "two pixel-coordinate channels beside each image in Ω's CNN (CoordConv), for reading positions off the image",
         ),
         ParamSpec::int("n_c", 1, 4096, 64, "size of the controller parameters c_k"),
         ParamSpec::int("n_e", 1, 4096, 32, "ψ's output size n_E"),
