@@ -968,3 +968,53 @@ fn a_sweep_runs_every_point_and_its_report_follows_the_artifacts() {
     let cmp = tampkit(&store, &["compare", exp_s, exp_s]);
     assert!(cmp.contains("B − A") && !cmp.contains(" *"), "{cmp}");
 }
+
+/// q over `steps` steps of a controller that moves joint 0 at `speed` rad per step and
+/// corrects half of each step's noise (std 0.03) in every joint, from a fixed stream.
+fn walk(speed: f64, steps: usize, seed: u64) -> Vec<[f64; world::DOF]> {
+    let mut rng = world::rng::SplitMix64::new(seed);
+    let mut q = [0.0; world::DOF];
+    let mut target = [0.0; world::DOF];
+    let mut out = vec![q];
+    for _ in 0..steps {
+        target[0] += speed;
+        for j in 0..world::DOF {
+            let noisy = q[j] + 0.03 * rng.gaussian();
+            q[j] = noisy + 0.5 * (target[j] - noisy);
+        }
+        out.push(q);
+    }
+    out
+}
+
+/// How many of the windows along `qs` are judged settled.
+fn settled_windows(qs: &[[f64; world::DOF]], threshold: f64) -> usize {
+    qs.windows(eval::CONVERGED_WINDOW + 1)
+        .filter(|w| eval::settled(&w.iter().copied().collect(), threshold))
+        .count()
+}
+
+/// Claimed: under the evaluation's noise (σ = 0.03), a controller holding its fixed point
+/// is judged settled in most windows, one still moving a joint at half the noise's std a
+/// step (what the σ/2 threshold called converged, a decelerating controller some
+/// centimetres short of its goal) in none, and too short a record never.
+#[test]
+fn convergence_under_noise_tells_holding_from_approaching() {
+    let cfg = eval::ExecConfig {
+        noise_std: 0.03,
+        ..eval::ExecConfig::default()
+    };
+    let t = eval::noisy_threshold(&cfg);
+    let held = walk(0.0, 200, 1);
+    let n = held.len() - eval::CONVERGED_WINDOW;
+    assert!(
+        settled_windows(&held, t) * 10 >= n * 9,
+        "{} of {n}",
+        settled_windows(&held, t)
+    );
+    let moving = walk(0.015, 200, 2);
+    assert_eq!(settled_windows(&moving, t), 0);
+    let short: std::collections::VecDeque<_> =
+        held[..eval::CONVERGED_WINDOW].iter().copied().collect();
+    assert!(!eval::settled(&short, t));
+}

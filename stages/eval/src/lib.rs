@@ -32,9 +32,7 @@ pub struct ExecConfig {
     /// A phase's controller has converged when every |Δq_j| of its step is below this.
     /// Under disturbance the controller keeps answering the noise, so there it is the mean
     /// motion over the last [`CONVERGED_WINDOW`] steps, (q_t − q_{t−W})/W, that must be below
-    /// the larger of this and half the noise's std in every joint: noise alone held by a
-    /// controller moves a joint's mean by about a fifth of σ, a phase under way by more
-    /// than σ.
+    /// the larger of this and a quarter of the noise's std in every joint ([`settled`]).
     pub converged_dq_rad: f64,
     /// A phase ends after this many steps whether or not it converged (the data's phases have
     /// 20).
@@ -121,7 +119,28 @@ impl Default for ExecConfig {
 }
 
 /// Steps over which convergence under disturbance is judged ([`ExecConfig::converged_dq_rad`]).
-pub const CONVERGED_WINDOW: usize = 10;
+pub const CONVERGED_WINDOW: usize = 20;
+
+/// The mean-motion threshold under noise of std `noise_std` ([`settled`]).
+pub fn noisy_threshold(cfg: &ExecConfig) -> f64 {
+    cfg.converged_dq_rad.max(0.25 * cfg.noise_std)
+}
+
+/// Whether a phase under disturbance has converged: `recent` holds q after its last
+/// [`CONVERGED_WINDOW`] + 1 steps, and every joint's mean motion over them is below
+/// `threshold`. A controller holding its fixed point against noise of std σ moves a joint's
+/// mean by about σ/10 over 20 steps; one still approaching it does by its speed, which falls
+/// as it nears the point (an anchored ψ's controller slows down), so the threshold, σ/4, is
+/// set low: a phase judged settled too early fails, one judged late only runs longer.
+pub fn settled(recent: &std::collections::VecDeque<[f64; DOF]>, threshold: f64) -> bool {
+    if recent.len() != CONVERGED_WINDOW + 1 {
+        return false;
+    }
+    let (first, last) = (recent[0], recent[recent.len() - 1]);
+    let w = CONVERGED_WINDOW as f64;
+    // Written so that NaN is never settled.
+    (0..DOF).all(|j| ((last[j] - first[j]) / w).abs() < threshold)
+}
 
 /// A skeleton an episode may carry out, with Ω's plan for it.
 pub struct Candidate<'p> {
@@ -224,7 +243,7 @@ pub fn execute(
 ) -> Vec<EpisodeResult> {
     let q0 = world::q_home();
     let (lo, hi) = world::kinematics::q_limits();
-    let noisy_converged = cfg.converged_dq_rad.max(0.5 * cfg.noise_std);
+    let noisy_converged = noisy_threshold(cfg);
     let mut out: Vec<Option<EpisodeResult>> = vec![None; specs.len()];
     let mut run: Vec<Option<Running<'_, '_>>> = specs
         .iter()
@@ -378,10 +397,7 @@ pub fn execute(
                 if r.recent.len() > CONVERGED_WINDOW + 1 {
                     r.recent.pop_front();
                 }
-                let (first, last) = (r.recent[0], r.recent[r.recent.len() - 1]);
-                let w = CONVERGED_WINDOW as f64;
-                r.recent.len() == CONVERGED_WINDOW + 1
-                    && (0..DOF).all(|j| ((last[j] - first[j]) / w).abs() < noisy_converged)
+                settled(&r.recent, noisy_converged)
             } else {
                 // Written so that NaN is never converged.
                 largest < cfg.converged_dq_rad

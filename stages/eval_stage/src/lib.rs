@@ -17,7 +17,8 @@ use serde_json::json;
 pub const NAME: &str = "eval";
 /// Code version of the stage (bump when the same settings give other episodes).
 /// 2: a `predictions` table beside the episodes.
-pub const VERSION: u32 = 2;
+/// 3: convergence under disturbance over 20 steps below σ/4 (not 10 below σ/2).
+pub const VERSION: u32 = 3;
 pub use schemas::episodes::MODES;
 pub const SPLITS: [&str; 3] = ["train", "val", "test"];
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
@@ -111,7 +112,7 @@ pub fn params() -> Vec<ParamSpec> {
             1e-9,
             1.0,
             1e-3,
-            "a phase's controller has converged when every |Δq_j| is below this (or 3·disturbance)",
+            "a phase's controller has converged when every |Δq_j| is below this; under disturbance, when every joint's mean motion over 20 steps is below the larger of this and disturbance/4",
         ),
         ParamSpec::int(
             "phase_steps",
