@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """PyTorch's time for the training step that `tampkit bench train` times in Rust.
 
-Usage: bench_train.py BATCH.safetensors THREADS STEPS [closed|double]
+Usage: bench_train.py BATCH.safetensors THREADS STEPS [closed|double] [defaults|paper]
 
 BATCH: the network inputs `tampkit-worker bench-train` wrote (one batch of the design's
 shape: 32 skeletons of K = 3, one trajectory of 60 steps each). The networks are the same as
@@ -11,6 +11,12 @@ bidirectional GRU (Omega), a GRU filter (C) and a softplus MLP (psi); the loss i
 out in closed form, as tampkit does (`closed`), or taken by double backward (`double`: one
 vector-Jacobian product per output of psi, with create_graph so that the loss trains
 through J).
+
+`defaults` (the default) is the model the train stage's default settings build: Omega's CNN
+sees two more channels, the pixel coordinates (CoordConv), and psi is anchored,
+psi(phi, c) = f(phi, c) - f(phi*(c), c) with a linear target head phi*(c) that enters psi
+detached and is fitted by w_target * ||phi*(c) - phi||^2 at the rest rows (the rows past the
+batch's `transitions`). `paper` is the paper's plain networks.
 
 Prints `step_s` and the seconds of each timed step (after 3 warm-up steps).
 """
@@ -24,9 +30,10 @@ N_C, N_E, N_PHI, HIDDEN = 64, 32, 18, 256
 
 
 class Omega(torch.nn.Module):
-    def __init__(self, channels=3, symbols=6, side=64):
+    def __init__(self, channels=3, symbols=6, side=64, coords=False):
         super().__init__()
-        layers, ch = [], channels
+        self.coords = coords
+        layers, ch = [], channels + (2 if coords else 0)
         for out, k in [(16, 5), (32, 5), (64, 5), (64, 3)]:
             layers += [torch.nn.Conv2d(ch, out, k, stride=2, padding=k // 2), torch.nn.ReLU()]
             ch = out
@@ -39,6 +46,11 @@ class Omega(torch.nn.Module):
         self.z_head = torch.nn.Linear(512, 1)
 
     def forward(self, images, action_ids, b, k):
+        if self.coords:
+            n, _, h, w = images.shape
+            xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
+            ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
+            images = torch.cat([images, xs, ys], 1)
         x = torch.cat([self.cnn(images), torch.nn.functional.one_hot(action_ids, self.symbols).float()], 1)
         s, _ = self.gru(x.reshape(b, k, -1))
         z = torch.sigmoid(self.z_head(s.mean(1))).squeeze(1)
@@ -58,15 +70,23 @@ class Adapt(torch.nn.Module):
 
 
 class Psi(torch.nn.Module):
-    def __init__(self):
+    def __init__(self, anchored=False):
         super().__init__()
         self.l = torch.nn.ModuleList([torch.nn.Linear(N_PHI + N_C, HIDDEN), torch.nn.Linear(HIDDEN, HIDDEN), torch.nn.Linear(HIDDEN, N_E)])
+        self.target = torch.nn.Linear(N_C, N_PHI) if anchored else None
 
-    def forward(self, phi, c):
+    def mlp(self, phi, c):
         h = torch.cat([phi, c], 1)
         for lin in self.l[:-1]:
             h = torch.nn.functional.softplus(lin(h))
         return self.l[-1](h)
+
+    def offset(self, c):
+        """f(phi*(c), c), what an anchored psi subtracts (0 for a plain one)."""
+        return 0.0 if self.target is None else self.mlp(self.target(c).detach(), c)
+
+    def forward(self, phi, c):
+        return self.mlp(phi, c) - self.offset(c)
 
     def with_jacobian(self, phi, c, tangent):
         """psi and (d psi / d phi) @ tangent in closed form, as tampkit computes it."""
@@ -76,7 +96,7 @@ class Psi(torch.nn.Module):
             w = lin.weight[:, :N_PHI] @ jac if i == 0 else lin.weight @ jac
             jac = torch.sigmoid(a).unsqueeze(-1) * w
             h = torch.nn.functional.softplus(a)
-        return self.l[-1](h), self.l[-1].weight @ jac
+        return self.l[-1](h) - self.offset(c), self.l[-1].weight @ jac
 
 
 def jacobian_double(psi_net, phi, c, dphi):
@@ -89,16 +109,20 @@ def jacobian_double(psi_net, phi, c, dphi):
 def main():
     path, threads, steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
     mode = sys.argv[4] if len(sys.argv) > 4 else "closed"
+    config = sys.argv[5] if len(sys.argv) > 5 else "defaults"
+    assert mode in ("closed", "double") and config in ("defaults", "paper"), sys.argv
+    anchored = config == "defaults"
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     x = load_file(path)
     b, k = x["lengths"].shape[0], int(x["lengths"][0])
     assert bool((x["lengths"] == k).all()), "the benchmark batch has one K"
-    omega, adapt, psi = Omega(side=x["images"].shape[-1]), Adapt(), Psi()
+    omega, adapt, psi = Omega(side=x["images"].shape[-1], coords=anchored), Adapt(), Psi(anchored)
     params = list(omega.parameters()) + list(adapt.parameters()) + list(psi.parameters())
     opt = torch.optim.Adam(params, lr=1e-3)
-    r, w_z, w_v = 2.0, 1.0, 1.0
+    r, w_z, w_v, w_target = 2.0, 1.0, 1.0, 1.0
     n_traj = x["traj_lengths"].shape[0]
+    transitions = int(x["transitions"][0])
     times = []
     for i in range(3 + steps):
         t0 = time.perf_counter()
@@ -118,6 +142,10 @@ def main():
         l_v = ((v_bar.index_select(0, x["trans_v_bar"]) + e_next - x["v"]).square() * x["v_weight"]).sum() / n_traj
         l_z = (z - x["z_star"]).square().mean()
         loss = l_dq + w_z * l_z + w_v * l_v
+        if anchored:
+            rest = slice(transitions, None)
+            miss = (psi.target(c_t[rest]) - x["phi_prev"][rest]).square().sum(-1)
+            loss = loss + w_target * (miss * x["weight"][rest]).sum() / n_traj
         opt.zero_grad()
         loss.backward()
         opt.step()

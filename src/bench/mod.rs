@@ -91,9 +91,10 @@ pub(crate) enum Bench {
         #[arg(long, default_value_t = 2)]
         epochs: u64,
     },
-    /// A training step of the `full` model at the design sizes, in `tampkit-worker`, next to
-    /// PyTorch on the same batch (`scripts/bench_train.py`, the `.venv`'s python): medians and
-    /// transitions per second.
+    /// A training step of the `full` model at the design sizes, as the train stage's defaults
+    /// build it and as the paper's plain networks, in `tampkit-worker`, next to PyTorch on the
+    /// same batch (`scripts/bench_train.py`, the `.venv`'s python): medians and transitions
+    /// per second.
     Train {
         #[arg(long, default_value_t = 2)]
         threads: usize,

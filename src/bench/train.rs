@@ -1,7 +1,8 @@
 //! `tampkit bench train`: transitions per second of a training step of the `full` model at
-//! the design sizes (DESIGN.md §8), timed in `tampkit-worker` (this binary does not link
-//! libtorch), next to `scripts/bench_train.py` timing PyTorch on the same batch with J in
-//! closed form and by double backward.
+//! the design sizes (DESIGN.md §8), as the train stage's defaults build it and as the paper's
+//! plain networks, timed in `tampkit-worker` (this binary does not link libtorch), next to
+//! `scripts/bench_train.py` timing PyTorch on the same batch with J in closed form and by
+//! double backward.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -64,25 +65,56 @@ pub(super) fn run(threads: usize, steps: usize) -> u8 {
             return 1;
         }
     };
-    let batch = dir.path().join("batch.safetensors");
-    let Some(text) = stdout_of(
-        Command::new(&worker)
-            .args(["bench-train", &threads.to_string(), &steps.to_string()])
-            .arg(&batch),
-        &format!("{} bench-train", worker.display()),
-    ) else {
-        return 1;
-    };
+    for (config, what) in [
+        (
+            "defaults",
+            "the train stage's defaults (anchored ψ with its target loss, CoordConv)",
+        ),
+        (
+            "paper",
+            "the paper's networks (plain ψ, no coordinate channels)",
+        ),
+    ] {
+        let batch = dir.path().join(format!("batch-{config}.safetensors"));
+        if compare(&worker, config, what, &batch, threads, steps).is_none() {
+            return 1;
+        }
+    }
+    0
+}
+
+/// Times configuration `config` (`defaults` or `paper`) in the worker, then PyTorch on the
+/// batch the worker wrote, J in closed form and by double backward; None after printing why
+/// one of them could not run.
+fn compare(
+    worker: &Path,
+    config: &str,
+    what: &str,
+    batch: &Path,
+    threads: usize,
+    steps: usize,
+) -> Option<()> {
+    let text = stdout_of(
+        Command::new(worker)
+            .args([
+                "bench-train",
+                config,
+                &threads.to_string(),
+                &steps.to_string(),
+            ])
+            .arg(batch),
+        &format!("{} bench-train {config}", worker.display()),
+    )?;
     let (Some(mut rust), Some(n), Some(prepare)) = (
         steps_of(&text),
         value_of(&text, "transitions"),
         value_of(&text, "prepare_s"),
     ) else {
         eprintln!("error: unexpected bench-train output:\n{text}");
-        return 1;
+        return None;
     };
     println!(
-        "training step of the full model, design sizes, {n} transitions per batch (32 × K = 3 × T = 20), {threads} threads, {steps} steps after 3 warm-up:"
+        "training step of the full model, {what}, design sizes, {n} transitions per batch (32 × K = 3 × T = 20), {threads} threads, {steps} steps after 3 warm-up:"
     );
     let rust_med = pct(&mut rust, 0.5);
     println!(
@@ -93,19 +125,22 @@ pub(super) fn run(threads: usize, steps: usize) -> u8 {
     );
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_train.py");
     for mode in ["closed", "double"] {
-        let Some(out) = stdout_of(
-            Command::new(python()).arg(&script).arg(&batch).args([
+        let out = stdout_of(
+            Command::new(python()).arg(&script).arg(batch).args([
                 &threads.to_string(),
                 &steps.to_string(),
                 mode,
+                config,
             ]),
-            &format!("{} {} {mode}", python().display(), script.display()),
-        ) else {
-            return 1;
-        };
+            &format!(
+                "{} {} {mode} {config}",
+                python().display(),
+                script.display()
+            ),
+        )?;
         let Some(mut py) = steps_of(&out) else {
             eprintln!("error: {}: no step_s line", script.display());
-            return 1;
+            return None;
         };
         let m = pct(&mut py, 0.5);
         println!(
@@ -115,5 +150,5 @@ pub(super) fn run(threads: usize, steps: usize) -> u8 {
             m / rust_med
         );
     }
-    0
+    Some(())
 }

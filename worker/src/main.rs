@@ -2,7 +2,7 @@
 //! This binary links libtorch (through `learn`), which is why it is not the `tampkit` binary.
 //!
 //! `tampkit-worker shard TASK.json` runs a shard; `tampkit-worker info` prints what libtorch
-//! can do here; `tampkit-worker bench-train THREADS STEPS [BATCH.safetensors]` times training
+//! can do here; `tampkit-worker bench-train defaults|paper THREADS STEPS [BATCH.safetensors]` times training
 //! steps for `tampkit bench train` and `tampkit-worker bench-sim THREADS EPISODES PHASE_STEPS
 //! REPEATS` the executor for `tampkit bench sim` (one `key value…` line per measurement).
 
@@ -47,13 +47,26 @@ fn main() -> ExitCode {
                 ExitCode::from(1)
             }
         },
-        ["bench-train", threads, steps, rest @ ..] if rest.len() <= 1 => {
-            let (Ok(threads), Ok(steps)) = (threads.parse::<i32>(), steps.parse::<usize>()) else {
-                eprintln!("error: bench-train THREADS STEPS: two integers");
+        ["bench-train", config, threads, steps, rest @ ..] if rest.len() <= 1 => {
+            let (Some(config), Ok(threads), Ok(steps)) = (
+                learn::bench::Config::parse(config),
+                threads.parse::<i32>(),
+                steps.parse::<usize>(),
+            ) else {
+                eprintln!(
+                    "error: bench-train defaults|paper THREADS STEPS: a configuration and two integers"
+                );
                 return ExitCode::from(2);
             };
             let out = rest.first().map(std::path::Path::new);
-            match learn::bench::run(learn::bench::Shape::default(), threads, 3, steps, out) {
+            match learn::bench::run(
+                learn::bench::Shape::default(),
+                config,
+                threads,
+                3,
+                steps,
+                out,
+            ) {
                 Ok(b) => {
                     println!("transitions {}", b.transitions);
                     println!("prepare_s {}", b.prepare_s);
@@ -89,7 +102,7 @@ fn main() -> ExitCode {
         }
         _ => {
             eprintln!(
-                "usage: tampkit-worker shard TASK.json | tampkit-worker info | tampkit-worker bench-train THREADS STEPS [BATCH.safetensors] | tampkit-worker bench-sim THREADS EPISODES PHASE_STEPS REPEATS"
+                "usage: tampkit-worker shard TASK.json | tampkit-worker info | tampkit-worker bench-train defaults|paper THREADS STEPS [BATCH.safetensors] | tampkit-worker bench-sim THREADS EPISODES PHASE_STEPS REPEATS"
             );
             ExitCode::from(2)
         }

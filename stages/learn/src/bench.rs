@@ -1,7 +1,9 @@
 //! The training-step benchmark (`tampkit bench train`, run in `tampkit-worker`): the `full`
 //! model at the design sizes on one batch of the design's shape, forward, backward and Adam,
-//! timed per step. The batch's network inputs are also written as safetensors, so that
-//! `scripts/bench_train.py` times PyTorch on exactly the same tensors.
+//! timed per step, either as the train stage's defaults build it ([`Config::Defaults`]) or
+//! as the paper's plain networks ([`Config::Paper`]). The batch's network inputs are also
+//! written as safetensors, so that `scripts/bench_train.py` times PyTorch on exactly the same
+//! tensors.
 
 use std::path::Path;
 use std::time::Instant;
@@ -9,6 +11,46 @@ use std::time::Instant;
 use tch::{Device, Kind, Tensor};
 
 use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
+
+/// Which `full` model is timed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Config {
+    /// The train stage's default settings: anchored ψ whose target the end-feature loss
+    /// fits, Ω's CNN with coordinate channels.
+    Defaults,
+    /// The paper's networks and loss: plain ψ, no coordinate channels, no target loss.
+    Paper,
+}
+
+impl Config {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "defaults" => Some(Self::Defaults),
+            "paper" => Some(Self::Paper),
+            _ => None,
+        }
+    }
+
+    /// The model and loss settings of this configuration at `image_size`.
+    pub fn settings(self, image_size: usize) -> (ModelConfig, LossConfig) {
+        match self {
+            Self::Defaults => {
+                let tc = train_stage::TrainConfig {
+                    variant: "full".into(),
+                    ..train_stage::TrainConfig::defaults()
+                };
+                let model = crate::train::model_config(&tc, image_size as i64)
+                    .expect("the `full` variant exists");
+                (model, crate::train::loss_config(&tc))
+            }
+            Self::Paper => {
+                let mut model = ModelConfig::new(Variant::Full);
+                model.image_size = image_size as i64;
+                (model, LossConfig::default())
+            }
+        }
+    }
+}
 
 /// The batch's shape (DESIGN.md §8: 32 trajectories of K = 3 phases of T = 20 steps).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -111,10 +153,12 @@ pub struct TrainBench {
     pub step_s: Vec<f64>,
 }
 
-/// Builds the model and batch, writes the batch's tensors to `batch_out` (safetensors, for
-/// the PyTorch script) when given, and times `steps` training steps on `threads` threads.
+/// Builds the model of `config` and the batch, writes the batch's tensors to `batch_out`
+/// (safetensors, for the PyTorch script) when given, and times `steps` training steps on
+/// `threads` threads.
 pub fn run(
     shape: Shape,
+    config: Config,
     threads: i32,
     warmup: usize,
     steps: usize,
@@ -122,8 +166,8 @@ pub fn run(
 ) -> Result<TrainBench, tch::TchError> {
     tch::set_num_threads(threads);
     tch::manual_seed(0);
-    let lc = LossConfig::default();
-    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    let (cfg, lc) = config.settings(shape.image_size);
+    let model = Model::new(cfg, Device::Cpu);
     let batch = synthetic_batch(shape);
     let t0 = Instant::now();
     let x = Inputs::new(
@@ -149,7 +193,10 @@ pub fn run(
 fn write_inputs(x: &Inputs, path: &Path) -> Result<(), tch::TchError> {
     let lengths = Tensor::from_slice(&x.lengths);
     let traj_lengths = Tensor::from_slice(&x.traj_lengths);
+    // The rows past the first `transitions` of the per-row tensors are the rest rows.
+    let transitions = Tensor::from_slice(&[x.transitions]);
     let named: Vec<(&str, &Tensor)> = vec![
+        ("transitions", &transitions),
         ("images", &x.images),
         ("action_ids", &x.action_ids),
         ("lengths", &lengths),

@@ -95,6 +95,20 @@ impl TrainConfig {
         })
     }
 
+    /// The settings' documented defaults (what a `[train]` section without keys gives).
+    pub fn defaults() -> Self {
+        let values = params()
+            .into_iter()
+            .map(|p| (p.key.to_string(), p.default))
+            .collect();
+        Self::from_config(&StageConfig {
+            stage: NAME.into(),
+            values,
+            seed: 0,
+        })
+        .expect("every train setting has a default of its type")
+    }
+
     /// The run's one shard id: `<variant>-s<seed>`.
     pub fn run_id(&self) -> String {
         format!("{}-s{}", self.variant, self.seed)
