@@ -145,12 +145,8 @@ pub fn submit_array(
     if let Some(part) = &opts.partition {
         cmd.arg(format!("--partition={part}"));
     }
-    if p.config
-        .values
-        .get("device")
-        .is_some_and(|v| v.to_string() == "\"cuda\"")
-    {
-        cmd.arg("--gres=gpu:1");
+    if let Some(gres) = gpu_request(&p.config) {
+        cmd.arg(gres);
     }
     cmd.args(&opts.extra);
     cmd.arg(format!(
@@ -168,6 +164,15 @@ pub fn submit_array(
         shards: shards.iter().map(|s| s.id.clone()).collect(),
         staging_dir,
     })
+}
+
+/// The `sbatch` option a stage's jobs need for a GPU: `--gres=gpu:1` when its `device`
+/// setting is `cuda`, none otherwise (and for stages without a `device`).
+fn gpu_request(config: &crate::stage::StageConfig) -> Option<&'static str> {
+    match config.values.get("device") {
+        Some(crate::config::Value::Str(d)) if d == "cuda" => Some("--gres=gpu:1"),
+        _ => None,
+    }
 }
 
 /// How long a job released by its dependencies waits for the submitting process to assemble
@@ -306,4 +311,32 @@ pub fn queued(stage: &str, key: &str) -> Result<Vec<(String, String)>, String> {
             Some((id.to_string(), state.to_string()))
         })
         .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Value;
+    use crate::stage::StageConfig;
+
+    fn with_device(device: Option<&str>) -> StageConfig {
+        StageConfig {
+            stage: "train".into(),
+            values: device
+                .map(|d| ("device".to_string(), Value::Str(d.into())))
+                .into_iter()
+                .collect(),
+            seed: 0,
+        }
+    }
+
+    #[test]
+    fn only_a_cuda_stage_asks_for_a_gpu() {
+        assert_eq!(
+            gpu_request(&with_device(Some("cuda"))),
+            Some("--gres=gpu:1")
+        );
+        assert_eq!(gpu_request(&with_device(Some("cpu"))), None);
+        assert_eq!(gpu_request(&with_device(None)), None);
+    }
 }
