@@ -1577,6 +1577,22 @@ impl Cluster {
             .unwrap();
         String::from_utf8_lossy(&out.stdout).to_string()
     }
+    /// The id of a running job named `name` (an array element: `<array>_<i>`), polled every
+    /// 50 ms; fails the test after `timeout`.
+    fn running_job(&self, name: &str, timeout: Duration) -> String {
+        let t0 = Instant::now();
+        loop {
+            let q = self.client(&["squeue", "-h", "-n", name, "-t", "RUNNING", "-o", "%i"]);
+            if let Some(id) = q.split_whitespace().next() {
+                return id.to_string();
+            }
+            assert!(
+                t0.elapsed() < timeout,
+                "no job {name} running after {timeout:?}"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
 }
 
 impl Drop for Cluster {
@@ -1650,19 +1666,10 @@ fn slurm_runs_give_the_local_bytes_and_resume_after_a_cancelled_job() {
         .unwrap()
         .to_string_lossy()
         .to_string();
-    let name = format!("tampkit-scenes-{scenes_key}");
-    let t0 = Instant::now();
-    let victim = loop {
-        let q = cluster.client(&["squeue", "-h", "-n", &name, "-t", "RUNNING", "-o", "%i"]);
-        if let Some(id) = q.split_whitespace().next() {
-            break id.to_string();
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "no scenes job running after 60 s"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let victim = cluster.running_job(
+        &format!("tampkit-scenes-{scenes_key}"),
+        Duration::from_secs(60),
+    );
     cluster.client(&["scancel", &victim]);
     let out = child.wait_with_output().unwrap();
     assert_eq!(out.status.code(), Some(1), "{}", text(&out));
@@ -1778,19 +1785,7 @@ fn the_smoke_experiment_through_slurm_gives_the_local_tables_with_stages_chained
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    let name = format!("tampkit-mpc-{mpc_key}");
-    let t0 = Instant::now();
-    let victim = loop {
-        let q = cluster.client(&["squeue", "-h", "-n", &name, "-t", "RUNNING", "-o", "%i"]);
-        if let Some(id) = q.split_whitespace().next() {
-            break id.to_string();
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(120),
-            "no mpc job running after 120 s"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let victim = cluster.running_job(&format!("tampkit-mpc-{mpc_key}"), Duration::from_secs(120));
     cluster.client(&["scancel", &victim]);
     let out = child.wait_with_output().unwrap();
     assert_eq!(out.status.code(), Some(1), "{}", text(&out));

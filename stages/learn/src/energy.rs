@@ -23,8 +23,8 @@ pub struct EnergyConfig {
     /// Output features n_E.
     pub n_e: i64,
     /// ψ(φ, c) = f(φ, c) − f(φ*(c), c) with a learnt target φ*(c) (a linear head on c): E
-    /// has its zero, the controller's fixed point, at φ*. An experiment beside the paper's
-    /// plain MLP (issue 14); off by default.
+    /// has its zero, the controller's fixed point, at φ*. A departure from the paper's plain
+    /// MLP (issue 14): off here, on in the train stage's defaults (`anchored`).
     pub anchored: bool,
     /// The target φ*(c) enters ψ detached: only the target loss at the phases' ends
     /// ([`crate::model::LossConfig::w_target`]) trains it, not L_Δq, which would move the
