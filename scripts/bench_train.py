@@ -29,18 +29,29 @@ from safetensors.torch import load_file
 N_C, N_E, N_PHI, HIDDEN = 64, 32, 18, 256
 
 
+def soft_argmax(maps):
+    """Per channel of maps (N x C x H x W) the expected x then y pixel coordinate (-1 ... 1)
+    under a softmax over its positions: N x 2C."""
+    n, c, h, w = maps.shape
+    p = maps.reshape(n, c, h * w).softmax(-1).reshape(n, c, h, w)
+    xs, ys = torch.linspace(-1.0, 1.0, w), torch.linspace(-1.0, 1.0, h)
+    return torch.cat([(p.sum(2) * xs).sum(-1), (p.sum(3) * ys).sum(-1)], 1)
+
+
 class Omega(torch.nn.Module):
-    def __init__(self, channels=3, symbols=6, side=64, coords=False):
+    def __init__(self, channels=3, symbols=6, side=64, coords=False, keypoints=False):
         super().__init__()
-        self.coords = coords
+        self.coords, self.keypoints = coords, keypoints
         layers, ch = [], channels + (2 if coords else 0)
         for out, k in [(16, 5), (32, 5), (64, 5), (64, 3)]:
             layers += [torch.nn.Conv2d(ch, out, k, stride=2, padding=k // 2), torch.nn.ReLU()]
             ch = out
             side = (side + 2 * (k // 2) - k) // 2 + 1
-        self.cnn = torch.nn.Sequential(*layers, torch.nn.Flatten(), torch.nn.Linear(ch * side * side, 128), torch.nn.ReLU())
+        # The first two convolutions give the keypoints' map (32 channels).
+        self.trunk = torch.nn.Sequential(*layers[:4])
+        self.cnn = torch.nn.Sequential(*layers[4:], torch.nn.Flatten(), torch.nn.Linear(ch * side * side, 128), torch.nn.ReLU())
         self.symbols = symbols
-        self.gru = torch.nn.GRU(128 + symbols, 256, batch_first=True, bidirectional=True)
+        self.gru = torch.nn.GRU(128 + (64 if keypoints else 0) + symbols, 256, batch_first=True, bidirectional=True)
         self.c_head = torch.nn.Linear(512, N_C)
         self.v_head = torch.nn.Linear(512, 1)
         self.z_head = torch.nn.Linear(512, 1)
@@ -51,7 +62,9 @@ class Omega(torch.nn.Module):
             xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
             ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
             images = torch.cat([images, xs, ys], 1)
-        x = torch.cat([self.cnn(images), torch.nn.functional.one_hot(action_ids, self.symbols).float()], 1)
+        m = self.trunk(images)
+        f = torch.cat([self.cnn(m), soft_argmax(m)], 1) if self.keypoints else self.cnn(m)
+        x = torch.cat([f, torch.nn.functional.one_hot(action_ids, self.symbols).float()], 1)
         s, _ = self.gru(x.reshape(b, k, -1))
         z = torch.sigmoid(self.z_head(s.mean(1))).squeeze(1)
         s = s.reshape(b * k, -1)
@@ -144,7 +157,7 @@ def main():
         loss = l_dq + w_z * l_z + w_v * l_v
         if anchored:
             rest = slice(transitions, None)
-            miss = (psi.target(c_t[rest]) - x["phi_prev"][rest]).square().sum(-1)
+            miss = (psi.target(c_t[rest]) - x["end_target"]).square().sum(-1)
             loss = loss + w_target * (miss * x["weight"][rest]).sum() / n_traj
         opt.zero_grad()
         loss.backward()

@@ -690,6 +690,18 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
         } else {
             assert_eq!(got, feasible, "{mode}: one episode per feasible skeleton");
         }
+        // A missed grasp of the (anchored) default model names its target's distance too.
+        for r in rows
+            .iter()
+            .filter(|r| r.failure.contains("from the stick's axis"))
+        {
+            let at = r
+                .failure
+                .find("its target φ* is ")
+                .map(|i| &r.failure[i + 18..]);
+            let m: Option<f64> = at.and_then(|t| t.split(' ').next()?.parse().ok());
+            assert!(m.is_some_and(f64::is_finite), "{mode}: {}", r.failure);
+        }
         if mode == "open_loop" {
             let failed: Vec<_> = rows.iter().filter(|r| !r.success).collect();
             assert!(failed.is_empty(), "LGP paths failed in physics: {failed:?}");

@@ -224,6 +224,15 @@ impl<'a, 'p> Running<'a, 'p> {
     }
 }
 
+/// The arm of a grasp action.
+fn grasp_arm(a: ActionId) -> Option<world::Arm> {
+    match a {
+        ActionId::GraspL => Some(world::Arm::Left),
+        ActionId::GraspR => Some(world::Arm::Right),
+        _ => None,
+    }
+}
+
 /// A skeleton's actions by their logic names, `-`-joined (`grasp(R)-touchStick(end2)`).
 pub(crate) fn joined(actions: &[ActionId]) -> String {
     actions
@@ -415,6 +424,17 @@ pub fn execute(
                     r.in_phase = 0;
                 }
                 Some(mut o) => {
+                    // A grasp that missed: how far the phase's own target was from the stick
+                    // tells a wrong target (Ω) from a controller that stopped short of it.
+                    if let (Some(arm), Some(c)) = (grasp_arm(action), &r.c[r.chosen])
+                        && !o.success
+                        && let Some(p) = pred.target_tcp(c, arm)
+                    {
+                        o.failure += &format!(
+                            " (its target φ* is {:.3} m from the axis)",
+                            r.ep.world.point_to_stick_axis(&p.into())
+                        );
+                    }
                     r.failed[r.chosen] = true;
                     let left = (0..r.spec.candidates.len()).any(|k| !r.failed[k]);
                     if !o.success && r.restarts < cfg.restarts && left {

@@ -18,7 +18,8 @@ pub const NAME: &str = "eval";
 /// Code version of the stage (bump when the same settings give other episodes).
 /// 2: a `predictions` table beside the episodes.
 /// 3: convergence under disturbance over 20 steps below σ/4 (not 10 below σ/2).
-pub const VERSION: u32 = 3;
+/// 4: a missed grasp's failure says how far its target φ* was from the stick.
+pub const VERSION: u32 = 4;
 pub use schemas::episodes::MODES;
 pub const SPLITS: [&str; 3] = ["train", "val", "test"];
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];

@@ -214,6 +214,7 @@ fn write_inputs(x: &Inputs, path: &Path) -> Result<(), tch::TchError> {
         ("h", &x.h),
         ("weight", &x.weight),
         ("v_weight", &x.v_weight),
+        ("end_target", &x.end_target),
     ];
     Tensor::write_safetensors(&named, path)
 }

@@ -112,6 +112,10 @@ pub struct LossConfig {
     /// Weight of ‖φ*(c_k) − φ(q_end)‖² at the rest rows for an anchored ψ (the phase's fixed
     /// point where its trajectories ended); 0 leaves φ* to L_Δq.
     pub w_target: f64,
+    /// The target of an arm that the phase does not move (neither the action's arm nor the
+    /// one holding the stick) is its features at the switch into the phase, p_k, instead of
+    /// where the phase ended: the rollouts leave such an arm drifting with the noise.
+    pub idle_start: bool,
 }
 
 impl Default for LossConfig {
@@ -128,6 +132,7 @@ impl Default for LossConfig {
             rest_copies: 0,
             rest_noise: 0.03,
             w_target: 0.0,
+            idle_start: false,
         }
     }
 }
@@ -223,7 +228,7 @@ impl Model {
                 if let Some(t) = self.energy.target(&c_t.narrow(0, x.transitions, rest))
                     && lc.w_target > 0.0
                 {
-                    let miss = (t - x.phi_prev.narrow(0, x.transitions, rest))
+                    let miss = (t - &x.end_target)
                         .square()
                         .sum_dim_intlist(1, false, d.kind());
                     l += (miss * &w).sum(d.kind()) / n * lc.w_target;
@@ -326,12 +331,41 @@ pub struct Inputs {
     pub weight: Tensor,
     /// L_v's weight per row: the step's L_Δq weight, 0 for a rest row.
     pub v_weight: Tensor,
+    /// Per rest row: the target of the w_target term, φ(q_end) of the phase's end (before any
+    /// rest copy's noise), with [`LossConfig::idle_start`] the idle arm's part from p_k.
+    pub end_target: Tensor,
     /// The data's transitions (the rows before the rest rows).
     pub transitions: i64,
     /// Rows in all: the transitions, then one rest row per completed phase.
     pub rows: i64,
     /// Trajectories left out of L_Δq and L_v because a v** is below [`V_FLOOR`].
     pub broken_trajectories: i64,
+}
+
+/// Which arms (left, right) phase `phase` of a skeleton with action ids `actions` moves: the
+/// action's own arm (a touch or a grasp), and the arm holding the stick during the phase (the
+/// last grasp before it), which carries the stick to a touch or to the other hand.
+pub fn moving_arms(actions: &[i64], phase: usize) -> [bool; 2] {
+    use schemas::skeletons::ActionId;
+    let arm = |id: i64| match ActionId::from_id(id as u32) {
+        Some(ActionId::TouchL | ActionId::GraspL) => Some(0),
+        Some(ActionId::TouchR | ActionId::GraspR) => Some(1),
+        _ => None,
+    };
+    let grasp = |id: i64| {
+        matches!(
+            ActionId::from_id(id as u32),
+            Some(ActionId::GraspL | ActionId::GraspR)
+        )
+    };
+    let mut moving = [false; 2];
+    if let Some(a) = arm(actions[phase]) {
+        moving[a] = true;
+    }
+    if let Some(h) = actions[..phase].iter().rev().find(|&&id| grasp(id)) {
+        moving[arm(*h).expect("a grasp has an arm")] = true;
+    }
+    moving
 }
 
 /// The lowest v** taken as a cost-to-go: costs are non-negative, and the KODP model's own
@@ -447,6 +481,32 @@ impl Inputs {
             }
             t0 += steps;
         }
+        // The w_target term's target per rest row (copies included).
+        let mut end_target: Vec<f32> =
+            Vec::with_capacity(rest.len() * (1 + lc.rest_copies) * n_phi);
+        for &(t, c_row, v_row, j) in &rest {
+            let (mut f, _) = features_row_major(&q_after(t));
+            if lc.idle_start {
+                let e = b.trajectory_example[j] as usize;
+                let phase = (v_row - starts[e]) as usize;
+                let moving = moving_arms(
+                    &b.action_ids[starts[e] as usize..][..b.lengths[e] as usize],
+                    phase,
+                );
+                let at = c_row as usize * n_phi;
+                for (arm, moves) in moving.iter().enumerate() {
+                    if !moves {
+                        let half = n_phi / 2;
+                        for i in arm * half..(arm + 1) * half {
+                            f[i] = f64::from(p[at + i]);
+                        }
+                    }
+                }
+            }
+            for _ in 0..=lc.rest_copies {
+                end_target.extend(f.map(|v| v as f32));
+            }
+        }
         let mut v_weight = weight.clone();
         let mut dq_rows = b.dq.clone();
         let rest_rows = rest.len() * (1 + lc.rest_copies);
@@ -538,6 +598,7 @@ impl Inputs {
             h,
             weight: f32s(&weight, &[rows]),
             v_weight: f32s(&v_weight, &[rows]),
+            end_target: f32s(&end_target, &[rest_rows as i64, n_phi as i64]),
             transitions: ni,
             rows,
             broken_trajectories,

@@ -82,6 +82,15 @@ impl Predictor {
         })
     }
 
+    /// The TCP of `arm` in the target φ*(c) of an anchored ψ for one episode's `c` (n_c);
+    /// None for a plain ψ.
+    pub fn target_tcp(&self, c: &Tensor, arm: world::Arm) -> Option<[f64; 3]> {
+        let t = tch::no_grad(|| self.model.energy().target(&c.unsqueeze(0)))?;
+        let t = to_f64(&t.flatten(0, -1));
+        let o = 9 * arm as usize;
+        Some([t[o], t[o + 1], t[o + 2]])
+    }
+
     /// Δq = π(q_i, c_i) and E_{c_i}(q_i) for a batch of episodes: `qs[i]` with parameters row
     /// i of `c` (B × n_c).
     pub fn step(&self, qs: &[[f64; world::DOF]], c: &Tensor) -> (Vec<[f64; world::DOF]>, Vec<f64>) {

@@ -32,6 +32,11 @@ pub struct ReasonConfig {
     /// convolutions see where they are ("CoordConv"): the controller's target is a position
     /// read off the image.
     pub coords: bool,
+    /// Spatial soft-argmax keypoints beside the CNN's features: the expected (x, y) pixel
+    /// position, in [−1, 1], of each channel of the second convolution's map (a softmax over
+    /// its positions), so that where things are in the image reaches the controller as
+    /// coordinates rather than through the last linear layer's reading of a 4 × 4 map.
+    pub keypoints: bool,
 }
 
 impl Default for ReasonConfig {
@@ -44,6 +49,7 @@ impl Default for ReasonConfig {
             n_c: 64,
             recurrent: true,
             coords: false,
+            keypoints: false,
         }
     }
 }
@@ -61,6 +67,9 @@ pub struct Reasoned {
 
 #[derive(Debug)]
 pub struct Reason {
+    /// The first two convolutions (the keypoints' map).
+    trunk: nn::Sequential,
+    /// The last two convolutions and the linear layer to `features`.
     cnn: nn::Sequential,
     sequence: Sequence,
     c_head: nn::Linear,
@@ -79,13 +88,16 @@ enum Sequence {
 impl Reason {
     /// The CNN: four convolutions (16, 32, 64 channels of 5 × 5, then 64 of 3 × 3, stride 2,
     /// padding that halves the size), ReLU, then a linear layer to `features`; for 64 × 64
-    /// images the last map is 64 × 4 × 4.
+    /// images the last map is 64 × 4 × 4. Its parameters keep the names of one PyTorch
+    /// `nn.Sequential` (`cnn.0`, `cnn.2`, …, `cnn.9`), split after the second convolution.
     pub fn new(p: &nn::Path, cfg: ReasonConfig, image_size: i64) -> Self {
         let mut side = image_size;
+        let mut trunk = nn::seq();
         let mut cnn = nn::seq();
         let mut ch = cfg.channels + if cfg.coords { 2 } else { 0 };
         for (i, (out, k)) in [(16, 5), (32, 5), (64, 5), (64, 3)].into_iter().enumerate() {
-            cnn = cnn
+            let part = if i < 2 { &mut trunk } else { &mut cnn };
+            *part = std::mem::replace(part, nn::seq())
                 .add(nn::conv2d(
                     p / "cnn" / (2 * i),
                     ch,
@@ -107,7 +119,7 @@ impl Reason {
                 init::linear(flat),
             ))
             .add_fn(|x| x.relu());
-        let input = cfg.features + cfg.symbols;
+        let input = cfg.features + cfg.symbols + if cfg.keypoints { 2 * KEYPOINT_MAPS } else { 0 };
         let sequence = if cfg.recurrent {
             Sequence::Gru(nn::gru(
                 p / "gru",
@@ -125,6 +137,7 @@ impl Reason {
         };
         let out = 2 * cfg.hidden;
         Self {
+            trunk,
             cnn,
             sequence,
             c_head: nn::linear(p / "c_head", out, cfg.n_c, init::linear(out)),
@@ -137,10 +150,16 @@ impl Reason {
     /// Ω on a batch: `images` ΣK × channels × H × W, `action_ids` ΣK (i64), `lengths` the K
     /// of each example.
     pub fn forward(&self, images: &Tensor, action_ids: &Tensor, lengths: &[i64]) -> Reasoned {
-        let feats = if self.cfg.coords {
-            with_coords(images).apply(&self.cnn)
+        let map = if self.cfg.coords {
+            with_coords(images).apply(&self.trunk)
         } else {
-            images.apply(&self.cnn)
+            images.apply(&self.trunk)
+        };
+        let feats = map.apply(&self.cnn);
+        let feats = if self.cfg.keypoints {
+            Tensor::cat(&[feats, soft_argmax(&map)], 1)
+        } else {
+            feats
         };
         let onehot = action_ids.one_hot(self.cfg.symbols).to_kind(feats.kind());
         let x = Tensor::cat(&[feats, onehot], 1);
@@ -213,6 +232,23 @@ pub(crate) fn by_length(x: &Tensor, lengths: &[i64], f: impl Fn(&Tensor) -> Tens
     cat.index_select(0, &Tensor::from_slice(&inverse).to_device(device))
 }
 
+/// Channels of the second convolution's map, each one keypoint ([`ReasonConfig::keypoints`]).
+pub const KEYPOINT_MAPS: i64 = 32;
+
+/// The spatial soft-argmax of `maps` (N × C × H × W): per channel, the softmax over the H·W
+/// positions and the expected column and row coordinate under it (−1 … 1, as in
+/// [`with_coords`]); N × 2C, the C x-coordinates then the C y-coordinates.
+fn soft_argmax(maps: &Tensor) -> Tensor {
+    let (n, c, h, w) = maps.size4().expect("maps are N × C × H × W");
+    let opts = (maps.kind(), maps.device());
+    let p = maps.reshape([n, c, h * w]).softmax(-1, maps.kind());
+    let xs = Tensor::linspace(-1.0, 1.0, w, opts).repeat([h]);
+    let ys = Tensor::linspace(-1.0, 1.0, h, opts).repeat_interleave_self_int(w, 0, None);
+    let grid = Tensor::stack(&[xs, ys], 1); // (H·W) × 2
+    // (N × C × HW) · (HW × 2) → N × C × 2 → N × 2 × C → N × 2C.
+    p.matmul(&grid).transpose(1, 2).reshape([n, 2 * c])
+}
+
 /// `images` (N × C × H × W) with two more channels: the column's and the row's coordinate,
 /// each from −1 to 1.
 fn with_coords(images: &Tensor) -> Tensor {
@@ -230,6 +266,44 @@ fn with_coords(images: &Tensor) -> Tensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Claimed: each channel's keypoint is the position of its peak (x along a row, y down a
+    /// column, −1 … 1) when the map is sharp there, the centre when the map is flat, and an Ω
+    /// with `keypoints` runs on images of the design's size.
+    #[test]
+    fn keypoints_are_where_the_maps_peak() {
+        let (h, w) = (5i64, 4i64);
+        let maps = Tensor::zeros([2, 3, h, w], (tch::Kind::Double, tch::Device::Cpu));
+        // Channel 0 of image 0 peaks at row 1, column 3; channel 1 of image 1 at row 4,
+        // column 0; every other channel is flat.
+        let _ = maps.get(0).get(0).get(1).get(3).fill_(60.0);
+        let _ = maps.get(1).get(1).get(4).get(0).fill_(60.0);
+        let k = soft_argmax(&maps);
+        assert_eq!(k.size(), [2, 6]);
+        let at = |n: i64, i: i64| k.double_value(&[n, i]);
+        let near = |a: f64, b: f64| (a - b).abs() < 1e-9;
+        assert!(
+            near(at(0, 0), 1.0) && near(at(0, 3), -1.0 + 2.0 / 4.0),
+            "{k}"
+        );
+        assert!(near(at(1, 1), -1.0) && near(at(1, 4), 1.0), "{k}");
+        for (n, i) in [(0, 1), (0, 2), (0, 4), (0, 5), (1, 0), (1, 3)] {
+            assert!(
+                near(at(n, i), 0.0),
+                "a flat channel's keypoint is the centre: {k}"
+            );
+        }
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let cfg = ReasonConfig {
+            coords: true,
+            keypoints: true,
+            ..ReasonConfig::default()
+        };
+        let omega = Reason::new(&vs.root(), cfg, 64);
+        let images = Tensor::rand([3, 3, 64, 64], (tch::Kind::Float, tch::Device::Cpu));
+        let out = omega.forward(&images, &Tensor::from_slice(&[0i64, 1, 2]), &[1, 2]);
+        assert_eq!(out.c_hat.size(), [3, cfg.n_c]);
+    }
 
     /// Claimed: the coordinate channels follow the images' channels, x running −1 → 1 along
     /// each row and y along each column, the same for every image of the batch; and an Ω

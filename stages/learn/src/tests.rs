@@ -230,11 +230,30 @@ type Part = fn(&crate::model::Losses) -> &Tensor;
 #[test]
 fn every_loss_has_the_gradient_of_its_finite_differences() {
     use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
-    let lc = LossConfig::default();
     let batch = synthetic_batch();
-    for variant in Variant::ALL {
+    // The paper's four variants, and `full` as the train stage's options build it: an
+    // anchored ψ whose target is fitted at the rest rows (idle arms at p_k), Ω with
+    // coordinate channels and keypoints.
+    let mut cases: Vec<(ModelConfig, LossConfig)> = Variant::ALL
+        .into_iter()
+        .map(|v| (ModelConfig::new(v), LossConfig::default()))
+        .collect();
+    let mut options = ModelConfig::new(Variant::Full);
+    options.energy.anchored = true;
+    options.reason.coords = true;
+    options.reason.keypoints = true;
+    cases.push((
+        options,
+        LossConfig {
+            w_target: 1.0,
+            idle_start: true,
+            ..LossConfig::default()
+        },
+    ));
+    for (mc, lc) in cases {
+        let variant = mc.variant;
         tch::manual_seed(7);
-        let mut m = Model::new(ModelConfig::new(variant), Device::Cpu);
+        let mut m = Model::new(mc, Device::Cpu);
         m.vs.double();
         // The adaptation's output layer starts at zero; move it off so that C's GRU has a
         // gradient to check.
@@ -259,11 +278,12 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
         assert!(want[5..].iter().any(|&v| v > 0.0));
         want[5..].fill(0.0);
         assert_eq!(w(&xb), want);
-        let parts: [(&str, Part); 4] = [
+        let parts: [(&str, Part); 5] = [
             ("total", |l| &l.total),
             ("dq", |l| &l.dq),
             ("z", |l| &l.z),
             ("v", |l| &l.v),
+            ("end", |l| &l.end),
         ];
         let vars = m.vs.variables();
         let mut names: Vec<&String> = vars
@@ -277,6 +297,8 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
                     "omega.v_head.bias",
                     "adapt.gru.weight_ih_l0",
                     "psi.2.weight",
+                    "psi.target.weight",
+                    "omega.cnn.2.weight",
                 ]
                 .contains(&n.as_str())
             })
@@ -500,4 +522,61 @@ fn huber_is_the_square_within_delta_and_linear_beyond() {
     let sq = Vec::<f64>::try_from(crate::model::huber(&r, f64::INFINITY)).unwrap();
     let r2: Vec<f64> = Vec::<f64>::try_from(&r.square()).unwrap();
     assert_eq!(sq, r2);
+}
+
+/// Claimed: a phase moves its action's arm and the arm holding the stick (the last grasp
+/// before it); with `idle_start` the target of an arm it does not move is that arm's half of
+/// p_k (its features at the switch into the phase), and the moving arm's half, like every
+/// target without it, is φ at the phase's end (the last step's q + Δq**).
+#[test]
+fn an_idle_arm_is_targeted_where_the_phase_found_it() {
+    use crate::model::{Inputs, LossConfig, moving_arms};
+    // touch(L) · touch(R) · grasp(L)-grasp(R)-touchStick(end1) · grasp(R)-touchStick(end2)
+    assert_eq!(moving_arms(&[0], 0), [true, false]);
+    assert_eq!(moving_arms(&[1], 0), [false, true]);
+    assert_eq!(moving_arms(&[2, 3, 4], 0), [true, false]);
+    assert_eq!(
+        moving_arms(&[2, 3, 4], 1),
+        [true, true],
+        "a handover moves both"
+    );
+    assert_eq!(moving_arms(&[2, 3, 4], 2), [false, true]);
+    assert_eq!(moving_arms(&[3, 5], 1), [false, true]);
+
+    let batch = synthetic_batch();
+    let end = |lc: &LossConfig| {
+        let x = Inputs::new(&batch, 64, lc, Device::Cpu, Kind::Double);
+        (to_matrix(&x.end_target), to_matrix(&x.p))
+    };
+    let (plain, p) = end(&LossConfig::default());
+    let (idle, _) = end(&LossConfig {
+        idle_start: true,
+        ..LossConfig::default()
+    });
+    // The first trajectory (steps 0..5, phases 0 0 0 1 1) completed grasp(R) at step 2 and
+    // touchStick(end1) at step 4; both phases move the right arm only.
+    assert_eq!((plain.nrows(), plain.ncols()), (2, 18));
+    let q_end = |t: usize| -> [f64; world::DOF] {
+        std::array::from_fn(|j| {
+            f64::from(batch.q_prev[t * world::DOF + j]) + f64::from(batch.dq[t * world::DOF + j])
+        })
+    };
+    for (row, t) in [(0, 2), (1, 4)] {
+        let (f, _) = crate::energy::features_row_major(&q_end(t));
+        for i in 0..18 {
+            assert!(
+                (plain[(row, i)] - f[i]).abs() < 1e-6,
+                "row {row}, feature {i}"
+            );
+            let want = if i < 9 { p[(row, i)] } else { f[i] };
+            assert!(
+                (idle[(row, i)] - want).abs() < 1e-6,
+                "idle row {row}, feature {i}"
+            );
+        }
+        assert!(
+            (0..9).any(|i| (p[(row, i)] - f[i]).abs() > 1e-3),
+            "the left arm moved in the data, so the two targets differ"
+        );
+    }
 }

@@ -87,6 +87,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         hidden: c.gru_hidden,
         n_c: c.n_c,
         coords: c.coords,
+        keypoints: c.keypoints,
         ..m.reason
     };
     m.adapt = AdaptConfig {
@@ -115,6 +116,7 @@ pub fn loss_config(c: &TrainConfig) -> LossConfig {
         v_delta: c.v_delta,
         rest: c.rest,
         w_target: c.w_target,
+        idle_start: c.idle_target == "start",
         ..LossConfig::default()
     }
 }

@@ -311,8 +311,12 @@ impl SimWorld {
 
     /// Distance from the TCP of `arm` to the stick's axis segment.
     pub fn tcp_to_stick_axis(&self, arm: Arm) -> f64 {
+        self.point_to_stick_axis(&self.tcp(arm))
+    }
+
+    /// Distance from `p` to the stick's axis segment.
+    pub fn point_to_stick_axis(&self, p: &Vector3<f64>) -> f64 {
         let (e1, e2) = self.stick_ends();
-        let p = self.tcp(arm);
         let d = e1 - e2;
         let s = ((p - e2).dot(&d) / d.norm_squared()).clamp(0.0, 1.0);
         (p - (e2 + d * s)).norm()

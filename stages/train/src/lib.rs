@@ -8,7 +8,8 @@
 //! The settings, with their defaults (DESIGN.md §8, paper §V-B and §VI-A):
 //! `variant`, `seed`, `epochs`, `batch` (trajectories per batch), `lr` (Adam), `beta` (the
 //! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `v_delta`, `rest`, `anchored`,
-//! `w_target` and `target_fit` (an anchored ψ, beside the paper), `coords` (CoordConv), the widths
+//! `w_target`, `target_fit` and `idle_target` (an anchored ψ, beside the paper), `coords` (CoordConv),
+//! `keypoints` (spatial soft-argmax), the widths
 //! `n_c`, `n_e`, `psi_hidden`, `gru_hidden`, `adapt_hidden`, `cnn_features`, and `device`
 //! and `threads`. `threads` is part of the key: libtorch's CPU reductions split their work by
 //! thread, so the thread count is part of what makes a checkpoint's bytes.
@@ -26,6 +27,7 @@ pub const VERSION: u32 = 4;
 pub const VARIANTS: [&str; 4] = ["full", "mse", "no_adaptation", "no_recurrent"];
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
 pub const TARGET_FITS: [&str; 2] = ["end", "joint"];
+pub const IDLE_TARGETS: [&str; 2] = ["end", "start"];
 
 /// The files of a train artifact besides its tables: the kept (best-validation) epoch's
 /// parameters, and the last epoch's.
@@ -53,7 +55,9 @@ pub struct TrainConfig {
     pub anchored: bool,
     pub w_target: f64,
     pub target_fit: String,
+    pub idle_target: String,
     pub coords: bool,
+    pub keypoints: bool,
     pub n_c: i64,
     pub n_e: i64,
     pub psi_hidden: i64,
@@ -83,7 +87,9 @@ impl TrainConfig {
             anchored: c.bool("anchored")?,
             w_target: c.float("w_target")?,
             target_fit: c.str("target_fit")?.to_string(),
+            idle_target: c.str("idle_target")?.to_string(),
             coords: c.bool("coords")?,
+            keypoints: c.bool("keypoints")?,
             n_c: c.int("n_c")?,
             n_e: c.int("n_e")?,
             psi_hidden: c.int("psi_hidden")?,
@@ -215,10 +221,24 @@ pub fn params() -> Vec<ParamSpec> {
             "end",
             "what trains an anchored ψ's target φ*(c): `end`, only the w_target term at the phases' ends (φ* detached in ψ); `joint`, L_Δq as well",
         ),
+        // The noisy rollouts leave an arm that the phase's action does not move drifting with
+        // the noise (its Δq** is almost zero), so its end features are noise that no image
+        // predicts; `start` fits φ* for such an arm to where it was at the switch instead.
+        ParamSpec::choice(
+            "idle_target",
+            &IDLE_TARGETS,
+            "end",
+            "the w_target term's target for an arm the phase does not move (neither the action's arm nor the one holding the stick): `end`, its features where the phase ended, like the moving arms'; `start`, its features at the switch into the phase",
+        ),
         ParamSpec::boolean(
             "coords",
             true,
             "two pixel-coordinate channels beside each image in Ω's CNN (CoordConv), for reading positions off the image",
+        ),
+        ParamSpec::boolean(
+            "keypoints",
+            false,
+            "spatial soft-argmax keypoints beside Ω's CNN features: the expected pixel position of each channel of its second convolution",
         ),
         ParamSpec::int("n_c", 1, 4096, 64, "size of the controller parameters c_k"),
         ParamSpec::int("n_e", 1, 4096, 32, "ψ's output size n_E"),
