@@ -102,14 +102,15 @@ class Psi(torch.nn.Module):
         return self.mlp(phi, c) - self.offset(c)
 
     def with_jacobian(self, phi, c, tangent):
-        """psi and (d psi / d phi) @ tangent in closed form, as tampkit computes it."""
-        h, jac = torch.cat([phi, c], 1), tangent
+        """psi and (d psi / d phi) @ tangent in closed form, as tampkit computes it: the
+        tangent's columns carried transposed (B x m x width) through the layers."""
+        h, jac_t = torch.cat([phi, c], 1), tangent.transpose(1, 2)
         for i, lin in enumerate(self.l[:-1]):
             a = lin(h)
-            w = lin.weight[:, :N_PHI] @ jac if i == 0 else lin.weight @ jac
-            jac = torch.sigmoid(a).unsqueeze(-1) * w
+            w = jac_t @ (lin.weight[:, :N_PHI] if i == 0 else lin.weight).t()
+            jac_t = torch.sigmoid(a).unsqueeze(1) * w
             h = torch.nn.functional.softplus(a)
-        return self.l[-1](h) - self.offset(c), self.l[-1].weight @ jac
+        return self.l[-1](h) - self.offset(c), (jac_t @ self.l[-1].weight.t()).transpose(1, 2)
 
 
 def jacobian_double(psi_net, phi, c, dphi):

@@ -8,7 +8,21 @@
 
 use std::process::ExitCode;
 
+/// glibc's malloc, which libtorch's CPU allocator calls, serves blocks above its mmap
+/// threshold with fresh mappings and unmaps them when freed. A training step allocates and
+/// frees the same tens of megabytes of tensors every step, so each step would page-fault all of
+/// them in again (the kernel's share of a step's time). The threshold at its maximum (32 MiB)
+/// and the heap trimmed only past 1 GiB keep freed blocks in the process for the next step.
+fn keep_freed_memory() {
+    // SAFETY: mallopt only sets allocator parameters; it is called before any thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+}
+
 fn main() -> ExitCode {
+    keep_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
     match args
         .iter()

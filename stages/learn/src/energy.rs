@@ -133,6 +133,9 @@ impl Energy {
     /// B × n_E × m, in closed form, the tangent pushed through the layers forwards:
     /// W_out · diag(σ(a_L)) · W_L ⋯ diag(σ(a_1)) · W_1[:, :n_φ] · tangent, σ = softplus′.
     /// With tangent = ∂φ/∂q it is J = ∂ψ/∂q (m = 14 columns through the layers, not 18).
+    /// The columns are carried transposed (B × m × width), so that each layer is one matrix
+    /// product of all B·m rows with Wᵀ and the σ factor a broadcast over contiguous rows; J
+    /// comes back as a transposed view of that.
     pub fn forward_with_jacobian(
         &self,
         phi: &Tensor,
@@ -141,29 +144,29 @@ impl Energy {
     ) -> (Tensor, Tensor) {
         let n_phi = self.cfg.n_phi;
         let mut h = Tensor::cat(&[phi, c], 1);
-        let mut jac = tangent.shallow_clone();
+        let mut jac_t = tangent.transpose(1, 2);
         let mut first = true;
         for l in &self.hidden {
             let a = h.apply(l);
             let w = if first {
-                l.ws.narrow(1, 0, n_phi).matmul(&jac)
+                jac_t.matmul(&l.ws.narrow(1, 0, n_phi).tr())
             } else {
-                l.ws.matmul(&jac)
+                jac_t.matmul(&l.ws.tr())
             };
             first = false;
-            jac = a.sigmoid().unsqueeze(-1) * w;
+            jac_t = a.sigmoid().unsqueeze(1) * w;
             h = a.softplus();
         }
         let psi = match self.offset(c) {
             Some(o) => h.apply(&self.out) - o,
             None => h.apply(&self.out),
         };
-        let j = if first {
-            self.out.ws.narrow(1, 0, n_phi).matmul(&jac)
+        let j_t = if first {
+            jac_t.matmul(&self.out.ws.narrow(1, 0, n_phi).tr())
         } else {
-            self.out.ws.matmul(&jac)
+            jac_t.matmul(&self.out.ws.tr())
         };
-        (psi, j)
+        (psi, j_t.transpose(1, 2))
     }
 }
 
