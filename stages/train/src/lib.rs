@@ -23,7 +23,8 @@ pub const NAME: &str = "train";
 /// 2: PyTorch's default initialisation (`learn::init`) instead of tch's.
 /// 3: L_v is a Huber loss (`v_delta`).
 /// 4: the kept epoch's validation loss includes the rest rows' terms (`l_end`).
-pub const VERSION: u32 = 4;
+/// 5: J's columns carried transposed through ψ (the same J, other float rounding).
+pub const VERSION: u32 = 5;
 pub const VARIANTS: [&str; 4] = ["full", "mse", "no_adaptation", "no_recurrent"];
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
 pub const TARGET_FITS: [&str; 2] = ["end", "joint"];
