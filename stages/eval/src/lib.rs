@@ -224,15 +224,6 @@ impl<'a, 'p> Running<'a, 'p> {
     }
 }
 
-/// The arm of a grasp action.
-fn grasp_arm(a: ActionId) -> Option<world::Arm> {
-    match a {
-        ActionId::GraspL => Some(world::Arm::Left),
-        ActionId::GraspR => Some(world::Arm::Right),
-        _ => None,
-    }
-}
-
 /// A skeleton's actions by their logic names, `-`-joined (`grasp(R)-touchStick(end2)`).
 pub(crate) fn joined(actions: &[ActionId]) -> String {
     actions
@@ -426,7 +417,8 @@ pub fn execute(
                 Some(mut o) => {
                     // A grasp that missed: how far the phase's own target was from the stick
                     // tells a wrong target (Ω) from a controller that stopped short of it.
-                    if let (Some(arm), Some(c)) = (grasp_arm(action), &r.c[r.chosen])
+                    if let (Some(arm), Some(c)) =
+                        (sim::replay::arm_of_grasp(action), &r.c[r.chosen])
                         && !o.success
                         && let Some(p) = pred.target_tcp(c, arm)
                     {

@@ -54,7 +54,8 @@ fn arm_of_touch(a: ActionId) -> Option<Arm> {
     }
 }
 
-fn arm_of_grasp(a: ActionId) -> Option<Arm> {
+/// The arm of a grasp action.
+pub fn arm_of_grasp(a: ActionId) -> Option<Arm> {
     match a {
         ActionId::GraspL => Some(Arm::Left),
         ActionId::GraspR => Some(Arm::Right),
