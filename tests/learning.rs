@@ -649,6 +649,7 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
         .map(|r| (r.scene, r.skeleton))
         .collect();
     assert!(feasible.len() >= 4, "{feasible:?}");
+    let mut missed_grasps = 0;
     for mode in ["open_loop", "skeletons", "restarts"] {
         let sets = [
             format!("eval.mode={mode}"),
@@ -691,14 +692,16 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
             assert_eq!(got, feasible, "{mode}: one episode per feasible skeleton");
         }
         // A missed grasp of the (anchored) default model names its target's distance too.
+        const TARGET: &str = "its target φ* is ";
         for r in rows
             .iter()
             .filter(|r| r.failure.contains("from the stick's axis"))
         {
+            missed_grasps += 1;
             let at = r
                 .failure
-                .find("its target φ* is ")
-                .map(|i| &r.failure[i + 18..]);
+                .find(TARGET)
+                .map(|i| &r.failure[i + TARGET.len()..]);
             let m: Option<f64> = at.and_then(|t| t.split(' ').next()?.parse().ok());
             assert!(m.is_some_and(f64::is_finite), "{mode}: {}", r.failure);
         }
@@ -752,6 +755,11 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
             assert_eq!(e["success"].as_bool(), Some(r.success));
         }
     }
+    // The smoke-sized model misses grasps, so the check above has rows to read.
+    assert!(
+        missed_grasps > 0,
+        "no missed grasp to check the target's distance on"
+    );
 }
 
 /// Claimed (issue 15, eq. 6): a scene-level episode follows, at every step, the candidate of
