@@ -461,7 +461,18 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
     let c = Tensor::randn([4, 64], (Kind::Float, Device::Cpu));
     let psi = tch::no_grad(|| p.model.energy().forward(&phi, &c));
     let probe = dir.path().join("probe.safetensors");
-    Tensor::write_safetensors(&[("phi", &phi), ("c", &c), ("psi", &psi)], &probe).unwrap();
+    // κ, which the checkpoint does not hold: ψ's six target-gain rows when it is above 0.
+    let gain = Tensor::from_slice(&[tc.target_gain]).reshape([]);
+    Tensor::write_safetensors(
+        &[
+            ("phi", &phi),
+            ("c", &c),
+            ("psi", &psi),
+            ("target_gain", &gain),
+        ],
+        &probe,
+    )
+    .unwrap();
     let out = Command::new("python3")
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/psi_reference.py"))
         .args([&best, &probe])

@@ -10,7 +10,7 @@
 use tch::{Kind, Tensor, nn};
 
 /// Sizes of ψ (DESIGN.md §8's defaults).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EnergyConfig {
     /// Task-space features φ(q) (world::features::N_FEATURES).
     pub n_phi: i64,
@@ -30,7 +30,16 @@ pub struct EnergyConfig {
     /// ([`crate::model::LossConfig::w_target`]) trains it, not L_Δq, which would move the
     /// fixed point to wherever a time-invariant field fits the constant-speed data best.
     pub detach_target: bool,
+    /// κ of an anchored ψ: ψ gains the rows √κ·(x(φ) − x(φ*(c))) of both arms' TCPs x, so
+    /// that E has a bowl of curvature κ at the target's TCPs and the controller's fixed point
+    /// stays there, whatever f does where φ* cannot be reached (a target whose three points
+    /// are not a rigid hand's). 0 leaves ψ = f − f(φ*).
+    pub target_gain: f64,
 }
+
+/// The rows of φ that hold the two TCPs (world::features: three points per arm, the TCP
+/// first).
+pub const TCP_ROWS: [i64; 6] = [0, 1, 2, 9, 10, 11];
 
 impl Default for EnergyConfig {
     fn default() -> Self {
@@ -42,6 +51,7 @@ impl Default for EnergyConfig {
             n_e: 32,
             anchored: false,
             detach_target: false,
+            target_gain: 0.0,
         }
     }
 }
@@ -104,33 +114,54 @@ impl Energy {
         h.apply(&self.out)
     }
 
-    /// What an anchored ψ subtracts: f(φ*(c), c); None when not anchored.
-    fn offset(&self, c: &Tensor) -> Option<Tensor> {
+    /// φ*(c) as ψ sees it: detached when only the target loss trains it.
+    fn anchor(&self, c: &Tensor) -> Option<Tensor> {
         self.target(c).map(|t| {
-            let t = if self.cfg.detach_target {
+            if self.cfg.detach_target {
                 t.detach()
             } else {
                 t
-            };
-            self.mlp(&t, c)
+            }
         })
+    }
+
+    /// ψ from f(φ, c) and the anchor φ*: f − f(φ*, c), then the target-gain rows
+    /// √κ·(x(φ) − x(φ*)) when κ > 0; f itself when not anchored.
+    fn anchored(&self, f: Tensor, phi: &Tensor, c: &Tensor) -> Tensor {
+        let Some(t) = self.anchor(c) else {
+            return f;
+        };
+        let psi = f - self.mlp(&t, c);
+        if self.cfg.target_gain > 0.0 {
+            let rows = Tensor::from_slice(&TCP_ROWS).to_device(phi.device());
+            let pull = (phi - &t).index_select(1, &rows) * self.cfg.target_gain.sqrt();
+            Tensor::cat(&[psi, pull], 1)
+        } else {
+            psi
+        }
     }
 
     pub fn config(&self) -> EnergyConfig {
         self.cfg
     }
 
-    /// ψ for a batch: `phi` (B × n_φ) and `c` (B × n_c) → B × n_E.
+    /// ψ's output size: n_E, plus the six target-gain rows when κ > 0.
+    pub fn outputs(&self) -> i64 {
+        let gain_rows = if self.target.is_some() && self.cfg.target_gain > 0.0 {
+            TCP_ROWS.len() as i64
+        } else {
+            0
+        };
+        self.cfg.n_e + gain_rows
+    }
+
+    /// ψ for a batch: `phi` (B × n_φ) and `c` (B × n_c) → B × [`Energy::outputs`].
     pub fn forward(&self, phi: &Tensor, c: &Tensor) -> Tensor {
-        let f = self.mlp(phi, c);
-        match self.offset(c) {
-            Some(o) => f - o,
-            None => f,
-        }
+        self.anchored(self.mlp(phi, c), phi, c)
     }
 
     /// ψ and its Jacobian along `tangent` (B × n_φ × m) for a batch: (∂ψ/∂φ)·tangent,
-    /// B × n_E × m, in closed form, the tangent pushed through the layers forwards:
+    /// B × [`Energy::outputs`] × m, in closed form, the tangent pushed through the layers forwards:
     /// W_out · diag(σ(a_L)) · W_L ⋯ diag(σ(a_1)) · W_1[:, :n_φ] · tangent, σ = softplus′.
     /// With tangent = ∂φ/∂q it is J = ∂ψ/∂q (m = 14 columns through the layers, not 18).
     /// The columns are carried transposed (B × m × width), so that each layer is one matrix
@@ -157,16 +188,21 @@ impl Energy {
             jac_t = a.sigmoid().unsqueeze(1) * w;
             h = a.softplus();
         }
-        let psi = match self.offset(c) {
-            Some(o) => h.apply(&self.out) - o,
-            None => h.apply(&self.out),
-        };
+        let psi = self.anchored(h.apply(&self.out), phi, c);
         let j_t = if first {
             jac_t.matmul(&self.out.ws.narrow(1, 0, n_phi).tr())
         } else {
             jac_t.matmul(&self.out.ws.tr())
         };
-        (psi, j_t.transpose(1, 2))
+        let j = j_t.transpose(1, 2);
+        if psi.size()[1] > self.cfg.n_e {
+            // The target-gain rows' Jacobian: √κ times the tangent's TCP rows.
+            let rows = Tensor::from_slice(&TCP_ROWS).to_device(tangent.device());
+            let pull = tangent.index_select(1, &rows) * self.cfg.target_gain.sqrt();
+            (psi, Tensor::cat(&[j, pull], 1))
+        } else {
+            (psi, j)
+        }
     }
 }
 

@@ -37,6 +37,11 @@ pub struct ReasonConfig {
     /// its positions), so that where things are in the image reaches the controller as
     /// coordinates rather than through the last linear layer's reading of a 4 × 4 map.
     pub keypoints: bool,
+    /// ĉ_k gains a linear term in the GRU's input at step k (the CNN's features of image k,
+    /// with their keypoints, and the action's one-hot), beside the GRU's state: a path from
+    /// the image to c, and so to an anchored ψ's target φ*(c), that does not pass through the
+    /// recurrence's saturating gates.
+    pub skip: bool,
 }
 
 impl Default for ReasonConfig {
@@ -50,6 +55,7 @@ impl Default for ReasonConfig {
             recurrent: true,
             coords: false,
             keypoints: false,
+            skip: false,
         }
     }
 }
@@ -73,6 +79,8 @@ pub struct Reason {
     cnn: nn::Sequential,
     sequence: Sequence,
     c_head: nn::Linear,
+    /// ĉ's linear term in the step's input ([`ReasonConfig::skip`]).
+    skip_head: Option<nn::Linear>,
     v_head: nn::Linear,
     z_head: nn::Linear,
     cfg: ReasonConfig,
@@ -141,6 +149,9 @@ impl Reason {
             cnn,
             sequence,
             c_head: nn::linear(p / "c_head", out, cfg.n_c, init::linear(out)),
+            skip_head: cfg
+                .skip
+                .then(|| nn::linear(p / "skip_head", input, cfg.n_c, init::linear(input))),
             v_head: nn::linear(p / "v_head", out, 1, init::linear(out)),
             z_head: nn::linear(p / "z_head", out, 1, init::linear(out)),
             cfg,
@@ -183,8 +194,12 @@ impl Reason {
             .to_kind(states.kind())
             .unsqueeze(1);
         let z = (sums / k).apply(&self.z_head).sigmoid().squeeze_dim(1);
+        let c_hat = match &self.skip_head {
+            Some(l) => states.apply(&self.c_head) + x.apply(l),
+            None => states.apply(&self.c_head),
+        };
         Reasoned {
-            c_hat: states.apply(&self.c_head),
+            c_hat,
             v_bar: states.apply(&self.v_head).squeeze_dim(1),
             z,
         }

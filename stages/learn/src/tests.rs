@@ -42,7 +42,7 @@ fn psi_at(e: &Energy, q: &[f64; world::DOF], c: &Tensor) -> Vec<f64> {
 /// ∂(ψ∘φ)/∂q by central differences (n_E × 14).
 fn jacobian_fd(e: &Energy, q: &[f64; world::DOF], c: &Tensor) -> DMatrix<f64> {
     const EPS: f64 = 1e-6;
-    let n_e = e.config().n_e as usize;
+    let n_e = e.outputs() as usize;
     let mut j = DMatrix::zeros(n_e, world::DOF);
     for k in 0..world::DOF {
         let (mut qp, mut qm) = (*q, *q);
@@ -63,40 +63,61 @@ fn to_matrix(t: &Tensor) -> DMatrix<f64> {
 }
 
 /// Claimed: an anchored ψ vanishes at its target φ*(c), its closed-form J equals central
-/// differences of ψ∘φ, and forward and forward_with_jacobian give the same ψ.
+/// differences of ψ∘φ, and forward and forward_with_jacobian give the same ψ; with a target
+/// gain κ its last six rows are √κ times the two TCPs' offsets from φ*'s, computed here from φ.
 #[test]
 fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
-    tch::manual_seed(4);
-    let mut vs = nn::VarStore::new(Device::Cpu);
-    let cfg = EnergyConfig {
-        anchored: true,
-        ..EnergyConfig::default()
-    };
-    let e = Energy::new(&(vs.root() / "psi"), cfg);
-    vs.double();
-    for k in 0..3 {
-        let (q, c) = (config(k), params(k, 64));
-        let target = e.target(&c).expect("an anchored ψ has a target");
-        let at = tch::no_grad(|| e.forward(&target, &c))
-            .abs()
-            .max()
-            .double_value(&[]);
-        assert!(at < 1e-12, "ψ(φ*(c), c) = {at:.2e}, not 0");
-        let (phi, dphi) = features(&[q], Kind::Double);
-        let (psi, dpsi) = e.forward_with_jacobian(&phi, &c, &dphi);
-        let away = tch::no_grad(|| e.forward(&phi, &c));
-        assert!((&psi - &away).abs().max().double_value(&[]) < 1e-12);
-        assert!(
-            away.abs().max().double_value(&[]) > 1e-3,
-            "ψ vanishes away from φ* too"
-        );
-        let j = to_matrix(&dpsi.squeeze_dim(0));
-        let fd = jacobian_fd(&e, &q, &c);
-        let err = (&j - &fd).amax() / fd.amax();
-        assert!(
-            err < 1e-6,
-            "configuration {k}: J differs from central differences by {err:.2e}"
-        );
+    for gain in [0.0, 4.0] {
+        tch::manual_seed(4);
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let cfg = EnergyConfig {
+            anchored: true,
+            target_gain: gain,
+            ..EnergyConfig::default()
+        };
+        let e = Energy::new(&(vs.root() / "psi"), cfg);
+        vs.double();
+        let rows = if gain > 0.0 { 6 } else { 0 };
+        assert_eq!(e.outputs(), cfg.n_e + rows);
+        for k in 0..3 {
+            let (q, c) = (config(k), params(k, 64));
+            let target = e.target(&c).expect("an anchored ψ has a target");
+            let at = tch::no_grad(|| e.forward(&target, &c))
+                .abs()
+                .max()
+                .double_value(&[]);
+            assert!(at < 1e-12, "κ = {gain}: ψ(φ*(c), c) = {at:.2e}, not 0");
+            let (phi, dphi) = features(&[q], Kind::Double);
+            let (psi, dpsi) = e.forward_with_jacobian(&phi, &c, &dphi);
+            let away = tch::no_grad(|| e.forward(&phi, &c));
+            assert_eq!(away.size(), [1, e.outputs()]);
+            assert!((&psi - &away).abs().max().double_value(&[]) < 1e-12);
+            assert!(
+                away.abs().max().double_value(&[]) > 1e-3,
+                "ψ vanishes away from φ* too"
+            );
+            if gain > 0.0 {
+                let (f, t) = (
+                    Vec::<f64>::try_from(phi.flatten(0, -1)).unwrap(),
+                    Vec::<f64>::try_from(target.flatten(0, -1)).unwrap(),
+                );
+                let got = Vec::<f64>::try_from(away.narrow(1, cfg.n_e, 6).flatten(0, -1)).unwrap();
+                for (g, &i) in got.iter().zip(&[0usize, 1, 2, 9, 10, 11]) {
+                    let want = gain.sqrt() * (f[i] - t[i]);
+                    assert!(
+                        (g - want).abs() < 1e-12,
+                        "TCP row of φ {i}: {g} against {want}"
+                    );
+                }
+            }
+            let j = to_matrix(&dpsi.squeeze_dim(0));
+            let fd = jacobian_fd(&e, &q, &c);
+            let err = (&j - &fd).amax() / fd.amax();
+            assert!(
+                err < 1e-6,
+                "κ = {gain}, configuration {k}: J differs from central differences by {err:.2e}"
+            );
+        }
     }
 }
 
@@ -232,16 +253,18 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
     use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
     let batch = synthetic_batch();
     // The paper's four variants, and `full` as the train stage's options build it: an
-    // anchored ψ whose target is fitted at the rest rows (idle arms at p_k), Ω with
-    // coordinate channels and keypoints.
+    // anchored ψ with a target gain whose target is fitted at the rest rows (idle arms at
+    // p_k), Ω with coordinate channels, keypoints and the skip term.
     let mut cases: Vec<(ModelConfig, LossConfig)> = Variant::ALL
         .into_iter()
         .map(|v| (ModelConfig::new(v), LossConfig::default()))
         .collect();
     let mut options = ModelConfig::new(Variant::Full);
     options.energy.anchored = true;
+    options.energy.target_gain = 3.0;
     options.reason.coords = true;
     options.reason.keypoints = true;
+    options.reason.skip = true;
     cases.push((
         options,
         LossConfig {
@@ -294,6 +317,7 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
                     "omega.gru.weight_hh_l0_reverse",
                     "omega.step.weight",
                     "omega.z_head.weight",
+                    "omega.skip_head.weight",
                     "omega.v_head.bias",
                     "adapt.gru.weight_ih_l0",
                     "psi.2.weight",

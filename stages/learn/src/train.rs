@@ -88,6 +88,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         n_c: c.n_c,
         coords: c.coords,
         keypoints: c.keypoints,
+        skip: c.skip,
         ..m.reason
     };
     m.adapt = AdaptConfig {
@@ -101,6 +102,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         n_e: c.n_e,
         anchored: c.anchored,
         detach_target: c.target_fit == "end",
+        target_gain: c.target_gain,
         ..m.energy
     };
     Ok(m)

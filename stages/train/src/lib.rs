@@ -57,8 +57,10 @@ pub struct TrainConfig {
     pub w_target: f64,
     pub target_fit: String,
     pub idle_target: String,
+    pub target_gain: f64,
     pub coords: bool,
     pub keypoints: bool,
+    pub skip: bool,
     pub n_c: i64,
     pub n_e: i64,
     pub psi_hidden: i64,
@@ -71,7 +73,7 @@ pub struct TrainConfig {
 
 impl TrainConfig {
     pub fn from_config(c: &StageConfig) -> Result<Self, StageError> {
-        Ok(Self {
+        let cfg = Self {
             variant: c.str("variant")?.to_string(),
             seed: c.int("seed")? as u32,
             epochs: c.usize("epochs")?,
@@ -89,8 +91,10 @@ impl TrainConfig {
             w_target: c.float("w_target")?,
             target_fit: c.str("target_fit")?.to_string(),
             idle_target: c.str("idle_target")?.to_string(),
+            target_gain: c.float("target_gain")?,
             coords: c.bool("coords")?,
             keypoints: c.bool("keypoints")?,
+            skip: c.bool("skip")?,
             n_c: c.int("n_c")?,
             n_e: c.int("n_e")?,
             psi_hidden: c.int("psi_hidden")?,
@@ -99,7 +103,17 @@ impl TrainConfig {
             cnn_features: c.int("cnn_features")?,
             device: c.str("device")?.to_string(),
             threads: c.int("threads")? as i32,
-        })
+        };
+        if cfg.target_gain > 0.0 && !cfg.anchored {
+            return Err(StageError::failed(
+                NAME,
+                format!(
+                    "train.target_gain = {} pulls towards an anchored ψ's target, but train.anchored = false: set anchored = true or target_gain = 0",
+                    cfg.target_gain
+                ),
+            ));
+        }
+        Ok(cfg)
     }
 
     /// The settings' documented defaults (what a `[train]` section without keys gives).
@@ -231,6 +245,17 @@ pub fn params() -> Vec<ParamSpec> {
             "end",
             "the w_target term's target for an arm the phase does not move (neither the action's arm nor the one holding the stick): `end`, its features where the phase ended, like the moving arms'; `start`, its features at the switch into the phase",
         ),
+        // An anchored ψ's E is zero at φ*, but a φ* whose three points are not a rigid hand's
+        // cannot be reached, and the controller settles where f's metric puts the compromise,
+        // centimetres from φ*'s TCP (issue 15's notes); κ > 0 makes the TCPs' distance to the
+        // target's a term of E of its own.
+        ParamSpec::float(
+            "target_gain",
+            0.0,
+            1e6,
+            0.0,
+            "κ of an anchored ψ: ψ gains the rows √κ·(x − x*) of both arms' TCPs x and the target φ*'s TCPs x*, a bowl of curvature κ in E at the target; 0 leaves them out",
+        ),
         ParamSpec::boolean(
             "coords",
             true,
@@ -240,6 +265,13 @@ pub fn params() -> Vec<ParamSpec> {
             "keypoints",
             false,
             "spatial soft-argmax keypoints beside Ω's CNN features: the expected pixel position of each channel of its second convolution",
+        ),
+        // The target φ*(c) reads c, which reads Ω's GRU; where the image alone says where the
+        // stick is, the GRU's gates stand between it and the target (issue 15's notes).
+        ParamSpec::boolean(
+            "skip",
+            false,
+            "ĉ_k gains a linear term in the GRU's input at step k (the CNN's features of image k and the action's one-hot), a path from the image to c beside the recurrence",
         ),
         ParamSpec::int("n_c", 1, 4096, 64, "size of the controller parameters c_k"),
         ParamSpec::int("n_e", 1, 4096, 32, "ψ's output size n_E"),
