@@ -13,10 +13,12 @@ vector-Jacobian product per output of psi, with create_graph so that the loss tr
 through J).
 
 `defaults` (the default) is the model the train stage's default settings build: Omega's CNN
-sees two more channels, the pixel coordinates (CoordConv), and psi is anchored,
-psi(phi, c) = f(phi, c) - f(phi*(c), c) with a linear target head phi*(c) that enters psi
-detached and is fitted by w_target * ||phi*(c) - phi||^2 at the rest rows (the rows past the
-batch's `transitions`). `paper` is the paper's plain networks.
+sees two more channels, the pixel coordinates (CoordConv), c_hat has a linear term in the
+GRU's input (`skip`), and psi is anchored, psi(phi, c) = f(phi, c) - f(phi*(c), c) with a
+linear target head phi*(c) that enters psi detached and is fitted by
+w_target * ||phi*(c) - phi||^2 at the rest rows (the rows past the batch's `transitions`),
+followed by the target gain's six rows sqrt(kappa) * (x - x*) of the two TCPs (kappa = 1).
+`paper` is the paper's plain networks.
 
 Prints `step_s` and the seconds of each timed step (after 3 warm-up steps).
 """
@@ -27,6 +29,8 @@ import torch
 from safetensors.torch import load_file
 
 N_C, N_E, N_PHI, HIDDEN = 64, 32, 18, 256
+# The rows of phi holding the two TCPs, and the target gain kappa of the defaults.
+TCP_ROWS, KAPPA = [0, 1, 2, 9, 10, 11], 1.0
 
 
 def soft_argmax(maps):
@@ -39,7 +43,7 @@ def soft_argmax(maps):
 
 
 class Omega(torch.nn.Module):
-    def __init__(self, channels=3, symbols=6, side=64, coords=False, keypoints=False):
+    def __init__(self, channels=3, symbols=6, side=64, coords=False, keypoints=False, skip=False):
         super().__init__()
         self.coords, self.keypoints = coords, keypoints
         layers, ch = [], channels + (2 if coords else 0)
@@ -51,8 +55,10 @@ class Omega(torch.nn.Module):
         self.trunk = torch.nn.Sequential(*layers[:4])
         self.cnn = torch.nn.Sequential(*layers[4:], torch.nn.Flatten(), torch.nn.Linear(ch * side * side, 128), torch.nn.ReLU())
         self.symbols = symbols
-        self.gru = torch.nn.GRU(128 + (64 if keypoints else 0) + symbols, 256, batch_first=True, bidirectional=True)
+        width = 128 + (64 if keypoints else 0) + symbols
+        self.gru = torch.nn.GRU(width, 256, batch_first=True, bidirectional=True)
         self.c_head = torch.nn.Linear(512, N_C)
+        self.skip_head = torch.nn.Linear(width, N_C) if skip else None
         self.v_head = torch.nn.Linear(512, 1)
         self.z_head = torch.nn.Linear(512, 1)
 
@@ -68,7 +74,8 @@ class Omega(torch.nn.Module):
         s, _ = self.gru(x.reshape(b, k, -1))
         z = torch.sigmoid(self.z_head(s.mean(1))).squeeze(1)
         s = s.reshape(b * k, -1)
-        return self.c_head(s), self.v_head(s).squeeze(1), z
+        c_hat = self.c_head(s) + (self.skip_head(x) if self.skip_head is not None else 0.0)
+        return c_hat, self.v_head(s).squeeze(1), z
 
 
 class Adapt(torch.nn.Module):
@@ -98,8 +105,17 @@ class Psi(torch.nn.Module):
         """f(phi*(c), c), what an anchored psi subtracts (0 for a plain one)."""
         return 0.0 if self.target is None else self.mlp(self.target(c).detach(), c)
 
+    def gain_rows(self, phi, c):
+        """The target gain's rows sqrt(kappa) * (x - x*) of the two TCPs (anchored only)."""
+        return KAPPA**0.5 * (phi - self.target(c).detach())[:, TCP_ROWS]
+
+    def anchored(self, f, phi, c):
+        if self.target is None:
+            return f
+        return torch.cat([f - self.offset(c), self.gain_rows(phi, c)], 1)
+
     def forward(self, phi, c):
-        return self.mlp(phi, c) - self.offset(c)
+        return self.anchored(self.mlp(phi, c), phi, c)
 
     def with_jacobian(self, phi, c, tangent):
         """psi and (d psi / d phi) @ tangent in closed form, as tampkit computes it: the
@@ -110,7 +126,10 @@ class Psi(torch.nn.Module):
             w = jac_t @ (lin.weight[:, :N_PHI] if i == 0 else lin.weight).t()
             jac_t = torch.sigmoid(a).unsqueeze(1) * w
             h = torch.nn.functional.softplus(a)
-        return self.l[-1](h) - self.offset(c), (jac_t @ self.l[-1].weight.t()).transpose(1, 2)
+        j = (jac_t @ self.l[-1].weight.t()).transpose(1, 2)
+        if self.target is not None:
+            j = torch.cat([j, KAPPA**0.5 * tangent[:, TCP_ROWS]], 1)
+        return self.anchored(self.l[-1](h), phi, c), j
 
 
 def jacobian_double(psi_net, phi, c, dphi):
@@ -131,7 +150,7 @@ def main():
     x = load_file(path)
     b, k = x["lengths"].shape[0], int(x["lengths"][0])
     assert bool((x["lengths"] == k).all()), "the benchmark batch has one K"
-    omega, adapt, psi = Omega(side=x["images"].shape[-1], coords=anchored), Adapt(), Psi(anchored)
+    omega, adapt, psi = Omega(side=x["images"].shape[-1], coords=anchored, skip=anchored), Adapt(), Psi(anchored)
     params = list(omega.parameters()) + list(adapt.parameters()) + list(psi.parameters())
     opt = torch.optim.Adam(params, lr=1e-3)
     r, w_z, w_v, w_target = 2.0, 1.0, 1.0, 1.0

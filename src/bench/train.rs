@@ -68,7 +68,7 @@ pub(super) fn run(threads: usize, steps: usize) -> u8 {
     for (config, what) in [
         (
             "defaults",
-            "the train stage's defaults (anchored ψ with its target loss, CoordConv)",
+            "the train stage's defaults (anchored ψ with its target loss and target gain, CoordConv, the skip term)",
         ),
         (
             "paper",

@@ -16,7 +16,7 @@ use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Config {
     /// The train stage's default settings: anchored ψ whose target the end-feature loss
-    /// fits, Ω's CNN with coordinate channels.
+    /// fits, with the target gain's rows; Ω's CNN with coordinate channels, and the skip term.
     Defaults,
     /// The paper's networks and loss: plain ψ, no coordinate channels, no target loss.
     Paper,

@@ -238,23 +238,25 @@ pub fn params() -> Vec<ParamSpec> {
         ),
         // The noisy rollouts leave an arm that the phase's action does not move drifting with
         // the noise (its Δq** is almost zero), so its end features are noise that no image
-        // predicts; `start` fits φ* for such an arm to where it was at the switch instead.
+        // predicts; `start` fits φ* for such an arm to where it was at the switch instead,
+        // which with a target gain also holds the arm there.
         ParamSpec::choice(
             "idle_target",
             &IDLE_TARGETS,
-            "end",
+            "start",
             "the w_target term's target for an arm the phase does not move (neither the action's arm nor the one holding the stick): `end`, its features where the phase ended, like the moving arms'; `start`, its features at the switch into the phase",
         ),
         // An anchored ψ's E is zero at φ*, but a φ* whose three points are not a rigid hand's
         // cannot be reached, and the controller settles where f's metric puts the compromise,
-        // centimetres from φ*'s TCP (issue 15's notes); κ > 0 makes the TCPs' distance to the
-        // target's a term of E of its own.
+        // centimetres from φ*'s TCP (issue 15's notes); κ > 0 makes the TCPs' distance from the
+        // target's a term of E of its own. At 1 the Gauss–Newton step closes about a tenth of
+        // a TCP's remaining distance per step near the target (R = 2·I, ‖∂x/∂q‖ ≈ 0.5 m/rad).
         ParamSpec::float(
             "target_gain",
             0.0,
             1e6,
-            0.0,
-            "κ of an anchored ψ: ψ gains the rows √κ·(x − x*) of both arms' TCPs x and the target φ*'s TCPs x*, a bowl of curvature κ in E at the target; 0 leaves them out",
+            1.0,
+            "κ of an anchored ψ: ψ gains the rows √κ·(x − x*) of both arms' TCPs x and the target φ*'s TCPs x*, a bowl of curvature κ in E at the target's TCPs; 0 leaves them out",
         ),
         ParamSpec::boolean(
             "coords",
@@ -270,7 +272,7 @@ pub fn params() -> Vec<ParamSpec> {
         // stick is, the GRU's gates stand between it and the target (issue 15's notes).
         ParamSpec::boolean(
             "skip",
-            false,
+            true,
             "ĉ_k gains a linear term in the GRU's input at step k (the CNN's features of image k and the action's one-hot), a path from the image to c beside the recurrence",
         ),
         ParamSpec::int("n_c", 1, 4096, 64, "size of the controller parameters c_k"),
@@ -346,5 +348,44 @@ impl Stage for Declaration {
             NAME,
             "the train stage links libtorch and runs in tampkit-worker only; this binary has its declaration",
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(sets: &[(&str, pipeline::Value)]) -> StageConfig {
+        let mut values: std::collections::BTreeMap<String, pipeline::Value> = params()
+            .into_iter()
+            .map(|p| (p.key.to_string(), p.default))
+            .collect();
+        for (k, v) in sets {
+            values.insert(k.to_string(), v.clone());
+        }
+        StageConfig {
+            stage: NAME.into(),
+            values,
+            seed: 0,
+        }
+    }
+
+    /// Claimed: a target gain without an anchored ψ (which has no target to pull towards) is
+    /// refused with an error that names both settings; with one it is accepted.
+    #[test]
+    fn a_target_gain_needs_an_anchored_psi() {
+        use pipeline::Value::{Bool, Float};
+        let err = TrainConfig::from_config(&config(&[
+            ("target_gain", Float(1.0)),
+            ("anchored", Bool(false)),
+        ]))
+        .expect_err("target_gain without anchored");
+        let text = err.to_string();
+        assert!(
+            text.contains("train.target_gain = 1") && text.contains("train.anchored = false"),
+            "{text}"
+        );
+        let ok = TrainConfig::from_config(&config(&[("target_gain", Float(1.0))])).unwrap();
+        assert_eq!((ok.target_gain, ok.anchored), (1.0, true));
     }
 }
