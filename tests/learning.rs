@@ -169,7 +169,7 @@ fn overfit(
 /// learning overfit -- --include-ignored --nocapture`). Ignored while its 100× is not met:
 /// the measurements are in issue 14's notes.
 #[test]
-#[ignore = "issue 14: the overfitting target is not met yet (L_Δq stalls near a sixth of its start; the rollout's 2 cm is met)"]
+#[ignore = "issue 14: the overfitting target is not met yet (L_Δq falls 27× at the defaults and stalls; the rollout's 2 cm is met)"]
 fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
     let dir = tempfile::tempdir().unwrap();
     let settings = std::env::var("TAMPKIT_OVERFIT").unwrap_or_default();
