@@ -20,7 +20,7 @@ pub struct EnergyConfig {
     pub hidden: i64,
     /// Hidden layers.
     pub layers: usize,
-    /// Output features n_E.
+    /// Output features n_E of f (ψ has six more with a target gain, see [`Energy::outputs`]).
     pub n_e: i64,
     /// ψ(φ, c) = f(φ, c) − f(φ*(c), c) with a learnt target φ*(c) (a linear head on c): E
     /// has its zero, the controller's fixed point, at φ*. A departure from the paper's plain
@@ -37,9 +37,11 @@ pub struct EnergyConfig {
     pub target_gain: f64,
 }
 
-/// The rows of φ that hold the two TCPs (world::features: three points per arm, the TCP
-/// first).
-pub const TCP_ROWS: [i64; 6] = [0, 1, 2, 9, 10, 11];
+/// The two TCPs' rows of `rows` (B × 18 × …; world::features: nine rows per arm, the TCP
+/// first), B × 6 × ….
+fn tcp_rows(rows: &Tensor) -> Tensor {
+    Tensor::cat(&[rows.narrow(1, 0, 3), rows.narrow(1, 9, 3)], 1)
+}
 
 impl Default for EnergyConfig {
     fn default() -> Self {
@@ -133,8 +135,7 @@ impl Energy {
         };
         let psi = f - self.mlp(&t, c);
         if self.cfg.target_gain > 0.0 {
-            let rows = Tensor::from_slice(&TCP_ROWS).to_device(phi.device());
-            let pull = (phi - &t).index_select(1, &rows) * self.cfg.target_gain.sqrt();
+            let pull = tcp_rows(&(phi - &t)) * self.cfg.target_gain.sqrt();
             Tensor::cat(&[psi, pull], 1)
         } else {
             psi
@@ -148,7 +149,7 @@ impl Energy {
     /// ψ's output size: n_E, plus the six target-gain rows when κ > 0.
     pub fn outputs(&self) -> i64 {
         let gain_rows = if self.target.is_some() && self.cfg.target_gain > 0.0 {
-            TCP_ROWS.len() as i64
+            6
         } else {
             0
         };
@@ -195,10 +196,9 @@ impl Energy {
             jac_t.matmul(&self.out.ws.tr())
         };
         let j = j_t.transpose(1, 2);
-        if psi.size()[1] > self.cfg.n_e {
+        if self.outputs() > self.cfg.n_e {
             // The target-gain rows' Jacobian: √κ times the tangent's TCP rows.
-            let rows = Tensor::from_slice(&TCP_ROWS).to_device(tangent.device());
-            let pull = tangent.index_select(1, &rows) * self.cfg.target_gain.sqrt();
+            let pull = tcp_rows(tangent) * self.cfg.target_gain.sqrt();
             (psi, Tensor::cat(&[j, pull], 1))
         } else {
             (psi, j)
@@ -212,7 +212,7 @@ pub fn energy(psi: &Tensor) -> Tensor {
 }
 
 /// Paper eq. 4 for a batch: Δq = −(R + JᵀJ)⁻¹ Jᵀψ with J = ∂ψ/∂q and R = r·I. `psi`
-/// B × n_E, `j` B × n_E × n_q → B × n_q. The solve is a batched Cholesky (R + JᵀJ is positive
+/// B × n (ψ's outputs), `j` B × n × n_q → B × n_q. The solve is a batched Cholesky (R + JᵀJ is positive
 /// definite for r > 0), differentiable in ψ and J.
 pub fn policy(psi: &Tensor, j: &Tensor, r: f64) -> Tensor {
     let jt = j.transpose(1, 2);

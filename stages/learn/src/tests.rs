@@ -39,7 +39,7 @@ fn psi_at(e: &Energy, q: &[f64; world::DOF], c: &Tensor) -> Vec<f64> {
     Vec::<f64>::try_from(psi.flatten(0, -1)).unwrap()
 }
 
-/// ∂(ψ∘φ)/∂q by central differences (n_E × 14).
+/// ∂(ψ∘φ)/∂q by central differences (ψ's outputs × 14).
 fn jacobian_fd(e: &Energy, q: &[f64; world::DOF], c: &Tensor) -> DMatrix<f64> {
     const EPS: f64 = 1e-6;
     let n_e = e.outputs() as usize;
@@ -93,8 +93,8 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
             assert_eq!(away.size(), [1, e.outputs()]);
             assert!((&psi - &away).abs().max().double_value(&[]) < 1e-12);
             assert!(
-                away.abs().max().double_value(&[]) > 1e-3,
-                "ψ vanishes away from φ* too"
+                away.narrow(1, 0, cfg.n_e).abs().max().double_value(&[]) > 1e-3,
+                "f − f(φ*) vanishes away from φ* too"
             );
             if gain > 0.0 {
                 let (f, t) = (
@@ -117,6 +117,41 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
                 err < 1e-6,
                 "κ = {gain}, configuration {k}: J differs from central differences by {err:.2e}"
             );
+        }
+    }
+}
+
+/// Claimed: with the target detached (the train stage's `target_fit = "end"`), neither f's
+/// offset nor the target gain's rows carry a gradient to the target head, in ψ or in J; with
+/// it attached they do.
+#[test]
+fn a_detached_target_gets_no_gradient_through_the_gain_rows() {
+    for detach in [true, false] {
+        tch::manual_seed(6);
+        let mut vs = nn::VarStore::new(Device::Cpu);
+        let cfg = EnergyConfig {
+            anchored: true,
+            detach_target: detach,
+            target_gain: 2.0,
+            ..EnergyConfig::default()
+        };
+        let e = Energy::new(&(vs.root() / "psi"), cfg);
+        vs.double();
+        let (q, c) = (config(1), params(1, 64));
+        let (phi, dphi) = features(&[q], Kind::Double);
+        let (psi, j) = e.forward_with_jacobian(&phi, &c, &dphi);
+        (psi.square().sum(Kind::Double) + j.square().sum(Kind::Double)).backward();
+        let vars = vs.variables();
+        let g = vars["psi.target.weight"].grad();
+        let norm = if g.defined() {
+            g.abs().sum(Kind::Double).double_value(&[])
+        } else {
+            0.0
+        };
+        if detach {
+            assert_eq!(norm, 0.0, "a detached target got a gradient");
+        } else {
+            assert!(norm > 1e-6, "an attached target got no gradient");
         }
     }
 }

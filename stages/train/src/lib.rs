@@ -8,8 +8,9 @@
 //! The settings, with their defaults (DESIGN.md §8, paper §V-B and §VI-A):
 //! `variant`, `seed`, `epochs`, `batch` (trajectories per batch), `lr` (Adam), `beta` (the
 //! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `v_delta`, `rest`, `anchored`,
-//! `w_target`, `target_fit` and `idle_target` (an anchored ψ, beside the paper), `coords` (CoordConv),
-//! `keypoints` (spatial soft-argmax), the widths
+//! `w_target`, `target_fit`, `idle_target` and `target_gain` (an anchored ψ, beside the paper),
+//! `coords` (CoordConv), `keypoints` (spatial soft-argmax), `skip` (Ω's image path to ĉ), the
+//! widths
 //! `n_c`, `n_e`, `psi_hidden`, `gru_hidden`, `adapt_hidden`, `cnn_features`, and `device`
 //! and `threads`. `threads` is part of the key: libtorch's CPU reductions split their work by
 //! thread, so the thread count is part of what makes a checkpoint's bytes.
@@ -221,7 +222,7 @@ pub fn params() -> Vec<ParamSpec> {
         ParamSpec::boolean(
             "anchored",
             true,
-            "ψ(φ, c) = f(φ, c) − f(φ*(c), c) with φ*(c) a linear head on c, so that E_c has its zero (the controller's fixed point) at φ*; false is the paper's plain MLP",
+            "ψ(φ, c) = f(φ, c) − f(φ*(c), c) with φ*(c) a linear head on c, so that E_c has its zero (the controller's fixed point) at φ*; false (with target_gain = 0) is the paper's plain MLP",
         ),
         ParamSpec::float(
             "w_target",
@@ -273,10 +274,16 @@ pub fn params() -> Vec<ParamSpec> {
         ParamSpec::boolean(
             "skip",
             true,
-            "ĉ_k gains a linear term in the GRU's input at step k (the CNN's features of image k and the action's one-hot), a path from the image to c beside the recurrence",
+            "ĉ_k gains a linear term in the GRU's input at step k (the CNN's features of image k, with its keypoints when on, and the action's one-hot), a path from the image to c beside the recurrence",
         ),
         ParamSpec::int("n_c", 1, 4096, 64, "size of the controller parameters c_k"),
-        ParamSpec::int("n_e", 1, 4096, 32, "ψ's output size n_E"),
+        ParamSpec::int(
+            "n_e",
+            1,
+            4096,
+            32,
+            "output size n_E of ψ's MLP (ψ has six more rows with a target gain)",
+        ),
         ParamSpec::int("psi_hidden", 1, 8192, 256, "width of ψ's two hidden layers"),
         ParamSpec::int(
             "gru_hidden",
