@@ -134,7 +134,7 @@ impl Energy {
             return f;
         };
         let psi = f - self.mlp(&t, c);
-        if self.cfg.target_gain > 0.0 {
+        if self.has_gain_rows() {
             let pull = tcp_rows(&(phi - &t)) * self.cfg.target_gain.sqrt();
             Tensor::cat(&[psi, pull], 1)
         } else {
@@ -146,14 +146,14 @@ impl Energy {
         self.cfg
     }
 
+    /// Whether ψ ends in the target gain's six rows: anchored, with κ > 0.
+    fn has_gain_rows(&self) -> bool {
+        self.target.is_some() && self.cfg.target_gain > 0.0
+    }
+
     /// ψ's output size: n_E, plus the six target-gain rows when κ > 0.
     pub fn outputs(&self) -> i64 {
-        let gain_rows = if self.target.is_some() && self.cfg.target_gain > 0.0 {
-            6
-        } else {
-            0
-        };
-        self.cfg.n_e + gain_rows
+        self.cfg.n_e + if self.has_gain_rows() { 6 } else { 0 }
     }
 
     /// ψ for a batch: `phi` (B × n_φ) and `c` (B × n_c) → B × [`Energy::outputs`].
@@ -196,7 +196,7 @@ impl Energy {
             jac_t.matmul(&self.out.ws.tr())
         };
         let j = j_t.transpose(1, 2);
-        if self.outputs() > self.cfg.n_e {
+        if self.has_gain_rows() {
             // The target-gain rows' Jacobian: √κ times the tangent's TCP rows.
             let pull = tcp_rows(tangent) * self.cfg.target_gain.sqrt();
             (psi, Tensor::cat(&[j, pull], 1))

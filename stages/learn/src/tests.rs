@@ -10,11 +10,34 @@ use crate::energy::{Energy, EnergyConfig, features, policy};
 const R: f64 = 2.0;
 
 fn network(seed: i64) -> (nn::VarStore, Energy) {
+    network_with(seed, EnergyConfig::default())
+}
+
+/// ψ of `cfg` in f64, its parameters drawn after seeding libtorch with `seed`.
+fn network_with(seed: i64, cfg: EnergyConfig) -> (nn::VarStore, Energy) {
     tch::manual_seed(seed);
     let mut vs = nn::VarStore::new(Device::Cpu);
-    let e = Energy::new(&(vs.root() / "psi"), EnergyConfig::default());
+    let e = Energy::new(&(vs.root() / "psi"), cfg);
     vs.double();
     (vs, e)
+}
+
+/// Asserts that the closed-form J of `e` at (q, c) equals central differences of ψ∘φ.
+fn assert_jacobian_is_central_differences(
+    e: &Energy,
+    q: &[f64; world::DOF],
+    c: &Tensor,
+    what: &str,
+) {
+    let (phi, dphi) = features(std::slice::from_ref(q), Kind::Double);
+    let (_, dpsi) = e.forward_with_jacobian(&phi, c, &dphi);
+    let j = to_matrix(&dpsi.squeeze_dim(0));
+    let fd = jacobian_fd(e, q, c);
+    let err = (&j - &fd).amax() / fd.amax();
+    assert!(
+        err < 1e-6,
+        "{what}: J differs from central differences by {err:.2e} (relative)"
+    );
 }
 
 /// A configuration inside the joint limits, different per `k`.
@@ -68,15 +91,12 @@ fn to_matrix(t: &Tensor) -> DMatrix<f64> {
 #[test]
 fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
     for gain in [0.0, 4.0] {
-        tch::manual_seed(4);
-        let mut vs = nn::VarStore::new(Device::Cpu);
         let cfg = EnergyConfig {
             anchored: true,
             target_gain: gain,
             ..EnergyConfig::default()
         };
-        let e = Energy::new(&(vs.root() / "psi"), cfg);
-        vs.double();
+        let (_vs, e) = network_with(4, cfg);
         let rows = if gain > 0.0 { 6 } else { 0 };
         assert_eq!(e.outputs(), cfg.n_e + rows);
         for k in 0..3 {
@@ -88,7 +108,7 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
                 .double_value(&[]);
             assert!(at < 1e-12, "κ = {gain}: ψ(φ*(c), c) = {at:.2e}, not 0");
             let (phi, dphi) = features(&[q], Kind::Double);
-            let (psi, dpsi) = e.forward_with_jacobian(&phi, &c, &dphi);
+            let (psi, _) = e.forward_with_jacobian(&phi, &c, &dphi);
             let away = tch::no_grad(|| e.forward(&phi, &c));
             assert_eq!(away.size(), [1, e.outputs()]);
             assert!((&psi - &away).abs().max().double_value(&[]) < 1e-12);
@@ -110,12 +130,11 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
                     );
                 }
             }
-            let j = to_matrix(&dpsi.squeeze_dim(0));
-            let fd = jacobian_fd(&e, &q, &c);
-            let err = (&j - &fd).amax() / fd.amax();
-            assert!(
-                err < 1e-6,
-                "κ = {gain}, configuration {k}: J differs from central differences by {err:.2e}"
+            assert_jacobian_is_central_differences(
+                &e,
+                &q,
+                &c,
+                &format!("κ = {gain}, configuration {k}"),
             );
         }
     }
@@ -127,16 +146,13 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
 #[test]
 fn a_detached_target_gets_no_gradient_through_the_gain_rows() {
     for detach in [true, false] {
-        tch::manual_seed(6);
-        let mut vs = nn::VarStore::new(Device::Cpu);
         let cfg = EnergyConfig {
             anchored: true,
             detach_target: detach,
             target_gain: 2.0,
             ..EnergyConfig::default()
         };
-        let e = Energy::new(&(vs.root() / "psi"), cfg);
-        vs.double();
+        let (vs, e) = network_with(6, cfg);
         let (q, c) = (config(1), params(1, 64));
         let (phi, dphi) = features(&[q], Kind::Double);
         let (psi, j) = e.forward_with_jacobian(&phi, &c, &dphi);
@@ -161,15 +177,7 @@ fn the_closed_form_jacobian_is_that_of_psi_of_phi() {
     let (_vs, e) = network(1);
     for k in 0..4 {
         let (q, c) = (config(k), params(k, 64));
-        let (phi, dphi) = features(&[q], Kind::Double);
-        let (_, dpsi) = e.forward_with_jacobian(&phi, &c, &dphi);
-        let j = to_matrix(&dpsi.squeeze_dim(0));
-        let fd = jacobian_fd(&e, &q, &c);
-        let err = (&j - &fd).amax() / fd.amax();
-        assert!(
-            err < 1e-6,
-            "configuration {k}: J differs from central differences by {err:.2e} (relative)"
-        );
+        assert_jacobian_is_central_differences(&e, &q, &c, &format!("configuration {k}"));
     }
 }
 
