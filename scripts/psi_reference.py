@@ -7,9 +7,10 @@ CHECKPOINT: a model checkpoint written by tampkit (safetensors, PyTorch-style na
 `psi.0`, `psi.2`, ... of an nn.Sequential of Linear and Softplus layers, f(phi, c), and an
 anchored psi has `psi.target`, a Linear from c to phi*(c): psi = f(phi, c) - f(phi*(c), c)).
 PROBE: a safetensors file with `phi` (B x 18), `c` (B x n_c) and `psi` (B x n_E), the output
-tampkit computed for them, and optionally `target_gain` (a scalar, the train setting kappa):
-with kappa > 0 an anchored psi ends in six more rows, sqrt(kappa) * (x - x*) for the two TCPs
-(rows 0-2 and 9-11 of phi) and those of phi*(c).
+tampkit computed for them, and optionally `target_gain` (a scalar, the train setting kappa)
+and `hand_rows` (a scalar, 1 for the train setting target_rows = "hand"): with kappa > 0 an
+anchored psi ends in more rows, sqrt(kappa) * (x - x*) for the two TCPs (rows 0-2 and 9-11 of
+phi) and those of phi*(c), or for all 18 rows of phi with hand_rows = 1.
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
 difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
@@ -62,8 +63,9 @@ def main():
             out = out - net(torch.cat([target(c), c], dim=1))
             kappa = probe["target_gain"].item() if "target_gain" in probe else 0.0
             if kappa > 0:
-                tcp = [0, 1, 2, 9, 10, 11]
-                out = torch.cat([out, kappa**0.5 * (phi - target(c))[:, tcp]], dim=1)
+                hand = "hand_rows" in probe and probe["hand_rows"].item() > 0
+                rows = list(range(phi.shape[1])) if hand else [0, 1, 2, 9, 10, 11]
+                out = torch.cat([out, kappa**0.5 * (phi - target(c))[:, rows]], dim=1)
     print("anchored" if target is not None else "plain")
     diff = (out - probe["psi"]).abs().max().item()
     print(f"max |psi - tampkit psi| = {diff:.3e}")

@@ -461,14 +461,17 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
     let c = Tensor::randn([4, 64], (Kind::Float, Device::Cpu));
     let psi = tch::no_grad(|| p.model.energy().forward(&phi, &c));
     let probe = dir.path().join("probe.safetensors");
-    // κ, which the checkpoint does not hold: ψ's six target-gain rows when it is above 0.
+    // κ and the rows it pulls, which the checkpoint does not hold: ψ's target-gain rows when
+    // κ is above 0.
     let gain = Tensor::from_slice(&[tc.target_gain]).reshape([]);
+    let hand = Tensor::from_slice(&[f64::from(u8::from(tc.target_rows == "hand"))]).reshape([]);
     Tensor::write_safetensors(
         &[
             ("phi", &phi),
             ("c", &c),
             ("psi", &psi),
             ("target_gain", &gain),
+            ("hand_rows", &hand),
         ],
         &probe,
     )

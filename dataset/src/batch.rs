@@ -16,6 +16,8 @@ pub struct Batch {
     pub z_star: Vec<f32>,
     /// V₁* (+∞ for an infeasible example).
     pub v1_star: Vec<f32>,
+    /// B × SCENE_GEOMETRY: each example's [`Example::geometry`].
+    pub geometry: Vec<f32>,
     /// Per trajectory: its example's index in the batch and its number of steps.
     pub trajectory_example: Vec<i64>,
     pub trajectory_steps: Vec<i64>,
@@ -61,6 +63,7 @@ impl Batch {
             b.feasible.push(if e.feasible { 1.0 } else { 0.0 });
             b.z_star.push(e.z_star as f32);
             b.v1_star.push(e.v1_star as f32);
+            b.geometry.extend(e.geometry.map(|g| g as f32));
             for t in &e.trajectories {
                 b.trajectory_example.push(i as i64);
                 b.trajectory_steps.push(t.steps() as i64);

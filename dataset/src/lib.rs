@@ -29,6 +29,8 @@ use schemas::skeletons::ActionId;
 /// Channels of an action-object image: depth (m), then the masks of the action's (at most
 /// two) objects, 0/1, the second all zero for a one-object action.
 pub const CHANNELS: usize = 3;
+/// Entries of [`Example::geometry`]: goal (x, y), stick end 1 (x, y), stick end 2 (x, y).
+pub const SCENE_GEOMETRY: usize = 6;
 /// Joints of q.
 pub const DOF: usize = 14;
 /// Entries of a full 14 × 14 block.
@@ -251,6 +253,10 @@ pub struct Example {
     pub images: Vec<Arc<[f32]>>,
     pub width: u32,
     pub height: u32,
+    /// Where the scene's objects are, world frame (m): the goal's (x, y), then stick end 1's
+    /// and end 2's (x, y) ([`SCENE_GEOMETRY`]): the label of Ω's auxiliary scene head, known
+    /// at training time only (the executor sees the images alone).
+    pub geometry: [f64; SCENE_GEOMETRY],
     /// Its MPC rollouts (empty when infeasible, without an `mpc` artifact, or when the
     /// rollouts could not start: then `mpc_failure` says why).
     pub trajectories: Vec<Trajectory>,

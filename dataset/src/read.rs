@@ -13,8 +13,8 @@ use schemas::skeletons::ActionId;
 use schemas::transitions::{self as tt, RowKind, sym_index};
 
 use crate::{
-    BLOCK, CHANNELS, DOF, DatasetError, Example, Reader, Result, SkeletonInfo, Trajectory,
-    artifact_err, flags,
+    BLOCK, CHANNELS, DOF, DatasetError, Example, Reader, Result, SCENE_GEOMETRY, SkeletonInfo,
+    Trajectory, artifact_err, flags,
 };
 
 /// Rows per record batch read.
@@ -85,6 +85,21 @@ fn action_image(images: &SceneImages, action: ActionId) -> Arc<[f32]> {
     v.into()
 }
 
+/// [`crate::Example::geometry`] of a scene: the goal, then the stick's ends at ± L/2 along
+/// its yaw (end 1 along +x of the stick frame).
+pub(crate) fn geometry(row: &schemas::scenes::SceneRow) -> [f64; SCENE_GEOMETRY] {
+    let (s, c) = row.stick_yaw_rad.sin_cos();
+    let h = 0.5 * row.stick_length_m;
+    [
+        row.goal_x_m,
+        row.goal_y_m,
+        row.stick_x_m + h * c,
+        row.stick_y_m + h * s,
+        row.stick_x_m - h * c,
+        row.stick_y_m - h * s,
+    ]
+}
+
 fn column<'a, A: Array + 'static>(b: &'a RecordBatch, path: &str, name: &str) -> Result<&'a A> {
     b.column_by_name(name)
         .and_then(|c| c.as_any().downcast_ref::<A>())
@@ -152,11 +167,13 @@ impl Reader {
                 return Ok(Vec::new());
             }
         }
-        let mut scenes: HashMap<(String, u32), SceneImages> = HashMap::new();
+        let mut scenes: HashMap<(String, u32), (SceneImages, [f64; SCENE_GEOMETRY])> =
+            HashMap::new();
         for b in schemas::read_batches(&path, &schemas::scenes::schema())? {
             for row in schemas::scenes::from_batch(&b)? {
                 if self.wants(&row.split) {
-                    scenes.insert((row.split, row.scene), row.images);
+                    let g = geometry(&row);
+                    scenes.insert((row.split, row.scene), (row.images, g));
                 }
             }
         }
@@ -199,7 +216,7 @@ impl Reader {
     fn solutions(
         &self,
         shard: &str,
-        scenes: &HashMap<(String, u32), SceneImages>,
+        scenes: &HashMap<(String, u32), (SceneImages, [f64; SCENE_GEOMETRY])>,
         images: &mut HashMap<(String, u32, ActionId), Arc<[f32]>>,
     ) -> Result<Vec<Example>> {
         let lgp = &self.sources.lgp;
@@ -229,7 +246,7 @@ impl Reader {
             let z: &Float64Array = column(&b, &p, "z")?;
             for i in 0..b.num_rows() {
                 let (sp, sc, sk) = (split.value(i), scene.value(i), skeleton.value(i));
-                let Some(img) = scenes.get(&(sp.to_string(), sc)) else {
+                let Some((img, geometry)) = scenes.get(&(sp.to_string(), sc)) else {
                     if self.wants(sp) {
                         return Err(artifact_err(
                             lgp,
@@ -270,6 +287,7 @@ impl Reader {
                     images: ex_images,
                     width: img.width,
                     height: img.height,
+                    geometry: *geometry,
                     trajectories: Vec::new(),
                     mpc_failure: String::new(),
                     lgp_q: match q {

@@ -37,6 +37,7 @@ fn example(scene: u32, actions: Vec<ActionId>, trajectories: Vec<Trajectory>) ->
         v1_star: 0.7,
         width: 2,
         height: 2,
+        geometry: std::array::from_fn(|i| f64::from(scene) + 0.1 * i as f64),
         trajectories,
         mpc_failure: String::new(),
         lgp_q: Vec::new(),
@@ -79,4 +80,32 @@ fn collate_lays_examples_and_transitions_end_to_end() {
         "trajectory 3's block is the last"
     );
     assert_eq!(batch.feasible, [1.0, 1.0, 0.0]);
+    assert_eq!(batch.geometry.len(), 3 * crate::SCENE_GEOMETRY);
+    assert_eq!(batch.geometry[crate::SCENE_GEOMETRY], 2.0, "example b's first entry");
+    assert!((batch.geometry[3 * crate::SCENE_GEOMETRY - 1] - 3.5).abs() < 1e-6);
+}
+
+/// Claimed: a scene's geometry label is its goal, then its stick's end 1 at +L/2 along the
+/// yaw and end 2 at −L/2 (a stick along +y, so a swapped sine and cosine or a swapped pair of
+/// ends fails).
+#[test]
+fn the_geometry_label_is_the_goal_and_the_sticks_ends() {
+    let row = schemas::scenes::SceneRow {
+        split: "train".into(),
+        scene: 0,
+        seed: 0,
+        goal_x_m: -0.3,
+        goal_y_m: 0.7,
+        stick_x_m: 0.2,
+        stick_y_m: 0.5,
+        stick_yaw_rad: std::f64::consts::FRAC_PI_2,
+        stick_length_m: 0.6,
+        attempts: 1,
+        images: Default::default(),
+    };
+    let g = crate::read::geometry(&row);
+    let want = [-0.3, 0.7, 0.2, 0.8, 0.2, 0.2];
+    for (a, b) in g.iter().zip(want) {
+        assert!((a - b).abs() < 1e-12, "{g:?} against {want:?}");
+    }
 }

@@ -14,11 +14,12 @@
 //! | `feasible` | u32 | of them LGP-feasible (z* > 0) |
 //! | `trajectories` | u32 | MPC rollouts in L_Δq and L_v (not those with a v** below −0.01, a broken cost-to-go) |
 //! | `transitions` | u32 | their steps |
-//! | `loss` | f64 | L = L_Δq + w_z L_z + w_v L_v + L_end, each part as below |
+//! | `loss` | f64 | L = L_Δq + w_z L_z + w_v L_v + L_end + w_scene L_scene, each part as below |
 //! | `l_dq` | f64 | L_Δq summed over a trajectory's steps, mean over trajectories |
 //! | `l_z` | f64 | (z − z*)², mean over examples |
 //! | `l_v` | f64 | L_v summed over a trajectory's steps, mean over trajectories |
 //! | `l_end` | f64 | the rest rows' terms, weighted (an anchored ψ's w_target‖φ* − φ(q_end)‖²), mean over trajectories |
+//! | `l_scene` | f64 | Ω's auxiliary scene loss ‖g − g*‖² (m², the train setting `w_scene`), unweighted, mean over examples of their images' mean; 0 without it |
 //! | `true_feasible` | f64 | fraction of the feasible examples with z > β (NaN without any) |
 //! | `true_infeasible` | f64 | fraction of the infeasible examples with z ≤ β (NaN without any) |
 //! | `best` | bool | this row's epoch is the kept one (lowest validation loss) |
@@ -33,8 +34,8 @@ use crate::transitions::{Cols, build};
 use crate::{Result, SchemaDef};
 
 pub const NAME: &str = "train_metrics";
-/// 2: `l_end`.
-pub const VERSION: u32 = 2;
+/// 2: `l_end`. 3: `l_scene`.
+pub const VERSION: u32 = 3;
 pub const TIMES_NAME: &str = "train_times";
 pub const TIMES_VERSION: u32 = 1;
 
@@ -54,6 +55,7 @@ pub struct MetricsRow {
     pub l_z: f64,
     pub l_v: f64,
     pub l_end: f64,
+    pub l_scene: f64,
     pub true_feasible: f64,
     pub true_infeasible: f64,
     pub best: bool,
@@ -76,12 +78,13 @@ const U32_COLUMNS: [&str; 5] = [
     "transitions",
     "epoch",
 ];
-const F64_COLUMNS: [&str; 7] = [
+const F64_COLUMNS: [&str; 8] = [
     "loss",
     "l_dq",
     "l_z",
     "l_v",
     "l_end",
+    "l_scene",
     "true_feasible",
     "true_infeasible",
 ];
@@ -137,6 +140,7 @@ pub fn to_batch(rows: &[MetricsRow]) -> Result<RecordBatch> {
         c.f64(|r| r.l_z),
         c.f64(|r| r.l_v),
         c.f64(|r| r.l_end),
+        c.f64(|r| r.l_scene),
         c.f64(|r| r.true_feasible),
         c.f64(|r| r.true_infeasible),
         c.bool(|r| r.best),
@@ -183,8 +187,9 @@ pub fn from_batch(batch: &RecordBatch) -> Result<Vec<MetricsRow>> {
             l_z: fs[2].value(i),
             l_v: fs[3].value(i),
             l_end: fs[4].value(i),
-            true_feasible: fs[5].value(i),
-            true_infeasible: fs[6].value(i),
+            l_scene: fs[5].value(i),
+            true_feasible: fs[6].value(i),
+            true_infeasible: fs[7].value(i),
             best: best.value(i),
         })
         .collect())
@@ -212,6 +217,7 @@ mod tests {
             l_z: 0.125,
             l_v: 0.625,
             l_end: 0.0625,
+            l_scene: 0.03125,
             true_feasible: 0.9375,
             true_infeasible: f64::NAN,
             best: true,

@@ -20,7 +20,7 @@ pub struct EnergyConfig {
     pub hidden: i64,
     /// Hidden layers.
     pub layers: usize,
-    /// Output features n_E of f (ψ has six more with a target gain, see [`Energy::outputs`]).
+    /// Output features n_E of f (ψ has the target gain's rows beside, see [`Energy::outputs`]).
     pub n_e: i64,
     /// ψ(φ, c) = f(φ, c) − f(φ*(c), c) with a learnt target φ*(c) (a linear head on c): E
     /// has its zero, the controller's fixed point, at φ*. A departure from the paper's plain
@@ -30,17 +30,41 @@ pub struct EnergyConfig {
     /// ([`crate::model::LossConfig::w_target`]) trains it, not L_Δq, which would move the
     /// fixed point to wherever a time-invariant field fits the constant-speed data best.
     pub detach_target: bool,
-    /// κ of an anchored ψ: ψ gains the rows √κ·(x(φ) − x(φ*(c))) of both arms' TCPs x, so
+    /// κ of an anchored ψ: ψ gains the rows √κ·(x(φ) − x(φ*(c))) of both arms' TCPs x (or
+    /// of all of φ's points, [`EnergyConfig::gain_rows`]), so
     /// that E has a bowl of curvature κ at the target's TCPs and the controller's fixed point
     /// stays there, whatever f does where φ* cannot be reached (a target whose three points
     /// are not a rigid hand's). 0 leaves ψ = f − f(φ*).
     pub target_gain: f64,
+    /// Which points of φ the target gain pulls.
+    pub gain_rows: GainRows,
 }
 
-/// The two TCPs' rows of `rows` (B × 18 × …; world::features: nine rows per arm, the TCP
-/// first), B × 6 × ….
-fn tcp_rows(rows: &Tensor) -> Tensor {
-    Tensor::cat(&[rows.narrow(1, 0, 3), rows.narrow(1, 9, 3)], 1)
+/// The points of φ whose offsets from φ*'s the target-gain rows hold.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GainRows {
+    /// The two TCPs (6 rows): where the hands go, not how they are turned.
+    Tcp,
+    /// All three points of both hands (18 rows, all of φ): the hands' poses.
+    Hand,
+}
+
+impl GainRows {
+    pub fn count(self) -> i64 {
+        match self {
+            GainRows::Tcp => 6,
+            GainRows::Hand => world::features::N_FEATURES as i64,
+        }
+    }
+
+    /// These rows of `rows` (B × 18 × …; world::features: nine rows per arm, the TCP
+    /// first), B × [`GainRows::count`] × ….
+    fn of(self, rows: &Tensor) -> Tensor {
+        match self {
+            GainRows::Tcp => Tensor::cat(&[rows.narrow(1, 0, 3), rows.narrow(1, 9, 3)], 1),
+            GainRows::Hand => rows.shallow_clone(),
+        }
+    }
 }
 
 impl Default for EnergyConfig {
@@ -54,6 +78,7 @@ impl Default for EnergyConfig {
             anchored: false,
             detach_target: false,
             target_gain: 0.0,
+            gain_rows: GainRows::Tcp,
         }
     }
 }
@@ -135,7 +160,7 @@ impl Energy {
         };
         let psi = f - self.mlp(&t, c);
         if self.has_gain_rows() {
-            let pull = tcp_rows(&(phi - &t)) * self.cfg.target_gain.sqrt();
+            let pull = self.cfg.gain_rows.of(&(phi - &t)) * self.cfg.target_gain.sqrt();
             Tensor::cat(&[psi, pull], 1)
         } else {
             psi
@@ -146,14 +171,19 @@ impl Energy {
         self.cfg
     }
 
-    /// Whether ψ ends in the target gain's six rows: anchored, with κ > 0.
+    /// Whether ψ ends in the target gain's rows: anchored, with κ > 0.
     fn has_gain_rows(&self) -> bool {
         self.target.is_some() && self.cfg.target_gain > 0.0
     }
 
-    /// ψ's output size: n_E, plus the six target-gain rows when κ > 0.
+    /// ψ's output size: n_E, plus the target-gain rows when κ > 0.
     pub fn outputs(&self) -> i64 {
-        self.cfg.n_e + if self.has_gain_rows() { 6 } else { 0 }
+        self.cfg.n_e
+            + if self.has_gain_rows() {
+                self.cfg.gain_rows.count()
+            } else {
+                0
+            }
     }
 
     /// ψ for a batch: `phi` (B × n_φ) and `c` (B × n_c) → B × [`Energy::outputs`].
@@ -197,8 +227,8 @@ impl Energy {
         };
         let j = j_t.transpose(1, 2);
         if self.has_gain_rows() {
-            // The target-gain rows' Jacobian: √κ times the tangent's TCP rows.
-            let pull = tcp_rows(tangent) * self.cfg.target_gain.sqrt();
+            // The target-gain rows' Jacobian: √κ times the tangent's rows of those points.
+            let pull = self.cfg.gain_rows.of(tangent) * self.cfg.target_gain.sqrt();
             (psi, Tensor::cat(&[j, pull], 1))
         } else {
             (psi, j)

@@ -116,6 +116,10 @@ pub struct LossConfig {
     /// one holding the stick) is its features at the switch into the phase, p_k, instead of
     /// where the phase ended: the rollouts leave such an arm drifting with the noise.
     pub idle_start: bool,
+    /// Weight of Ω's auxiliary scene loss: ‖g − g*‖² (m²) of each image's geometry head
+    /// against the scene's geometry (`dataset::SCENE_GEOMETRY`), mean over images; needs Ω's
+    /// [`crate::reason::ReasonConfig::geometry`]. 0 leaves it out.
+    pub w_scene: f64,
 }
 
 impl Default for LossConfig {
@@ -133,6 +137,7 @@ impl Default for LossConfig {
             rest_noise: 0.03,
             w_target: 0.0,
             idle_start: false,
+            w_scene: 0.0,
         }
     }
 }
@@ -156,6 +161,9 @@ pub struct Losses {
     /// The rest rows' terms per trajectory, weighted: w_end·ΣE_{c_k} plus, for an anchored ψ,
     /// w_target·Σ‖φ* − φ(q_end)‖² ([`LossConfig::w_end`], [`LossConfig::w_target`]).
     pub end: Tensor,
+    /// Ω's auxiliary scene loss, unweighted ([`LossConfig::w_scene`]; 0 without the head or
+    /// the batch's geometry).
+    pub scene: Tensor,
     /// Ω's z per skeleton (B), for the feasibility accuracy.
     pub z_pred: Tensor,
 }
@@ -239,13 +247,21 @@ impl Model {
             };
             (l_dq, l_v, l_end)
         };
-        let total = &l_dq + &l_z * lc.w_z + &l_v * lc.w_v + &l_end;
+        let l_scene = match (&om.geometry, &x.geometry) {
+            (Some(g), Some(want)) => (g - want)
+                .square()
+                .sum_dim_intlist(1, false, g.kind())
+                .mean(g.kind()),
+            _ => zero(),
+        };
+        let total = &l_dq + &l_z * lc.w_z + &l_v * lc.w_v + &l_end + &l_scene * lc.w_scene;
         Losses {
             total,
             dq: l_dq,
             z: l_z,
             v: l_v,
             end: l_end,
+            scene: l_scene,
             z_pred: om.z,
         }
     }
@@ -306,6 +322,9 @@ pub(crate) fn huber(r: &Tensor, delta: f64) -> Tensor {
 #[derive(Debug)]
 pub struct Inputs {
     pub images: Tensor,
+    /// ΣK × `dataset::SCENE_GEOMETRY`: each image's scene geometry (its example's, once per
+    /// action); `None` for a batch without geometry.
+    pub geometry: Option<Tensor>,
     pub action_ids: Tensor,
     pub lengths: Vec<i64>,
     pub z_star: Tensor,
@@ -575,11 +594,25 @@ impl Inputs {
                 0,
             )
         });
+        let g = dataset::SCENE_GEOMETRY;
+        let geometry = (b.geometry.len() == b.lengths.len() * g).then(|| {
+            let per_image: Vec<f32> = b
+                .lengths
+                .iter()
+                .enumerate()
+                .flat_map(|(e, &k)| {
+                    std::iter::repeat_n(&b.geometry[e * g..(e + 1) * g], k as usize).flatten()
+                })
+                .copied()
+                .collect();
+            f32s(&per_image, &[k_total, g as i64])
+        });
         Inputs {
             images: f32s(
                 &b.images,
                 &[k_total, CHANNELS as i64, image_size, image_size],
             ),
+            geometry,
             action_ids: i64s(&b.action_ids),
             lengths: b.lengths.clone(),
             z_star: f32s(&b.z_star, &[b.lengths.len() as i64]),

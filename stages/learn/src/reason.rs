@@ -42,6 +42,12 @@ pub struct ReasonConfig {
     /// the image to c, and so to an anchored ψ's target φ*(c), that does not pass through the
     /// recurrence's saturating gates.
     pub skip: bool,
+    /// A linear head from each image's step input (the CNN's features, with their keypoints,
+    /// and the action's one-hot) to the scene's geometry (the goal's and the stick's ends'
+    /// table positions, `dataset::SCENE_GEOMETRY`), trained by an auxiliary loss
+    /// ([`crate::model::LossConfig::w_scene`]): a label for what the CNN must see, beside
+    /// the targets φ* that only a few rest rows per trajectory supervise.
+    pub geometry: bool,
 }
 
 impl Default for ReasonConfig {
@@ -56,6 +62,7 @@ impl Default for ReasonConfig {
             coords: false,
             keypoints: false,
             skip: false,
+            geometry: false,
         }
     }
 }
@@ -69,6 +76,9 @@ pub struct Reasoned {
     pub v_bar: Tensor,
     /// B, in [0, 1].
     pub z: Tensor,
+    /// ΣK × `dataset::SCENE_GEOMETRY`: the scene's geometry read off each image
+    /// ([`ReasonConfig::geometry`]).
+    pub geometry: Option<Tensor>,
 }
 
 #[derive(Debug)]
@@ -81,6 +91,8 @@ pub struct Reason {
     c_head: nn::Linear,
     /// ĉ's linear term in the step's input ([`ReasonConfig::skip`]).
     skip_head: Option<nn::Linear>,
+    /// The scene's geometry from the step's input ([`ReasonConfig::geometry`]).
+    geometry_head: Option<nn::Linear>,
     v_head: nn::Linear,
     z_head: nn::Linear,
     cfg: ReasonConfig,
@@ -152,6 +164,14 @@ impl Reason {
             skip_head: cfg
                 .skip
                 .then(|| nn::linear(p / "skip_head", input, cfg.n_c, init::linear(input))),
+            geometry_head: cfg.geometry.then(|| {
+                nn::linear(
+                    p / "geometry_head",
+                    input,
+                    dataset::SCENE_GEOMETRY as i64,
+                    init::linear(input),
+                )
+            }),
             v_head: nn::linear(p / "v_head", out, 1, init::linear(out)),
             z_head: nn::linear(p / "z_head", out, 1, init::linear(out)),
             cfg,
@@ -202,6 +222,7 @@ impl Reason {
             c_hat,
             v_bar: states.apply(&self.v_head).squeeze_dim(1),
             z,
+            geometry: self.geometry_head.as_ref().map(|l| x.apply(l)),
         }
     }
 }

@@ -5,7 +5,7 @@
 use nalgebra::{DMatrix, DVector};
 use tch::{Device, Kind, Tensor, nn};
 
-use crate::energy::{Energy, EnergyConfig, features, policy};
+use crate::energy::{Energy, EnergyConfig, GainRows, features, policy};
 
 const R: f64 = 2.0;
 
@@ -87,17 +87,25 @@ fn to_matrix(t: &Tensor) -> DMatrix<f64> {
 
 /// Claimed: an anchored ψ vanishes at its target φ*(c), its closed-form J equals central
 /// differences of ψ∘φ, and forward and forward_with_jacobian give the same ψ; with a target
-/// gain κ its last six rows are √κ times the two TCPs' offsets from φ*'s, computed here from φ.
+/// gain κ its last rows are √κ times the two TCPs' offsets from φ*'s (`GainRows::Tcp`) or all
+/// of φ's (`GainRows::Hand`), computed here from φ.
 #[test]
 fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
-    for gain in [0.0, 4.0] {
+    let tcp: &[usize] = &[0, 1, 2, 9, 10, 11];
+    let hand: Vec<usize> = (0..world::features::N_FEATURES).collect();
+    for (gain, gain_rows, idx) in [
+        (0.0, GainRows::Tcp, &[][..]),
+        (4.0, GainRows::Tcp, tcp),
+        (2.5, GainRows::Hand, &hand[..]),
+    ] {
         let cfg = EnergyConfig {
             anchored: true,
             target_gain: gain,
+            gain_rows,
             ..EnergyConfig::default()
         };
         let (_vs, e) = network_with(4, cfg);
-        let rows = if gain > 0.0 { 6 } else { 0 };
+        let rows = idx.len() as i64;
         assert_eq!(e.outputs(), cfg.n_e + rows);
         for k in 0..3 {
             let (q, c) = (config(k), params(k, 64));
@@ -121,12 +129,13 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
                     Vec::<f64>::try_from(phi.flatten(0, -1)).unwrap(),
                     Vec::<f64>::try_from(target.flatten(0, -1)).unwrap(),
                 );
-                let got = Vec::<f64>::try_from(away.narrow(1, cfg.n_e, 6).flatten(0, -1)).unwrap();
-                for (g, &i) in got.iter().zip(&[0usize, 1, 2, 9, 10, 11]) {
+                let got =
+                    Vec::<f64>::try_from(away.narrow(1, cfg.n_e, rows).flatten(0, -1)).unwrap();
+                for (g, &i) in got.iter().zip(idx) {
                     let want = gain.sqrt() * (f[i] - t[i]);
                     assert!(
                         (g - want).abs() < 1e-12,
-                        "TCP row of φ {i}: {g} against {want}"
+                        "{gain_rows:?}: gain row of φ {i}: {g} against {want}"
                     );
                 }
             }
@@ -134,7 +143,7 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
                 &e,
                 &q,
                 &c,
-                &format!("κ = {gain}, configuration {k}"),
+                &format!("κ = {gain}, {gain_rows:?}, configuration {k}"),
             );
         }
     }
@@ -257,6 +266,7 @@ fn synthetic_batch() -> dataset::Batch {
     b.feasible = vec![1.0, 0.0];
     b.z_star = vec![0.6, 0.0];
     b.v1_star = vec![0.5, f32::INFINITY];
+    b.geometry = vec![0.1, 0.8, -0.2, 0.4, 0.3, 0.5, -0.4, 0.9, 0.0, 0.3, 0.2, 0.6];
     b.trajectory_example = vec![0, 0];
     b.trajectory_steps = vec![5, 3];
     // The first completed its skeleton (two rest rows), the second did not (none).
@@ -308,16 +318,21 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
     options.reason.coords = true;
     options.reason.keypoints = true;
     options.reason.skip = true;
-    cases.push((
-        options,
-        LossConfig {
-            w_target: 1.0,
-            idle_start: true,
-            ..LossConfig::default()
-        },
-    ));
+    options.reason.geometry = true;
+    let with_options = LossConfig {
+        w_target: 1.0,
+        idle_start: true,
+        w_scene: 0.7,
+        ..LossConfig::default()
+    };
+    cases.push((options, with_options));
+    // The same with the gain on all of φ's points.
+    let mut hand = options;
+    hand.energy.gain_rows = GainRows::Hand;
+    cases.push((hand, with_options));
     for (mc, lc) in cases {
         let variant = mc.variant;
+        let has_scene = mc.reason.geometry;
         tch::manual_seed(7);
         let mut m = Model::new(mc, Device::Cpu);
         m.vs.double();
@@ -344,12 +359,13 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
         assert!(want[5..].iter().any(|&v| v > 0.0));
         want[5..].fill(0.0);
         assert_eq!(w(&xb), want);
-        let parts: [(&str, Part); 5] = [
+        let parts: [(&str, Part); 6] = [
             ("total", |l| &l.total),
             ("dq", |l| &l.dq),
             ("z", |l| &l.z),
             ("v", |l| &l.v),
             ("end", |l| &l.end),
+            ("scene", |l| &l.scene),
         ];
         let vars = m.vs.variables();
         let mut names: Vec<&String> = vars
@@ -361,6 +377,7 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
                     "omega.step.weight",
                     "omega.z_head.weight",
                     "omega.skip_head.weight",
+                    "omega.geometry_head.weight",
                     "omega.v_head.bias",
                     "adapt.gru.weight_ih_l0",
                     "psi.2.weight",
@@ -377,6 +394,10 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
             variant.name()
         );
         for (part, of) in parts {
+            if part == "scene" && !has_scene {
+                // A constant 0 without the head: no graph to differentiate.
+                continue;
+            }
             for t in m.vs.trainable_variables() {
                 let mut g = t.grad();
                 if g.defined() {
@@ -411,6 +432,41 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
             }
         }
     }
+}
+
+/// Claimed: Ω's scene loss is the mean over images of ‖g − g*‖², each image labelled with its
+/// own example's geometry: with the head's weights at zero and its bias at the first example's
+/// geometry, only the second example's one image misses, by the difference of the two.
+#[test]
+fn the_scene_loss_labels_each_image_with_its_examples_geometry() {
+    use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
+    let batch = synthetic_batch();
+    let mut mc = ModelConfig::new(Variant::Full);
+    mc.reason.geometry = true;
+    let m = Model::new(mc, Device::Cpu);
+    let g = dataset::SCENE_GEOMETRY;
+    let vars = m.vs.variables();
+    tch::no_grad(|| {
+        let _ = vars["omega.geometry_head.weight"].shallow_clone().zero_();
+        let bias = Tensor::from_slice(&batch.geometry[..g]);
+        vars["omega.geometry_head.bias"]
+            .shallow_clone()
+            .copy_(&bias);
+    });
+    let lc = LossConfig::default();
+    let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Float);
+    let want: f64 = (0..g)
+        .map(|i| f64::from(batch.geometry[g + i] - batch.geometry[i]).powi(2))
+        .sum::<f64>()
+        / 3.0;
+    let got = tch::no_grad(|| m.losses(&x, &lc).scene.double_value(&[]));
+    assert!((got - want).abs() < 1e-6 * want, "{got} against {want}");
+    // Without the batch's geometry there is nothing to miss.
+    let mut bare = batch.clone();
+    bare.geometry.clear();
+    let x = Inputs::new(&bare, 64, &lc, Device::Cpu, Kind::Float);
+    assert!(x.geometry.is_none());
+    assert_eq!(tch::no_grad(|| m.losses(&x, &lc).scene.double_value(&[])), 0.0);
 }
 
 /// Claimed: [`crate::adam::Adam`] takes PyTorch's Adam steps (libtorch's `torch::optim::Adam`

@@ -30,7 +30,7 @@ use train_stage::{BEST_CHECKPOINT, LAST_CHECKPOINT, NAME, TrainConfig};
 
 use crate::adam::Adam;
 use crate::adapt::AdaptConfig;
-use crate::energy::EnergyConfig;
+use crate::energy::{EnergyConfig, GainRows};
 use crate::model::{Inputs, LossConfig, Losses, Model, ModelConfig, Variant};
 use crate::reason::ReasonConfig;
 
@@ -89,6 +89,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         coords: c.coords,
         keypoints: c.keypoints,
         skip: c.skip,
+        geometry: c.w_scene > 0.0,
         ..m.reason
     };
     m.adapt = AdaptConfig {
@@ -103,6 +104,10 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         anchored: c.anchored,
         detach_target: c.target_fit == "end",
         target_gain: c.target_gain,
+        gain_rows: match c.target_rows.as_str() {
+            "hand" => GainRows::Hand,
+            _ => GainRows::Tcp,
+        },
         ..m.energy
     };
     Ok(m)
@@ -119,6 +124,7 @@ pub fn loss_config(c: &TrainConfig) -> LossConfig {
         rest: c.rest,
         w_target: c.w_target,
         idle_start: c.idle_target == "start",
+        w_scene: c.w_scene,
         ..LossConfig::default()
     }
 }
@@ -150,6 +156,9 @@ struct Sums {
     l_z: f64,
     l_v: f64,
     l_end: f64,
+    /// Ω's auxiliary scene loss, times the batch's examples.
+    #[serde(default)]
+    l_scene: f64,
     true_feasible: u64,
     true_infeasible: u64,
 }
@@ -165,6 +174,7 @@ impl Sums {
         self.l_v += l.v.double_value(&[]) * n_traj as f64;
         self.l_end += l.end.double_value(&[]) * n_traj as f64;
         self.l_z += l.z.double_value(&[]) * n_ex as f64;
+        self.l_scene += l.scene.double_value(&[]) * n_ex as f64;
         let z = Vec::<f64>::try_from(l.z_pred.to_kind(Kind::Double).to_device(Device::Cpu))
             .unwrap_or_default();
         let f = Vec::<f64>::try_from(x.feasible.to_kind(Kind::Double).to_device(Device::Cpu))
@@ -188,11 +198,12 @@ impl Sums {
                 k as f64 / n as f64
             }
         };
-        let (l_dq, l_z, l_v, l_end) = (
+        let (l_dq, l_z, l_v, l_end, l_scene) = (
             per(self.l_dq, self.trajectories),
             per(self.l_z, self.examples),
             per(self.l_v, self.trajectories),
             per(self.l_end, self.trajectories),
+            per(self.l_scene, self.examples),
         );
         MetricsRow {
             variant: c.variant.clone(),
@@ -203,11 +214,12 @@ impl Sums {
             feasible: self.feasible as u32,
             trajectories: self.trajectories as u32,
             transitions: self.transitions as u32,
-            loss: l_dq + c.w_z * l_z + c.w_v * l_v + l_end,
+            loss: l_dq + c.w_z * l_z + c.w_v * l_v + l_end + c.w_scene * l_scene,
             l_dq,
             l_z,
             l_v,
             l_end,
+            l_scene,
             true_feasible: rate(self.true_feasible, self.feasible),
             true_infeasible: rate(self.true_infeasible, self.examples - self.feasible),
             best: false,

@@ -8,7 +8,8 @@
 //! The settings, with their defaults (DESIGN.md §8, paper §V-B and §VI-A):
 //! `variant`, `seed`, `epochs`, `batch` (trajectories per batch), `lr` (Adam), `beta` (the
 //! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `v_delta`, `rest`, `anchored`,
-//! `w_target`, `target_fit`, `idle_target` and `target_gain` (an anchored ψ, beside the paper),
+//! `w_target`, `target_fit`, `idle_target`, `target_gain` and `target_rows` (an anchored ψ,
+//! beside the paper), `w_scene` (Ω's auxiliary scene loss),
 //! `coords` (CoordConv), `keypoints` (spatial soft-argmax), `skip` (Ω's image path to ĉ), the
 //! widths
 //! `n_c`, `n_e`, `psi_hidden`, `gru_hidden`, `adapt_hidden`, `cnn_features`, and `device`
@@ -30,6 +31,7 @@ pub const VARIANTS: [&str; 4] = ["full", "mse", "no_adaptation", "no_recurrent"]
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
 pub const TARGET_FITS: [&str; 2] = ["end", "joint"];
 pub const IDLE_TARGETS: [&str; 2] = ["end", "start"];
+pub const TARGET_ROWS: [&str; 2] = ["tcp", "hand"];
 
 /// The files of a train artifact besides its tables: the kept (best-validation) epoch's
 /// parameters, and the last epoch's.
@@ -59,6 +61,8 @@ pub struct TrainConfig {
     pub target_fit: String,
     pub idle_target: String,
     pub target_gain: f64,
+    pub target_rows: String,
+    pub w_scene: f64,
     pub coords: bool,
     pub keypoints: bool,
     pub skip: bool,
@@ -93,6 +97,8 @@ impl TrainConfig {
             target_fit: c.str("target_fit")?.to_string(),
             idle_target: c.str("idle_target")?.to_string(),
             target_gain: c.float("target_gain")?,
+            target_rows: c.str("target_rows")?.to_string(),
+            w_scene: c.float("w_scene")?,
             coords: c.bool("coords")?,
             keypoints: c.bool("keypoints")?,
             skip: c.bool("skip")?,
@@ -258,6 +264,22 @@ pub fn params() -> Vec<ParamSpec> {
             1e6,
             1.0,
             "κ of an anchored ψ: ψ gains the rows √κ·(x − x*) of both arms' TCPs x and the target φ*'s TCPs x*, a bowl of curvature κ in E at the target's TCPs; 0 leaves them out",
+        ),
+        ParamSpec::choice(
+            "target_rows",
+            &TARGET_ROWS,
+            "tcp",
+            "which points of φ the target gain pulls to φ*'s: `tcp`, the two TCPs (6 rows); `hand`, all three points of both hands (18 rows: the hands' poses)",
+        ),
+        // The target φ* reads the image through Ω; only the few rest rows of each trajectory
+        // supervise it, and the CNN fits the training scenes' targets without learning where
+        // the stick lies (issue 15's notes). The scene's geometry is a label of every image.
+        ParamSpec::float(
+            "w_scene",
+            0.0,
+            1e6,
+            0.0,
+            "weight of Ω's auxiliary scene loss: a linear head on each image's CNN features regresses the goal's and the stick ends' table positions (m², mean over images); 0 leaves the head out",
         ),
         ParamSpec::boolean(
             "coords",
