@@ -31,6 +31,27 @@ use schemas::skeletons::ActionId;
 pub const CHANNELS: usize = 3;
 /// Entries of [`Example::geometry`]: goal (x, y), stick end 1 (x, y), stick end 2 (x, y).
 pub const SCENE_GEOMETRY: usize = 6;
+
+/// The entries of [`Example::geometry`] that an action's image shows by its masks: the goal's
+/// for the goal, both ends' for the stick, one end's for a stick end. Elsewhere the image has
+/// only the depth, where a 3 cm stick or a button is a few pixels high, so a label there would
+/// ask the CNN to recall the training scenes rather than see them.
+pub fn geometry_mask(action: ActionId) -> [bool; SCENE_GEOMETRY] {
+    use schemas::skeletons::SceneObject;
+    let mut m = [false; SCENE_GEOMETRY];
+    for o in action.objects() {
+        let at: &[usize] = match o {
+            SceneObject::Goal => &[0, 1],
+            SceneObject::Stick => &[2, 3, 4, 5],
+            SceneObject::StickEnd1 => &[2, 3],
+            SceneObject::StickEnd2 => &[4, 5],
+        };
+        for &i in at {
+            m[i] = true;
+        }
+    }
+    m
+}
 /// Joints of q.
 pub const DOF: usize = 14;
 /// Entries of a full 14 × 14 block.

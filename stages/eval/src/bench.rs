@@ -102,6 +102,7 @@ pub fn run(threads: i32, episodes: usize, phase_steps: usize, repeats: usize) ->
         grasp_reach_m: 10.0,
         goal_m: 0.0,
         slip_m: 100.0,
+        finger_opening_m: 100.0,
     };
     let sim_cfg = SimConfig::default();
     let steps: u64 = specs

@@ -149,8 +149,12 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         grasp_reach_m: cfg.grasp_reach,
         goal_m: cfg.goal_radius,
         slip_m: cfg.slip,
+        finger_opening_m: cfg.finger_opening,
     };
-    let sim_cfg = SimConfig::default();
+    let sim_cfg = SimConfig {
+        jaws_align: cfg.jaws_align,
+        ..SimConfig::default()
+    };
     let (variant, train_seed) = if open_loop {
         ("lgp".to_string(), 0)
     } else {

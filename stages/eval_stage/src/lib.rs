@@ -42,6 +42,8 @@ pub struct EvalConfig {
     pub grasp_reach: f64,
     pub goal_radius: f64,
     pub slip: f64,
+    pub finger_opening: f64,
+    pub jaws_align: bool,
     pub record: usize,
     pub mcap: bool,
     pub device: String,
@@ -63,6 +65,8 @@ impl EvalConfig {
             grasp_reach: c.float("grasp_reach")?,
             goal_radius: c.float("goal_radius")?,
             slip: c.float("slip")?,
+            finger_opening: c.float("finger_opening")?,
+            jaws_align: c.bool("jaws_align")?,
             record: c.usize("record")?,
             mcap: c.bool("mcap")?,
             device: c.str("device")?.to_string(),
@@ -149,6 +153,21 @@ pub fn params() -> Vec<ParamSpec> {
             1.0,
             0.02,
             "a held stick may slip this far in the grasp and still count as held (m)",
+        ),
+        ParamSpec::float(
+            "finger_opening",
+            1e-4,
+            10.0,
+            0.08,
+            "the hand's widest opening (m; a Panda's: 0.08): a grasp closes only where the stick's section along the fingers' closing axis, 2r/cos of their angle off across it, fits",
+        ),
+        // The executed grasps meet the stick with the fingers a median 42° off across it
+        // (issue 15's notes); a round stick squeezed between two parallel pads turns into their
+        // plane, so a weld at the angle of first contact holds it where no gripper would.
+        ParamSpec::boolean(
+            "jaws_align",
+            true,
+            "a closing grasp turns the stick into the fingers' plane about the grasp point (about the vertical for a stick lying on the table), as parallel pads squeezing a round stick do; false welds it at the angle the hand met it",
         ),
         ParamSpec::int(
             "record",

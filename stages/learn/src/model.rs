@@ -117,7 +117,8 @@ pub struct LossConfig {
     /// where the phase ended: the rollouts leave such an arm drifting with the noise.
     pub idle_start: bool,
     /// Weight of Ω's auxiliary scene loss: ‖g − g*‖² (m²) of each image's geometry head
-    /// against the scene's geometry (`dataset::SCENE_GEOMETRY`), mean over images; needs Ω's
+    /// against the scene's geometry (`dataset::SCENE_GEOMETRY`) over the entries its masks
+    /// show (`dataset::geometry_mask`), mean over images; needs Ω's
     /// [`crate::reason::ReasonConfig::geometry`]. 0 leaves it out.
     pub w_scene: f64,
 }
@@ -248,8 +249,7 @@ impl Model {
             (l_dq, l_v, l_end)
         };
         let l_scene = match (&om.geometry, &x.geometry) {
-            (Some(g), Some(want)) => (g - want)
-                .square()
+            (Some(g), Some((want, shown))) => ((g - want).square() * shown)
                 .sum_dim_intlist(1, false, g.kind())
                 .mean(g.kind()),
             _ => zero(),
@@ -323,8 +323,9 @@ pub(crate) fn huber(r: &Tensor, delta: f64) -> Tensor {
 pub struct Inputs {
     pub images: Tensor,
     /// ΣK × `dataset::SCENE_GEOMETRY`: each image's scene geometry (its example's, once per
-    /// action); `None` for a batch without geometry.
-    pub geometry: Option<Tensor>,
+    /// action), and which entries of it the image's masks show (`dataset::geometry_mask`, 0/1);
+    /// `None` for a batch without geometry.
+    pub geometry: Option<(Tensor, Tensor)>,
     pub action_ids: Tensor,
     pub lengths: Vec<i64>,
     pub z_star: Tensor,
@@ -605,7 +606,19 @@ impl Inputs {
                 })
                 .copied()
                 .collect();
-            f32s(&per_image, &[k_total, g as i64])
+            let shown: Vec<f32> = b
+                .action_ids
+                .iter()
+                .flat_map(|&id| {
+                    let a = schemas::skeletons::ActionId::from_id(id as u32)
+                        .expect("a batch's action ids are the dataset's");
+                    dataset::geometry_mask(a).map(|m| if m { 1.0f32 } else { 0.0 })
+                })
+                .collect();
+            (
+                f32s(&per_image, &[k_total, g as i64]),
+                f32s(&shown, &[k_total, g as i64]),
+            )
         });
         Inputs {
             images: f32s(

@@ -434,9 +434,11 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
     }
 }
 
-/// Claimed: Ω's scene loss is the mean over images of ‖g − g*‖², each image labelled with its
-/// own example's geometry: with the head's weights at zero and its bias at the first example's
-/// geometry, only the second example's one image misses, by the difference of the two.
+/// Claimed: Ω's scene loss is the mean over images of ‖g − g*‖² over the entries the image's
+/// masks show, each image labelled with its own example's geometry: with the head's weights at
+/// zero and its bias at the second example's geometry, only the first example's two images
+/// miss, its grasp image by the difference of the two at the stick's ends, its
+/// touchStick(end 1) image at end 1 and the goal.
 #[test]
 fn the_scene_loss_labels_each_image_with_its_examples_geometry() {
     use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
@@ -448,17 +450,16 @@ fn the_scene_loss_labels_each_image_with_its_examples_geometry() {
     let vars = m.vs.variables();
     tch::no_grad(|| {
         let _ = vars["omega.geometry_head.weight"].shallow_clone().zero_();
-        let bias = Tensor::from_slice(&batch.geometry[..g]);
+        let bias = Tensor::from_slice(&batch.geometry[g..]);
         vars["omega.geometry_head.bias"]
             .shallow_clone()
             .copy_(&bias);
     });
     let lc = LossConfig::default();
     let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Float);
-    let want: f64 = (0..g)
-        .map(|i| f64::from(batch.geometry[g + i] - batch.geometry[i]).powi(2))
-        .sum::<f64>()
-        / 3.0;
+    assert_eq!(batch.action_ids, [3, 4, 1], "grasp(R), touchStick(end 1); touch(R)");
+    let miss = |i: usize| f64::from(batch.geometry[g + i] - batch.geometry[i]).powi(2);
+    let want: f64 = ((2..6).map(miss).sum::<f64>() + (0..4).map(miss).sum::<f64>()) / 3.0;
     let got = tch::no_grad(|| m.losses(&x, &lc).scene.double_value(&[]));
     assert!((got - want).abs() < 1e-6 * want, "{got} against {want}");
     // Without the batch's geometry there is nothing to miss.

@@ -12,6 +12,8 @@
 //!   also accepts them: the arms' links are kinematic.
 //! - A grasp is a fixed joint between the hand's body (palm and fingers, TCP frame) and the
 //!   stick, welded where the two are when the grasp phase ends, with contacts between them off.
+//!   With [`SimConfig::jaws_align`] the closing fingers then turn the stick into their plane
+//!   ([`SimWorld::close_jaws`]), as two parallel pads squeezing a round stick do.
 //!   A hand's colliders stop touching the stick from the start of its grasp phase on: the
 //!   fingers are open around the stick while it closes in, closed on it while it holds, and
 //!   open again once it lets go in a handover.
@@ -41,6 +43,9 @@ pub struct SimConfig {
     pub stick_angular_damping: f64,
     /// Solver substeps per step.
     pub solver_iterations: usize,
+    /// A closing grasp turns the stick into the fingers' plane ([`SimWorld::close_jaws`]);
+    /// false welds it at whatever angle the hand met it.
+    pub jaws_align: bool,
 }
 
 impl Default for SimConfig {
@@ -53,6 +58,7 @@ impl Default for SimConfig {
             stick_linear_damping: 0.5,
             stick_angular_damping: 1.0,
             solver_iterations: 8,
+            jaws_align: true,
         }
     }
 }
@@ -360,6 +366,69 @@ impl SimWorld {
             .impulse_joints
             .insert(self.hands[arm as usize], self.stick, joint, true);
         self.grasps[arm as usize] = Some(h);
+    }
+
+    /// |y·u|: the sine of the angle between `arm`'s fingers' closing axis y (the TCP's y) and
+    /// the plane across the stick's axis u; 0 with the fingers across the stick.
+    pub fn jaw_misalignment(&self, arm: Arm) -> f64 {
+        let y = fk(&self.q).arm(arm).tcp().rot.column(1).into_owned();
+        y.dot(&self.stick_pose().rot.column(0)).abs()
+    }
+
+    /// How far apart `arm`'s fingers must be to close on the stick: its round section of
+    /// diameter 2r cut along the closing axis, 2r/√(1 − (y·u)²).
+    pub fn stick_width_across_jaws(&self, arm: Arm) -> f64 {
+        let s = self.jaw_misalignment(arm);
+        2.0 * self.scene.stick_radius_m / (1.0 - s * s).max(0.0).sqrt()
+    }
+
+    /// The fingers of `arm`, welded to the stick by [`SimWorld::attach`], close on it: the stick
+    /// turns until its axis lies in the pads' plane (across the closing axis y), about the
+    /// point of its axis nearest the TCP, and the weld is made again there. A stick that lay
+    /// on the table (`on_table`) turns about the vertical only, the table holding it flat; one
+    /// in the air (a handover, once the other hand has let go) turns the least angle into the
+    /// plane. Nothing turns where the plane leaves no such direction (a closing axis along the
+    /// vertical over a lying stick, or along the stick), or with [`SimConfig::jaws_align`] off.
+    pub fn close_jaws(&mut self, arm: Arm, on_table: bool) {
+        let Some(h) = self.grasps[arm as usize] else {
+            return;
+        };
+        if !self.cfg.jaws_align {
+            return;
+        }
+        let hand = *self.bodies[self.hands[arm as usize]].position();
+        let tcp = from_rapier(&hand);
+        let y = tcp.rot.column(1).into_owned();
+        let stick = self.stick_pose();
+        let u = stick.rot.column(0).into_owned();
+        let v = if on_table {
+            y.cross(&Vector3::z())
+        } else {
+            u - y * y.dot(&u)
+        };
+        if v.norm() < 0.3 {
+            return;
+        }
+        let mut u2 = v.normalize();
+        if u2.dot(&u) < 0.0 {
+            u2 = -u2;
+        }
+        let Some(turn) = Rotation3::rotation_between(&u, &u2) else {
+            return;
+        };
+        let s = (tcp.pos - stick.pos).dot(&u);
+        let pivot = stick.pos + u * s;
+        let aligned = Pose {
+            rot: turn.matrix() * stick.rot,
+            pos: pivot - u2 * s,
+        };
+        let body = &mut self.bodies[self.stick];
+        body.set_position(to_rapier(&aligned), true);
+        body.set_linvel(DVec3::ZERO, true);
+        body.set_angvel(DVec3::ZERO, true);
+        self.impulse_joints.remove(h, true);
+        self.grasps[arm as usize] = None;
+        self.attach(arm);
     }
 
     /// Lets go of the stick with `arm`'s hand.

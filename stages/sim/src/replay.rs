@@ -18,6 +18,10 @@ pub struct Criteria {
     pub goal_m: f64,
     /// A held stick may slip this far from where it was welded (m) and still count as held.
     pub slip_m: f64,
+    /// The hand's widest finger opening (m): a grasp closes only where the stick's section
+    /// along the fingers' closing axis fits between them
+    /// ([`SimWorld::stick_width_across_jaws`]; a Panda hand opens 8 cm).
+    pub finger_opening_m: f64,
 }
 
 impl Default for Criteria {
@@ -26,6 +30,7 @@ impl Default for Criteria {
             grasp_reach_m: 0.03,
             goal_m: 0.10,
             slip_m: 0.02,
+            finger_opening_m: 0.08,
         }
     }
 }
@@ -223,13 +228,23 @@ impl<'a> Episode<'a> {
                     "the TCP is {reach:.3} m from the stick's axis at the grasp"
                 )));
             }
+            let width = self.world.stick_width_across_jaws(arm);
+            if width.is_nan() || width > crit.finger_opening_m {
+                let deg = self.world.jaw_misalignment(arm).asin().to_degrees();
+                return Some(self.failed(format!(
+                    "the fingers are {deg:.0}° off across the stick, which is {width:.3} m wide along them (they open {:.3} m)",
+                    crit.finger_opening_m
+                )));
+            }
             let other = if arm == Arm::Left {
                 Arm::Right
             } else {
                 Arm::Left
             };
+            let on_table = self.world.holder().is_none();
             self.world.attach(arm);
             self.world.release(other);
+            self.world.close_jaws(arm, on_table);
         }
         if self.phase + 1 < self.actions.len() {
             self.phase += 1;

@@ -192,3 +192,105 @@ fn a_closed_hand_pushes_the_stick_and_an_open_one_passes_through() {
     let moved = sweep(true);
     assert!(moved < 2e-3, "the open hand moved the stick {moved:.4} m");
 }
+
+/// Claimed: closing the jaws on a stick lying at an angle to them turns it, flat on the table,
+/// until its axis lies across the closing axis y, about the axis point nearest the TCP, end 1
+/// staying end 1; the turned stick then moves with the hand; with `jaws_align` off it stays.
+#[test]
+fn closing_jaws_turn_a_lying_stick_into_the_fingers_plane() {
+    let stick = [-0.3, 0.3];
+    for align in [true, false] {
+        let s = world::Scene::new([0.5, 0.6], stick, 0.9, 0.4);
+        let mut q = world::q_home();
+        let cfg = SimConfig {
+            jaws_align: align,
+            ..SimConfig::default()
+        };
+        let mut w = SimWorld::new(&s, &q, cfg);
+        w.open_hand(world::Arm::Left);
+        let on = Vector3::new(stick[0], stick[1], s.stick_radius_m);
+        for _ in 0..60 {
+            tcp_step(&mut q, &on, 0.02);
+            w.step(&q);
+        }
+        let before = w.stick_pose();
+        let off = w.jaw_misalignment(world::Arm::Left);
+        assert!(off > 0.3, "the test needs a stick well off across the fingers: {off}");
+        let tcp = w.tcp(world::Arm::Left);
+        let u = before.rot.column(0).into_owned();
+        let nearest = |p: &Pose| {
+            let u = p.rot.column(0).into_owned();
+            p.pos + u * (tcp - p.pos).dot(&u)
+        };
+        let pivot = nearest(&before);
+        w.attach(world::Arm::Left);
+        w.close_jaws(world::Arm::Left, true);
+        let after = w.stick_pose();
+        let u2 = after.rot.column(0).into_owned();
+        if align {
+            let y = world::fk(&q).arm(world::Arm::Left).tcp().rot.column(1).into_owned();
+            assert!(u2.dot(&y).abs() < 1e-9, "y·u = {} after closing", u2.dot(&y));
+            assert!(u2.z.abs() < 1e-9, "the turned stick is not flat: {u2:?}");
+            assert!(u2.dot(&u) > 0.0, "end 1 became end 2");
+            assert!((after.pos.z - before.pos.z).abs() < 1e-9);
+            let moved = (nearest(&after) - pivot).norm();
+            assert!(moved < 1e-9, "the grasp point moved {moved} m");
+            assert!(w.jaw_misalignment(world::Arm::Left) < 1e-9);
+        } else {
+            assert!((after.rot - before.rot).abs().max() < 1e-12);
+            assert!((after.pos - before.pos).norm() < 1e-12);
+        }
+        let up = Vector3::new(stick[0] + 0.1, stick[1] - 0.1, 0.3);
+        for _ in 0..40 {
+            tcp_step(&mut q, &up, 0.02);
+            w.step(&q);
+        }
+        let (slip, angle) = w.grasp_slip(world::Arm::Left).unwrap();
+        assert!(slip < 5e-3 && angle < 0.05, "align {align}: slipped {slip} m, {angle} rad");
+    }
+}
+
+/// Claimed: a grasp closes with the stick across the fingers and fails, naming the fingers'
+/// angle, with the stick along them (its section along the closing axis wider than the hand
+/// opens), the TCP on the axis in both.
+#[test]
+fn a_grasp_closes_only_where_the_stick_fits_between_the_fingers() {
+    use schemas::skeletons::ActionId;
+    let stick = [-0.3, 0.3];
+    let descend = |yaw: f64| {
+        let s = world::Scene::new([0.5, 0.6], stick, yaw, 0.4);
+        let mut q = world::q_home();
+        let mut e = crate::replay::Episode::new(
+            &s,
+            &[ActionId::GraspL, ActionId::TouchStickEnd1],
+            &q,
+            SimConfig::default(),
+            None,
+        )
+        .unwrap();
+        let on = Vector3::new(stick[0], stick[1], s.stick_radius_m);
+        for _ in 0..60 {
+            tcp_step(&mut q, &on, 0.02);
+            e.step(&q).unwrap();
+        }
+        (e, q)
+    };
+    let (_, q) = descend(0.0);
+    let y = world::fk(&q).arm(world::Arm::Left).tcp().rot.column(1).into_owned();
+    let along = y.y.atan2(y.x);
+    let crit = crate::replay::Criteria::default();
+    let (mut e, _) = descend(along);
+    assert!(e.world.tcp_to_stick_axis(world::Arm::Left) < crit.grasp_reach_m);
+    let out = e.end_phase(&crit).expect("a grasp along the fingers fails");
+    assert!(
+        out.failure.contains("fingers are") && out.failure.contains("wide along them"),
+        "{}",
+        out.failure
+    );
+    let (mut e, _) = descend(along + std::f64::consts::FRAC_PI_2);
+    assert!(
+        e.end_phase(&crit).is_none(),
+        "a grasp across the fingers closes and the next phase begins"
+    );
+    assert_eq!(e.world.holder(), Some(world::Arm::Left));
+}
