@@ -29,13 +29,16 @@ use schemas::skeletons::ActionId;
 /// Channels of an action-object image: depth (m), then the masks of the action's (at most
 /// two) objects, 0/1, the second all zero for a one-object action.
 pub const CHANNELS: usize = 3;
-/// Entries of [`Example::geometry`]: goal (x, y), stick end 1 (x, y), stick end 2 (x, y).
-pub const SCENE_GEOMETRY: usize = 6;
+/// Entries of [`Example::geometry`], table positions and offsets in metres: the goal (x, y);
+/// the stick's centre (x, y) and its half axis at twice its yaw, (L/2)·(cos 2θ, sin 2θ), which
+/// is the same whichever end is end 1; end 1 (x, y); end 2 (x, y).
+pub const SCENE_GEOMETRY: usize = 10;
 
 /// The entries of [`Example::geometry`] that an action's image shows by its masks: the goal's
-/// for the goal, both ends' for the stick, one end's for a stick end. Elsewhere the image has
-/// only the depth, where a 3 cm stick or a button is a few pixels high, so a label there would
-/// ask the CNN to recall the training scenes rather than see them.
+/// for the goal; the centre and the doubled-angle axis for the stick, whose mask does not say
+/// which end is end 1; one end's for a stick end. Elsewhere the image has only the depth,
+/// where a 3 cm stick or a button is a few pixels high, so a label there would ask the CNN to
+/// recall the training scenes rather than see them.
 pub fn geometry_mask(action: ActionId) -> [bool; SCENE_GEOMETRY] {
     use schemas::skeletons::SceneObject;
     let mut m = [false; SCENE_GEOMETRY];
@@ -43,8 +46,8 @@ pub fn geometry_mask(action: ActionId) -> [bool; SCENE_GEOMETRY] {
         let at: &[usize] = match o {
             SceneObject::Goal => &[0, 1],
             SceneObject::Stick => &[2, 3, 4, 5],
-            SceneObject::StickEnd1 => &[2, 3],
-            SceneObject::StickEnd2 => &[4, 5],
+            SceneObject::StickEnd1 => &[6, 7],
+            SceneObject::StickEnd2 => &[8, 9],
         };
         for &i in at {
             m[i] = true;
@@ -274,9 +277,9 @@ pub struct Example {
     pub images: Vec<Arc<[f32]>>,
     pub width: u32,
     pub height: u32,
-    /// Where the scene's objects are, world frame (m): the goal's (x, y), then stick end 1's
-    /// and end 2's (x, y) ([`SCENE_GEOMETRY`]): the label of Ω's auxiliary scene head, known
-    /// at training time only (the executor sees the images alone).
+    /// Where the scene's objects are, world frame (m; [`SCENE_GEOMETRY`]'s entries): the label
+    /// of Ω's auxiliary scene head, known at training time only (the executor sees the images
+    /// alone).
     pub geometry: [f64; SCENE_GEOMETRY],
     /// Its MPC rollouts (empty when infeasible, without an `mpc` artifact, or when the
     /// rollouts could not start: then `mpc_failure` says why).

@@ -85,14 +85,19 @@ fn action_image(images: &SceneImages, action: ActionId) -> Arc<[f32]> {
     v.into()
 }
 
-/// [`crate::Example::geometry`] of a scene: the goal, then the stick's ends at ± L/2 along
-/// its yaw (end 1 along +x of the stick frame).
+/// [`crate::Example::geometry`] of a scene: the goal; the stick's centre and its half axis at
+/// twice its yaw; its ends at ± L/2 along its yaw (end 1 along +x of the stick frame).
 pub(crate) fn geometry(row: &schemas::scenes::SceneRow) -> [f64; SCENE_GEOMETRY] {
     let (s, c) = row.stick_yaw_rad.sin_cos();
+    let (s2, c2) = (2.0 * row.stick_yaw_rad).sin_cos();
     let h = 0.5 * row.stick_length_m;
     [
         row.goal_x_m,
         row.goal_y_m,
+        row.stick_x_m,
+        row.stick_y_m,
+        h * c2,
+        h * s2,
         row.stick_x_m + h * c,
         row.stick_y_m + h * s,
         row.stick_x_m - h * c,

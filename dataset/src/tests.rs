@@ -82,12 +82,12 @@ fn collate_lays_examples_and_transitions_end_to_end() {
     assert_eq!(batch.feasible, [1.0, 1.0, 0.0]);
     assert_eq!(batch.geometry.len(), 3 * crate::SCENE_GEOMETRY);
     assert_eq!(batch.geometry[crate::SCENE_GEOMETRY], 2.0, "example b's first entry");
-    assert!((batch.geometry[3 * crate::SCENE_GEOMETRY - 1] - 3.5).abs() < 1e-6);
+    assert!((batch.geometry[3 * crate::SCENE_GEOMETRY - 1] - 3.9).abs() < 1e-6);
 }
 
-/// Claimed: a scene's geometry label is its goal, then its stick's end 1 at +L/2 along the
-/// yaw and end 2 at −L/2 (a stick along +y, so a swapped sine and cosine or a swapped pair of
-/// ends fails).
+/// Claimed: a scene's geometry label is its goal, its stick's centre and half axis at twice
+/// the yaw, then end 1 at +L/2 along the yaw and end 2 at −L/2 (a stick along +y, so a swapped
+/// sine and cosine, an undoubled angle or a swapped pair of ends fails).
 #[test]
 fn the_geometry_label_is_the_goal_and_the_sticks_ends() {
     let row = schemas::scenes::SceneRow {
@@ -104,7 +104,8 @@ fn the_geometry_label_is_the_goal_and_the_sticks_ends() {
         images: Default::default(),
     };
     let g = crate::read::geometry(&row);
-    let want = [-0.3, 0.7, 0.2, 0.8, 0.2, 0.2];
+    // At yaw π/2 the doubled angle is π: the half axis 0.3 points along −x.
+    let want = [-0.3, 0.7, 0.2, 0.5, -0.3, 0.0, 0.2, 0.8, 0.2, 0.2];
     for (a, b) in g.iter().zip(want) {
         assert!((a - b).abs() < 1e-12, "{g:?} against {want:?}");
     }

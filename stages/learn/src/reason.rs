@@ -43,8 +43,8 @@ pub struct ReasonConfig {
     /// recurrence's saturating gates.
     pub skip: bool,
     /// A linear head from each image's step input (the CNN's features, with their keypoints,
-    /// and the action's one-hot) to the scene's geometry (the goal's and the stick's ends'
-    /// table positions, `dataset::SCENE_GEOMETRY`), trained by an auxiliary loss
+    /// and the action's one-hot) to the scene's geometry (where the goal, the stick and its
+    /// ends lie on the table, `dataset::SCENE_GEOMETRY`), trained by an auxiliary loss
     /// ([`crate::model::LossConfig::w_scene`]): a label for what the CNN must see, beside
     /// the targets φ* that only a few rest rows per trajectory supervise.
     pub geometry: bool,

@@ -266,7 +266,9 @@ fn synthetic_batch() -> dataset::Batch {
     b.feasible = vec![1.0, 0.0];
     b.z_star = vec![0.6, 0.0];
     b.v1_star = vec![0.5, f32::INFINITY];
-    b.geometry = vec![0.1, 0.8, -0.2, 0.4, 0.3, 0.5, -0.4, 0.9, 0.0, 0.3, 0.2, 0.6];
+    b.geometry = (0..2 * dataset::SCENE_GEOMETRY)
+        .map(|i| 0.1 * ((i * 7) % 11) as f32 - 0.5)
+        .collect();
     b.trajectory_example = vec![0, 0];
     b.trajectory_steps = vec![5, 3];
     // The first completed its skeleton (two rest rows), the second did not (none).
@@ -437,7 +439,7 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
 /// Claimed: Ω's scene loss is the mean over images of ‖g − g*‖² over the entries the image's
 /// masks show, each image labelled with its own example's geometry: with the head's weights at
 /// zero and its bias at the second example's geometry, only the first example's two images
-/// miss, its grasp image by the difference of the two at the stick's ends, its
+/// miss, its grasp image by the difference of the two at the stick's centre and axis, its
 /// touchStick(end 1) image at end 1 and the goal.
 #[test]
 fn the_scene_loss_labels_each_image_with_its_examples_geometry() {
@@ -459,7 +461,8 @@ fn the_scene_loss_labels_each_image_with_its_examples_geometry() {
     let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Float);
     assert_eq!(batch.action_ids, [3, 4, 1], "grasp(R), touchStick(end 1); touch(R)");
     let miss = |i: usize| f64::from(batch.geometry[g + i] - batch.geometry[i]).powi(2);
-    let want: f64 = ((2..6).map(miss).sum::<f64>() + (0..4).map(miss).sum::<f64>()) / 3.0;
+    // grasp: the stick's centre and axis (2..6); touchStick(end 1): the goal and end 1.
+    let want: f64 = ((2..6).map(miss).sum::<f64>() + [0, 1, 6, 7].map(miss).iter().sum::<f64>()) / 3.0;
     let got = tch::no_grad(|| m.losses(&x, &lc).scene.double_value(&[]));
     assert!((got - want).abs() < 1e-6 * want, "{got} against {want}");
     // Without the batch's geometry there is nothing to miss.

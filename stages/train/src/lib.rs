@@ -279,7 +279,7 @@ pub fn params() -> Vec<ParamSpec> {
             0.0,
             1e6,
             0.0,
-            "weight of Ω's auxiliary scene loss: a linear head on each image's CNN features regresses the goal's and the stick ends' table positions (m², mean over images); 0 leaves the head out",
+            "weight of Ω's auxiliary scene loss: a linear head on each image's CNN features regresses where the objects its masks show lie on the table (dataset::SCENE_GEOMETRY: goal, stick centre and axis, ends; m², mean over images); 0 leaves the head out",
         ),
         ParamSpec::boolean(
             "coords",
