@@ -41,30 +41,82 @@ pub struct EnergyConfig {
 }
 
 /// The points of φ whose offsets from φ*'s the target-gain rows hold.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum GainRows {
     /// The two TCPs (6 rows): where the hands go, not how they are turned.
     Tcp,
     /// All three points of both hands (18 rows, all of φ): the hands' poses.
     Hand,
+    /// Per hand the TCP (3 rows) and its two directions, approach and finger axis, each a
+    /// unit vector from φ's points against the same of φ*'s normalised, times a lever ℓ (m;
+    /// 6 rows): the hand's turn weighs as a point ℓ away would, not as the 5 and 10 cm of φ's
+    /// points, and a target whose points are not a rigid hand's can still be met in position
+    /// and in each direction.
+    Pose { lever: f64 },
 }
 
 impl GainRows {
     pub fn count(self) -> i64 {
         match self {
             GainRows::Tcp => 6,
-            GainRows::Hand => world::features::N_FEATURES as i64,
+            GainRows::Hand | GainRows::Pose { .. } => world::features::N_FEATURES as i64,
         }
     }
 
-    /// These rows of `rows` (B × 18 × …; world::features: nine rows per arm, the TCP
-    /// first), B × [`GainRows::count`] × ….
+    /// The rows' linear map applied to `rows` (B × 18 × …, φ or its tangent; world::features:
+    /// nine rows per arm, the TCP, the point back along the approach axis, the point along
+    /// the finger axis), B × [`GainRows::count`] × ….
     fn of(self, rows: &Tensor) -> Tensor {
         match self {
             GainRows::Tcp => Tensor::cat(&[rows.narrow(1, 0, 3), rows.narrow(1, 9, 3)], 1),
             GainRows::Hand => rows.shallow_clone(),
+            GainRows::Pose { lever } => {
+                let (back, finger) = arms_points();
+                let mut parts = Vec::with_capacity(6);
+                for arm in 0..2 {
+                    let tcp = rows.narrow(1, 9 * arm, 3);
+                    parts.push(tcp.shallow_clone());
+                    parts.push((rows.narrow(1, 9 * arm + 3, 3) - &tcp) * (lever / back));
+                    parts.push((rows.narrow(1, 9 * arm + 6, 3) - &tcp) * (lever / finger));
+                }
+                Tensor::cat(&parts, 1)
+            }
         }
     }
+
+    /// What the rows hold the hands to, from the target φ* (B × 18): the same map as
+    /// [`GainRows::of`], with the pose rows' directions normalised.
+    fn target(self, t: &Tensor) -> Tensor {
+        match self {
+            GainRows::Tcp | GainRows::Hand => self.of(t),
+            GainRows::Pose { lever } => {
+                let unit = |v: Tensor| {
+                    let n = v
+                        .square()
+                        .sum_dim_intlist(1, true, v.kind())
+                        .sqrt()
+                        .clamp_min(1e-9);
+                    v / n * lever
+                };
+                let mut parts = Vec::with_capacity(6);
+                for arm in 0..2 {
+                    let tcp = t.narrow(1, 9 * arm, 3);
+                    parts.push(tcp.shallow_clone());
+                    parts.push(unit(t.narrow(1, 9 * arm + 3, 3) - &tcp));
+                    parts.push(unit(t.narrow(1, 9 * arm + 6, 3) - &tcp));
+                }
+                Tensor::cat(&parts, 1)
+            }
+        }
+    }
+}
+
+/// How far φ's second and third points lie from the TCP (m): back along the approach axis, and
+/// along the finger axis (world::features::POINTS_TCP).
+fn arms_points() -> (f64, f64) {
+    let p = world::features::POINTS_TCP;
+    let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    (norm(p[1]), norm(p[2]))
 }
 
 impl Default for EnergyConfig {
@@ -160,7 +212,8 @@ impl Energy {
         };
         let psi = f - self.mlp(&t, c);
         if self.has_gain_rows() {
-            let pull = self.cfg.gain_rows.of(&(phi - &t)) * self.cfg.target_gain.sqrt();
+            let rows = self.cfg.gain_rows;
+            let pull = (rows.of(phi) - rows.target(&t)) * self.cfg.target_gain.sqrt();
             Tensor::cat(&[psi, pull], 1)
         } else {
             psi

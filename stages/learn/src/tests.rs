@@ -85,18 +85,21 @@ fn to_matrix(t: &Tensor) -> DMatrix<f64> {
     DMatrix::from_row_slice(s[s.len() - 2] as usize, s[s.len() - 1] as usize, &v)
 }
 
-/// Claimed: an anchored ψ vanishes at its target φ*(c), its closed-form J equals central
-/// differences of ψ∘φ, and forward and forward_with_jacobian give the same ψ; with a target
-/// gain κ its last rows are √κ times the two TCPs' offsets from φ*'s (`GainRows::Tcp`) or all
-/// of φ's (`GainRows::Hand`), computed here from φ.
+/// Claimed: an anchored ψ vanishes at its target φ*(c) (its f part, with the pose rows), its
+/// closed-form J equals central differences of ψ∘φ, and forward and forward_with_jacobian
+/// give the same ψ; with a target gain κ its last rows are √κ times the two TCPs' offsets from
+/// φ*'s (`GainRows::Tcp`), all of φ's (`GainRows::Hand`), or the hands' TCPs and directions
+/// against φ*'s (`GainRows::Pose`), computed here from φ.
 #[test]
 fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
     let tcp: &[usize] = &[0, 1, 2, 9, 10, 11];
     let hand: Vec<usize> = (0..world::features::N_FEATURES).collect();
+    let pose = GainRows::Pose { lever: 0.7 };
     for (gain, gain_rows, idx) in [
         (0.0, GainRows::Tcp, &[][..]),
         (4.0, GainRows::Tcp, tcp),
         (2.5, GainRows::Hand, &hand[..]),
+        (1.5, pose, &hand[..]),
     ] {
         let cfg = EnergyConfig {
             anchored: true,
@@ -110,7 +113,12 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
         for k in 0..3 {
             let (q, c) = (config(k), params(k, 64));
             let target = e.target(&c).expect("an anchored ψ has a target");
-            let at = tch::no_grad(|| e.forward(&target, &c))
+            // The pose rows hold the hands to φ*'s directions normalised, so they vanish at
+            // φ* only where φ*'s points are a rigid hand's; f − f(φ*) vanishes there always.
+            let at_target = tch::no_grad(|| e.forward(&target, &c));
+            let zero_rows = if gain_rows == pose { cfg.n_e } else { e.outputs() };
+            let at = at_target
+                .narrow(1, 0, zero_rows)
                 .abs()
                 .max()
                 .double_value(&[]);
@@ -131,8 +139,13 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
                 );
                 let got =
                     Vec::<f64>::try_from(away.narrow(1, cfg.n_e, rows).flatten(0, -1)).unwrap();
-                for (g, &i) in got.iter().zip(idx) {
-                    let want = gain.sqrt() * (f[i] - t[i]);
+                let want_rows = if gain_rows == pose {
+                    pose_rows_by_hand(&f, &t, 0.7)
+                } else {
+                    idx.iter().map(|&i| f[i] - t[i]).collect()
+                };
+                for ((g, &i), w) in got.iter().zip(idx).zip(want_rows) {
+                    let want = gain.sqrt() * w;
                     assert!(
                         (g - want).abs() < 1e-12,
                         "{gain_rows:?}: gain row of φ {i}: {g} against {want}"
@@ -147,6 +160,28 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
             );
         }
     }
+}
+
+/// The pose rows of φ against the target t, by hand: per arm the TCP's offset, then the
+/// approach and finger directions of φ (its points' offsets from its TCP over their 0.1 and
+/// 0.05 m) less those of t normalised, times the lever.
+fn pose_rows_by_hand(f: &[f64], t: &[f64], lever: f64) -> Vec<f64> {
+    let mut out = Vec::with_capacity(18);
+    for arm in 0..2 {
+        let b = 9 * arm;
+        for k in 0..3 {
+            out.push(f[b + k] - t[b + k]);
+        }
+        for (point, dist) in [(3, 0.1), (6, 0.05)] {
+            let d: Vec<f64> = (0..3).map(|k| t[b + point + k] - t[b + k]).collect();
+            let n = d.iter().map(|v| v * v).sum::<f64>().sqrt();
+            for k in 0..3 {
+                let mine = (f[b + point + k] - f[b + k]) / dist;
+                out.push(lever * (mine - d[k] / n));
+            }
+        }
+    }
+    out
 }
 
 /// Claimed: with the target detached (the train stage's `target_fit = "end"`), neither f's
@@ -328,10 +363,13 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
         ..LossConfig::default()
     };
     cases.push((options, with_options));
-    // The same with the gain on all of φ's points.
+    // The same with the gain on all of φ's points, and on the hands' poses.
     let mut hand = options;
     hand.energy.gain_rows = GainRows::Hand;
     cases.push((hand, with_options));
+    let mut pose = options;
+    pose.energy.gain_rows = GainRows::Pose { lever: 0.4 };
+    cases.push((pose, with_options));
     for (mc, lc) in cases {
         let variant = mc.variant;
         let has_scene = mc.reason.geometry;

@@ -106,6 +106,9 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,
+            "pose" => GainRows::Pose {
+                lever: c.turn_lever,
+            },
             _ => GainRows::Tcp,
         },
         ..m.energy

@@ -31,7 +31,7 @@ pub const VARIANTS: [&str; 4] = ["full", "mse", "no_adaptation", "no_recurrent"]
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
 pub const TARGET_FITS: [&str; 2] = ["end", "joint"];
 pub const IDLE_TARGETS: [&str; 2] = ["end", "start"];
-pub const TARGET_ROWS: [&str; 2] = ["tcp", "hand"];
+pub const TARGET_ROWS: [&str; 3] = ["tcp", "hand", "pose"];
 
 /// The files of a train artifact besides its tables: the kept (best-validation) epoch's
 /// parameters, and the last epoch's.
@@ -62,6 +62,7 @@ pub struct TrainConfig {
     pub idle_target: String,
     pub target_gain: f64,
     pub target_rows: String,
+    pub turn_lever: f64,
     pub w_scene: f64,
     pub coords: bool,
     pub keypoints: bool,
@@ -98,6 +99,7 @@ impl TrainConfig {
             idle_target: c.str("idle_target")?.to_string(),
             target_gain: c.float("target_gain")?,
             target_rows: c.str("target_rows")?.to_string(),
+            turn_lever: c.float("turn_lever")?,
             w_scene: c.float("w_scene")?,
             coords: c.bool("coords")?,
             keypoints: c.bool("keypoints")?,
@@ -269,7 +271,18 @@ pub fn params() -> Vec<ParamSpec> {
             "target_rows",
             &TARGET_ROWS,
             "tcp",
-            "which points of φ the target gain pulls to φ*'s: `tcp`, the two TCPs (6 rows); `hand`, all three points of both hands (18 rows: the hands' poses)",
+            "which points of φ the target gain pulls to φ*'s: `tcp`, the two TCPs (6 rows); `hand`, all three points of both hands (18 rows); `pose`, each hand's TCP and its approach and finger directions against φ*'s normalised, times turn_lever (18 rows)",
+        ),
+        // φ's second and third points are 10 and 5 cm from the TCP, so with R = 2·I the
+        // Gauss–Newton step turns a hand by a few thousandths of a radian a step towards a
+        // target's: the executed grasps keep the wrist within about 25° of home, whatever the
+        // stick's yaw (issue 15's notes).
+        ParamSpec::float(
+            "turn_lever",
+            1e-6,
+            1e3,
+            0.5,
+            "with target_rows = pose: the lever (m) of the direction rows, so that a hand's turn weighs as the motion of a point this far from the TCP",
         ),
         // The target φ* reads the image through Ω; only the few rest rows of each trajectory
         // supervise it, and the CNN fits the training scenes' targets without learning where
