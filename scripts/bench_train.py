@@ -31,6 +31,8 @@ from safetensors.torch import load_file
 N_C, N_E, N_PHI, HIDDEN = 64, 32, 18, 256
 # The rows of phi holding the two TCPs, and the target gain kappa of the defaults.
 TCP_ROWS, KAPPA = [0, 1, 2, 9, 10, 11], 1.0
+# Omega's auxiliary scene head (the train setting w_scene) and its label's size.
+W_SCENE, GEOMETRY = 10.0, 10
 
 
 def soft_argmax(maps):
@@ -43,7 +45,7 @@ def soft_argmax(maps):
 
 
 class Omega(torch.nn.Module):
-    def __init__(self, channels=3, symbols=6, side=64, coords=False, keypoints=False, skip=False):
+    def __init__(self, channels=3, symbols=6, side=64, coords=False, keypoints=False, skip=False, scene=False):
         super().__init__()
         self.coords, self.keypoints = coords, keypoints
         layers, ch = [], channels + (2 if coords else 0)
@@ -59,6 +61,7 @@ class Omega(torch.nn.Module):
         self.gru = torch.nn.GRU(width, 256, batch_first=True, bidirectional=True)
         self.c_head = torch.nn.Linear(512, N_C)
         self.skip_head = torch.nn.Linear(width, N_C) if skip else None
+        self.geometry_head = torch.nn.Linear(width, GEOMETRY) if scene else None
         self.v_head = torch.nn.Linear(512, 1)
         self.z_head = torch.nn.Linear(512, 1)
 
@@ -75,7 +78,8 @@ class Omega(torch.nn.Module):
         z = torch.sigmoid(self.z_head(s.mean(1))).squeeze(1)
         s = s.reshape(b * k, -1)
         c_hat = self.c_head(s) + (self.skip_head(x) if self.skip_head is not None else 0.0)
-        return c_hat, self.v_head(s).squeeze(1), z
+        g = self.geometry_head(x) if self.geometry_head is not None else None
+        return c_hat, self.v_head(s).squeeze(1), z, g
 
 
 class Adapt(torch.nn.Module):
@@ -150,7 +154,9 @@ def main():
     x = load_file(path)
     b, k = x["lengths"].shape[0], int(x["lengths"][0])
     assert bool((x["lengths"] == k).all()), "the benchmark batch has one K"
-    omega, adapt, psi = Omega(side=x["images"].shape[-1], coords=anchored, skip=anchored), Adapt(), Psi(anchored)
+    scene = anchored and "geometry" in x
+    omega = Omega(side=x["images"].shape[-1], coords=anchored, skip=anchored, scene=scene)
+    adapt, psi = Adapt(), Psi(anchored)
     params = list(omega.parameters()) + list(adapt.parameters()) + list(psi.parameters())
     opt = torch.optim.Adam(params, lr=1e-3)
     r, w_z, w_v, w_target = 2.0, 1.0, 1.0, 1.0
@@ -159,7 +165,7 @@ def main():
     times = []
     for i in range(3 + steps):
         t0 = time.perf_counter()
-        c_hat, v_bar, z = omega(x["images"], x["action_ids"], b, k)
+        c_hat, v_bar, z, g = omega(x["images"], x["action_ids"], b, k)
         c = adapt(c_hat.index_select(0, x["c_index"]), x["p"], n_traj, k)
         c_t = c.index_select(0, x["trans_c"])
         if mode == "double":
@@ -175,6 +181,8 @@ def main():
         l_v = ((v_bar.index_select(0, x["trans_v_bar"]) + e_next - x["v"]).square() * x["v_weight"]).sum() / n_traj
         l_z = (z - x["z_star"]).square().mean()
         loss = l_dq + w_z * l_z + w_v * l_v
+        if g is not None:
+            loss = loss + W_SCENE * ((g - x["geometry"]).square() * x["geometry_shown"]).sum(1).mean()
         if anchored:
             rest = slice(transitions, None)
             miss = (psi.target(c_t[rest]) - x["end_target"]).square().sum(-1)

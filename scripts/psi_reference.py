@@ -8,9 +8,12 @@ CHECKPOINT: a model checkpoint written by tampkit (safetensors, PyTorch-style na
 anchored psi has `psi.target`, a Linear from c to phi*(c): psi = f(phi, c) - f(phi*(c), c)).
 PROBE: a safetensors file with `phi` (B x 18), `c` (B x n_c) and `psi` (B x n_E), the output
 tampkit computed for them, and optionally `target_gain` (a scalar, the train setting kappa)
-and `hand_rows` (a scalar, 1 for the train setting target_rows = "hand"): with kappa > 0 an
-anchored psi ends in more rows, sqrt(kappa) * (x - x*) for the two TCPs (rows 0-2 and 9-11 of
-phi) and those of phi*(c), or for all 18 rows of phi with hand_rows = 1.
+and `hand_rows` (a scalar, 1 for the train setting target_rows = "hand") or `pose_lever` (a
+scalar, the train setting turn_lever where target_rows = "pose", 0 otherwise): with kappa > 0
+an anchored psi ends in more rows, sqrt(kappa) * (x - x*) for the two TCPs (rows 0-2 and 9-11
+of phi) and those of phi*(c), or for all 18 rows of phi with hand_rows = 1, or per hand the
+TCP's offset and the approach and finger directions ((point - TCP) / 0.1 and / 0.05) less
+phi*'s normalised, times the lever, with pose_lever > 0.
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
 difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
@@ -50,6 +53,21 @@ def target_module(state):
     return lin
 
 
+def pose_rows(phi, t, lever):
+    """Per hand: the TCP's offset from the target's, then the approach and finger directions of
+    phi (its points 0.1 and 0.05 m from the TCP) less the target's normalised, times the lever."""
+    parts = []
+    for arm in (0, 1):
+        b = 9 * arm
+        tcp, ttcp = phi[:, b:b + 3], t[:, b:b + 3]
+        parts.append(tcp - ttcp)
+        for point, dist in ((3, 0.1), (6, 0.05)):
+            want = t[:, b + point:b + point + 3] - ttcp
+            want = want / want.norm(dim=1, keepdim=True).clamp_min(1e-9)
+            parts.append(lever * ((phi[:, b + point:b + point + 3] - tcp) / dist - want))
+    return torch.cat(parts, dim=1)
+
+
 def main():
     state = load_file(sys.argv[1])
     for name in sorted(state):
@@ -64,8 +82,13 @@ def main():
             kappa = probe["target_gain"].item() if "target_gain" in probe else 0.0
             if kappa > 0:
                 hand = "hand_rows" in probe and probe["hand_rows"].item() > 0
-                rows = list(range(phi.shape[1])) if hand else [0, 1, 2, 9, 10, 11]
-                out = torch.cat([out, kappa**0.5 * (phi - target(c))[:, rows]], dim=1)
+                lever = probe["pose_lever"].item() if "pose_lever" in probe else 0.0
+                t = target(c)
+                if lever > 0:
+                    out = torch.cat([out, kappa**0.5 * pose_rows(phi, t, lever)], dim=1)
+                else:
+                    rows = list(range(phi.shape[1])) if hand else [0, 1, 2, 9, 10, 11]
+                    out = torch.cat([out, kappa**0.5 * (phi - t)[:, rows]], dim=1)
     print("anchored" if target is not None else "plain")
     diff = (out - probe["psi"]).abs().max().item()
     print(f"max |psi - tampkit psi| = {diff:.3e}")

@@ -465,6 +465,12 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
     // κ is above 0.
     let gain = Tensor::from_slice(&[tc.target_gain]).reshape([]);
     let hand = Tensor::from_slice(&[f64::from(u8::from(tc.target_rows == "hand"))]).reshape([]);
+    let lever = if tc.target_rows == "pose" {
+        tc.turn_lever
+    } else {
+        0.0
+    };
+    let lever = Tensor::from_slice(&[lever]).reshape([]);
     Tensor::write_safetensors(
         &[
             ("phi", &phi),
@@ -472,6 +478,7 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
             ("psi", &psi),
             ("target_gain", &gain),
             ("hand_rows", &hand),
+            ("pose_lever", &lever),
         ],
         &probe,
     )

@@ -96,6 +96,8 @@ pub fn synthetic_batch(shape: Shape) -> dataset::Batch {
         b.feasible.push(1.0);
         b.z_star.push(0.5 + 0.4 * rnd());
         b.v1_star.push(1.0);
+        b.geometry
+            .extend((0..dataset::SCENE_GEOMETRY).map(|_| rnd() - 0.5));
         b.trajectory_example.push(e as i64);
         b.trajectory_steps.push(t as i64);
         b.trajectory_completed.push(true);
@@ -195,7 +197,7 @@ fn write_inputs(x: &Inputs, path: &Path) -> Result<(), tch::TchError> {
     let traj_lengths = Tensor::from_slice(&x.traj_lengths);
     // The rows past the first `transitions` of the per-row tensors are the rest rows.
     let transitions = Tensor::from_slice(&[x.transitions]);
-    let named: Vec<(&str, &Tensor)> = vec![
+    let mut named: Vec<(&str, &Tensor)> = vec![
         ("transitions", &transitions),
         ("images", &x.images),
         ("action_ids", &x.action_ids),
@@ -216,5 +218,9 @@ fn write_inputs(x: &Inputs, path: &Path) -> Result<(), tch::TchError> {
         ("v_weight", &x.v_weight),
         ("end_target", &x.end_target),
     ];
+    if let Some((g, shown)) = &x.geometry {
+        named.push(("geometry", g));
+        named.push(("geometry_shown", shown));
+    }
     Tensor::write_safetensors(&named, path)
 }

@@ -286,12 +286,13 @@ pub fn params() -> Vec<ParamSpec> {
         ),
         // The target φ* reads the image through Ω; only the few rest rows of each trajectory
         // supervise it, and the CNN fits the training scenes' targets without learning where
-        // the stick lies (issue 15's notes). The scene's geometry is a label of every image.
+        // the stick lies (issue 15's notes). The scene's geometry is a label of every image;
+        // at 10 its loss (m²) weighs about as much as the target loss while Ω learns it.
         ParamSpec::float(
             "w_scene",
             0.0,
             1e6,
-            0.0,
+            10.0,
             "weight of Ω's auxiliary scene loss: a linear head on each image's CNN features regresses where the objects its masks show lie on the table (dataset::SCENE_GEOMETRY: goal, stick centre and axis, ends; m², mean over images); 0 leaves the head out",
         ),
         ParamSpec::boolean(
