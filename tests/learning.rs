@@ -827,6 +827,7 @@ fn scene_episodes_follow_the_least_cost_to_go_and_restart_without_the_failed_ske
         grasp_reach_m: 1.0,
         goal_m: 0.0,
         slip_m: 10.0,
+        finger_opening_m: 10.0,
     };
     for restarts in [0usize, 2, 10] {
         let cfg = eval::ExecConfig {
@@ -1058,4 +1059,64 @@ fn convergence_under_noise_tells_holding_from_approaching() {
     let short: std::collections::VecDeque<_> =
         held[..eval::CONVERGED_WINDOW].iter().copied().collect();
     assert!(!eval::settled(&short, t));
+}
+
+/// Claimed: `scripts/psi_reference.py` computes tampkit's ψ for each kind of target-gain rows
+/// the train stage offers (the checkpoint test above covers the stage's default only): the
+/// TCPs, all of φ's points, and the hands' TCPs and directions with their lever.
+#[test]
+fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
+    use learn::energy::GainRows;
+    let dir = tempfile::tempdir().unwrap();
+    let qs: Vec<[f64; world::DOF]> = (0..5)
+        .map(|k| {
+            let mut q = world::q_home();
+            q[k] -= 0.3;
+            q[13 - k] += 0.2;
+            q
+        })
+        .collect();
+    let (phi, _) = learn::energy::features(&qs, Kind::Float);
+    for (name, rows, hand, lever) in [
+        ("tcp", GainRows::Tcp, 0.0, 0.0),
+        ("hand", GainRows::Hand, 1.0, 0.0),
+        ("pose", GainRows::Pose { lever: 0.6 }, 0.0, 0.6),
+    ] {
+        let mut cfg = ModelConfig::new(Variant::Full);
+        cfg.energy.anchored = true;
+        cfg.energy.target_gain = 1.7;
+        cfg.energy.gain_rows = rows;
+        tch::manual_seed(3);
+        let m = Model::new(cfg, Device::Cpu);
+        let c = Tensor::randn([5, 64], (Kind::Float, Device::Cpu));
+        let psi = tch::no_grad(|| m.energy().forward(&phi, &c));
+        let ckpt = dir.path().join(format!("{name}.safetensors"));
+        m.save(&ckpt).unwrap();
+        let probe = dir.path().join(format!("{name}-probe.safetensors"));
+        let scalar = |v: f64| Tensor::from_slice(&[v]).reshape([]);
+        let (gain, hand, lever) = (scalar(1.7), scalar(hand), scalar(lever));
+        Tensor::write_safetensors(
+            &[
+                ("phi", &phi),
+                ("c", &c),
+                ("psi", &psi),
+                ("target_gain", &gain),
+                ("hand_rows", &hand),
+                ("pose_lever", &lever),
+            ],
+            &probe,
+        )
+        .unwrap();
+        let out = Command::new("python3")
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/psi_reference.py"))
+            .args([&ckpt, &probe])
+            .output()
+            .expect("python3 (the .venv's, first on PATH under make)");
+        assert!(
+            out.status.success(),
+            "{name}: psi_reference.py: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
 }
