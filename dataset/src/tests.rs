@@ -81,7 +81,11 @@ fn collate_lays_examples_and_transitions_end_to_end() {
     );
     assert_eq!(batch.feasible, [1.0, 1.0, 0.0]);
     assert_eq!(batch.geometry.len(), 3 * crate::SCENE_GEOMETRY);
-    assert_eq!(batch.geometry[crate::SCENE_GEOMETRY], 2.0, "example b's first entry");
+    assert_eq!(
+        batch.geometry[crate::SCENE_GEOMETRY],
+        2.0,
+        "example b's first entry"
+    );
     assert!((batch.geometry[3 * crate::SCENE_GEOMETRY - 1] - 3.9).abs() < 1e-6);
 }
 

@@ -116,7 +116,11 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
             // The pose rows hold the hands to φ*'s directions normalised, so they vanish at
             // φ* only where φ*'s points are a rigid hand's; f − f(φ*) vanishes there always.
             let at_target = tch::no_grad(|| e.forward(&target, &c));
-            let zero_rows = if gain_rows == pose { cfg.n_e } else { e.outputs() };
+            let zero_rows = if gain_rows == pose {
+                cfg.n_e
+            } else {
+                e.outputs()
+            };
             let at = at_target
                 .narrow(1, 0, zero_rows)
                 .abs()
@@ -497,10 +501,15 @@ fn the_scene_loss_labels_each_image_with_its_examples_geometry() {
     });
     let lc = LossConfig::default();
     let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Float);
-    assert_eq!(batch.action_ids, [3, 4, 1], "grasp(R), touchStick(end 1); touch(R)");
+    assert_eq!(
+        batch.action_ids,
+        [3, 4, 1],
+        "grasp(R), touchStick(end 1); touch(R)"
+    );
     let miss = |i: usize| f64::from(batch.geometry[g + i] - batch.geometry[i]).powi(2);
     // grasp: the stick's centre and axis (2..6); touchStick(end 1): the goal and end 1.
-    let want: f64 = ((2..6).map(miss).sum::<f64>() + [0, 1, 6, 7].map(miss).iter().sum::<f64>()) / 3.0;
+    let want: f64 =
+        ((2..6).map(miss).sum::<f64>() + [0, 1, 6, 7].map(miss).iter().sum::<f64>()) / 3.0;
     let got = tch::no_grad(|| m.losses(&x, &lc).scene.double_value(&[]));
     assert!((got - want).abs() < 1e-6 * want, "{got} against {want}");
     // Without the batch's geometry there is nothing to miss.
@@ -508,7 +517,10 @@ fn the_scene_loss_labels_each_image_with_its_examples_geometry() {
     bare.geometry.clear();
     let x = Inputs::new(&bare, 64, &lc, Device::Cpu, Kind::Float);
     assert!(x.geometry.is_none());
-    assert_eq!(tch::no_grad(|| m.losses(&x, &lc).scene.double_value(&[])), 0.0);
+    assert_eq!(
+        tch::no_grad(|| m.losses(&x, &lc).scene.double_value(&[])),
+        0.0
+    );
 }
 
 /// Claimed: [`crate::adam::Adam`] takes PyTorch's Adam steps (libtorch's `torch::optim::Adam`

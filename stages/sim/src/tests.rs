@@ -215,7 +215,10 @@ fn closing_jaws_turn_a_lying_stick_into_the_fingers_plane() {
         }
         let before = w.stick_pose();
         let off = w.jaw_misalignment(world::Arm::Left);
-        assert!(off > 0.3, "the test needs a stick well off across the fingers: {off}");
+        assert!(
+            off > 0.3,
+            "the test needs a stick well off across the fingers: {off}"
+        );
         let tcp = w.tcp(world::Arm::Left);
         let u = before.rot.column(0).into_owned();
         let nearest = |p: &Pose| {
@@ -228,8 +231,17 @@ fn closing_jaws_turn_a_lying_stick_into_the_fingers_plane() {
         let after = w.stick_pose();
         let u2 = after.rot.column(0).into_owned();
         if align {
-            let y = world::fk(&q).arm(world::Arm::Left).tcp().rot.column(1).into_owned();
-            assert!(u2.dot(&y).abs() < 1e-9, "y·u = {} after closing", u2.dot(&y));
+            let y = world::fk(&q)
+                .arm(world::Arm::Left)
+                .tcp()
+                .rot
+                .column(1)
+                .into_owned();
+            assert!(
+                u2.dot(&y).abs() < 1e-9,
+                "y·u = {} after closing",
+                u2.dot(&y)
+            );
             assert!(u2.z.abs() < 1e-9, "the turned stick is not flat: {u2:?}");
             assert!(u2.dot(&u) > 0.0, "end 1 became end 2");
             assert!((after.pos.z - before.pos.z).abs() < 1e-9);
@@ -246,7 +258,10 @@ fn closing_jaws_turn_a_lying_stick_into_the_fingers_plane() {
             w.step(&q);
         }
         let (slip, angle) = w.grasp_slip(world::Arm::Left).unwrap();
-        assert!(slip < 5e-3 && angle < 0.05, "align {align}: slipped {slip} m, {angle} rad");
+        assert!(
+            slip < 5e-3 && angle < 0.05,
+            "align {align}: slipped {slip} m, {angle} rad"
+        );
     }
 }
 
@@ -276,7 +291,12 @@ fn a_grasp_closes_only_where_the_stick_fits_between_the_fingers() {
         (e, q)
     };
     let (_, q) = descend(0.0);
-    let y = world::fk(&q).arm(world::Arm::Left).tcp().rot.column(1).into_owned();
+    let y = world::fk(&q)
+        .arm(world::Arm::Left)
+        .tcp()
+        .rot
+        .column(1)
+        .into_owned();
     let along = y.y.atan2(y.x);
     let crit = crate::replay::Criteria::default();
     let (mut e, _) = descend(along);
