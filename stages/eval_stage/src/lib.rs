@@ -336,6 +336,8 @@ mod tests {
             grasp_reach: 0.03,
             goal_radius: 0.1,
             slip: 0.02,
+            finger_opening: 0.08,
+            jaws_align: true,
             record: 0,
             mcap: true,
             device: "cpu".into(),
