@@ -460,34 +460,23 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
     tch::manual_seed(5);
     let c = Tensor::randn([4, 64], (Kind::Float, Device::Cpu));
     let psi = tch::no_grad(|| p.model.energy().forward(&phi, &c));
-    let probe = dir.path().join("probe.safetensors");
     // κ and the rows it pulls, which the checkpoint does not hold: ψ's target-gain rows when
     // κ is above 0.
-    let gain = Tensor::from_slice(&[tc.target_gain]).reshape([]);
-    let hand = Tensor::from_slice(&[f64::from(u8::from(tc.target_rows == "hand"))]).reshape([]);
     let lever = if tc.target_rows == "pose" {
         tc.turn_lever
     } else {
         0.0
     };
-    let lever = Tensor::from_slice(&[lever]).reshape([]);
-    Tensor::write_safetensors(
-        &[
-            ("phi", &phi),
-            ("c", &c),
-            ("psi", &psi),
-            ("target_gain", &gain),
-            ("hand_rows", &hand),
-            ("pose_lever", &lever),
+    let out = psi_reference(
+        &best,
+        &dir.path().join("probe.safetensors"),
+        [&phi, &c, &psi],
+        [
+            tc.target_gain,
+            f64::from(u8::from(tc.target_rows == "hand")),
+            lever,
         ],
-        &probe,
-    )
-    .unwrap();
-    let out = Command::new("python3")
-        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/psi_reference.py"))
-        .args([&best, &probe])
-        .output()
-        .expect("python3 (the .venv's, first on PATH under make)");
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -1061,6 +1050,36 @@ fn convergence_under_noise_tells_holding_from_approaching() {
     assert!(!eval::settled(&short, t));
 }
 
+/// Runs `scripts/psi_reference.py` on checkpoint `ckpt` with a probe written to `probe`: φ, c
+/// and tampkit's ψ of them, and the settings the checkpoint does not hold, κ, whether the gain
+/// holds all of φ (`hand_rows`, 0/1) and the pose rows' lever (0 without them).
+fn psi_reference(
+    ckpt: &Path,
+    probe: &Path,
+    [phi, c, psi]: [&Tensor; 3],
+    [gain, hand, lever]: [f64; 3],
+) -> std::process::Output {
+    let scalar = |v: f64| Tensor::from_slice(&[v]).reshape([]);
+    let (gain, hand, lever) = (scalar(gain), scalar(hand), scalar(lever));
+    Tensor::write_safetensors(
+        &[
+            ("phi", phi),
+            ("c", c),
+            ("psi", psi),
+            ("target_gain", &gain),
+            ("hand_rows", &hand),
+            ("pose_lever", &lever),
+        ],
+        probe,
+    )
+    .unwrap();
+    Command::new("python3")
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/psi_reference.py"))
+        .args([ckpt, probe])
+        .output()
+        .expect("python3 (the .venv's, first on PATH under make)")
+}
+
 /// Claimed: `scripts/psi_reference.py` computes tampkit's ψ for each kind of target-gain rows
 /// the train stage offers (the checkpoint test above covers the stage's default only): the
 /// TCPs, all of φ's points, and the hands' TCPs and directions with their lever.
@@ -1093,25 +1112,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         let ckpt = dir.path().join(format!("{name}.safetensors"));
         m.save(&ckpt).unwrap();
         let probe = dir.path().join(format!("{name}-probe.safetensors"));
-        let scalar = |v: f64| Tensor::from_slice(&[v]).reshape([]);
-        let (gain, hand, lever) = (scalar(1.7), scalar(hand), scalar(lever));
-        Tensor::write_safetensors(
-            &[
-                ("phi", &phi),
-                ("c", &c),
-                ("psi", &psi),
-                ("target_gain", &gain),
-                ("hand_rows", &hand),
-                ("pose_lever", &lever),
-            ],
-            &probe,
-        )
-        .unwrap();
-        let out = Command::new("python3")
-            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/psi_reference.py"))
-            .args([&ckpt, &probe])
-            .output()
-            .expect("python3 (the .venv's, first on PATH under make)");
+        let out = psi_reference(&ckpt, &probe, [&phi, &c, &psi], [1.7, hand, lever]);
         assert!(
             out.status.success(),
             "{name}: psi_reference.py: {}{}",

@@ -70,17 +70,7 @@ impl GainRows {
         match self {
             GainRows::Tcp => Tensor::cat(&[rows.narrow(1, 0, 3), rows.narrow(1, 9, 3)], 1),
             GainRows::Hand => rows.shallow_clone(),
-            GainRows::Pose { lever } => {
-                let (back, finger) = arms_points();
-                let mut parts = Vec::with_capacity(6);
-                for arm in 0..2 {
-                    let tcp = rows.narrow(1, 9 * arm, 3);
-                    parts.push(tcp.shallow_clone());
-                    parts.push((rows.narrow(1, 9 * arm + 3, 3) - &tcp) * (lever / back));
-                    parts.push((rows.narrow(1, 9 * arm + 6, 3) - &tcp) * (lever / finger));
-                }
-                Tensor::cat(&parts, 1)
-            }
+            GainRows::Pose { lever } => per_hand(rows, |v, dist| v * (lever / dist)),
         }
     }
 
@@ -89,34 +79,36 @@ impl GainRows {
     fn target(self, t: &Tensor) -> Tensor {
         match self {
             GainRows::Tcp | GainRows::Hand => self.of(t),
-            GainRows::Pose { lever } => {
-                let unit = |v: Tensor| {
-                    let n = v
-                        .square()
-                        .sum_dim_intlist(1, true, v.kind())
-                        .sqrt()
-                        .clamp_min(1e-9);
-                    v / n * lever
-                };
-                let mut parts = Vec::with_capacity(6);
-                for arm in 0..2 {
-                    let tcp = t.narrow(1, 9 * arm, 3);
-                    parts.push(tcp.shallow_clone());
-                    parts.push(unit(t.narrow(1, 9 * arm + 3, 3) - &tcp));
-                    parts.push(unit(t.narrow(1, 9 * arm + 6, 3) - &tcp));
-                }
-                Tensor::cat(&parts, 1)
-            }
+            GainRows::Pose { lever } => per_hand(t, |v, _| {
+                let n = v
+                    .square()
+                    .sum_dim_intlist(1, true, v.kind())
+                    .sqrt()
+                    .clamp_min(1e-9);
+                v / n * lever
+            }),
         }
     }
 }
 
-/// How far φ's second and third points lie from the TCP (m): back along the approach axis, and
-/// along the finger axis (world::features::POINTS_TCP).
-fn arms_points() -> (f64, f64) {
+/// Per hand of `rows` (B × 18 × …): its TCP rows, then `dir` of the offsets of its two other
+/// points from the TCP (back along the approach axis, along the finger axis), each with that
+/// point's distance from the TCP (m, world::features::POINTS_TCP).
+fn per_hand(rows: &Tensor, dir: impl Fn(Tensor, f64) -> Tensor) -> Tensor {
     let p = world::features::POINTS_TCP;
     let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    (norm(p[1]), norm(p[2]))
+    let mut parts = Vec::with_capacity(6);
+    for arm in 0..2 {
+        let tcp = rows.narrow(1, 9 * arm, 3);
+        parts.push(tcp.shallow_clone());
+        for k in 1..3 {
+            parts.push(dir(
+                rows.narrow(1, 9 * arm + 3 * k, 3) - &tcp,
+                norm(p[k as usize]),
+            ));
+        }
+    }
+    Tensor::cat(&parts, 1)
 }
 
 impl Default for EnergyConfig {

@@ -103,6 +103,16 @@ fn a_grasped_stick_moves_with_the_hand_and_falls_when_released() {
     );
 }
 
+/// The left hand's fingers' closing axis (its TCP's y) at `q`.
+fn left_fingers_axis(q: &[f64; world::DOF]) -> Vector3<f64> {
+    world::fk(q)
+        .arm(world::Arm::Left)
+        .tcp()
+        .rot
+        .column(1)
+        .into_owned()
+}
+
 /// A damped least-squares step of the left arm's TCP towards `target`, at most `max_m`.
 fn tcp_step(q: &mut [f64; world::DOF], target: &Vector3<f64>, max_m: f64) {
     let arm = world::fk(q).arm(world::Arm::Left).clone();
@@ -231,12 +241,7 @@ fn closing_jaws_turn_a_lying_stick_into_the_fingers_plane() {
         let after = w.stick_pose();
         let u2 = after.rot.column(0).into_owned();
         if align {
-            let y = world::fk(&q)
-                .arm(world::Arm::Left)
-                .tcp()
-                .rot
-                .column(1)
-                .into_owned();
+            let y = left_fingers_axis(&q);
             assert!(
                 u2.dot(&y).abs() < 1e-9,
                 "y·u = {} after closing",
@@ -291,12 +296,7 @@ fn a_grasp_closes_only_where_the_stick_fits_between_the_fingers() {
         (e, q)
     };
     let (_, q) = descend(0.0);
-    let y = world::fk(&q)
-        .arm(world::Arm::Left)
-        .tcp()
-        .rot
-        .column(1)
-        .into_owned();
+    let y = left_fingers_axis(&q);
     let along = y.y.atan2(y.x);
     let crit = crate::replay::Criteria::default();
     let (mut e, _) = descend(along);
