@@ -24,7 +24,7 @@ use std::sync::Arc;
 use std::sync::mpsc::{Receiver, sync_channel};
 
 use pipeline::store::{Artifact, Lookup, Store};
-use schemas::skeletons::ActionId;
+use schemas::skeletons::{ActionId, SceneObject};
 
 /// Channels of an action-object image: depth (m), then the masks of the action's (at most
 /// two) objects, 0/1, the second all zero for a one-object action.
@@ -34,15 +34,28 @@ pub const CHANNELS: usize = 3;
 /// is the same whichever end is end 1; end 1 (x, y); end 2 (x, y).
 pub const SCENE_GEOMETRY: usize = 10;
 
-/// The entries of [`Example::geometry`] that an action's image shows by its masks: the goal's
-/// for the goal; the centre and the doubled-angle axis for the stick, whose mask does not say
-/// which end is end 1; one end's for a stick end. Elsewhere the image has only the depth,
-/// where a 3 cm stick or a button is a few pixels high, so a label there would ask the CNN to
-/// recall the training scenes rather than see them.
-pub fn geometry_mask(action: ActionId) -> [bool; SCENE_GEOMETRY] {
-    use schemas::skeletons::SceneObject;
+/// The objects whose masks an action's image shows, in its channels after the depth: the
+/// action's own (§IV-A), and with `grasp_end1` a grasp's also end 1's. The planner's grasp
+/// turns the hand's x towards end 1 (`lgp::terms::grasp`), which the stick's mask alone does
+/// not show, so without it the grasp's orientation is a coin toss to Ω.
+pub fn image_objects(action: ActionId, grasp_end1: bool) -> &'static [SceneObject] {
+    use SceneObject::*;
+    match action {
+        ActionId::GraspL | ActionId::GraspR if grasp_end1 => &[Stick, StickEnd1],
+        _ => action.objects(),
+    }
+}
+
+/// The entries of [`Example::geometry`] that an action's image shows by its masks
+/// ([`image_objects`]): the goal's for the goal; the centre and the doubled-angle axis for the
+/// stick, whose mask does not say which end is end 1; one end's for a stick end, and both
+/// ends' for the stick with end 1 (end 2 is the stick's other end). Elsewhere the image has
+/// only the depth, where a 3 cm stick or a button is a few pixels high, so a label there
+/// would ask the CNN to recall the training scenes rather than see them.
+pub fn geometry_mask(action: ActionId, grasp_end1: bool) -> [bool; SCENE_GEOMETRY] {
+    let objects = image_objects(action, grasp_end1);
     let mut m = [false; SCENE_GEOMETRY];
-    for o in action.objects() {
+    for o in objects {
         let at: &[usize] = match o {
             SceneObject::Goal => &[0, 1],
             SceneObject::Stick => &[2, 3, 4, 5],
@@ -52,6 +65,10 @@ pub fn geometry_mask(action: ActionId) -> [bool; SCENE_GEOMETRY] {
         for &i in at {
             m[i] = true;
         }
+    }
+    if objects.contains(&SceneObject::Stick) && objects.contains(&SceneObject::StickEnd1) {
+        m[8] = true;
+        m[9] = true;
     }
     m
 }
@@ -200,6 +217,8 @@ pub struct DatasetConfig {
     pub prefetch: bool,
     /// Fill [`Example::lgp_q`] (the open-loop replay of LGP paths needs it; training not).
     pub lgp_paths: bool,
+    /// A grasp's image shows end 1's mask beside the stick's ([`image_objects`]).
+    pub grasp_end1: bool,
 }
 
 impl Default for DatasetConfig {
@@ -209,6 +228,7 @@ impl Default for DatasetConfig {
             weights: HWeights::default(),
             prefetch: true,
             lgp_paths: false,
+            grasp_end1: true,
         }
     }
 }

@@ -69,12 +69,13 @@ pub(crate) fn skeletons(a: &Artifact) -> Result<BTreeMap<u32, SkeletonInfo>> {
     Ok(out)
 }
 
-/// The action-object image of `action` in a scene: depth, then its objects' masks.
-fn action_image(images: &SceneImages, action: ActionId) -> Arc<[f32]> {
+/// The action-object image of `action` in a scene: depth, then the masks of
+/// [`crate::image_objects`].
+pub(crate) fn action_image(images: &SceneImages, action: ActionId, grasp_end1: bool) -> Arc<[f32]> {
     let n = images.depth_m.len();
     let mut v = vec![0.0f32; CHANNELS * n];
     v[..n].copy_from_slice(&images.depth_m);
-    for (c, object) in action.objects().iter().enumerate() {
+    for (c, object) in crate::image_objects(action, grasp_end1).iter().enumerate() {
         for (dst, &m) in v[(1 + c) * n..(2 + c) * n]
             .iter_mut()
             .zip(images.mask(*object))
@@ -273,7 +274,7 @@ impl Reader {
                     .map(|&a| {
                         images
                             .entry((sp.to_string(), sc, a))
-                            .or_insert_with(|| action_image(img, a))
+                            .or_insert_with(|| action_image(img, a, self.cfg.grasp_end1))
                             .clone()
                     })
                     .collect();

@@ -114,3 +114,40 @@ fn the_geometry_label_is_the_goal_and_the_sticks_ends() {
         assert!((a - b).abs() < 1e-12, "{g:?} against {want:?}");
     }
 }
+
+/// Claimed: with `grasp_end1` a grasp's image holds the depth, the stick's mask and end 1's
+/// mask, and its scene label covers the stick and both ends but not the goal; without it the
+/// image is the paper's (the stick's mask, a zero third channel) and the label leaves the ends
+/// out. A touchStick's image is the same either way. Each mask is a different single pixel, so
+/// a swapped or missing channel fails.
+#[test]
+fn a_grasps_image_shows_end_1_beside_the_stick() {
+    let images = schemas::scenes::SceneImages {
+        width: 2,
+        height: 2,
+        depth_m: vec![1.0, 1.5, 2.0, 2.5],
+        goal: vec![1, 0, 0, 0],
+        stick: vec![0, 1, 0, 0],
+        stick_end1: vec![0, 0, 1, 0],
+        stick_end2: vec![0, 0, 0, 1],
+    };
+    let with = crate::read::action_image(&images, ActionId::GraspR, true);
+    assert_eq!(
+        &with[..],
+        &[1.0, 1.5, 2.0, 2.5, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+    );
+    let paper = crate::read::action_image(&images, ActionId::GraspL, false);
+    assert_eq!(&paper[4..], &[0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    for flag in [true, false] {
+        let touch = crate::read::action_image(&images, ActionId::TouchStickEnd2, flag);
+        assert_eq!(&touch[4..], &[0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0]);
+    }
+    let shown = |a, flag| -> Vec<usize> {
+        let m = crate::geometry_mask(a, flag);
+        (0..crate::SCENE_GEOMETRY).filter(|&i| m[i]).collect()
+    };
+    assert_eq!(shown(ActionId::GraspL, true), vec![2, 3, 4, 5, 6, 7, 8, 9]);
+    assert_eq!(shown(ActionId::GraspL, false), vec![2, 3, 4, 5]);
+    assert_eq!(shown(ActionId::TouchStickEnd1, true), vec![0, 1, 6, 7]);
+    assert_eq!(shown(ActionId::TouchR, true), vec![0, 1]);
+}

@@ -109,6 +109,7 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
             split: Some(cfg.split.clone()),
             prefetch: false,
             lgp_paths: open_loop,
+            grasp_end1: tcfg.grasp_end1,
             ..DatasetConfig::default()
         },
     )

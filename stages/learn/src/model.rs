@@ -121,6 +121,9 @@ pub struct LossConfig {
     /// show (`dataset::geometry_mask`), mean over images; needs Ω's
     /// [`crate::reason::ReasonConfig::geometry`]. 0 leaves it out.
     pub w_scene: f64,
+    /// The images show end 1 beside a grasp's stick (`dataset::image_objects`), so the scene
+    /// loss labels a grasp's image with the ends too.
+    pub grasp_end1: bool,
 }
 
 impl Default for LossConfig {
@@ -139,6 +142,7 @@ impl Default for LossConfig {
             w_target: 0.0,
             idle_start: false,
             w_scene: 0.0,
+            grasp_end1: true,
         }
     }
 }
@@ -612,7 +616,7 @@ impl Inputs {
                 .flat_map(|&id| {
                     let a = schemas::skeletons::ActionId::from_id(id as u32)
                         .expect("a batch's action ids are the dataset's");
-                    dataset::geometry_mask(a).map(|m| if m { 1.0f32 } else { 0.0 })
+                    dataset::geometry_mask(a, lc.grasp_end1).map(|m| if m { 1.0f32 } else { 0.0 })
                 })
                 .collect();
             (

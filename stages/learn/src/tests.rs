@@ -481,8 +481,9 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
 /// Claimed: Ω's scene loss is the mean over images of ‖g − g*‖² over the entries the image's
 /// masks show, each image labelled with its own example's geometry: with the head's weights at
 /// zero and its bias at the second example's geometry, only the first example's two images
-/// miss, its grasp image by the difference of the two at the stick's centre and axis, its
-/// touchStick(end 1) image at end 1 and the goal.
+/// miss, its grasp image by the difference of the two at the stick's centre and axis (and at
+/// both ends where the grasp's image shows end 1), its touchStick(end 1) image at end 1 and
+/// the goal.
 #[test]
 fn the_scene_loss_labels_each_image_with_its_examples_geometry() {
     use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
@@ -499,19 +500,29 @@ fn the_scene_loss_labels_each_image_with_its_examples_geometry() {
             .shallow_clone()
             .copy_(&bias);
     });
-    let lc = LossConfig::default();
-    let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Float);
     assert_eq!(
         batch.action_ids,
         [3, 4, 1],
         "grasp(R), touchStick(end 1); touch(R)"
     );
     let miss = |i: usize| f64::from(batch.geometry[g + i] - batch.geometry[i]).powi(2);
-    // grasp: the stick's centre and axis (2..6); touchStick(end 1): the goal and end 1.
-    let want: f64 =
-        ((2..6).map(miss).sum::<f64>() + [0, 1, 6, 7].map(miss).iter().sum::<f64>()) / 3.0;
-    let got = tch::no_grad(|| m.losses(&x, &lc).scene.double_value(&[]));
-    assert!((got - want).abs() < 1e-6 * want, "{got} against {want}");
+    // grasp: the stick's centre and axis (2..6), with end 1's mask also both ends (2..10);
+    // touchStick(end 1): the goal and end 1.
+    for (grasp_end1, grasp) in [(false, 2..6), (true, 2..10)] {
+        let lc = LossConfig {
+            grasp_end1,
+            ..LossConfig::default()
+        };
+        let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Float);
+        let want: f64 =
+            (grasp.map(miss).sum::<f64>() + [0, 1, 6, 7].map(miss).iter().sum::<f64>()) / 3.0;
+        let got = tch::no_grad(|| m.losses(&x, &lc).scene.double_value(&[]));
+        assert!(
+            (got - want).abs() < 1e-6 * want,
+            "grasp_end1 = {grasp_end1}: {got} against {want}"
+        );
+    }
+    let lc = LossConfig::default();
     // Without the batch's geometry there is nothing to miss.
     let mut bare = batch.clone();
     bare.geometry.clear();

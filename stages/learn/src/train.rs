@@ -128,6 +128,7 @@ pub fn loss_config(c: &TrainConfig) -> LossConfig {
         w_target: c.w_target,
         idle_start: c.idle_target == "start",
         w_scene: c.w_scene,
+        grasp_end1: c.grasp_end1,
         ..LossConfig::default()
     }
 }
@@ -256,11 +257,16 @@ fn epoch_file(epoch: u32) -> String {
 }
 
 /// The examples of one split, in the dataset's order.
-fn split_examples(sources: &Sources, split: &str) -> Result<Vec<Example>, StageError> {
+fn split_examples(
+    sources: &Sources,
+    split: &str,
+    grasp_end1: bool,
+) -> Result<Vec<Example>, StageError> {
     let ds = Dataset::open(
         sources.clone(),
         DatasetConfig {
             split: Some(split.into()),
+            grasp_end1,
             ..DatasetConfig::default()
         },
     )
@@ -469,9 +475,9 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         lgp: ctx.inputs.get("lgp")?.clone(),
         mpc: Some(ctx.inputs.get("mpc")?.clone()),
     };
-    let train = split_examples(&sources, "train")?;
-    let val = split_examples(&sources, "val")?;
-    let test = split_examples(&sources, "test")?;
+    let train = split_examples(&sources, "train", cfg.grasp_end1)?;
+    let val = split_examples(&sources, "val", cfg.grasp_end1)?;
+    let test = split_examples(&sources, "test", cfg.grasp_end1)?;
     if train.is_empty() || val.is_empty() {
         return Err(fail(format!(
             "training needs examples of the train and val splits; the data has {} and {} (scenes.train, scenes.val)",

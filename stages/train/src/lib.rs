@@ -9,7 +9,7 @@
 //! `variant`, `seed`, `epochs`, `batch` (trajectories per batch), `lr` (Adam), `beta` (the
 //! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `v_delta`, `rest`, `anchored`,
 //! `w_target`, `target_fit`, `idle_target`, `target_gain` and `target_rows` (an anchored ψ,
-//! beside the paper), `w_scene` (Ω's auxiliary scene loss),
+//! beside the paper), `w_scene` (Ω's auxiliary scene loss), `grasp_end1` (end 1 in a grasp's image),
 //! `coords` (CoordConv), `keypoints` (spatial soft-argmax), `skip` (Ω's image path to ĉ), the
 //! widths
 //! `n_c`, `n_e`, `psi_hidden`, `gru_hidden`, `adapt_hidden`, `cnn_features`, and `device`
@@ -64,6 +64,7 @@ pub struct TrainConfig {
     pub target_rows: String,
     pub turn_lever: f64,
     pub w_scene: f64,
+    pub grasp_end1: bool,
     pub coords: bool,
     pub keypoints: bool,
     pub skip: bool,
@@ -101,6 +102,7 @@ impl TrainConfig {
             target_rows: c.str("target_rows")?.to_string(),
             turn_lever: c.float("turn_lever")?,
             w_scene: c.float("w_scene")?,
+            grasp_end1: c.bool("grasp_end1")?,
             coords: c.bool("coords")?,
             keypoints: c.bool("keypoints")?,
             skip: c.bool("skip")?,
@@ -294,6 +296,14 @@ pub fn params() -> Vec<ParamSpec> {
             1e6,
             10.0,
             "weight of Ω's auxiliary scene loss: a linear head on each image's CNN features regresses where the objects its masks show lie on the table (dataset::SCENE_GEOMETRY: goal, stick centre and axis, ends; m², mean over images); 0 leaves the head out",
+        ),
+        // The planner's grasp turns the hand's x towards end 1, and the paper's grasp image
+        // (the stick's mask) does not say which end that is: the learnt grasps' yaw was then
+        // uncorrelated with the stick's (issue 15's notes).
+        ParamSpec::boolean(
+            "grasp_end1",
+            true,
+            "a grasp's image shows end 1's mask in its second channel beside the stick's, since the planner's grasp turns the hand's x towards end 1 (dataset::image_objects); false: the paper's image, the stick's mask alone",
         ),
         ParamSpec::boolean(
             "coords",
