@@ -37,6 +37,13 @@ pub struct ReasonConfig {
     /// its positions), so that where things are in the image reaches the controller as
     /// coordinates rather than through the last linear layer's reading of a 4 × 4 map.
     pub keypoints: bool,
+    /// The masks' moments beside the CNN's features ([`mask_moments`]): each mask channel's
+    /// presence, centroid, spreads and correlation in the image, computed at full
+    /// resolution (a fixed layer, no parameters), and a learnt tanh layer of
+    /// [`MOMENT_FEATURES`] on them, so that where the masked objects lie reaches the
+    /// controller's target to a fraction of a pixel: a 64 × 64 image of the table has
+    /// pixels of about 3.5 cm, and a grasp closes within 3 cm of the stick's axis.
+    pub moments: bool,
     /// ĉ_k gains a linear term in the GRU's input at step k (the CNN's features of image k,
     /// with their keypoints, and the action's one-hot), beside the GRU's state: a path from
     /// the image to c, and so to an anchored ψ's target φ*(c), that does not pass through the
@@ -61,6 +68,7 @@ impl Default for ReasonConfig {
             recurrent: true,
             coords: false,
             keypoints: false,
+            moments: false,
             skip: false,
             geometry: false,
         }
@@ -88,6 +96,8 @@ pub struct Reason {
     /// The last two convolutions and the linear layer to `features`.
     cnn: nn::Sequential,
     sequence: Sequence,
+    /// The tanh layer on the masks' moments ([`ReasonConfig::moments`]).
+    moments: Option<nn::Linear>,
     c_head: nn::Linear,
     /// ĉ's linear term in the step's input ([`ReasonConfig::skip`]).
     skip_head: Option<nn::Linear>,
@@ -139,7 +149,15 @@ impl Reason {
                 init::linear(flat),
             ))
             .add_fn(|x| x.relu());
-        let input = cfg.features + cfg.symbols + if cfg.keypoints { 2 * KEYPOINT_MAPS } else { 0 };
+        let n_moments = MOMENTS_PER_MASK * (cfg.channels - 1);
+        let input = cfg.features
+            + cfg.symbols
+            + if cfg.keypoints { 2 * KEYPOINT_MAPS } else { 0 }
+            + if cfg.moments {
+                n_moments + MOMENT_FEATURES
+            } else {
+                0
+            };
         let sequence = if cfg.recurrent {
             Sequence::Gru(nn::gru(
                 p / "gru",
@@ -160,6 +178,14 @@ impl Reason {
             trunk,
             cnn,
             sequence,
+            moments: cfg.moments.then(|| {
+                nn::linear(
+                    p / "moments",
+                    n_moments,
+                    MOMENT_FEATURES,
+                    init::linear(n_moments),
+                )
+            }),
             c_head: nn::linear(p / "c_head", out, cfg.n_c, init::linear(out)),
             skip_head: cfg
                 .skip
@@ -191,6 +217,14 @@ impl Reason {
             Tensor::cat(&[feats, soft_argmax(&map)], 1)
         } else {
             feats
+        };
+        let feats = match &self.moments {
+            Some(l) => {
+                let m = mask_moments(&images.narrow(1, 1, self.cfg.channels - 1));
+                let hidden = m.apply(l).tanh();
+                Tensor::cat(&[feats, m, hidden], 1)
+            }
+            None => feats,
         };
         let onehot = action_ids.one_hot(self.cfg.symbols).to_kind(feats.kind());
         let x = Tensor::cat(&[feats, onehot], 1);
@@ -285,6 +319,36 @@ fn soft_argmax(maps: &Tensor) -> Tensor {
     p.matmul(&grid).transpose(1, 2).reshape([n, 2 * c])
 }
 
+/// Numbers per mask channel in [`mask_moments`].
+pub const MOMENTS_PER_MASK: i64 = 6;
+/// Width of the learnt layer on the masks' moments ([`ReasonConfig::moments`]).
+pub const MOMENT_FEATURES: i64 = 64;
+
+/// Each channel of `masks` (N × C × H × W, values in [0, 1]) as six numbers, in the pixel
+/// coordinates of [`with_coords`] (−1 … 1, pixel centres at the linspace's points): whether
+/// the mask holds any pixel (1 or 0), its centroid (x̄, ȳ), its spreads σ_x, σ_y and their
+/// correlation ρ. An empty mask gives six zeros. N × 6C, channel after channel. The masks are
+/// data, so nothing here needs a gradient.
+fn mask_moments(masks: &Tensor) -> Tensor {
+    let (n, c, h, w) = masks.size4().expect("masks are N × C × H × W");
+    let opts = (masks.kind(), masks.device());
+    let m = masks.reshape([n, c, h * w]);
+    let xs = Tensor::linspace(-1.0, 1.0, w, opts).repeat([h]);
+    let ys = Tensor::linspace(-1.0, 1.0, h, opts).repeat_interleave_self_int(w, 0, None);
+    let mass = m.sum_dim_intlist(&[-1i64][..], false, masks.kind());
+    let present = mass.gt(0.5).to_kind(masks.kind());
+    let denom = mass.clamp_min(1e-9);
+    let mean = |v: &Tensor| (&m * v).sum_dim_intlist(&[-1i64][..], false, masks.kind()) / &denom;
+    let (mx, my) = (mean(&xs), mean(&ys));
+    let xy = mean(&(&xs * &ys)) - &mx * &my;
+    let vx = (mean(&(&xs * &xs)) - &mx * &mx).clamp_min(0.0);
+    let vy = (mean(&(&ys * &ys)) - &my * &my).clamp_min(0.0);
+    let (sx, sy) = (vx.sqrt(), vy.sqrt());
+    let rho = (&xy / (&sx * &sy).clamp_min(1e-9)).clamp(-1.0, 1.0);
+    // N × C × 6 → N × 6C.
+    Tensor::stack(&[present, mx, my, sx, sy, rho], 2).reshape([n, MOMENTS_PER_MASK * c])
+}
+
 /// `images` (N × C × H × W) with two more channels: the column's and the row's coordinate,
 /// each from −1 to 1.
 fn with_coords(images: &Tensor) -> Tensor {
@@ -302,6 +366,37 @@ fn with_coords(images: &Tensor) -> Tensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Claimed: a mask's moments are its presence, centroid, spreads and correlation in the
+    /// −1 … 1 pixel coordinates, computed by hand for a two-pixel diagonal mask (x̄ and ȳ
+    /// differ, so swapped axes fail; ρ = −1 for an anti-diagonal); an empty mask gives zeros;
+    /// an Ω with `moments` runs on images of the design's size.
+    #[test]
+    fn a_masks_moments_are_its_centroid_and_spread() {
+        let (h, w) = (3i64, 5i64);
+        let masks = Tensor::zeros([1, 2, h, w], (tch::Kind::Double, tch::Device::Cpu));
+        // Channel 0: pixels (row 0, column 4) and (row 2, column 2): x = 1 and 0, y = −1 and 1.
+        let _ = masks.get(0).get(0).get(0).get(4).fill_(1.0);
+        let _ = masks.get(0).get(0).get(2).get(2).fill_(1.0);
+        let m = mask_moments(&masks);
+        assert_eq!(m.size(), [1, 12]);
+        let got: Vec<f64> = (0..12).map(|i| m.double_value(&[0, i])).collect();
+        let want = [1.0, 0.5, 0.0, 0.5, 1.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        for (g, e) in got.iter().zip(want) {
+            assert!((g - e).abs() < 1e-9, "{got:?} against {want:?}");
+        }
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let cfg = ReasonConfig {
+            coords: true,
+            moments: true,
+            ..ReasonConfig::default()
+        };
+        let omega = Reason::new(&vs.root(), cfg, 64);
+        let images = Tensor::rand([3, 3, 64, 64], (tch::Kind::Float, tch::Device::Cpu));
+        let out = omega.forward(&images, &Tensor::from_slice(&[0i64, 1, 2]), &[1, 2]);
+        assert_eq!(out.c_hat.size(), [3, cfg.n_c]);
+        assert!(vs.variables().contains_key("moments.weight"));
+    }
 
     /// Claimed: each channel's keypoint is the position of its peak (x along a row, y down a
     /// column, −1 … 1) when the map is sharp there, the centre when the map is flat, and an Ω

@@ -88,6 +88,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         n_c: c.n_c,
         coords: c.coords,
         keypoints: c.keypoints,
+        moments: c.moments,
         skip: c.skip,
         geometry: c.w_scene > 0.0,
         ..m.reason

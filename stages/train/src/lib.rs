@@ -10,7 +10,7 @@
 //! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `v_delta`, `rest`, `anchored`,
 //! `w_target`, `target_fit`, `idle_target`, `target_gain` and `target_rows` (an anchored ψ,
 //! beside the paper), `w_scene` (Ω's auxiliary scene loss), `grasp_end1` (end 1 in a grasp's image),
-//! `coords` (CoordConv), `keypoints` (spatial soft-argmax), `skip` (Ω's image path to ĉ), the
+//! `coords` (CoordConv), `keypoints` (spatial soft-argmax), `moments` (the masks' moments), `skip` (Ω's image path to ĉ), the
 //! widths
 //! `n_c`, `n_e`, `psi_hidden`, `gru_hidden`, `adapt_hidden`, `cnn_features`, and `device`
 //! and `threads`. `threads` is part of the key: libtorch's CPU reductions split their work by
@@ -67,6 +67,7 @@ pub struct TrainConfig {
     pub grasp_end1: bool,
     pub coords: bool,
     pub keypoints: bool,
+    pub moments: bool,
     pub skip: bool,
     pub n_c: i64,
     pub n_e: i64,
@@ -105,6 +106,7 @@ impl TrainConfig {
             grasp_end1: c.bool("grasp_end1")?,
             coords: c.bool("coords")?,
             keypoints: c.bool("keypoints")?,
+            moments: c.bool("moments")?,
             skip: c.bool("skip")?,
             n_c: c.int("n_c")?,
             n_e: c.int("n_e")?,
@@ -314,6 +316,14 @@ pub fn params() -> Vec<ParamSpec> {
             "keypoints",
             false,
             "spatial soft-argmax keypoints beside Ω's CNN features: the expected pixel position of each channel of its second convolution",
+        ),
+        // The CNN reads the stick's position to about a pixel (3.5 cm on the table) on the
+        // scenes it was not trained on, and a grasp closes within 3 cm of the axis; the
+        // masks' centroids locate it to a fraction of a pixel (issue 15's notes).
+        ParamSpec::boolean(
+            "moments",
+            false,
+            "the masks' moments beside Ω's CNN features: each mask channel's presence, centroid, spreads and correlation at full resolution, and a learnt tanh layer of 64 on them (reason::mask_moments)",
         ),
         // The target φ*(c) reads c, which reads Ω's GRU; where the image alone says where the
         // stick is, the GRU's gates stand between it and the target (issue 15's notes).
