@@ -44,10 +44,28 @@ def soft_argmax(maps):
     return torch.cat([(p.sum(2) * xs).sum(-1), (p.sum(3) * ys).sum(-1)], 1)
 
 
+def mask_moments(masks):
+    """Per channel of masks (N x C x H x W): presence, centroid (x, y), spreads and their
+    correlation in -1 ... 1 pixel coordinates, as learn::reason::mask_moments: N x 6C."""
+    n, c, h, w = masks.shape
+    m = masks.reshape(n, c, h * w)
+    xs = torch.linspace(-1.0, 1.0, w).repeat(h)
+    ys = torch.linspace(-1.0, 1.0, h).repeat_interleave(w)
+    mass = m.sum(-1)
+    denom = mass.clamp_min(1e-9)
+    mean = lambda v: (m * v).sum(-1) / denom
+    mx, my = mean(xs), mean(ys)
+    sx = (mean(xs * xs) - mx * mx).clamp_min(0.0).sqrt()
+    sy = (mean(ys * ys) - my * my).clamp_min(0.0).sqrt()
+    rho = ((mean(xs * ys) - mx * my) / (sx * sy).clamp_min(1e-9)).clamp(-1.0, 1.0)
+    return torch.stack([(mass > 0.5).float(), mx, my, sx, sy, rho], 2).reshape(n, 6 * c)
+
+
 class Omega(torch.nn.Module):
-    def __init__(self, channels=3, symbols=6, side=64, coords=False, keypoints=False, skip=False, scene=False):
+    def __init__(self, channels=3, symbols=6, side=64, coords=False, keypoints=False, skip=False, scene=False, moments=False):
         super().__init__()
         self.coords, self.keypoints = coords, keypoints
+        self.moments = torch.nn.Linear(6 * (channels - 1), 64) if moments else None
         layers, ch = [], channels + (2 if coords else 0)
         for out, k in [(16, 5), (32, 5), (64, 5), (64, 3)]:
             layers += [torch.nn.Conv2d(ch, out, k, stride=2, padding=k // 2), torch.nn.ReLU()]
@@ -57,7 +75,7 @@ class Omega(torch.nn.Module):
         self.trunk = torch.nn.Sequential(*layers[:4])
         self.cnn = torch.nn.Sequential(*layers[4:], torch.nn.Flatten(), torch.nn.Linear(ch * side * side, 128), torch.nn.ReLU())
         self.symbols = symbols
-        width = 128 + (64 if keypoints else 0) + symbols
+        width = 128 + (64 if keypoints else 0) + (6 * (channels - 1) + 64 if moments else 0) + symbols
         self.gru = torch.nn.GRU(width, 256, batch_first=True, bidirectional=True)
         self.c_head = torch.nn.Linear(512, N_C)
         self.skip_head = torch.nn.Linear(width, N_C) if skip else None
@@ -66,6 +84,7 @@ class Omega(torch.nn.Module):
         self.z_head = torch.nn.Linear(512, 1)
 
     def forward(self, images, action_ids, b, k):
+        raw = images
         if self.coords:
             n, _, h, w = images.shape
             xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
@@ -73,6 +92,9 @@ class Omega(torch.nn.Module):
             images = torch.cat([images, xs, ys], 1)
         m = self.trunk(images)
         f = torch.cat([self.cnn(m), soft_argmax(m)], 1) if self.keypoints else self.cnn(m)
+        if self.moments is not None:
+            mm = mask_moments(raw[:, 1:])
+            f = torch.cat([f, mm, torch.tanh(self.moments(mm))], 1)
         x = torch.cat([f, torch.nn.functional.one_hot(action_ids, self.symbols).float()], 1)
         s, _ = self.gru(x.reshape(b, k, -1))
         z = torch.sigmoid(self.z_head(s.mean(1))).squeeze(1)

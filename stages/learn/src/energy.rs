@@ -38,6 +38,10 @@ pub struct EnergyConfig {
     pub target_gain: f64,
     /// Which points of φ the target gain pulls.
     pub gain_rows: GainRows,
+    /// ψ's anchor is φ* made a rigid hand's ([`rigid_hands`]): the TCP, its approach axis
+    /// and its finger axis orthogonalised against it, so that E's zero is a pose the hands
+    /// can take.
+    pub rigid_anchor: bool,
 }
 
 /// The points of φ whose offsets from φ*'s the target-gain rows hold.
@@ -91,6 +95,33 @@ impl GainRows {
     }
 }
 
+/// The features of the rigid hands nearest φ (B × 18) in the sense of Gram–Schmidt: per hand
+/// the TCP stays, the approach axis z is the unit vector from the point back along it to the
+/// TCP, the finger axis y the offset of the finger point orthogonalised against z and
+/// normalised, and the two points are put back at their distances (world::features::POINTS_TCP).
+/// φ*(c) is a free linear head, and its points are rarely a hand's; a hand can take this pose.
+pub fn rigid_hands(phi: &Tensor) -> Tensor {
+    let p = world::features::POINTS_TCP;
+    let (back, side) = (-p[1][2], p[2][1]);
+    let unit = |v: &Tensor| {
+        v / v
+            .square()
+            .sum_dim_intlist(1, true, v.kind())
+            .sqrt()
+            .clamp_min(1e-9)
+    };
+    let mut parts = Vec::with_capacity(6);
+    for arm in 0..2 {
+        let tcp = phi.narrow(1, 9 * arm, 3);
+        let z = unit(&(&tcp - phi.narrow(1, 9 * arm + 3, 3)));
+        let yv = phi.narrow(1, 9 * arm + 6, 3) - &tcp;
+        let y = unit(&(&yv - &z * (&yv * &z).sum_dim_intlist(1, true, yv.kind())));
+        let (approach, finger) = (&tcp - &z * back, &tcp + &y * side);
+        parts.extend([tcp, approach, finger]);
+    }
+    Tensor::cat(&parts, 1)
+}
+
 /// Per hand of `rows` (B × 18 × …): its TCP rows, then `dir` of the offsets of its two other
 /// points from the TCP (back along the approach axis, along the finger axis), each with that
 /// point's distance from the TCP (m, world::features::POINTS_TCP).
@@ -122,6 +153,7 @@ impl Default for EnergyConfig {
             anchored: false,
             detach_target: false,
             target_gain: 0.0,
+            rigid_anchor: false,
             gain_rows: GainRows::Tcp,
         }
     }
@@ -185,11 +217,17 @@ impl Energy {
         h.apply(&self.out)
     }
 
-    /// φ*(c) as ψ sees it: detached when only the target loss trains it.
+    /// φ*(c) as ψ sees it: detached when only the target loss trains it, and a rigid hand's
+    /// with [`EnergyConfig::rigid_anchor`].
     fn anchor(&self, c: &Tensor) -> Option<Tensor> {
         self.target(c).map(|t| {
-            if self.cfg.detach_target {
+            let t = if self.cfg.detach_target {
                 t.detach()
+            } else {
+                t
+            };
+            if self.cfg.rigid_anchor {
+                rigid_hands(&t)
             } else {
                 t
             }

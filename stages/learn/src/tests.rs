@@ -166,6 +166,68 @@ fn an_anchored_psi_is_zero_at_its_target_and_keeps_the_jacobian() {
     }
 }
 
+/// Claimed: [`crate::energy::rigid_hands`] keeps a hand's features as they are (φ of a
+/// configuration), and makes a free target's points a rigid hand's: the TCP stays, the
+/// approach point 0.1 m and the finger point 0.05 m from it along orthogonal axes, the
+/// approach axis the target's own. With `rigid_anchor` the whole ψ, f's offset and every kind
+/// of gain row, vanishes at that rigid hand, a pose the hands can take, while without it the
+/// pose rows do not.
+#[test]
+fn a_rigid_anchor_is_a_hands_pose_where_psi_vanishes() {
+    use crate::energy::rigid_hands;
+    let (phi, _) = features(&[config(1)], Kind::Double);
+    let same = rigid_hands(&phi);
+    assert!((&same - &phi).abs().max().double_value(&[]) < 1e-12);
+    for (gain_rows, gain) in [
+        (GainRows::Tcp, 1.0),
+        (GainRows::Hand, 2.0),
+        (GainRows::Pose { lever: 0.5 }, 1.5),
+    ] {
+        for rigid_anchor in [true, false] {
+            let cfg = EnergyConfig {
+                anchored: true,
+                target_gain: gain,
+                gain_rows,
+                rigid_anchor,
+                ..EnergyConfig::default()
+            };
+            let (_vs, e) = network_with(4, cfg);
+            let c = params(2, 64);
+            let free = e.target(&c).expect("an anchored ψ has a target");
+            let hand = rigid_hands(&free);
+            let v = |t: &Tensor, i: usize| -> [f64; 3] {
+                std::array::from_fn(|k| t.double_value(&[0, (i + k) as i64]))
+            };
+            for arm in [0, 9] {
+                let (t, a, f) = (v(&hand, arm), v(&hand, arm + 3), v(&hand, arm + 6));
+                assert_eq!(t, v(&free, arm), "the TCP stays");
+                let z: Vec<f64> = (0..3).map(|k| t[k] - a[k]).collect();
+                let y: Vec<f64> = (0..3).map(|k| f[k] - t[k]).collect();
+                let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+                assert!((dot(&z, &z).sqrt() - 0.1).abs() < 1e-12, "{z:?}");
+                assert!((dot(&y, &y).sqrt() - 0.05).abs() < 1e-12, "{y:?}");
+                assert!(dot(&z, &y).abs() < 1e-12, "{z:?} · {y:?}");
+                let fz: Vec<f64> = (0..3).map(|k| t[k] - v(&free, arm + 3)[k]).collect();
+                let cos = dot(&z, &fz) / (dot(&z, &z) * dot(&fz, &fz)).sqrt();
+                assert!(
+                    (cos - 1.0).abs() < 1e-12,
+                    "the approach axis is the target's"
+                );
+            }
+            let psi = tch::no_grad(|| e.forward(&hand, &c));
+            let at = psi.abs().max().double_value(&[]);
+            if rigid_anchor {
+                assert!(at < 1e-12, "{gain_rows:?}: ψ at the rigid hand = {at:.2e}");
+            } else {
+                assert!(
+                    at > 1e-6,
+                    "{gain_rows:?}: ψ vanishes at the rigid hand unanchored"
+                );
+            }
+        }
+    }
+}
+
 /// The pose rows of φ against the target t, by hand: per arm the TCP's offset, then the
 /// approach and finger directions of φ (its points' offsets from its TCP over their 0.1 and
 /// 0.05 m) less those of t normalised, times the lever.

@@ -104,6 +104,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         n_e: c.n_e,
         anchored: c.anchored,
         detach_target: c.target_fit == "end",
+        rigid_anchor: c.rigid_anchor,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,

@@ -8,7 +8,7 @@
 //! The settings, with their defaults (DESIGN.md §8, paper §V-B and §VI-A):
 //! `variant`, `seed`, `epochs`, `batch` (trajectories per batch), `lr` (Adam), `beta` (the
 //! feasibility threshold on z), the loss's `r`, `eta`, `gamma`, `w_z`, `w_v`, `v_delta`, `rest`, `anchored`,
-//! `w_target`, `target_fit`, `idle_target`, `target_gain` and `target_rows` (an anchored ψ,
+//! `w_target`, `target_fit`, `idle_target`, `target_gain`, `target_rows`, `turn_lever` and `rigid_anchor` (an anchored ψ,
 //! beside the paper), `w_scene` (Ω's auxiliary scene loss), `grasp_end1` (end 1 in a grasp's image),
 //! `coords` (CoordConv), `keypoints` (spatial soft-argmax), `moments` (the masks' moments), `skip` (Ω's image path to ĉ), the
 //! widths
@@ -63,6 +63,7 @@ pub struct TrainConfig {
     pub target_gain: f64,
     pub target_rows: String,
     pub turn_lever: f64,
+    pub rigid_anchor: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -102,6 +103,7 @@ impl TrainConfig {
             target_gain: c.float("target_gain")?,
             target_rows: c.str("target_rows")?.to_string(),
             turn_lever: c.float("turn_lever")?,
+            rigid_anchor: c.bool("rigid_anchor")?,
             w_scene: c.float("w_scene")?,
             grasp_end1: c.bool("grasp_end1")?,
             coords: c.bool("coords")?,
@@ -287,6 +289,14 @@ pub fn params() -> Vec<ParamSpec> {
             1e3,
             0.5,
             "with target_rows = pose: the lever (m) of the direction rows, so that a hand's turn weighs as the motion of a point this far from the TCP",
+        ),
+        // φ* is a free linear head whose three points per hand are not a rigid hand's, so E's
+        // zero cannot be reached: the executed grasps came within 3.5 cm of the stick's axis
+        // and then drifted away at a few mrad a step, never at rest (issue 15's notes).
+        ParamSpec::boolean(
+            "rigid_anchor",
+            false,
+            "an anchored ψ's anchor is φ* made a rigid hand's (learn::energy::rigid_hands: the TCP, the approach axis, the finger axis orthogonalised against it), for f's offset and the target gain's rows, so that E's zero is a pose the hands can take",
         ),
         // The target φ* reads the image through Ω; only the few rest rows of each trajectory
         // supervise it, and the CNN fits the training scenes' targets without learning where
