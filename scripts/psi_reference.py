@@ -13,7 +13,10 @@ scalar, the train setting turn_lever where target_rows = "pose", 0 otherwise): w
 an anchored psi ends in more rows, sqrt(kappa) * (x - x*) for the two TCPs (rows 0-2 and 9-11
 of phi) and those of phi*(c), or for all 18 rows of phi with hand_rows = 1, or per hand the
 TCP's offset and the approach and finger directions ((point - TCP) / 0.1 and / 0.05) less
-phi*'s normalised, times the lever, with pose_lever > 0.
+phi*'s normalised, times the lever, with pose_lever > 0. With `rigid_anchor` = 1 (the train
+setting), phi*(c) is first made a rigid hand's: per hand the TCP, the approach axis from the
+point 0.1 m back to the TCP, the finger axis orthogonalised against it, the points put back at
+0.1 and 0.05 m.
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
 difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
@@ -68,6 +71,21 @@ def pose_rows(phi, t, lever):
     return torch.cat(parts, dim=1)
 
 
+def rigid_hands(t):
+    """phi*'s points per hand made a rigid hand's, as learn::energy::rigid_hands."""
+    parts = []
+    for arm in (0, 1):
+        b = 9 * arm
+        tcp = t[:, b:b + 3]
+        z = tcp - t[:, b + 3:b + 6]
+        z = z / z.norm(dim=1, keepdim=True).clamp_min(1e-9)
+        y = t[:, b + 6:b + 9] - tcp
+        y = y - z * (y * z).sum(1, keepdim=True)
+        y = y / y.norm(dim=1, keepdim=True).clamp_min(1e-9)
+        parts += [tcp, tcp - 0.1 * z, tcp + 0.05 * y]
+    return torch.cat(parts, dim=1)
+
+
 def main():
     state = load_file(sys.argv[1])
     for name in sorted(state):
@@ -78,12 +96,14 @@ def main():
     with torch.no_grad():
         out = net(torch.cat([phi, c], dim=1))
         if target is not None:
-            out = out - net(torch.cat([target(c), c], dim=1))
+            rigid = "rigid_anchor" in probe and probe["rigid_anchor"].item() > 0
+            anchor = rigid_hands(target(c)) if rigid else target(c)
+            out = out - net(torch.cat([anchor, c], dim=1))
             kappa = probe["target_gain"].item() if "target_gain" in probe else 0.0
             if kappa > 0:
                 hand = "hand_rows" in probe and probe["hand_rows"].item() > 0
                 lever = probe["pose_lever"].item() if "pose_lever" in probe else 0.0
-                t = target(c)
+                t = anchor
                 if lever > 0:
                     out = torch.cat([out, kappa**0.5 * pose_rows(phi, t, lever)], dim=1)
                 else:

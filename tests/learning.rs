@@ -475,6 +475,7 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
             tc.target_gain,
             f64::from(u8::from(tc.target_rows == "hand")),
             lever,
+            f64::from(u8::from(tc.rigid_anchor)),
         ],
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -1052,15 +1053,16 @@ fn convergence_under_noise_tells_holding_from_approaching() {
 
 /// Runs `scripts/psi_reference.py` on checkpoint `ckpt` with a probe written to `probe`: φ, c
 /// and tampkit's ψ of them, and the settings the checkpoint does not hold, κ, whether the gain
-/// holds all of φ (`hand_rows`, 0/1) and the pose rows' lever (0 without them).
+/// holds all of φ (`hand_rows`, 0/1), the pose rows' lever (0 without them) and whether the
+/// anchor is made a rigid hand's (`rigid_anchor`, 0/1).
 fn psi_reference(
     ckpt: &Path,
     probe: &Path,
     [phi, c, psi]: [&Tensor; 3],
-    [gain, hand, lever]: [f64; 3],
+    [gain, hand, lever, rigid]: [f64; 4],
 ) -> std::process::Output {
     let scalar = |v: f64| Tensor::from_slice(&[v]).reshape([]);
-    let (gain, hand, lever) = (scalar(gain), scalar(hand), scalar(lever));
+    let (gain, hand, lever, rigid) = (scalar(gain), scalar(hand), scalar(lever), scalar(rigid));
     Tensor::write_safetensors(
         &[
             ("phi", phi),
@@ -1069,6 +1071,7 @@ fn psi_reference(
             ("target_gain", &gain),
             ("hand_rows", &hand),
             ("pose_lever", &lever),
+            ("rigid_anchor", &rigid),
         ],
         probe,
     )
@@ -1082,7 +1085,8 @@ fn psi_reference(
 
 /// Claimed: `scripts/psi_reference.py` computes tampkit's ψ for each kind of target-gain rows
 /// the train stage offers (the checkpoint test above covers the stage's default only): the
-/// TCPs, all of φ's points, and the hands' TCPs and directions with their lever.
+/// TCPs, all of φ's points, and the hands' TCPs and directions with their lever, with the
+/// anchor as φ* is and made a rigid hand's.
 #[test]
 fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     use learn::energy::GainRows;
@@ -1096,15 +1100,18 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         })
         .collect();
     let (phi, _) = learn::energy::features(&qs, Kind::Float);
-    for (name, rows, hand, lever) in [
-        ("tcp", GainRows::Tcp, 0.0, 0.0),
-        ("hand", GainRows::Hand, 1.0, 0.0),
-        ("pose", GainRows::Pose { lever: 0.6 }, 0.0, 0.6),
+    for (name, rows, hand, lever, rigid) in [
+        ("tcp", GainRows::Tcp, 0.0, 0.0, false),
+        ("hand", GainRows::Hand, 1.0, 0.0, false),
+        ("pose", GainRows::Pose { lever: 0.6 }, 0.0, 0.6, false),
+        ("tcp-rigid", GainRows::Tcp, 0.0, 0.0, true),
+        ("pose-rigid", GainRows::Pose { lever: 0.6 }, 0.0, 0.6, true),
     ] {
         let mut cfg = ModelConfig::new(Variant::Full);
         cfg.energy.anchored = true;
         cfg.energy.target_gain = 1.7;
         cfg.energy.gain_rows = rows;
+        cfg.energy.rigid_anchor = rigid;
         tch::manual_seed(3);
         let m = Model::new(cfg, Device::Cpu);
         let c = Tensor::randn([5, 64], (Kind::Float, Device::Cpu));
@@ -1112,7 +1119,12 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         let ckpt = dir.path().join(format!("{name}.safetensors"));
         m.save(&ckpt).unwrap();
         let probe = dir.path().join(format!("{name}-probe.safetensors"));
-        let out = psi_reference(&ckpt, &probe, [&phi, &c, &psi], [1.7, hand, lever]);
+        let out = psi_reference(
+            &ckpt,
+            &probe,
+            [&phi, &c, &psi],
+            [1.7, hand, lever, f64::from(u8::from(rigid))],
+        );
         assert!(
             out.status.success(),
             "{name}: psi_reference.py: {}{}",
