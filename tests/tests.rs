@@ -637,7 +637,18 @@ fn check_dataset(store: &Path, rollouts: usize, steps: u64) {
                 .iter()
                 .find(|s| (s.split.as_str(), s.scene) == (e.split.as_str(), e.scene))
                 .unwrap();
-            for (c, object) in a.objects().iter().enumerate() {
+            // The default dataset shows end 1 beside a grasp's stick (`grasp_end1`).
+            let objects = dataset::image_objects(*a, DatasetConfig::default().grasp_end1);
+            assert_eq!(
+                objects.len(),
+                if a.objects() == [schemas::skeletons::SceneObject::Stick] {
+                    2
+                } else {
+                    a.objects().len()
+                },
+                "{a:?}: {objects:?}"
+            );
+            for (c, object) in objects.iter().enumerate() {
                 let mask = scene.images.mask(*object);
                 assert!(
                     img[(1 + c) * n..(2 + c) * n]
@@ -650,7 +661,7 @@ fn check_dataset(store: &Path, rollouts: usize, steps: u64) {
                     1 + c
                 );
             }
-            if a.objects().len() == 1 {
+            if objects.len() == 1 {
                 assert!(img[2 * n..].iter().all(|x| *x == 0.0));
             }
         }
