@@ -312,11 +312,19 @@ fn soft_argmax(maps: &Tensor) -> Tensor {
     let (n, c, h, w) = maps.size4().expect("maps are N × C × H × W");
     let opts = (maps.kind(), maps.device());
     let p = maps.reshape([n, c, h * w]).softmax(-1, maps.kind());
-    let xs = Tensor::linspace(-1.0, 1.0, w, opts).repeat([h]);
-    let ys = Tensor::linspace(-1.0, 1.0, h, opts).repeat_interleave_self_int(w, 0, None);
+    let (xs, ys) = flat_grid(h, w, opts);
     let grid = Tensor::stack(&[xs, ys], 1); // (H·W) × 2
     // (N × C × HW) · (HW × 2) → N × C × 2 → N × 2 × C → N × 2C.
     p.matmul(&grid).transpose(1, 2).reshape([n, 2 * c])
+}
+
+/// The column's and the row's coordinate of each of H·W positions in row-major order, each
+/// from −1 to 1 (as in [`with_coords`]).
+fn flat_grid(h: i64, w: i64, opts: (tch::Kind, tch::Device)) -> (Tensor, Tensor) {
+    (
+        Tensor::linspace(-1.0, 1.0, w, opts).repeat([h]),
+        Tensor::linspace(-1.0, 1.0, h, opts).repeat_interleave_self_int(w, 0, None),
+    )
 }
 
 /// Numbers per mask channel in [`mask_moments`].
@@ -333,8 +341,7 @@ fn mask_moments(masks: &Tensor) -> Tensor {
     let (n, c, h, w) = masks.size4().expect("masks are N × C × H × W");
     let opts = (masks.kind(), masks.device());
     let m = masks.reshape([n, c, h * w]);
-    let xs = Tensor::linspace(-1.0, 1.0, w, opts).repeat([h]);
-    let ys = Tensor::linspace(-1.0, 1.0, h, opts).repeat_interleave_self_int(w, 0, None);
+    let (xs, ys) = flat_grid(h, w, opts);
     let mass = m.sum_dim_intlist(&[-1i64][..], false, masks.kind());
     let present = mass.gt(0.5).to_kind(masks.kind());
     let denom = mass.clamp_min(1e-9);
