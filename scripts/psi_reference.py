@@ -46,14 +46,33 @@ def psi_module(state):
     return net
 
 
+def linear(state, name):
+    w = state[f"{name}.weight"]
+    lin = torch.nn.Linear(w.shape[1], w.shape[0], dtype=w.dtype)
+    lin.load_state_dict({"weight": w, "bias": state[f"{name}.bias"]})
+    return lin
+
+
 def target_module(state):
-    """phi*(c) of an anchored psi, or None."""
+    """phi*(c) of an anchored psi, or None. With `psi.points` (the train setting
+    target_points), c ends in six table-plane points (x, y) and each hand of phi* is shifted
+    in the plane by a combination of them, its weights a Linear on c's first n_c entries."""
     if "psi.target.weight" not in state:
         return None
-    w = state["psi.target.weight"]
-    lin = torch.nn.Linear(w.shape[1], w.shape[0], dtype=w.dtype)
-    lin.load_state_dict({"weight": w, "bias": state["psi.target.bias"]})
-    return lin
+    head = linear(state, "psi.target")
+    n_c = head.in_features
+    if "psi.points.weight" not in state:
+        return head
+    weights = linear(state, "psi.points")
+
+    def target(c):
+        own, b = c[:, :n_c], c.shape[0]
+        alpha = weights(own).reshape(b, 2, 6)
+        shift = alpha @ c[:, n_c:n_c + 12].reshape(b, 6, 2)
+        shift = torch.cat([shift, torch.zeros(b, 2, 1, dtype=c.dtype)], dim=2)
+        return head(own) + shift.unsqueeze(2).expand(b, 2, 3, 3).reshape(b, 18)
+
+    return target
 
 
 def pose_rows(phi, t, lever):

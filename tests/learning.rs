@@ -1086,7 +1086,7 @@ fn psi_reference(
 /// Claimed: `scripts/psi_reference.py` computes tampkit's ψ for each kind of target-gain rows
 /// the train stage offers (the checkpoint test above covers the stage's default only): the
 /// TCPs, all of φ's points, and the hands' TCPs and directions with their lever, with the
-/// anchor as φ* is and made a rigid hand's.
+/// anchor as φ* is and made a rigid hand's, and with a target that follows the scene's points.
 #[test]
 fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     use learn::energy::GainRows;
@@ -1106,15 +1106,34 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         ("pose", GainRows::Pose { lever: 0.6 }, 0.0, 0.6, false),
         ("tcp-rigid", GainRows::Tcp, 0.0, 0.0, true),
         ("pose-rigid", GainRows::Pose { lever: 0.6 }, 0.0, 0.6, true),
+        (
+            "pose-rigid-points",
+            GainRows::Pose { lever: 0.6 },
+            0.0,
+            0.6,
+            true,
+        ),
     ] {
+        let points = name.ends_with("points");
         let mut cfg = ModelConfig::new(Variant::Full);
         cfg.energy.anchored = true;
         cfg.energy.target_gain = 1.7;
         cfg.energy.gain_rows = rows;
         cfg.energy.rigid_anchor = rigid;
+        cfg.energy.points = points;
         tch::manual_seed(3);
         let m = Model::new(cfg, Device::Cpu);
-        let c = Tensor::randn([5, 64], (Kind::Float, Device::Cpu));
+        if points {
+            // The points' weights start at zero, where φ* does not depend on them.
+            tch::no_grad(|| {
+                for (name, t) in m.vs.variables() {
+                    if name.starts_with("psi.points") {
+                        let _ = t.shallow_clone().copy_(&(t.randn_like() * 0.5));
+                    }
+                }
+            });
+        }
+        let c = Tensor::randn([5, cfg.energy.c_width()], (Kind::Float, Device::Cpu));
         let psi = tch::no_grad(|| m.energy().forward(&phi, &c));
         let ckpt = dir.path().join(format!("{name}.safetensors"));
         m.save(&ckpt).unwrap();

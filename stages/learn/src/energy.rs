@@ -42,7 +42,19 @@ pub struct EnergyConfig {
     /// and its finger axis orthogonalised against it, so that E's zero is a pose the hands
     /// can take.
     pub rigid_anchor: bool,
+    /// An anchored ψ's target moves with the scene's points: c ends in [`SCENE_POINTS`]
+    /// table-plane points (x, y; the goal, the stick's centre and ends as Ω's geometry head
+    /// reads them, and both TCPs at the switch into the phase), and each hand of φ*(c) is
+    /// translated in the plane by a combination of them whose weights are a linear head on
+    /// c ([`Energy::target`]). A grasp's TCP at t·end 1 + (1 − t)·end 2 lies on the stick's
+    /// axis whatever t is; a free linear head on c puts it there only as well as it can
+    /// regress the scene's position.
+    pub points: bool,
 }
+
+/// The table-plane points c ends in with [`EnergyConfig::points`]: the goal, the stick's
+/// centre, end 1, end 2 (from Ω's geometry head) and the left and right TCPs at the switch.
+pub const SCENE_POINTS: i64 = 6;
 
 /// The points of φ whose offsets from φ*'s the target-gain rows hold.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -155,7 +167,15 @@ impl Default for EnergyConfig {
             target_gain: 0.0,
             rigid_anchor: false,
             gain_rows: GainRows::Tcp,
+            points: false,
         }
+    }
+}
+
+impl EnergyConfig {
+    /// The width of c as ψ reads it: n_c, and the scene's points with [`EnergyConfig::points`].
+    pub fn c_width(&self) -> i64 {
+        self.n_c + if self.points { 2 * SCENE_POINTS } else { 0 }
     }
 }
 
@@ -168,12 +188,14 @@ pub struct Energy {
     out: nn::Linear,
     /// φ*(c) of an anchored ψ.
     target: Option<nn::Linear>,
+    /// Per hand the weights of the scene's points in its translation ([`EnergyConfig::points`]).
+    point_weights: Option<nn::Linear>,
     cfg: EnergyConfig,
 }
 
 impl Energy {
     pub fn new(p: &nn::Path, cfg: EnergyConfig) -> Self {
-        let mut width = cfg.n_phi + cfg.n_c;
+        let mut width = cfg.n_phi + cfg.c_width();
         let hidden = (0..cfg.layers)
             .map(|k| {
                 let l = nn::linear(p / (2 * k), width, cfg.hidden, crate::init::linear(width));
@@ -195,17 +217,54 @@ impl Energy {
                 crate::init::linear(cfg.n_c),
             )
         });
+        // Zero at the start, so that φ* begins as the plain linear head's.
+        let point_weights = (cfg.anchored && cfg.points).then(|| {
+            nn::linear(
+                p / "points",
+                cfg.n_c,
+                2 * SCENE_POINTS,
+                nn::LinearConfig {
+                    ws_init: nn::Init::Const(0.0),
+                    bs_init: Some(nn::Init::Const(0.0)),
+                    bias: true,
+                },
+            )
+        });
         Self {
             hidden,
             out,
             target,
+            point_weights,
             cfg,
         }
     }
 
-    /// φ*(c) of an anchored ψ (B × n_φ).
+    /// φ*(c) of an anchored ψ (B × n_φ): a linear head on c's first n_c entries, and with
+    /// [`EnergyConfig::points`] each hand's three points translated in the table plane by
+    /// Σ_j α_j(c)·P_j over the scene's points P_j that c ends in (α a linear head on c).
     pub fn target(&self, c: &Tensor) -> Option<Tensor> {
-        self.target.as_ref().map(|t| c.apply(t))
+        let head = self.target.as_ref()?;
+        let own = c.narrow(1, 0, self.cfg.n_c);
+        let base = own.apply(head);
+        let Some(w) = &self.point_weights else {
+            return Some(base);
+        };
+        let b = c.size()[0];
+        let alpha = own.apply(w).reshape([b, 2, SCENE_POINTS]);
+        let points = c
+            .narrow(1, self.cfg.n_c, 2 * SCENE_POINTS)
+            .reshape([b, SCENE_POINTS, 2]);
+        // B × 2 (hands) × 2 (x, y), then z = 0 and the same shift for the hand's three points.
+        let shift = alpha.matmul(&points);
+        let shift = Tensor::cat(
+            &[shift, Tensor::zeros([b, 2, 1], (c.kind(), c.device()))],
+            2,
+        );
+        let shift = shift
+            .unsqueeze(2)
+            .expand([b, 2, 3, 3], false)
+            .reshape([b, self.cfg.n_phi]);
+        Some(base + shift)
     }
 
     /// f(φ, c): the MLP itself.

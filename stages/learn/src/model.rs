@@ -205,6 +205,22 @@ impl Model {
             Some(a) if x.n_traj > 0 => a.forward(&c_hat, &x.p, &x.traj_lengths),
             _ => c_hat,
         };
+        let c = match &om.points {
+            Some(points) => {
+                let device = c.device();
+                let example_of: Vec<i64> = x
+                    .lengths
+                    .iter()
+                    .enumerate()
+                    .flat_map(|(e, &k)| std::iter::repeat_n(e as i64, k as usize))
+                    .collect();
+                let example = Tensor::from_slice(&example_of)
+                    .to_device(device)
+                    .index_select(0, &x.c_index);
+                with_points(&c, &points.index_select(0, &example), &x.p)
+            }
+            None => c,
+        };
         (om, c)
     }
 
@@ -282,14 +298,20 @@ impl Model {
     }
 
     /// c_k of one execution from Ω's ĉ_{1:k} (k × n_c) and the switches' p_{1:k} = φ(q)
-    /// (k × n_φ): the adaptation network's last output, or ĉ_k without adaptation.
-    pub fn adapt(&self, c_hat: &Tensor, p: &Tensor) -> Tensor {
+    /// (k × n_φ): the adaptation network's last output, or ĉ_k without adaptation; with the
+    /// skeleton's scene `points` (8, Ω's [`crate::reason::Reasoned::points`]) it ends in ψ's
+    /// scene points ([`with_points`]).
+    pub fn adapt(&self, c_hat: &Tensor, p: &Tensor, points: Option<&Tensor>) -> Tensor {
         let k = c_hat.size()[0];
         let c = match &self.adapt {
             Some(a) => a.forward(c_hat, p, &[k]),
             None => c_hat.shallow_clone(),
         };
-        c.get(k - 1)
+        let c = c.narrow(0, k - 1, 1);
+        match points {
+            Some(pts) => with_points(&c, &pts.unsqueeze(0), &p.narrow(0, k - 1, 1)).get(0),
+            None => c.get(0),
+        }
     }
 
     /// Writes every parameter as safetensors, under its PyTorch-style name; `path` must end
@@ -310,6 +332,14 @@ impl Model {
     pub fn load(&mut self, path: &std::path::Path) -> Result<(), tch::TchError> {
         self.vs.load(path)
     }
+}
+
+/// c (rows × n_c) with ψ's scene points after it (`crate::energy::EnergyConfig::points`):
+/// the skeleton's goal, stick centre, end 1 and end 2 (`points`, rows × 8) and both TCPs'
+/// (x, y) in the row's p_k = φ(q) at the switch into its phase (`p`, rows × n_φ).
+pub(crate) fn with_points(c: &Tensor, points: &Tensor, p: &Tensor) -> Tensor {
+    let tcps = Tensor::cat(&[p.narrow(1, 0, 2), p.narrow(1, 9, 2)], 1);
+    Tensor::cat(&[c, points, &tcps], 1)
 }
 
 /// h(r) = r² for |r| ≤ δ, δ(2|r| − δ) beyond (see [`LossConfig::v_delta`]), elementwise:

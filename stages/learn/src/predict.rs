@@ -15,6 +15,8 @@ pub struct SkeletonPlan {
     pub c_hat: Tensor,
     pub z: f64,
     pub v_bar: Vec<f64>,
+    /// The skeleton's scene points (8) for ψ's target, with `EnergyConfig::points`.
+    pub points: Option<Tensor>,
 }
 
 /// A trained model ready for inference.
@@ -56,11 +58,13 @@ impl Predictor {
         lengths
             .iter()
             .zip(z)
-            .map(|(&k, z)| {
+            .enumerate()
+            .map(|(s, (&k, z))| {
                 let plan = SkeletonPlan {
                     c_hat: om.c_hat.narrow(0, at, k),
                     z,
                     v_bar: v_bar[at as usize..(at + k) as usize].to_vec(),
+                    points: om.points.as_ref().map(|p| p.get(s as i64)),
                 };
                 at += k;
                 plan
@@ -78,6 +82,7 @@ impl Predictor {
             self.model.adapt(
                 &plan.c_hat.narrow(0, 0, k),
                 &p.to_device(plan.c_hat.device()),
+                plan.points.as_ref(),
             )
         })
     }
@@ -92,7 +97,7 @@ impl Predictor {
     }
 
     /// Δq = π(q_i, c_i) and E_{c_i}(q_i) for a batch of episodes: `qs[i]` with parameters row
-    /// i of `c` (B × n_c).
+    /// i of `c` (B × `EnergyConfig::c_width`, rows of [`Predictor::adapt`]).
     pub fn step(&self, qs: &[[f64; world::DOF]], c: &Tensor) -> (Vec<[f64; world::DOF]>, Vec<f64>) {
         let (phi, dphi) = features(qs, c.kind());
         let (phi, dphi) = (phi.to_device(c.device()), dphi.to_device(c.device()));

@@ -55,6 +55,14 @@ pub struct ReasonConfig {
     /// ([`crate::model::LossConfig::w_scene`]): a label for what the CNN must see, beside
     /// the targets φ* that only a few rest rows per trajectory supervise.
     pub geometry: bool,
+    /// Each skeleton's scene points for an anchored ψ's target (`crate::energy::EnergyConfig::points`):
+    /// per geometry entry the mean of the geometry head's readings over the skeleton's images
+    /// whose masks show it (`dataset::geometry_mask`), detached, so that only the scene loss
+    /// trains the head. Needs `geometry`.
+    pub points: bool,
+    /// Whether a grasp's image shows end 1 (`dataset::image_objects`), for which entries of
+    /// the geometry an image shows.
+    pub grasp_end1: bool,
 }
 
 impl Default for ReasonConfig {
@@ -71,9 +79,15 @@ impl Default for ReasonConfig {
             moments: false,
             skip: false,
             geometry: false,
+            points: false,
+            grasp_end1: true,
         }
     }
 }
+
+/// The entries of `dataset::SCENE_GEOMETRY` that are the scene's points, as (x, y) pairs in
+/// `crate::energy::SCENE_POINTS`' order: the goal, the stick's centre, end 1, end 2.
+const POINT_ENTRIES: [i64; 8] = [0, 1, 2, 3, 6, 7, 8, 9];
 
 /// Ω's outputs for a batch of B skeletons with ΣK actions.
 #[derive(Debug)]
@@ -87,6 +101,9 @@ pub struct Reasoned {
     /// ΣK × `dataset::SCENE_GEOMETRY`: the scene's geometry read off each image
     /// ([`ReasonConfig::geometry`]).
     pub geometry: Option<Tensor>,
+    /// B × 8: each skeleton's goal, stick centre, end 1 and end 2 (x, y) from the geometry
+    /// head ([`ReasonConfig::points`]); 0 where none of its images shows the object.
+    pub points: Option<Tensor>,
 }
 
 #[derive(Debug)]
@@ -248,6 +265,19 @@ impl Reason {
             .to_kind(states.kind())
             .unsqueeze(1);
         let z = (sums / k).apply(&self.z_head).sigmoid().squeeze_dim(1);
+        let geometry = self.geometry_head.as_ref().map(|l| x.apply(l));
+        let points = match (&geometry, self.cfg.points) {
+            (Some(g), true) => {
+                let shown = self.shown(action_ids, g.kind());
+                let sum = |v: &Tensor| {
+                    Tensor::zeros([b, v.size()[1]], (v.kind(), device)).index_add(0, &index, v)
+                };
+                let mean = sum(&(g.detach() * &shown)) / sum(&shown).clamp_min(1.0);
+                let at = Tensor::from_slice(&POINT_ENTRIES).to_device(device);
+                Some(mean.index_select(1, &at))
+            }
+            _ => None,
+        };
         let c_hat = match &self.skip_head {
             Some(l) => states.apply(&self.c_head) + x.apply(l),
             None => states.apply(&self.c_head),
@@ -256,8 +286,24 @@ impl Reason {
             c_hat,
             v_bar: states.apply(&self.v_head).squeeze_dim(1),
             z,
-            geometry: self.geometry_head.as_ref().map(|l| x.apply(l)),
+            geometry,
+            points,
         }
+    }
+
+    /// Per image (ΣK × `dataset::SCENE_GEOMETRY`, 0/1): which geometry entries its masks show.
+    fn shown(&self, action_ids: &Tensor, kind: tch::Kind) -> Tensor {
+        use schemas::skeletons::ActionId;
+        let table: Vec<f32> = ActionId::ALL
+            .iter()
+            .flat_map(|&a| dataset::geometry_mask(a, self.cfg.grasp_end1))
+            .map(|m| if m { 1.0 } else { 0.0 })
+            .collect();
+        Tensor::from_slice(&table)
+            .reshape([ActionId::COUNT as i64, dataset::SCENE_GEOMETRY as i64])
+            .to_device(action_ids.device())
+            .to_kind(kind)
+            .index_select(0, action_ids)
     }
 }
 

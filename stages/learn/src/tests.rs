@@ -830,3 +830,172 @@ fn an_idle_arm_is_targeted_where_the_phase_found_it() {
         );
     }
 }
+
+/// Claimed: with `EnergyConfig::points` each hand of φ*(c) is the linear head's plus a shift
+/// in the table plane, Σ_j α_j(c)·P_j over the points c ends in, the same for the hand's three
+/// points: with α set to t·end 1 + (1 − t)·end 2 for the left hand and the right TCP at the
+/// switch for the right one, φ* is exactly that, and moving every point moves both hands by
+/// as much. The points' weights start at zero (φ* is the plain head's), and J is still that
+/// of ψ∘φ with the wider c.
+#[test]
+fn a_targets_hands_follow_the_scenes_points() {
+    use crate::energy::SCENE_POINTS;
+    let cfg = EnergyConfig {
+        anchored: true,
+        target_gain: 1.0,
+        points: true,
+        ..EnergyConfig::default()
+    };
+    let (vs, e) = network_with(6, cfg);
+    assert_eq!(cfg.c_width(), cfg.n_c + 2 * SCENE_POINTS);
+    let n_c = cfg.n_c;
+    // goal, centre, end 1, end 2, left TCP, right TCP (x, y).
+    let points = [
+        0.6, -0.2, 0.45, 0.1, 0.62, 0.25, 0.28, -0.05, 0.3, 0.2, 0.31, -0.22,
+    ];
+    let with = |pts: &[f64]| {
+        Tensor::cat(
+            &[params(1, n_c), Tensor::from_slice(pts).reshape([1, 12])],
+            1,
+        )
+    };
+    let c = with(&points);
+    let plain = Tensor::cat(
+        &[
+            params(1, n_c),
+            Tensor::zeros([1, 12], (Kind::Double, Device::Cpu)),
+        ],
+        1,
+    );
+    let fresh = e.target(&c).unwrap();
+    let d = (&fresh - e.target(&plain).unwrap())
+        .abs()
+        .max()
+        .double_value(&[]);
+    assert_eq!(d, 0.0, "fresh point weights moved φ* by {d:e}");
+    let t = 0.3;
+    let mut alpha = [0.0f64; 12];
+    alpha[2] = t; // left hand: end 1
+    alpha[3] = 1.0 - t; // end 2
+    alpha[SCENE_POINTS as usize + 5] = 1.0; // right hand: its TCP at the switch
+    tch::no_grad(|| {
+        let vars = vs.variables();
+        let _ = vars["psi.points.weight"].shallow_clone().zero_();
+        vars["psi.points.bias"]
+            .shallow_clone()
+            .copy_(&Tensor::from_slice(&alpha));
+    });
+    let shifted = |pts: &[f64]| {
+        Vec::<f64>::try_from((e.target(&with(pts)).unwrap() - &fresh).flatten(0, -1)).unwrap()
+    };
+    let got = shifted(&points);
+    let left = [
+        t * points[4] + (1.0 - t) * points[6],
+        t * points[5] + (1.0 - t) * points[7],
+    ];
+    let right = [points[10], points[11]];
+    for (i, g) in got.iter().enumerate() {
+        let (hand, coord) = (i / 9, i % 3);
+        let want = match coord {
+            2 => 0.0,
+            _ if hand == 0 => left[coord],
+            _ => right[coord],
+        };
+        assert!(
+            (g - want).abs() < 1e-12,
+            "φ*[{i}] shifted by {g}, not {want}"
+        );
+    }
+    let moved: Vec<f64> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| p + if i % 2 == 0 { 0.07 } else { -0.04 })
+        .collect();
+    for (i, (a, b)) in shifted(&moved).iter().zip(&got).enumerate() {
+        let want = [0.07, -0.04, 0.0][i % 3];
+        assert!(
+            (a - b - want).abs() < 1e-12,
+            "φ*[{i}] moved by {} with the scene, not {want}",
+            a - b
+        );
+    }
+    for k in 0..2 {
+        assert_jacobian_is_central_differences(
+            &e,
+            &config(k),
+            &c,
+            &format!("points, configuration {k}"),
+        );
+    }
+}
+
+/// Claimed: a skeleton's scene points are, per entry, the mean of the geometry head's readings
+/// over its images whose masks show that entry (`dataset::geometry_mask`), 0 where none does;
+/// and the c that training computes for a trajectory's phase (`Model::parameters`, from the
+/// batch's switches) is the c that inference computes from the same images and the switch
+/// configurations (`Predictor::plan` and `adapt`), points included (f64, to 1e-6: the batch
+/// holds p_k = φ(q) in f32).
+#[test]
+fn the_scene_points_are_the_images_readings_and_reach_c_alike_in_training_and_inference() {
+    use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
+    use crate::predict::Predictor;
+    use schemas::skeletons::ActionId;
+    let batch = synthetic_batch();
+    let mut mc = ModelConfig::new(Variant::Full);
+    mc.reason.geometry = true;
+    mc.reason.points = true;
+    mc.energy.anchored = true;
+    mc.energy.points = true;
+    tch::manual_seed(8);
+    let mut model = Model::new(mc, Device::Cpu);
+    model.vs.double();
+    let lc = LossConfig::default();
+    let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Double);
+    let (om, c) = tch::no_grad(|| model.parameters(&x));
+    let g = dataset::SCENE_GEOMETRY;
+    let geometry = Vec::<f64>::try_from(om.geometry.as_ref().unwrap().flatten(0, -1)).unwrap();
+    let points = Vec::<f64>::try_from(om.points.as_ref().unwrap().flatten(0, -1)).unwrap();
+    let entries = [0usize, 1, 2, 3, 6, 7, 8, 9];
+    let mut image = 0usize;
+    for (ex, &k) in batch.lengths.iter().enumerate() {
+        for (slot, &entry) in entries.iter().enumerate() {
+            let (mut sum, mut n) = (0.0, 0.0);
+            for i in image..image + k as usize {
+                let a = ActionId::from_id(batch.action_ids[i] as u32).unwrap();
+                if dataset::geometry_mask(a, true)[entry] {
+                    sum += geometry[i * g + entry];
+                    n += 1.0;
+                }
+            }
+            let want = if n > 0.0 { sum / n } else { 0.0 };
+            let got = points[ex * 8 + slot];
+            assert!(
+                (got - want).abs() < 1e-12,
+                "example {ex}, entry {entry}: {got} against {want}"
+            );
+        }
+        image += k as usize;
+    }
+    // Example 0 (grasp(R), touchStick(end 1)): end 1 is read by both images, so its points
+    // average two readings that differ.
+    assert!((geometry[6] - geometry[g + 6]).abs() > 1e-6);
+    assert_eq!(c.size()[1], mc.energy.c_width());
+    let p = Predictor { model, r: R };
+    let plans = p.plan(&x.images.narrow(0, 0, 2), &[vec![3, 4]]);
+    // Trajectory 0 switches into phase 1 after its step 2 (the batch's phases 0, 0, 0, 1, 1).
+    let q = |t: usize| -> [f64; world::DOF] {
+        std::array::from_fn(|j| {
+            f64::from(batch.q_prev[t * world::DOF + j]) + f64::from(batch.dq[t * world::DOF + j])
+        })
+    };
+    let switches = [world::q_home(), q(2)];
+    for phase in 0..2 {
+        let want = c.get(phase as i64);
+        let got = p.adapt(&plans[0], &switches[..=phase]);
+        let d = (&got - &want).abs().max().double_value(&[]);
+        assert!(
+            d < 1e-6,
+            "phase {phase}: inference's c differs from training's by {d:e}"
+        );
+    }
+}

@@ -91,6 +91,8 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         moments: c.moments,
         skip: c.skip,
         geometry: c.w_scene > 0.0,
+        points: c.target_points,
+        grasp_end1: c.grasp_end1,
         ..m.reason
     };
     m.adapt = AdaptConfig {
@@ -105,6 +107,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         anchored: c.anchored,
         detach_target: c.target_fit == "end",
         rigid_anchor: c.rigid_anchor,
+        points: c.target_points,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,

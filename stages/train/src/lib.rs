@@ -64,6 +64,7 @@ pub struct TrainConfig {
     pub target_rows: String,
     pub turn_lever: f64,
     pub rigid_anchor: bool,
+    pub target_points: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -104,6 +105,7 @@ impl TrainConfig {
             target_rows: c.str("target_rows")?.to_string(),
             turn_lever: c.float("turn_lever")?,
             rigid_anchor: c.bool("rigid_anchor")?,
+            target_points: c.bool("target_points")?,
             w_scene: c.float("w_scene")?,
             grasp_end1: c.bool("grasp_end1")?,
             coords: c.bool("coords")?,
@@ -125,6 +127,15 @@ impl TrainConfig {
                 format!(
                     "train.target_gain = {} pulls towards an anchored ψ's target, but train.anchored = false: set anchored = true or target_gain = 0",
                     cfg.target_gain
+                ),
+            ));
+        }
+        if cfg.target_points && (!cfg.anchored || cfg.w_scene == 0.0) {
+            return Err(StageError::failed(
+                NAME,
+                format!(
+                    "train.target_points = true moves an anchored ψ's target with the scene's points that Ω's geometry head reads, but train.anchored = {} and train.w_scene = {}: it needs anchored = true and w_scene > 0",
+                    cfg.anchored, cfg.w_scene
                 ),
             ));
         }
@@ -298,6 +309,15 @@ pub fn params() -> Vec<ParamSpec> {
             false,
             "an anchored ψ's anchor is φ* made a rigid hand's (learn::energy::rigid_hands: the TCP, the approach axis, the finger axis orthogonalised against it), for f's offset and the target gain's rows, so that E's zero is a pose the hands can take",
         ),
+        // The learnt grasps' targets missed the stick's axis by a median 4–5 cm (reach 3 cm)
+        // while the scene head read the stick far better: a free linear head on c must
+        // regress where the scene is, and the point on the axis along with it (issue 15's
+        // notes).
+        ParamSpec::boolean(
+            "target_points",
+            false,
+            "an anchored ψ's target φ*(c) moves with the scene's points: each hand is translated in the table plane by a learnt combination (weights linear in c) of the goal, the stick's centre and ends as Ω's geometry head reads them, and both TCPs at the switch (learn::energy::EnergyConfig::points); needs w_scene > 0",
+        ),
         // The target φ* reads the image through Ω; only the few rest rows of each trajectory
         // supervise it, and the CNN fits the training scenes' targets without learning where
         // the stick lies (issue 15's notes). The scene's geometry is a label of every image;
@@ -460,5 +480,40 @@ mod tests {
         );
         let ok = TrainConfig::from_config(&config(&[("target_gain", Float(1.0))])).unwrap();
         assert_eq!((ok.target_gain, ok.anchored), (1.0, true));
+    }
+
+    /// Claimed: a target that follows the scene's points is refused without the geometry
+    /// head that reads them (w_scene = 0) or without an anchored ψ, naming the settings; the
+    /// defaults with it on are accepted.
+    #[test]
+    fn target_points_need_the_geometry_head_and_an_anchored_psi() {
+        use pipeline::Value::{Bool, Float};
+        let points = ("target_points", Bool(true));
+        for (sets, named) in [
+            (
+                vec![points.clone(), ("w_scene", Float(0.0))],
+                "train.w_scene = 0",
+            ),
+            (
+                vec![
+                    points.clone(),
+                    ("anchored", Bool(false)),
+                    ("target_gain", Float(0.0)),
+                ],
+                "train.anchored = false",
+            ),
+        ] {
+            let err = TrainConfig::from_config(&config(&sets)).expect_err(named);
+            let text = err.to_string();
+            assert!(
+                text.contains("train.target_points") && text.contains(named),
+                "{text}"
+            );
+        }
+        assert!(
+            TrainConfig::from_config(&config(&[points]))
+                .unwrap()
+                .target_points
+        );
     }
 }
