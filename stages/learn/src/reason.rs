@@ -60,6 +60,11 @@ pub struct ReasonConfig {
     /// whose masks show it (`dataset::geometry_mask`), detached, so that only the scene loss
     /// trains the head. Needs `geometry`.
     pub points: bool,
+    /// The geometry head reads the masks' moments alone, with their pairwise products
+    /// ([`quadratic`]), one linear head per action symbol, rather than the step's input: a quadratic in the moments, fitted
+    /// by least squares, places the stick and its ends to a fraction of a pixel, while the
+    /// CNN's features let the head fit the training scenes. Needs `moments` and `geometry`.
+    pub scene_moments: bool,
     /// Whether a grasp's image shows end 1 (`dataset::image_objects`), for which entries of
     /// the geometry an image shows.
     pub grasp_end1: bool,
@@ -80,6 +85,7 @@ impl Default for ReasonConfig {
             skip: false,
             geometry: false,
             points: false,
+            scene_moments: false,
             grasp_end1: true,
         }
     }
@@ -208,10 +214,17 @@ impl Reason {
                 .skip
                 .then(|| nn::linear(p / "skip_head", input, cfg.n_c, init::linear(input))),
             geometry_head: cfg.geometry.then(|| {
+                // From the moments, one head per action symbol: what a mask channel holds
+                // depends on the action (the stick for a grasp, end 1 for touchStick(end 1)).
+                let (input, heads) = if cfg.scene_moments {
+                    (n_moments + n_moments * (n_moments + 1) / 2, cfg.symbols)
+                } else {
+                    (input, 1)
+                };
                 nn::linear(
                     p / "geometry_head",
                     input,
-                    dataset::SCENE_GEOMETRY as i64,
+                    heads * dataset::SCENE_GEOMETRY as i64,
                     init::linear(input),
                 )
             }),
@@ -235,11 +248,14 @@ impl Reason {
         } else {
             feats
         };
+        let mut moments = None;
         let feats = match &self.moments {
             Some(l) => {
                 let m = mask_moments(&images.narrow(1, 1, self.cfg.channels - 1));
                 let hidden = m.apply(l).tanh();
-                Tensor::cat(&[feats, m, hidden], 1)
+                let feats = Tensor::cat(&[feats, m.shallow_clone(), hidden], 1);
+                moments = Some(m);
+                feats
             }
             None => feats,
         };
@@ -265,7 +281,17 @@ impl Reason {
             .to_kind(states.kind())
             .unsqueeze(1);
         let z = (sums / k).apply(&self.z_head).sigmoid().squeeze_dim(1);
-        let geometry = self.geometry_head.as_ref().map(|l| x.apply(l));
+        let geometry = self.geometry_head.as_ref().map(|l| match &moments {
+            Some(m) if self.cfg.scene_moments => {
+                let g = dataset::SCENE_GEOMETRY as i64;
+                let all = Tensor::cat(&[m.shallow_clone(), quadratic(m)], 1)
+                    .apply(l)
+                    .reshape([-1, self.cfg.symbols, g]);
+                let at = action_ids.reshape([-1, 1, 1]).expand([-1, 1, g], false);
+                all.gather(1, &at, false).squeeze_dim(1)
+            }
+            _ => x.apply(l),
+        });
         let points = match (&geometry, self.cfg.points) {
             (Some(g), true) => {
                 let shown = self.shown(action_ids, g.kind());
@@ -373,6 +399,15 @@ fn flat_grid(h: i64, w: i64, opts: (tch::Kind, tch::Device)) -> (Tensor, Tensor)
     )
 }
 
+/// The products x_i·x_j, i ≤ j, of each row of `x` (N × d → N × d(d + 1)/2), row-major
+/// over the upper triangle.
+fn quadratic(x: &Tensor) -> Tensor {
+    let d = x.size()[1];
+    let (i, j): (Vec<i64>, Vec<i64>) = (0..d).flat_map(|i| (i..d).map(move |j| (i, j))).unzip();
+    let at = |v: Vec<i64>| x.index_select(1, &Tensor::from_slice(&v).to_device(x.device()));
+    at(i) * at(j)
+}
+
 /// Numbers per mask channel in [`mask_moments`].
 pub const MOMENTS_PER_MASK: i64 = 6;
 /// Width of the learnt layer on the masks' moments ([`ReasonConfig::moments`]).
@@ -449,6 +484,56 @@ mod tests {
         let out = omega.forward(&images, &Tensor::from_slice(&[0i64, 1, 2]), &[1, 2]);
         assert_eq!(out.c_hat.size(), [3, cfg.n_c]);
         assert!(vs.variables().contains_key("moments.weight"));
+    }
+
+    /// Claimed: with `scene_moments` the geometry head is a linear map of the masks' moments
+    /// and their pairwise products ([`quadratic`]: x_i·x_j for i ≤ j, in that order), one map
+    /// per action symbol: with each symbol's block of weights zero and its bias the symbol's
+    /// number, every image reads its own action's number; with one weight on a product the
+    /// reading moves by that product alone, whatever the CNN's features are.
+    #[test]
+    fn a_scene_head_on_the_moments_reads_its_actions_quadratic() {
+        let x = Tensor::from_slice(&[2.0f64, 3.0, 5.0]).reshape([1, 3]);
+        let q: Vec<f64> = Vec::try_from(quadratic(&x).flatten(0, -1)).unwrap();
+        assert_eq!(q, [4.0, 6.0, 10.0, 9.0, 15.0, 25.0]);
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let cfg = ReasonConfig {
+            moments: true,
+            geometry: true,
+            scene_moments: true,
+            ..ReasonConfig::default()
+        };
+        let omega = Reason::new(&vs.root(), cfg, 64);
+        let g = dataset::SCENE_GEOMETRY as i64;
+        let n_m = MOMENTS_PER_MASK * (cfg.channels - 1);
+        let vars = vs.variables();
+        let (weight, bias) = (&vars["geometry_head.weight"], &vars["geometry_head.bias"]);
+        assert_eq!(weight.size(), [cfg.symbols * g, n_m + n_m * (n_m + 1) / 2]);
+        tch::no_grad(|| {
+            let _ = weight.shallow_clone().zero_();
+            let per_symbol: Vec<f32> = (0..cfg.symbols * g).map(|i| (i / g) as f32).collect();
+            let _ = bias.shallow_clone().copy_(&Tensor::from_slice(&per_symbol));
+            // Symbol 5's entry 3 reads the product of mask 0's centroid x (moment 1) with
+            // itself: the quadratic's entry for (1, 1) comes after row 0's n_m products.
+            let _ = weight.get(5 * g + 3).get(n_m + n_m).fill_(1.0);
+        });
+        let images = Tensor::zeros([3, 3, 64, 64], (tch::Kind::Float, tch::Device::Cpu));
+        // Image 2's first mask is one pixel at column 48: centroid x = −1 + 2·48/63.
+        let _ = images.get(2).get(1).get(10).get(48).fill_(1.0);
+        let _ = images.get(0).get(0).fill_(0.7);
+        let out = omega.forward(&images, &Tensor::from_slice(&[2i64, 0, 5]), &[1, 2]);
+        let geo = out.geometry.expect("the head is on");
+        let mx = -1.0 + 2.0 * 48.0 / 63.0;
+        for (i, symbol) in [(0, 2.0), (1, 0.0), (2, 5.0)] {
+            for e in 0..g {
+                let want = symbol + if i == 2 && e == 3 { mx * mx } else { 0.0 };
+                let got = geo.double_value(&[i, e]);
+                assert!(
+                    (got - want).abs() < 1e-5,
+                    "image {i}, entry {e}: {got} against {want}"
+                );
+            }
+        }
     }
 
     /// Claimed: each channel's keypoint is the position of its peak (x along a row, y down a

@@ -92,6 +92,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         skip: c.skip,
         geometry: c.w_scene > 0.0,
         points: c.target_points,
+        scene_moments: c.scene_input == "moments",
         grasp_end1: c.grasp_end1,
         ..m.reason
     };

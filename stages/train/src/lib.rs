@@ -32,6 +32,7 @@ pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
 pub const TARGET_FITS: [&str; 2] = ["end", "joint"];
 pub const IDLE_TARGETS: [&str; 2] = ["end", "start"];
 pub const TARGET_ROWS: [&str; 3] = ["tcp", "hand", "pose"];
+pub const SCENE_INPUTS: [&str; 2] = ["step", "moments"];
 
 /// The files of a train artifact besides its tables: the kept (best-validation) epoch's
 /// parameters, and the last epoch's.
@@ -65,6 +66,7 @@ pub struct TrainConfig {
     pub turn_lever: f64,
     pub rigid_anchor: bool,
     pub target_points: bool,
+    pub scene_input: String,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -106,6 +108,7 @@ impl TrainConfig {
             turn_lever: c.float("turn_lever")?,
             rigid_anchor: c.bool("rigid_anchor")?,
             target_points: c.bool("target_points")?,
+            scene_input: c.str("scene_input")?.to_string(),
             w_scene: c.float("w_scene")?,
             grasp_end1: c.bool("grasp_end1")?,
             coords: c.bool("coords")?,
@@ -137,6 +140,12 @@ impl TrainConfig {
                     "train.target_points = true moves an anchored ψ's target with the scene's points that Ω's geometry head reads, but train.anchored = {} and train.w_scene = {}: it needs anchored = true and w_scene > 0",
                     cfg.anchored, cfg.w_scene
                 ),
+            ));
+        }
+        if cfg.scene_input == "moments" && !cfg.moments {
+            return Err(StageError::failed(
+                NAME,
+                "train.scene_input = \"moments\" reads the masks' moments, but train.moments = false: set moments = true or scene_input = \"step\"",
             ));
         }
         Ok(cfg)
@@ -318,6 +327,15 @@ pub fn params() -> Vec<ParamSpec> {
             false,
             "an anchored ψ's target φ*(c) moves with the scene's points: each hand is translated in the table plane by a learnt combination (weights linear in c) of the goal, the stick's centre and ends as Ω's geometry head reads them, and both TCPs at the switch (learn::energy::EnergyConfig::points); needs w_scene > 0",
         ),
+        // The scene head on the step's input fitted the training scenes three times closer
+        // than the validation scenes, while a least-squares quadratic in the masks' moments
+        // places the stick's centre and ends to a fraction of a pixel (issue 15's notes).
+        ParamSpec::choice(
+            "scene_input",
+            &SCENE_INPUTS,
+            "step",
+            "what Ω's scene head reads: `step`, the GRU's input (the CNN's features, the moments when on, the one-hot); `moments`, the masks' moments and their pairwise products alone (needs moments = true)",
+        ),
         // The target φ* reads the image through Ω; only the few rest rows of each trajectory
         // supervise it, and the CNN fits the training scenes' targets without learning where
         // the stick lies (issue 15's notes). The scene's geometry is a label of every image;
@@ -483,8 +501,8 @@ mod tests {
     }
 
     /// Claimed: a target that follows the scene's points is refused without the geometry
-    /// head that reads them (w_scene = 0) or without an anchored ψ, naming the settings; the
-    /// defaults with it on are accepted.
+    /// head that reads them (w_scene = 0) or without an anchored ψ, and a scene head on the
+    /// moments without them, each naming the settings; with what they need they are accepted.
     #[test]
     fn target_points_need_the_geometry_head_and_an_anchored_psi() {
         use pipeline::Value::{Bool, Float};
@@ -515,5 +533,11 @@ mod tests {
                 .unwrap()
                 .target_points
         );
+        // A scene head on the moments needs the moments.
+        let on = ("scene_input", pipeline::Value::Str("moments".into()));
+        let err = TrainConfig::from_config(&config(&[on.clone()])).expect_err("no moments");
+        assert!(err.to_string().contains("train.moments = false"), "{err}");
+        let ok = TrainConfig::from_config(&config(&[on, ("moments", Bool(true))])).unwrap();
+        assert_eq!(ok.scene_input, "moments");
     }
 }
