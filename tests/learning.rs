@@ -1128,7 +1128,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             tch::no_grad(|| {
                 for (name, t) in m.vs.variables() {
                     if name.starts_with("psi.points") {
-                        let _ = t.shallow_clone().copy_(&(t.randn_like() * 0.5));
+                        t.shallow_clone().copy_(&(t.randn_like() * 0.5));
                     }
                 }
             });

@@ -512,7 +512,7 @@ mod tests {
         tch::no_grad(|| {
             let _ = weight.shallow_clone().zero_();
             let per_symbol: Vec<f32> = (0..cfg.symbols * g).map(|i| (i / g) as f32).collect();
-            let _ = bias.shallow_clone().copy_(&Tensor::from_slice(&per_symbol));
+            bias.shallow_clone().copy_(&Tensor::from_slice(&per_symbol));
             // Symbol 5's entry 3 reads the product of mask 0's centroid x (moment 1) with
             // itself: the quadratic's entry for (1, 1) comes after row 0's n_m products.
             let _ = weight.get(5 * g + 3).get(n_m + n_m).fill_(1.0);

@@ -535,7 +535,8 @@ mod tests {
         );
         // A scene head on the moments needs the moments.
         let on = ("scene_input", pipeline::Value::Str("moments".into()));
-        let err = TrainConfig::from_config(&config(&[on.clone()])).expect_err("no moments");
+        let err =
+            TrainConfig::from_config(&config(std::slice::from_ref(&on))).expect_err("no moments");
         assert!(err.to_string().contains("train.moments = false"), "{err}");
         let ok = TrainConfig::from_config(&config(&[on, ("moments", Bool(true))])).unwrap();
         assert_eq!(ok.scene_input, "moments");
