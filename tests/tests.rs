@@ -1669,9 +1669,11 @@ fn slurm_runs_give_the_local_bytes_and_resume_after_a_cancelled_job() {
         assert!(s.shards_run > 0, "{}", s.stage);
     }
 
-    // Again in a fresh store, every shard slow; one running scenes job cancelled.
+    // Again in a fresh store, every shard slow; one running scenes job cancelled. The delay
+    // leaves the cancel seconds to land: `squeue` and `scancel` each take up to a second or
+    // so on a loaded two-core machine, and at 1.5 s the job sometimes finished first.
     let store = sb.path("again");
-    let child = run_slurm(&store, "1500");
+    let child = run_slurm(&store, "6000");
     let scenes_key = artifact_dirs(&local, "scenes")[0]
         .file_name()
         .unwrap()
