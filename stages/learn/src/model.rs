@@ -206,19 +206,7 @@ impl Model {
             _ => c_hat,
         };
         let c = match &om.points {
-            Some(points) => {
-                let device = c.device();
-                let example_of: Vec<i64> = x
-                    .lengths
-                    .iter()
-                    .enumerate()
-                    .flat_map(|(e, &k)| std::iter::repeat_n(e as i64, k as usize))
-                    .collect();
-                let example = Tensor::from_slice(&example_of)
-                    .to_device(device)
-                    .index_select(0, &x.c_index);
-                with_points(&c, &points.index_select(0, &example), &x.p)
-            }
+            Some(points) => with_points(&c, &points.index_select(0, &x.c_index), &x.p),
             None => c,
         };
         (om, c)

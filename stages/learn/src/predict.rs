@@ -58,13 +58,12 @@ impl Predictor {
         lengths
             .iter()
             .zip(z)
-            .enumerate()
-            .map(|(s, (&k, z))| {
+            .map(|(&k, z)| {
                 let plan = SkeletonPlan {
                     c_hat: om.c_hat.narrow(0, at, k),
                     z,
                     v_bar: v_bar[at as usize..(at + k) as usize].to_vec(),
-                    points: om.points.as_ref().map(|p| p.get(s as i64)),
+                    points: om.points.as_ref().map(|p| p.get(at)),
                 };
                 at += k;
                 plan

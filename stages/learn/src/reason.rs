@@ -107,8 +107,9 @@ pub struct Reasoned {
     /// ΣK × `dataset::SCENE_GEOMETRY`: the scene's geometry read off each image
     /// ([`ReasonConfig::geometry`]).
     pub geometry: Option<Tensor>,
-    /// B × 8: each skeleton's goal, stick centre, end 1 and end 2 (x, y) from the geometry
-    /// head ([`ReasonConfig::points`]); 0 where none of its images shows the object.
+    /// ΣK × 8: per image its skeleton's goal, stick centre, end 1 and end 2 (x, y) from the
+    /// geometry head ([`ReasonConfig::points`]), the same for every image of a skeleton; 0
+    /// where none of its images shows the object.
     pub points: Option<Tensor>,
 }
 
@@ -300,7 +301,7 @@ impl Reason {
                 };
                 let mean = sum(&(g.detach() * &shown)) / sum(&shown).clamp_min(1.0);
                 let at = Tensor::from_slice(&POINT_ENTRIES).to_device(device);
-                Some(mean.index_select(1, &at))
+                Some(mean.index_select(1, &at).index_select(0, &index))
             }
             _ => None,
         };
@@ -473,17 +474,23 @@ mod tests {
         for (g, e) in got.iter().zip(want) {
             assert!((g - e).abs() < 1e-9, "{got:?} against {want:?}");
         }
-        let vs = nn::VarStore::new(tch::Device::Cpu);
-        let cfg = ReasonConfig {
+        let vs = runs_on_design_images(ReasonConfig {
             coords: true,
             moments: true,
             ..ReasonConfig::default()
-        };
+        });
+        assert!(vs.variables().contains_key("moments.weight"));
+    }
+
+    /// Asserts that an Ω of `cfg` runs on three random images of the design's size (two
+    /// skeletons, K = 1 and 2) and gives one ĉ of n_c per image; returns its parameters.
+    fn runs_on_design_images(cfg: ReasonConfig) -> nn::VarStore {
+        let vs = nn::VarStore::new(tch::Device::Cpu);
         let omega = Reason::new(&vs.root(), cfg, 64);
         let images = Tensor::rand([3, 3, 64, 64], (tch::Kind::Float, tch::Device::Cpu));
         let out = omega.forward(&images, &Tensor::from_slice(&[0i64, 1, 2]), &[1, 2]);
         assert_eq!(out.c_hat.size(), [3, cfg.n_c]);
-        assert!(vs.variables().contains_key("moments.weight"));
+        vs
     }
 
     /// Claimed: with `scene_moments` the geometry head is a linear map of the masks' moments
@@ -562,16 +569,11 @@ mod tests {
                 "a flat channel's keypoint is the centre: {k}"
             );
         }
-        let vs = nn::VarStore::new(tch::Device::Cpu);
-        let cfg = ReasonConfig {
+        runs_on_design_images(ReasonConfig {
             coords: true,
             keypoints: true,
             ..ReasonConfig::default()
-        };
-        let omega = Reason::new(&vs.root(), cfg, 64);
-        let images = Tensor::rand([3, 3, 64, 64], (tch::Kind::Float, tch::Device::Cpu));
-        let out = omega.forward(&images, &Tensor::from_slice(&[0i64, 1, 2]), &[1, 2]);
-        assert_eq!(out.c_hat.size(), [3, cfg.n_c]);
+        });
     }
 
     /// Claimed: the coordinate channels follow the images' channels, x running −1 → 1 along
@@ -593,15 +595,9 @@ mod tests {
             let want = -1.0 + 2.0 * row as f64 / 3.0;
             assert!((at(1, 4, row, 1) - want).abs() < 1e-6);
         }
-        let vs = nn::VarStore::new(tch::Device::Cpu);
-        let cfg = ReasonConfig {
+        runs_on_design_images(ReasonConfig {
             coords: true,
             ..ReasonConfig::default()
-        };
-        let omega = Reason::new(&vs.root(), cfg, 64);
-        let images = Tensor::zeros([3, 3, 64, 64], (tch::Kind::Float, tch::Device::Cpu));
-        let ids = Tensor::from_slice(&[0i64, 1, 2]);
-        let out = omega.forward(&images, &ids, &[1, 2]);
-        assert_eq!(out.c_hat.size(), [3, cfg.n_c]);
+        });
     }
 }

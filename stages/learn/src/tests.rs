@@ -22,6 +22,31 @@ fn network_with(seed: i64, cfg: EnergyConfig) -> (nn::VarStore, Energy) {
     (vs, e)
 }
 
+/// Redraws every parameter of `vs`, in name order, from SplitMix64 seeded with `seed`:
+/// uniform within ±1/√fan_in for weights (fan_in = the elements per output row), ±0.1 for
+/// biases. The values depend on `seed` alone, whatever other threads draw meanwhile.
+fn redraw(vs: &nn::VarStore, seed: u64) {
+    let mut rng = world::rng::SplitMix64::new(seed);
+    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    tch::no_grad(|| {
+        for (_, t) in vars {
+            let size = t.size();
+            let bound = match size.as_slice() {
+                [] | [_] => 0.1,
+                [rows, ..] => 1.0 / ((t.numel() as f64) / (*rows as f64)).sqrt(),
+            };
+            let values: Vec<f64> = (0..t.numel())
+                .map(|_| bound * (2.0 * rng.uniform() - 1.0))
+                .collect();
+            let drawn = Tensor::from_slice(&values)
+                .view(size.as_slice())
+                .to_kind(t.kind());
+            t.shallow_clone().copy_(&drawn);
+        }
+    });
+}
+
 /// Asserts that the closed-form J of `e` at (q, c) equals central differences of ψ∘φ.
 fn assert_jacobian_is_central_differences(
     e: &Energy,
@@ -439,18 +464,13 @@ fn every_loss_has_the_gradient_of_its_finite_differences() {
     for (mc, lc) in cases {
         let variant = mc.variant;
         let has_scene = mc.reason.geometry;
-        tch::manual_seed(7);
         let mut m = Model::new(mc, Device::Cpu);
         m.vs.double();
-        // The adaptation's output layer starts at zero; move it off so that C's GRU has a
-        // gradient to check.
-        tch::no_grad(|| {
-            for (name, t) in m.vs.variables() {
-                if name.starts_with("adapt.out") {
-                    let _ = t.shallow_clone().uniform_(-0.1, 0.1);
-                }
-            }
-        });
+        // Weights from this test's own generator, not libtorch's global one, which tests on
+        // other threads draw from: with them, a central difference may straddle a ReLU's kink
+        // on one run and not on the next. This also moves the adaptation's output layer off
+        // its zero start, so that C's GRU has a gradient to check.
+        redraw(&m.vs, 7);
         let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Double);
         // The rest rows of the first trajectory's two completed phases are in the loss too.
         assert_eq!((x.transitions, x.rows), (8, 10));
@@ -930,7 +950,8 @@ fn a_targets_hands_follow_the_scenes_points() {
 }
 
 /// Claimed: a skeleton's scene points are, per entry, the mean of the geometry head's readings
-/// over its images whose masks show that entry (`dataset::geometry_mask`), 0 where none does;
+/// over its images whose masks show that entry (`dataset::geometry_mask`), 0 where none does,
+/// on every one of its images' rows;
 /// and the c that training computes for a trajectory's phase (`Model::parameters`, from the
 /// batch's switches) is the c that inference computes from the same images and the switch
 /// configurations (`Predictor::plan` and `adapt`), points included (f64, to 1e-6: the batch
@@ -968,11 +989,13 @@ fn the_scene_points_are_the_images_readings_and_reach_c_alike_in_training_and_in
                 }
             }
             let want = if n > 0.0 { sum / n } else { 0.0 };
-            let got = points[ex * 8 + slot];
-            assert!(
-                (got - want).abs() < 1e-12,
-                "example {ex}, entry {entry}: {got} against {want}"
-            );
+            for i in image..image + k as usize {
+                let got = points[i * 8 + slot];
+                assert!(
+                    (got - want).abs() < 1e-12,
+                    "example {ex}, image {i}, entry {entry}: {got} against {want}"
+                );
+            }
         }
         image += k as usize;
     }
