@@ -56,21 +56,35 @@ def linear(state, name):
 def target_module(state):
     """phi*(c) of an anchored psi, or None. With `psi.points` (the train setting
     target_points), c ends in six table-plane points (x, y) and each hand of phi* is shifted
-    in the plane by a combination of them, its weights a Linear on c's first n_c entries."""
+    in the plane by a combination of them, its weights a Linear on c's first n_c entries;
+    with `psi.affine` (affine_points) instead, each hand's TCP is put at an affine
+    combination of them."""
     if "psi.target.weight" not in state:
         return None
     head = linear(state, "psi.target")
     n_c = head.in_features
-    if "psi.points.weight" not in state:
+    affine = "psi.affine.weight" in state
+    if not affine and "psi.points.weight" not in state:
         return head
-    weights = linear(state, "psi.points")
+    weights = linear(state, "psi.affine" if affine else "psi.points")
 
     def target(c):
         own, b = c[:, :n_c], c.shape[0]
         alpha = weights(own).reshape(b, 2, 6)
-        shift = alpha @ c[:, n_c:n_c + 12].reshape(b, 6, 2)
+        points = c[:, n_c:n_c + 12].reshape(b, 6, 2)
+        base = head(own)
+        if affine:
+            # Each hand's TCP at its own TCP at the switch (points 4, 5) plus
+            # beta . (P_j - P_own); the head keeps only heights and the hand's shape.
+            tcps = points[:, 4:6, :]
+            tcp = torch.stack(
+                [tcps[:, h] + (alpha[:, h, :, None] * (points - tcps[:, h:h + 1])).sum(1)
+                 for h in (0, 1)], dim=1)
+            shift = tcp - base.reshape(b, 2, 9)[:, :, 0:2]
+        else:
+            shift = alpha @ points
         shift = torch.cat([shift, torch.zeros(b, 2, 1, dtype=c.dtype)], dim=2)
-        return head(own) + shift.unsqueeze(2).expand(b, 2, 3, 3).reshape(b, 18)
+        return base + shift.unsqueeze(2).expand(b, 2, 3, 3).reshape(b, 18)
 
     return target
 

@@ -1086,7 +1086,8 @@ fn psi_reference(
 /// Claimed: `scripts/psi_reference.py` computes tampkit's ψ for each kind of target-gain rows
 /// the train stage offers (the checkpoint test above covers the stage's default only): the
 /// TCPs, all of φ's points, and the hands' TCPs and directions with their lever, with the
-/// anchor as φ* is and made a rigid hand's, and with a target that follows the scene's points.
+/// anchor as φ* is and made a rigid hand's, and with a target that follows the scene's points
+/// (free weights, and an affine combination).
 #[test]
 fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     use learn::energy::GainRows;
@@ -1113,21 +1114,30 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             0.6,
             true,
         ),
+        (
+            "pose-rigid-affine",
+            GainRows::Pose { lever: 0.6 },
+            0.0,
+            0.6,
+            true,
+        ),
     ] {
-        let points = name.ends_with("points");
+        let affine = name.ends_with("affine");
+        let points = affine || name.ends_with("points");
         let mut cfg = ModelConfig::new(Variant::Full);
         cfg.energy.anchored = true;
         cfg.energy.target_gain = 1.7;
         cfg.energy.gain_rows = rows;
         cfg.energy.rigid_anchor = rigid;
         cfg.energy.points = points;
+        cfg.energy.affine = affine;
         tch::manual_seed(3);
         let m = Model::new(cfg, Device::Cpu);
         if points {
             // The points' weights start at zero, where φ* does not depend on them.
             tch::no_grad(|| {
                 for (name, t) in m.vs.variables() {
-                    if name.starts_with("psi.points") {
+                    if name.starts_with("psi.points") || name.starts_with("psi.affine") {
                         t.shallow_clone().copy_(&(t.randn_like() * 0.5));
                     }
                 }

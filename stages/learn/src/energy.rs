@@ -50,6 +50,12 @@ pub struct EnergyConfig {
     /// axis whatever t is; a free linear head on c puts it there only as well as it can
     /// regress the scene's position.
     pub points: bool,
+    /// With [`EnergyConfig::points`]: each hand's TCP lies at an affine combination of the
+    /// scene's points, P_own + Σ_j β_j(c)·(P_j − P_own) with P_own the hand's TCP at the
+    /// switch and β a linear head on c that starts at zero (the hand stays where it is). The
+    /// linear head on c gives only the heights and the hand's turn: it cannot place a hand in
+    /// the plane by regressing where the scene is.
+    pub affine: bool,
 }
 
 /// The table-plane points c ends in with [`EnergyConfig::points`]: the goal, the stick's
@@ -168,6 +174,7 @@ impl Default for EnergyConfig {
             rigid_anchor: false,
             gain_rows: GainRows::Tcp,
             points: false,
+            affine: false,
         }
     }
 }
@@ -217,10 +224,12 @@ impl Energy {
                 crate::init::linear(cfg.n_c),
             )
         });
-        // Zero at the start, so that φ* begins as the plain linear head's.
+        // Zero at the start, so that φ* begins as the plain linear head's (or, affine, with
+        // each hand at its own TCP at the switch). The affine weights have their own name, so
+        // that a checkpoint says which target it holds.
         let point_weights = (cfg.anchored && cfg.points).then(|| {
             nn::linear(
-                p / "points",
+                p / if cfg.affine { "affine" } else { "points" },
                 cfg.n_c,
                 2 * SCENE_POINTS,
                 nn::LinearConfig {
@@ -241,7 +250,9 @@ impl Energy {
 
     /// φ*(c) of an anchored ψ (B × n_φ): a linear head on c's first n_c entries, and with
     /// [`EnergyConfig::points`] each hand's three points translated in the table plane by
-    /// Σ_j α_j(c)·P_j over the scene's points P_j that c ends in (α a linear head on c).
+    /// Σ_j α_j(c)·P_j over the scene's points P_j that c ends in (α a linear head on c), or
+    /// with [`EnergyConfig::affine`] translated so that its TCP is at
+    /// P_own + Σ_j β_j(c)·(P_j − P_own).
     pub fn target(&self, c: &Tensor) -> Option<Tensor> {
         let head = self.target.as_ref()?;
         let own = c.narrow(1, 0, self.cfg.n_c);
@@ -255,7 +266,17 @@ impl Energy {
             .narrow(1, self.cfg.n_c, 2 * SCENE_POINTS)
             .reshape([b, SCENE_POINTS, 2]);
         // B × 2 (hands) × 2 (x, y), then z = 0 and the same shift for the hand's three points.
-        let shift = alpha.matmul(&points);
+        let shift = if self.cfg.affine {
+            // The hands' own TCPs are the last two points; the shift takes the head's TCP
+            // (x, y) to the combination, so none of the head's plane position remains.
+            let own = points.narrow(1, SCENE_POINTS - 2, 2);
+            let diffs = points.unsqueeze(1) - own.unsqueeze(2);
+            let tcp = &own + (alpha.unsqueeze(-1) * diffs).sum_dim_intlist(2, false, c.kind());
+            let head_tcp = base.reshape([b, 2, 9]).narrow(2, 0, 2);
+            tcp - head_tcp
+        } else {
+            alpha.matmul(&points)
+        };
         let shift = Tensor::cat(
             &[shift, Tensor::zeros([b, 2, 1], (c.kind(), c.device()))],
             2,

@@ -196,6 +196,10 @@ impl Model {
         &self.energy
     }
 
+    pub fn reason(&self) -> &Reason {
+        &self.reason
+    }
+
     /// Controller parameters c per (trajectory, phase) of `x`: C over Ω's ĉ and the switches'
     /// observations, or ĉ itself without adaptation. Also returns Ω's outputs.
     pub fn parameters(&self, x: &Inputs) -> (crate::reason::Reasoned, Tensor) {

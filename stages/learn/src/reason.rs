@@ -10,8 +10,8 @@
 //! output width, so each step sees only its own image and symbol.
 
 use crate::init;
-use tch::Tensor;
 use tch::nn::{self, RNN};
+use tch::{Kind, Tensor};
 
 /// Sizes of Ω (DESIGN.md §8's defaults).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -130,6 +130,13 @@ pub struct Reason {
     v_head: nn::Linear,
     z_head: nn::Linear,
     cfg: ReasonConfig,
+}
+
+/// The normal equations of the moments' scene head per action symbol (AᵀA, AᵀY and the
+/// images counted), accumulated by [`Reason::accumulate_scene_fit`].
+#[derive(Debug, Default)]
+pub struct SceneFit {
+    pub per_symbol: std::collections::BTreeMap<i64, (Tensor, Tensor, usize)>,
 }
 
 #[derive(Debug)]
@@ -316,6 +323,93 @@ impl Reason {
             geometry,
             points,
         }
+    }
+
+    /// The moments' scene head's design matrix for `images` (N × F, f64): a column of ones
+    /// (the bias), the masks' moments and their pairwise products, as `forward` reads them.
+    /// `None` unless the head reads the moments.
+    fn scene_design(&self, images: &Tensor) -> Option<Tensor> {
+        if !(self.cfg.scene_moments && self.geometry_head.is_some()) {
+            return None;
+        }
+        let m = mask_moments(&images.narrow(1, 1, self.cfg.channels - 1)).to_kind(Kind::Double);
+        let ones = Tensor::ones([m.size()[0], 1], (Kind::Double, m.device()));
+        Some(Tensor::cat(&[ones, m.shallow_clone(), quadratic(&m)], 1))
+    }
+
+    /// Adds `images`' rows to the normal equations of the moments' scene head: per action
+    /// symbol AᵀA and AᵀY, Y each image's geometry (`want`, ΣK × `dataset::SCENE_GEOMETRY`).
+    /// Does nothing unless the head reads the moments.
+    pub fn accumulate_scene_fit(
+        &self,
+        fit: &mut SceneFit,
+        images: &Tensor,
+        action_ids: &Tensor,
+        want: &Tensor,
+    ) {
+        let Some(a) = self.scene_design(images) else {
+            return;
+        };
+        let y = want.to_kind(Kind::Double);
+        let ids = Vec::<i64>::try_from(action_ids.to_device(tch::Device::Cpu)).unwrap_or_default();
+        for s in 0..self.cfg.symbols {
+            let rows: Vec<i64> = (0..ids.len() as i64)
+                .filter(|&r| ids[r as usize] == s)
+                .collect();
+            if rows.is_empty() {
+                continue;
+            }
+            let at = Tensor::from_slice(&rows).to_device(a.device());
+            let (a_s, y_s) = (a.index_select(0, &at), y.index_select(0, &at));
+            let entry = fit.per_symbol.entry(s).or_insert_with(|| {
+                let f = a.size()[1];
+                let g = y.size()[1];
+                let opts = (Kind::Double, a.device());
+                (Tensor::zeros([f, f], opts), Tensor::zeros([f, g], opts), 0)
+            });
+            entry.0 += a_s.tr().matmul(&a_s);
+            entry.1 += a_s.tr().matmul(&y_s);
+            entry.2 += rows.len();
+        }
+    }
+
+    /// Sets the moments' scene head of every symbol that `fit` saw to its least-squares
+    /// solution, (AᵀA + λI)⁻¹AᵀY with λ = 10⁻⁶·tr(AᵀA)/F against the exactly collinear
+    /// columns (presence² is presence); the others keep their weights. Returns the symbols
+    /// fitted.
+    pub fn set_scene_head(&self, fit: &SceneFit) -> usize {
+        let Some(head) = &self.geometry_head else {
+            return 0;
+        };
+        let g = dataset::SCENE_GEOMETRY as i64;
+        tch::no_grad(|| {
+            for (&s, (ata, aty, _)) in &fit.per_symbol {
+                let f = ata.size()[0];
+                let ridge = ata.trace().double_value(&[]) / f as f64 * 1e-6;
+                let eye = Tensor::eye(f, (Kind::Double, ata.device())) * ridge;
+                let w = Tensor::linalg_solve(&(ata + eye), aty, true); // F × G
+                let kind = head.ws.kind();
+                head.bs
+                    .as_ref()
+                    .expect("the scene head has a bias")
+                    .narrow(0, s * g, g)
+                    .copy_(&w.get(0).to_kind(kind));
+                head.ws
+                    .narrow(0, s * g, g)
+                    .copy_(&w.narrow(0, 1, f - 1).tr().to_kind(kind));
+            }
+        });
+        fit.per_symbol.len()
+    }
+
+    /// The scene head's parameters, for freezing them after [`Reason::set_scene_head`].
+    pub fn scene_head_params(&self) -> Vec<Tensor> {
+        self.geometry_head
+            .iter()
+            .flat_map(|l| {
+                std::iter::once(l.ws.shallow_clone()).chain(l.bs.iter().map(Tensor::shallow_clone))
+            })
+            .collect()
     }
 
     /// Per image (ΣK × `dataset::SCENE_GEOMETRY`, 0/1): which geometry entries its masks show.
@@ -541,6 +635,117 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Claimed: the least-squares fit of the moments' scene head ([`Reason::set_scene_head`])
+    /// reads back, per symbol, a geometry that is exactly a quadratic in the masks' moments —
+    /// on the images fitted and on others — with a different quadratic per symbol; a symbol
+    /// without images keeps its weights.
+    #[test]
+    fn a_fitted_scene_head_recovers_a_quadratic_geometry_per_symbol() {
+        use world::rng::SplitMix64;
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let cfg = ReasonConfig {
+            moments: true,
+            geometry: true,
+            scene_moments: true,
+            ..ReasonConfig::default()
+        };
+        let omega = Reason::new(&vs.root(), cfg, 64);
+        let g = dataset::SCENE_GEOMETRY as i64;
+        let mut rng = SplitMix64::new(4);
+        // Images with a random rectangle in each mask channel.
+        let mut images = |n: i64| {
+            let mut v = vec![0f32; (n * 3 * 64 * 64) as usize];
+            for i in 0..n as usize {
+                for ch in 1..3 {
+                    let (x0, y0) = (
+                        (rng.uniform() * 50.0) as usize,
+                        (rng.uniform() * 50.0) as usize,
+                    );
+                    let (w, h) = (
+                        2 + (rng.uniform() * 12.0) as usize,
+                        2 + (rng.uniform() * 12.0) as usize,
+                    );
+                    for y in y0..y0 + h {
+                        for x in x0..x0 + w {
+                            v[((i * 3 + ch) * 64 + y) * 64 + x] = 1.0;
+                        }
+                    }
+                }
+            }
+            Tensor::from_slice(&v).reshape([n, 3, 64, 64])
+        };
+        let (fitted, others) = (images(400), images(40));
+        let symbols = |n: i64| {
+            Tensor::from_slice(
+                &(0..n)
+                    .map(|i| [0i64, 3][(i % 2) as usize])
+                    .collect::<Vec<_>>(),
+            )
+        };
+        // Each symbol's geometry: its own random quadratic in the moments.
+        let f = omega.scene_design(&fitted).unwrap().size()[1];
+        let truth: Vec<Tensor> = (0..2)
+            .map(|k| {
+                let w: Vec<f64> = (0..f * g)
+                    .map(|i| ((i * 7 + k * 13) as f64 * 0.37).sin())
+                    .collect();
+                Tensor::from_slice(&w).reshape([f, g])
+            })
+            .collect();
+        let geometry = |imgs: &Tensor, ids: &Tensor| -> Tensor {
+            let a = omega.scene_design(imgs).unwrap();
+            let even = a.matmul(&truth[0]);
+            let odd = a.matmul(&truth[1]);
+            let is0 = ids.eq(0).unsqueeze(1).to_kind(Kind::Double);
+            &even * &is0 + &odd * (1.0 - &is0)
+        };
+        let held = vs.variables()["geometry_head.weight"]
+            .narrow(0, 5 * g, g)
+            .copy();
+        let mut fit = SceneFit::default();
+        let ids = symbols(400);
+        let want = geometry(&fitted, &ids);
+        omega.accumulate_scene_fit(
+            &mut fit,
+            &fitted.narrow(0, 0, 250),
+            &ids.narrow(0, 0, 250),
+            &want.narrow(0, 0, 250),
+        );
+        omega.accumulate_scene_fit(
+            &mut fit,
+            &fitted.narrow(0, 250, 150),
+            &ids.narrow(0, 250, 150),
+            &want.narrow(0, 250, 150),
+        );
+        assert_eq!(omega.set_scene_head(&fit), 2);
+        assert_eq!(fit.per_symbol[&3].2, 200);
+        for (what, imgs, ids) in [
+            ("fitted", &fitted, ids.shallow_clone()),
+            ("other", &others, symbols(40)),
+        ] {
+            let want = geometry(imgs, &ids);
+            let got = omega
+                .forward(imgs, &ids, &[imgs.size()[0]])
+                .geometry
+                .unwrap()
+                .to_kind(Kind::Double);
+            let err = (&got - &want).abs().max().double_value(&[]);
+            let scale = want.abs().max().double_value(&[]);
+            assert!(
+                err < 1e-3 * scale,
+                "{what} images: the fitted head misses by {err:.3e} (geometry up to {scale:.2})"
+            );
+        }
+        let after = vs.variables()["geometry_head.weight"]
+            .narrow(0, 5 * g, g)
+            .copy();
+        assert_eq!(
+            (after - held).abs().max().double_value(&[]),
+            0.0,
+            "symbol 5 had no images"
+        );
     }
 
     /// Claimed: each channel's keypoint is the position of its peak (x along a row, y down a

@@ -949,6 +949,101 @@ fn a_targets_hands_follow_the_scenes_points() {
     }
 }
 
+/// Claimed: an affine target ([`EnergyConfig::affine`]) puts each hand's TCP in the plane at
+/// its own TCP at the switch plus β·(P_j − P_own): with fresh weights at the hand's own TCP,
+/// with β = (t on end 1, 1 − t on end 2) at t·end 1 + (1 − t)·end 2 and with β = 1 on the
+/// goal at the goal, whatever the linear head says about the plane; the head's heights and
+/// the hand's shape (each point's offset from its TCP) are kept; J equals central differences.
+#[test]
+fn an_affine_targets_hands_are_combinations_of_the_scenes_points() {
+    use crate::energy::SCENE_POINTS;
+    let cfg = EnergyConfig {
+        anchored: true,
+        target_gain: 1.0,
+        points: true,
+        affine: true,
+        ..EnergyConfig::default()
+    };
+    let (vs, e) = network_with(9, cfg);
+    let n_c = cfg.n_c;
+    // goal, centre, end 1, end 2, left TCP, right TCP (x, y).
+    let points = [
+        0.6, -0.2, 0.45, 0.1, 0.62, 0.25, 0.28, -0.05, 0.3, 0.2, 0.31, -0.22,
+    ];
+    let own = params(2, n_c);
+    let c = Tensor::cat(
+        &[
+            own.shallow_clone(),
+            Tensor::from_slice(&points).reshape([1, 12]),
+        ],
+        1,
+    );
+    let vars = vs.variables();
+    let head = || {
+        Vec::<f64>::try_from(
+            (own.matmul(&vars["psi.target.weight"].tr()) + &vars["psi.target.bias"]).flatten(0, -1),
+        )
+        .unwrap()
+    };
+    let target = || Vec::<f64>::try_from(e.target(&c).unwrap().flatten(0, -1)).unwrap();
+    // Each hand's TCP (x, y) at `tcp`, the rest as the head's: z as it is, the other two
+    // points at the head's offsets from its TCP.
+    let check = |tcp: [[f64; 2]; 2], what: &str| {
+        let (h, t) = (head(), target());
+        for (i, got) in t.iter().enumerate() {
+            let (hand, point, coord) = (i / 9, (i % 9) / 3, i % 3);
+            let want = if coord == 2 {
+                h[i]
+            } else {
+                tcp[hand][coord] + h[i] - h[9 * hand + coord]
+            };
+            assert!(
+                (got - want).abs() < 1e-12,
+                "{what}: φ*[{i}] (hand {hand}, point {point}) is {got}, not {want}"
+            );
+        }
+    };
+    check(
+        [[points[8], points[9]], [points[10], points[11]]],
+        "fresh weights",
+    );
+    let t = 0.3;
+    let mut beta = [0.0f64; 12];
+    beta[2] = t; // left hand: end 1
+    beta[3] = 1.0 - t; // end 2
+    beta[SCENE_POINTS as usize] = 1.0; // right hand: the goal
+    tch::no_grad(|| {
+        let _ = vars["psi.affine.weight"].shallow_clone().zero_();
+        vars["psi.affine.bias"]
+            .shallow_clone()
+            .copy_(&Tensor::from_slice(&beta));
+    });
+    let on_axis = [
+        [
+            t * points[4] + (1.0 - t) * points[6],
+            t * points[5] + (1.0 - t) * points[7],
+        ],
+        [points[0], points[1]],
+    ];
+    check(on_axis, "β on the ends and the goal");
+    // The head's plane position does not reach the TCPs; its heights do.
+    tch::no_grad(|| {
+        let bias = &vars["psi.target.bias"];
+        for i in [0, 1, 2, 9, 10] {
+            let _ = bias.get(i).f_add_(&Tensor::from(0.2)).unwrap();
+        }
+    });
+    check(on_axis, "the head's bias moved");
+    for k in 0..2 {
+        assert_jacobian_is_central_differences(
+            &e,
+            &config(k),
+            &c,
+            &format!("affine points, configuration {k}"),
+        );
+    }
+}
+
 /// Claimed: a skeleton's scene points are, per entry, the mean of the geometry head's readings
 /// over its images whose masks show that entry (`dataset::geometry_mask`), 0 where none does,
 /// on every one of its images' rows;

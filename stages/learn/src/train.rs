@@ -109,6 +109,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         detach_target: c.target_fit == "end",
         rigid_anchor: c.rigid_anchor,
         points: c.target_points,
+        affine: c.affine_points,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,
@@ -391,6 +392,33 @@ impl Run<'_> {
     }
 
     /// The losses over `examples` in their order, without updates.
+    /// Sets the moments' scene head to its least-squares fit on `examples`' images
+    /// ([`crate::reason::Reason::set_scene_head`]), in the examples' order.
+    fn fit_scene_head(&self, examples: &[Example]) -> Result<(), StageError> {
+        let order: Vec<usize> = (0..examples.len()).collect();
+        let mut fit = crate::reason::SceneFit::default();
+        for idx in batches(examples, &order, self.cfg.batch) {
+            self.ctx.cancel.check()?;
+            let x = self.inputs(examples, &idx);
+            let (want, _) = x.geometry.as_ref().ok_or_else(|| {
+                fail("train.scene_fit fits the scene head to the scenes' geometry, which the training examples lack")
+            })?;
+            self.model
+                .reason()
+                .accumulate_scene_fit(&mut fit, &x.images, &x.action_ids, want);
+        }
+        let symbols = self.model.reason().set_scene_head(&fit);
+        let images: usize = fit.per_symbol.values().map(|(_, _, n)| n).sum();
+        self.ctx.progress(
+            0,
+            &format!(
+                "{}: the scene head fitted by least squares on {images} training images of {symbols} action symbols",
+                self.cfg.run_id()
+            ),
+        );
+        Ok(())
+    }
+
     fn evaluate(&self, examples: &[Example]) -> Result<Sums, StageError> {
         let order: Vec<usize> = (0..examples.len()).collect();
         let mut sums = Sums::default();
@@ -514,6 +542,16 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
     // Resume after the last complete epoch, if a killed run left one.
     let resume = ctx.resume_dir()?;
     let state_path = resume.join(STATE);
+    // A fitted scene head is fitted once, before the first epoch, and then held: Adam's
+    // steps of about lr per weight would walk it off the least-squares optimum.
+    if run.cfg.scene_fit {
+        if !state_path.exists() {
+            run.fit_scene_head(&train)?;
+        }
+        for p in run.model.reason().scene_head_params() {
+            let _ = p.set_requires_grad(false);
+        }
+    }
     let mut state = if state_path.exists() {
         let text = std::fs::read_to_string(&state_path)
             .map_err(|e| fail(format!("{}: {e}", state_path.display())))?;

@@ -66,7 +66,9 @@ pub struct TrainConfig {
     pub turn_lever: f64,
     pub rigid_anchor: bool,
     pub target_points: bool,
+    pub affine_points: bool,
     pub scene_input: String,
+    pub scene_fit: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -108,7 +110,9 @@ impl TrainConfig {
             turn_lever: c.float("turn_lever")?,
             rigid_anchor: c.bool("rigid_anchor")?,
             target_points: c.bool("target_points")?,
+            affine_points: c.bool("affine_points")?,
             scene_input: c.str("scene_input")?.to_string(),
+            scene_fit: c.bool("scene_fit")?,
             w_scene: c.float("w_scene")?,
             grasp_end1: c.bool("grasp_end1")?,
             coords: c.bool("coords")?,
@@ -142,10 +146,25 @@ impl TrainConfig {
                 ),
             ));
         }
+        if cfg.affine_points && !cfg.target_points {
+            return Err(StageError::failed(
+                NAME,
+                "train.affine_points = true places each hand at an affine combination of the scene's points, but train.target_points = false: set target_points = true",
+            ));
+        }
         if cfg.scene_input == "moments" && !cfg.moments {
             return Err(StageError::failed(
                 NAME,
                 "train.scene_input = \"moments\" reads the masks' moments, but train.moments = false: set moments = true or scene_input = \"step\"",
+            ));
+        }
+        if cfg.scene_fit && cfg.scene_input != "moments" {
+            return Err(StageError::failed(
+                NAME,
+                format!(
+                    "train.scene_fit = true solves for a scene head linear in the masks' moments, but train.scene_input = \"{}\": set scene_input = \"moments\"",
+                    cfg.scene_input
+                ),
             ));
         }
         Ok(cfg)
@@ -327,6 +346,13 @@ pub fn params() -> Vec<ParamSpec> {
             false,
             "an anchored ψ's target φ*(c) moves with the scene's points: each hand is translated in the table plane by a learnt combination (weights linear in c) of the goal, the stick's centre and ends as Ω's geometry head reads them, and both TCPs at the switch (learn::energy::EnergyConfig::points); needs w_scene > 0",
         ),
+        // With free weights α and the free head beside them, the learnt α stayed below 0.08:
+        // the head kept placing the hands by regressing the scene (issue 15's notes).
+        ParamSpec::boolean(
+            "affine_points",
+            false,
+            "with target_points: each hand's TCP in the table plane is an affine combination of the scene's points, its own TCP at the switch plus learnt weights (linear in c, starting at zero) times each point's offset from it; the linear head on c gives only heights and the hand's turn (learn::energy::EnergyConfig::affine)",
+        ),
         // The scene head on the step's input fitted the training scenes three times closer
         // than the validation scenes, while a least-squares quadratic in the masks' moments
         // places the stick's centre and ends to a fraction of a pixel (issue 15's notes).
@@ -335,6 +361,13 @@ pub fn params() -> Vec<ParamSpec> {
             &SCENE_INPUTS,
             "step",
             "what Ω's scene head reads: `step`, the GRU's input (the CNN's features, the moments when on, the one-hot); `moments`, the masks' moments and their pairwise products alone (needs moments = true)",
+        ),
+        // Adam had not converged the moments' head in 15 epochs (its quadratic columns are
+        // nearly collinear) at 4–5× the least-squares floor (issue 15's notes).
+        ParamSpec::boolean(
+            "scene_fit",
+            false,
+            "with scene_input = \"moments\": the scene head is set, before the first epoch, to the least-squares fit of its loss on the training split's images (learn::reason::Reason::set_scene_head), and then held",
         ),
         // The target φ* reads the image through Ω; only the few rest rows of each trajectory
         // supervise it, and the CNN fits the training scenes' targets without learning where
@@ -533,6 +566,19 @@ mod tests {
                 .unwrap()
                 .target_points
         );
+        // Affine points need the points.
+        let affine = ("affine_points", Bool(true));
+        let err = TrainConfig::from_config(&config(std::slice::from_ref(&affine)))
+            .expect_err("affine without points");
+        assert!(
+            err.to_string().contains("train.target_points = false"),
+            "{err}"
+        );
+        assert!(
+            TrainConfig::from_config(&config(&[affine, points]))
+                .unwrap()
+                .affine_points
+        );
         // A scene head on the moments needs the moments.
         let on = ("scene_input", pipeline::Value::Str("moments".into()));
         let err =
@@ -540,5 +586,13 @@ mod tests {
         assert!(err.to_string().contains("train.moments = false"), "{err}");
         let ok = TrainConfig::from_config(&config(&[on, ("moments", Bool(true))])).unwrap();
         assert_eq!(ok.scene_input, "moments");
+        // Fitting the scene head needs the head on the moments.
+        let fit = ("scene_fit", Bool(true));
+        let err = TrainConfig::from_config(&config(std::slice::from_ref(&fit)))
+            .expect_err("a fit without the moments' head");
+        assert!(
+            err.to_string().contains("train.scene_input = \"step\""),
+            "{err}"
+        );
     }
 }
