@@ -351,7 +351,8 @@ impl Reason {
             return;
         };
         let y = want.to_kind(Kind::Double);
-        let ids = Vec::<i64>::try_from(action_ids.to_device(tch::Device::Cpu)).unwrap_or_default();
+        let ids = Vec::<i64>::try_from(action_ids.to_device(tch::Device::Cpu))
+            .expect("action ids are a 1-D i64 tensor");
         for s in 0..self.cfg.symbols {
             let rows: Vec<i64> = (0..ids.len() as i64)
                 .filter(|&r| ids[r as usize] == s)

@@ -562,7 +562,7 @@ mod tests {
             );
         }
         assert!(
-            TrainConfig::from_config(&config(&[points]))
+            TrainConfig::from_config(&config(std::slice::from_ref(&points)))
                 .unwrap()
                 .target_points
         );
