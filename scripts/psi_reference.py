@@ -53,7 +53,7 @@ def linear(state, name):
     return lin
 
 
-def target_module(state):
+def target_module(state, action=False):
     """phi*(c) of an anchored psi, or None. With `psi.points` (the train setting
     target_points), c ends in six table-plane points (x, y) and each hand of phi* is shifted
     in the plane by a combination of them, its weights a Linear on c's first n_c entries;
@@ -62,14 +62,20 @@ def target_module(state):
     if "psi.target.weight" not in state:
         return None
     head = linear(state, "psi.target")
-    n_c = head.in_features
+    # With the action's one-hot (probe flag target_action), the heads read c's first n_c
+    # entries and its last six.
+    n_c = head.in_features - (6 if action else 0)
+
+    def head_input(c):
+        return torch.cat([c[:, :n_c], c[:, -6:]], dim=1) if action else c[:, :n_c]
+
     affine = "psi.affine.weight" in state
     if not affine and "psi.points.weight" not in state:
-        return head
+        return lambda c: head(head_input(c))
     weights = linear(state, "psi.affine" if affine else "psi.points")
 
     def target(c):
-        own, b = c[:, :n_c], c.shape[0]
+        own, b = head_input(c), c.shape[0]
         alpha = weights(own).reshape(b, 2, 6)
         points = c[:, n_c:n_c + 12].reshape(b, 6, 2)
         base = head(own)
@@ -124,8 +130,9 @@ def main():
     for name in sorted(state):
         print(name, "x".join(str(d) for d in state[name].shape))
     probe = load_file(sys.argv[2])
-    net, target = psi_module(state), target_module(state)
     phi, c = probe["phi"], probe["c"]
+    action = "target_action" in probe and probe["target_action"].item() > 0
+    net, target = psi_module(state), target_module(state, action)
     with torch.no_grad():
         out = net(torch.cat([phi, c], dim=1))
         if target is not None:

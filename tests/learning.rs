@@ -476,6 +476,7 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
             f64::from(u8::from(tc.target_rows == "hand")),
             lever,
             f64::from(u8::from(tc.rigid_anchor)),
+            f64::from(u8::from(tc.target_action)),
         ],
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -715,6 +716,22 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
                 .map(|i| &r.failure[i + TARGET.len()..]);
             let m: Option<f64> = at.and_then(|t| t.split(' ').next()?.parse().ok());
             assert!(m.is_some_and(f64::is_finite), "{mode}: {}", r.failure);
+            // Its parts in the table plane and in height, neither beyond the whole (both
+            // are distances to the same axis, one from the target moved to its height).
+            let part = |after: &str| -> Option<f64> {
+                let t = &r.failure[r.failure.find(after)? + after.len()..];
+                t.split(' ').next()?.parse().ok()
+            };
+            let (d, plane, height) = (
+                m.unwrap(),
+                part("from the axis: "),
+                part("in the table plane, "),
+            );
+            assert!(
+                plane.is_some_and(|p| p <= d + 1e-3) && height.is_some_and(|h| h.abs() <= d + 1e-3),
+                "{mode}: {}",
+                r.failure
+            );
         }
         if mode == "open_loop" {
             let failed: Vec<_> = rows.iter().filter(|r| !r.success).collect();
@@ -1054,15 +1071,17 @@ fn convergence_under_noise_tells_holding_from_approaching() {
 /// Runs `scripts/psi_reference.py` on checkpoint `ckpt` with a probe written to `probe`: φ, c
 /// and tampkit's ψ of them, and the settings the checkpoint does not hold, κ, whether the gain
 /// holds all of φ (`hand_rows`, 0/1), the pose rows' lever (0 without them) and whether the
-/// anchor is made a rigid hand's (`rigid_anchor`, 0/1).
+/// anchor is made a rigid hand's (`rigid_anchor`, 0/1), and whether c ends in the action's
+/// one-hot (`target_action`, 0/1).
 fn psi_reference(
     ckpt: &Path,
     probe: &Path,
     [phi, c, psi]: [&Tensor; 3],
-    [gain, hand, lever, rigid]: [f64; 4],
+    [gain, hand, lever, rigid, action]: [f64; 5],
 ) -> std::process::Output {
     let scalar = |v: f64| Tensor::from_slice(&[v]).reshape([]);
     let (gain, hand, lever, rigid) = (scalar(gain), scalar(hand), scalar(lever), scalar(rigid));
+    let action = scalar(action);
     Tensor::write_safetensors(
         &[
             ("phi", phi),
@@ -1072,6 +1091,7 @@ fn psi_reference(
             ("hand_rows", &hand),
             ("pose_lever", &lever),
             ("rigid_anchor", &rigid),
+            ("target_action", &action),
         ],
         probe,
     )
@@ -1121,8 +1141,16 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             0.6,
             true,
         ),
+        (
+            "pose-rigid-affine-action",
+            GainRows::Pose { lever: 0.6 },
+            0.0,
+            0.6,
+            true,
+        ),
     ] {
-        let affine = name.ends_with("affine");
+        let action = name.ends_with("action");
+        let affine = action || name.ends_with("affine");
         let points = affine || name.ends_with("points");
         let mut cfg = ModelConfig::new(Variant::Full);
         cfg.energy.anchored = true;
@@ -1131,6 +1159,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.rigid_anchor = rigid;
         cfg.energy.points = points;
         cfg.energy.affine = affine;
+        cfg.energy.action = action;
         tch::manual_seed(3);
         let m = Model::new(cfg, Device::Cpu);
         if points {
@@ -1152,7 +1181,13 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             &ckpt,
             &probe,
             [&phi, &c, &psi],
-            [1.7, hand, lever, f64::from(u8::from(rigid))],
+            [
+                1.7,
+                hand,
+                lever,
+                f64::from(u8::from(rigid)),
+                f64::from(u8::from(action)),
+            ],
         );
         assert!(
             out.status.success(),

@@ -422,9 +422,16 @@ pub fn execute(
                         && !o.success
                         && let Some(p) = pred.target_tcp(c, arm)
                     {
+                        // In the plane and in height apart: a target at the right place
+                        // on the table but at the wrong height misses as well.
+                        let p: nalgebra::Vector3<f64> = p.into();
+                        let axis_z = r.ep.world.stick_pose().pos.z;
+                        let level = nalgebra::Vector3::new(p.x, p.y, axis_z);
                         o.failure += &format!(
-                            " (its target φ* is {:.3} m from the axis)",
-                            r.ep.world.point_to_stick_axis(&p.into())
+                            " (its target φ* is {:.3} m from the axis: {:.3} m in the table plane, {:+.3} m in height)",
+                            r.ep.world.point_to_stick_axis(&p),
+                            r.ep.world.point_to_stick_axis(&level),
+                            p.z - axis_z
                         );
                     }
                     r.failed[r.chosen] = true;

@@ -56,7 +56,15 @@ pub struct EnergyConfig {
     /// linear head on c gives only the heights and the hand's turn: it cannot place a hand in
     /// the plane by regressing where the scene is.
     pub affine: bool,
+    /// c ends in the one-hot of the phase's action ([`ACTIONS`] entries, after the points),
+    /// and φ*'s heads read it beside c's first n_c entries: a grasp's target height and a
+    /// touch's weight on the goal are then a bias per action, where C's output need not
+    /// carry which action the phase is in a form a linear head can read.
+    pub action: bool,
 }
+
+/// The action symbols whose one-hot c ends in with [`EnergyConfig::action`].
+pub const ACTIONS: i64 = schemas::skeletons::ActionId::COUNT as i64;
 
 /// The table-plane points c ends in with [`EnergyConfig::points`]: the goal, the stick's
 /// centre, end 1, end 2 (from Ω's geometry head) and the left and right TCPs at the switch.
@@ -175,14 +183,23 @@ impl Default for EnergyConfig {
             gain_rows: GainRows::Tcp,
             points: false,
             affine: false,
+            action: false,
         }
     }
 }
 
 impl EnergyConfig {
-    /// The width of c as ψ reads it: n_c, and the scene's points with [`EnergyConfig::points`].
+    /// The width of c as ψ reads it: n_c, the scene's points with [`EnergyConfig::points`],
+    /// the action's one-hot with [`EnergyConfig::action`].
     pub fn c_width(&self) -> i64 {
-        self.n_c + if self.points { 2 * SCENE_POINTS } else { 0 }
+        self.n_c
+            + if self.points { 2 * SCENE_POINTS } else { 0 }
+            + if self.action { ACTIONS } else { 0 }
+    }
+
+    /// The width of what φ*'s heads read: n_c, and the action's one-hot.
+    fn head_width(&self) -> i64 {
+        self.n_c + if self.action { ACTIONS } else { 0 }
     }
 }
 
@@ -219,9 +236,9 @@ impl Energy {
         let target = cfg.anchored.then(|| {
             nn::linear(
                 p / "target",
-                cfg.n_c,
+                cfg.head_width(),
                 cfg.n_phi,
-                crate::init::linear(cfg.n_c),
+                crate::init::linear(cfg.head_width()),
             )
         });
         // Zero at the start, so that φ* begins as the plain linear head's (or, affine, with
@@ -230,7 +247,7 @@ impl Energy {
         let point_weights = (cfg.anchored && cfg.points).then(|| {
             nn::linear(
                 p / if cfg.affine { "affine" } else { "points" },
-                cfg.n_c,
+                cfg.head_width(),
                 2 * SCENE_POINTS,
                 nn::LinearConfig {
                     ws_init: nn::Init::Const(0.0),
@@ -255,7 +272,12 @@ impl Energy {
     /// P_own + Σ_j β_j(c)·(P_j − P_own).
     pub fn target(&self, c: &Tensor) -> Option<Tensor> {
         let head = self.target.as_ref()?;
-        let own = c.narrow(1, 0, self.cfg.n_c);
+        let own = if self.cfg.action {
+            let at = self.cfg.c_width() - ACTIONS;
+            Tensor::cat(&[c.narrow(1, 0, self.cfg.n_c), c.narrow(1, at, ACTIONS)], 1)
+        } else {
+            c.narrow(1, 0, self.cfg.n_c)
+        };
         let base = own.apply(head);
         let Some(w) = &self.point_weights else {
             return Some(base);

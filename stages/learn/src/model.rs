@@ -213,6 +213,11 @@ impl Model {
             Some(points) => with_points(&c, &points.index_select(0, &x.c_index), &x.p),
             None => c,
         };
+        let c = if self.cfg.energy.action {
+            with_action(&c, &x.action_ids.index_select(0, &x.c_index))
+        } else {
+            c
+        };
         (om, c)
     }
 
@@ -292,18 +297,31 @@ impl Model {
     /// c_k of one execution from Ω's ĉ_{1:k} (k × n_c) and the switches' p_{1:k} = φ(q)
     /// (k × n_φ): the adaptation network's last output, or ĉ_k without adaptation; with the
     /// skeleton's scene `points` (8, Ω's [`crate::reason::Reasoned::points`]) it ends in ψ's
-    /// scene points ([`with_points`]).
-    pub fn adapt(&self, c_hat: &Tensor, p: &Tensor, points: Option<&Tensor>) -> Tensor {
+    /// scene points ([`with_points`]); with [`crate::energy::EnergyConfig::action`] then in
+    /// the one-hot of the phase's action id `action` ([`with_action`]).
+    pub fn adapt(
+        &self,
+        c_hat: &Tensor,
+        p: &Tensor,
+        points: Option<&Tensor>,
+        action: i64,
+    ) -> Tensor {
         let k = c_hat.size()[0];
         let c = match &self.adapt {
             Some(a) => a.forward(c_hat, p, &[k]),
             None => c_hat.shallow_clone(),
         };
         let c = c.narrow(0, k - 1, 1);
-        match points {
-            Some(pts) => with_points(&c, &pts.unsqueeze(0), &p.narrow(0, k - 1, 1)).get(0),
-            None => c.get(0),
-        }
+        let c = match points {
+            Some(pts) => with_points(&c, &pts.unsqueeze(0), &p.narrow(0, k - 1, 1)),
+            None => c,
+        };
+        let c = if self.cfg.energy.action {
+            with_action(&c, &Tensor::from_slice(&[action]).to_device(c.device()))
+        } else {
+            c
+        };
+        c.get(0)
     }
 
     /// Writes every parameter as safetensors, under its PyTorch-style name; `path` must end
@@ -332,6 +350,16 @@ impl Model {
 pub(crate) fn with_points(c: &Tensor, points: &Tensor, p: &Tensor) -> Tensor {
     let tcps = Tensor::cat(&[p.narrow(1, 0, 2), p.narrow(1, 9, 2)], 1);
     Tensor::cat(&[c, points, &tcps], 1)
+}
+
+/// c (rows × …) with the one-hot of each row's phase action (`actions`, rows, i64) after it
+/// (`crate::energy::EnergyConfig::action`).
+pub(crate) fn with_action(c: &Tensor, actions: &Tensor) -> Tensor {
+    let onehot = actions
+        .one_hot(crate::energy::ACTIONS)
+        .to_kind(c.kind())
+        .to_device(c.device());
+    Tensor::cat(&[c, &onehot], 1)
 }
 
 /// h(r) = r² for |r| ≤ δ, δ(2|r| − δ) beyond (see [`LossConfig::v_delta`]), elementwise:

@@ -17,6 +17,8 @@ pub struct SkeletonPlan {
     pub v_bar: Vec<f64>,
     /// The skeleton's scene points (8) for ψ's target, with `EnergyConfig::points`.
     pub points: Option<Tensor>,
+    /// The skeleton's action ids, phase by phase.
+    pub actions: Vec<i64>,
 }
 
 /// A trained model ready for inference.
@@ -58,12 +60,14 @@ impl Predictor {
         lengths
             .iter()
             .zip(z)
-            .map(|(&k, z)| {
+            .zip(actions)
+            .map(|((&k, z), actions)| {
                 let plan = SkeletonPlan {
                     c_hat: om.c_hat.narrow(0, at, k),
                     z,
                     v_bar: v_bar[at as usize..(at + k) as usize].to_vec(),
                     points: om.points.as_ref().map(|p| p.get(at)),
+                    actions: actions.clone(),
                 };
                 at += k;
                 plan
@@ -82,6 +86,7 @@ impl Predictor {
                 &plan.c_hat.narrow(0, 0, k),
                 &p.to_device(plan.c_hat.device()),
                 plan.points.as_ref(),
+                plan.actions[k as usize - 1],
             )
         })
     }

@@ -949,6 +949,62 @@ fn a_targets_hands_follow_the_scenes_points() {
     }
 }
 
+/// Claimed: with [`EnergyConfig::action`], φ*'s head reads the one-hot that c ends in: with
+/// its weights zero but on action a's column, φ* is the bias plus that column for a phase of
+/// a and the bias for another action; J still equals central differences.
+#[test]
+fn a_targets_head_reads_the_phases_action() {
+    use crate::energy::ACTIONS;
+    let cfg = EnergyConfig {
+        anchored: true,
+        target_gain: 1.0,
+        action: true,
+        ..EnergyConfig::default()
+    };
+    let (vs, e) = network_with(10, cfg);
+    assert_eq!(cfg.c_width(), cfg.n_c + ACTIONS);
+    let vars = vs.variables();
+    let (w, bias) = (&vars["psi.target.weight"], &vars["psi.target.bias"]);
+    assert_eq!(w.size(), [18, cfg.n_c + ACTIONS]);
+    let column: Vec<f64> = (0..18).map(|i| 0.01 * i as f64 - 0.05).collect();
+    tch::no_grad(|| {
+        let _ = w.shallow_clone().zero_();
+        w.narrow(1, cfg.n_c + 2, 1)
+            .copy_(&Tensor::from_slice(&column).reshape([18, 1]));
+    });
+    let b = Vec::<f64>::try_from(bias).unwrap();
+    let with = |action: usize| {
+        let mut onehot = [0.0f64; ACTIONS as usize];
+        onehot[action] = 1.0;
+        Tensor::cat(
+            &[
+                params(3, cfg.n_c),
+                Tensor::from_slice(&onehot).reshape([1, ACTIONS]),
+            ],
+            1,
+        )
+    };
+    for action in [2usize, 4] {
+        let t = Vec::<f64>::try_from(e.target(&with(action)).unwrap().flatten(0, -1)).unwrap();
+        for i in 0..18 {
+            let want = b[i] + if action == 2 { column[i] } else { 0.0 };
+            assert!(
+                (t[i] - want).abs() < 1e-12,
+                "action {action}: φ*[{i}] is {}, not {want}",
+                t[i]
+            );
+        }
+    }
+    for k in 0..2 {
+        assert_jacobian_is_central_differences(
+            &e,
+            &config(k),
+            &with(2),
+            &format!("action, configuration {k}"),
+        );
+    }
+}
+
 /// Claimed: an affine target ([`EnergyConfig::affine`]) puts each hand's TCP in the plane at
 /// its own TCP at the switch plus β·(P_j − P_own): with fresh weights at the hand's own TCP,
 /// with β = (t on end 1, 1 − t on end 2) at t·end 1 + (1 − t)·end 2 and with β = 1 on the
@@ -1049,8 +1105,8 @@ fn an_affine_targets_hands_are_combinations_of_the_scenes_points() {
 /// on every one of its images' rows;
 /// and the c that training computes for a trajectory's phase (`Model::parameters`, from the
 /// batch's switches) is the c that inference computes from the same images and the switch
-/// configurations (`Predictor::plan` and `adapt`), points included (f64, to 1e-6: the batch
-/// holds p_k = φ(q) in f32).
+/// configurations (`Predictor::plan` and `adapt`), points and the phase's action included
+/// (f64, to 1e-6: the batch holds p_k = φ(q) in f32).
 #[test]
 fn the_scene_points_are_the_images_readings_and_reach_c_alike_in_training_and_inference() {
     use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
@@ -1062,12 +1118,21 @@ fn the_scene_points_are_the_images_readings_and_reach_c_alike_in_training_and_in
     mc.reason.points = true;
     mc.energy.anchored = true;
     mc.energy.points = true;
+    mc.energy.action = true;
     tch::manual_seed(8);
     let mut model = Model::new(mc, Device::Cpu);
     model.vs.double();
     let lc = LossConfig::default();
     let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Double);
     let (om, c) = tch::no_grad(|| model.parameters(&x));
+    // c ends in the phase's action's one-hot: trajectory 0's phases are grasp(R) (3) and
+    // touchStick(end 1) (4).
+    let actions = crate::energy::ACTIONS;
+    let tail = |row: i64| {
+        Vec::<f64>::try_from(c.get(row).narrow(0, mc.energy.c_width() - actions, actions)).unwrap()
+    };
+    assert_eq!(tail(0), [0.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
+    assert_eq!(tail(1), [0.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
     let g = dataset::SCENE_GEOMETRY;
     let geometry = Vec::<f64>::try_from(om.geometry.as_ref().unwrap().flatten(0, -1)).unwrap();
     let points = Vec::<f64>::try_from(om.points.as_ref().unwrap().flatten(0, -1)).unwrap();

@@ -110,6 +110,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         rigid_anchor: c.rigid_anchor,
         points: c.target_points,
         affine: c.affine_points,
+        action: c.target_action,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,

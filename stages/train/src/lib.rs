@@ -67,6 +67,7 @@ pub struct TrainConfig {
     pub rigid_anchor: bool,
     pub target_points: bool,
     pub affine_points: bool,
+    pub target_action: bool,
     pub scene_input: String,
     pub scene_fit: bool,
     pub w_scene: f64,
@@ -111,6 +112,7 @@ impl TrainConfig {
             rigid_anchor: c.bool("rigid_anchor")?,
             target_points: c.bool("target_points")?,
             affine_points: c.bool("affine_points")?,
+            target_action: c.bool("target_action")?,
             scene_input: c.str("scene_input")?.to_string(),
             scene_fit: c.bool("scene_fit")?,
             w_scene: c.float("w_scene")?,
@@ -144,6 +146,12 @@ impl TrainConfig {
                     "train.target_points = true moves an anchored ψ's target with the scene's points that Ω's geometry head reads, but train.anchored = {} and train.w_scene = {}: it needs anchored = true and w_scene > 0",
                     cfg.anchored, cfg.w_scene
                 ),
+            ));
+        }
+        if cfg.target_action && !cfg.anchored {
+            return Err(StageError::failed(
+                NAME,
+                "train.target_action = true gives an anchored ψ's target the phase's action, but train.anchored = false: set anchored = true",
             ));
         }
         if cfg.affine_points && !cfg.target_points {
@@ -352,6 +360,13 @@ pub fn params() -> Vec<ParamSpec> {
             "affine_points",
             false,
             "with target_points: each hand's TCP in the table plane is an affine combination of the scene's points, its own TCP at the switch plus learnt weights (linear in c, starting at zero) times each point's offset from it; the linear head on c gives only heights and the hand's turn (learn::energy::EnergyConfig::affine)",
+        ),
+        // The learnt grasp targets stood a median 2.5 cm above the stick's axis on the
+        // training scenes themselves, whose grasps all end at one height (issue 15's notes).
+        ParamSpec::boolean(
+            "target_action",
+            false,
+            "c ends in the one-hot of the phase's action, and an anchored ψ's target heads read it beside C's output (learn::energy::EnergyConfig::action): per-action biases of the target",
         ),
         // The scene head on the step's input fitted the training scenes three times closer
         // than the validation scenes, while a least-squares quadratic in the masks' moments
@@ -566,6 +581,14 @@ mod tests {
                 .unwrap()
                 .target_points
         );
+        // The action's one-hot is for an anchored ψ's target.
+        let err = TrainConfig::from_config(&config(&[
+            ("target_action", Bool(true)),
+            ("anchored", Bool(false)),
+            ("target_gain", Float(0.0)),
+        ]))
+        .expect_err("an action for no target");
+        assert!(err.to_string().contains("train.anchored = false"), "{err}");
         // Affine points need the points.
         let affine = ("affine_points", Bool(true));
         let err = TrainConfig::from_config(&config(std::slice::from_ref(&affine)))
