@@ -732,6 +732,22 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
                 "{mode}: {}",
                 r.failure
             );
+            // Where the TCP ended against its target: a distance to the axis moves by no
+            // more than the point does, so the TCP's reach and the target's differ by at
+            // most the TCP's distance from the target (each printed to 1 mm).
+            let (reach, off, moved) = (
+                part("the TCP is "),
+                part("the TCP ended "),
+                part("the stick moved "),
+            );
+            assert!(
+                reach
+                    .zip(off)
+                    .is_some_and(|(reach, off)| (reach - d).abs() <= off + 1.5e-3)
+                    && moved.is_some_and(|m| m >= 0.0 && m.is_finite()),
+                "{mode}: {}",
+                r.failure
+            );
         }
         if mode == "open_loop" {
             let failed: Vec<_> = rows.iter().filter(|r| !r.success).collect();

@@ -427,11 +427,15 @@ pub fn execute(
                         let p: nalgebra::Vector3<f64> = p.into();
                         let axis_z = r.ep.world.stick_pose().pos.z;
                         let level = nalgebra::Vector3::new(p.x, p.y, axis_z);
+                        // And whether the controller got there, and whether the hand
+                        // pushed the stick on its way.
                         o.failure += &format!(
-                            " (its target φ* is {:.3} m from the axis: {:.3} m in the table plane, {:+.3} m in height)",
+                            " (its target φ* is {:.3} m from the axis: {:.3} m in the table plane, {:+.3} m in height; the TCP ended {:.3} m from φ*'s; the stick moved {:.3} m)",
                             r.ep.world.point_to_stick_axis(&p),
                             r.ep.world.point_to_stick_axis(&level),
-                            p.z - axis_z
+                            p.z - axis_z,
+                            (r.ep.world.tcp(arm) - p).norm(),
+                            r.ep.world.stick_moved_m()
                         );
                     }
                     r.failed[r.chosen] = true;

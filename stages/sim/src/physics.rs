@@ -303,6 +303,14 @@ impl SimWorld {
         from_rapier(self.bodies[self.stick].position())
     }
 
+    /// How far the stick's centre has moved in the table plane from where the scene laid it
+    /// (m): a hand that pushes the stick away before its grasp closes shows here.
+    pub fn stick_moved_m(&self) -> f64 {
+        let p = self.stick_pose().pos;
+        let [x, y] = self.scene.stick_xy_m;
+        (p.x - x).hypot(p.y - y)
+    }
+
     /// End 1 and end 2 of the stick's axis.
     pub fn stick_ends(&self) -> (Vector3<f64>, Vector3<f64>) {
         let p = self.stick_pose();
