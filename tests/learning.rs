@@ -1136,7 +1136,9 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             q
         })
         .collect();
-    let (phi, _) = learn::energy::features(&qs, Kind::Float);
+    // In f64, so that what is compared is the two implementations and not f32's rounding,
+    // which reaches 1e-5 on ψ's larger entries.
+    let (phi, _) = learn::energy::features(&qs, Kind::Double);
     for (name, rows, hand, lever, rigid) in [
         ("tcp", GainRows::Tcp, 0.0, 0.0, false),
         ("hand", GainRows::Hand, 1.0, 0.0, false),
@@ -1177,18 +1179,22 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.affine = affine;
         cfg.energy.action = action;
         tch::manual_seed(3);
-        let m = Model::new(cfg, Device::Cpu);
+        let mut m = Model::new(cfg, Device::Cpu);
+        m.vs.double();
         if points {
-            // The points' weights start at zero, where φ* does not depend on them.
+            // The points' weights start at zero, where φ* does not depend on them. In the
+            // names' order: the variables come in a hash map's, which differs run to run.
+            let mut vars: Vec<_> = m.vs.variables().into_iter().collect();
+            vars.sort_by(|a, b| a.0.cmp(&b.0));
             tch::no_grad(|| {
-                for (name, t) in m.vs.variables() {
+                for (name, t) in vars {
                     if name.starts_with("psi.points") || name.starts_with("psi.affine") {
                         t.shallow_clone().copy_(&(t.randn_like() * 0.5));
                     }
                 }
             });
         }
-        let c = Tensor::randn([5, cfg.energy.c_width()], (Kind::Float, Device::Cpu));
+        let c = Tensor::randn([5, cfg.energy.c_width()], (Kind::Double, Device::Cpu));
         let psi = tch::no_grad(|| m.energy().forward(&phi, &c));
         let ckpt = dir.path().join(format!("{name}.safetensors"));
         m.save(&ckpt).unwrap();
@@ -1205,6 +1211,9 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                 f64::from(u8::from(action)),
             ],
         );
+        // The script's last line is its largest difference.
+        let said = String::from_utf8_lossy(&out.stdout);
+        eprintln!("{name}: {}", said.lines().last().unwrap_or(""));
         assert!(
             out.status.success(),
             "{name}: psi_reference.py: {}{}",
