@@ -53,7 +53,7 @@ def linear(state, name):
     return lin
 
 
-def target_module(state, action=False):
+def target_module(state, action=0):
     """phi*(c) of an anchored psi, or None. With `psi.points` (the train setting
     target_points), c ends in six table-plane points (x, y) and each hand of phi* is shifted
     in the plane by a combination of them, its weights a Linear on c's first n_c entries;
@@ -62,12 +62,13 @@ def target_module(state, action=False):
     if "psi.target.weight" not in state:
         return None
     head = linear(state, "psi.target")
-    # With the action's one-hot (probe flag target_action), the heads read c's first n_c
-    # entries and its last six.
-    n_c = head.in_features - (6 if action else 0)
+    # With the phase's one-hot (the probe's target_action: its width, 6 of the action or 18
+    # of the action and the stick's holder), the heads read c's first n_c entries and its
+    # last `action`.
+    n_c = head.in_features - action
 
     def head_input(c):
-        return torch.cat([c[:, :n_c], c[:, -6:]], dim=1) if action else c[:, :n_c]
+        return torch.cat([c[:, :n_c], c[:, -action:]], dim=1) if action else c[:, :n_c]
 
     affine = "psi.affine.weight" in state
     if not affine and "psi.points.weight" not in state:
@@ -131,7 +132,7 @@ def main():
         print(name, "x".join(str(d) for d in state[name].shape))
     probe = load_file(sys.argv[2])
     phi, c = probe["phi"], probe["c"]
-    action = "target_action" in probe and probe["target_action"].item() > 0
+    action = int(probe["target_action"].item()) if "target_action" in probe else 0
     net, target = psi_module(state), target_module(state, action)
     with torch.no_grad():
         out = net(torch.cat([phi, c], dim=1))

@@ -476,7 +476,11 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
             f64::from(u8::from(tc.target_rows == "hand")),
             lever,
             f64::from(u8::from(tc.rigid_anchor)),
-            f64::from(u8::from(tc.target_action)),
+            match (tc.target_action, tc.target_holder) {
+                (false, _) => 0.0,
+                (true, false) => 6.0,
+                (true, true) => 18.0,
+            },
         ],
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -1087,8 +1091,8 @@ fn convergence_under_noise_tells_holding_from_approaching() {
 /// Runs `scripts/psi_reference.py` on checkpoint `ckpt` with a probe written to `probe`: φ, c
 /// and tampkit's ψ of them, and the settings the checkpoint does not hold, κ, whether the gain
 /// holds all of φ (`hand_rows`, 0/1), the pose rows' lever (0 without them) and whether the
-/// anchor is made a rigid hand's (`rigid_anchor`, 0/1), and whether c ends in the action's
-/// one-hot (`target_action`, 0/1).
+/// anchor is made a rigid hand's (`rigid_anchor`, 0/1), and the width of the phase's one-hot
+/// that c ends in (`target_action`: 0 without it, 6 of the action, 18 with the holder).
 fn psi_reference(
     ckpt: &Path,
     probe: &Path,
@@ -1166,8 +1170,16 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             0.6,
             true,
         ),
+        (
+            "pose-rigid-affine-action-holder",
+            GainRows::Pose { lever: 0.6 },
+            0.0,
+            0.6,
+            true,
+        ),
     ] {
-        let action = name.ends_with("action");
+        let holder = name.ends_with("holder");
+        let action = holder || name.ends_with("action");
         let affine = action || name.ends_with("affine");
         let points = affine || name.ends_with("points");
         let mut cfg = ModelConfig::new(Variant::Full);
@@ -1178,6 +1190,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.points = points;
         cfg.energy.affine = affine;
         cfg.energy.action = action;
+        cfg.energy.holder = holder;
         tch::manual_seed(3);
         let mut m = Model::new(cfg, Device::Cpu);
         m.vs.double();
@@ -1208,7 +1221,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                 hand,
                 lever,
                 f64::from(u8::from(rigid)),
-                f64::from(u8::from(action)),
+                cfg.energy.phase_symbols() as f64,
             ],
         );
         // The script's last line is its largest difference.

@@ -437,6 +437,9 @@ pub fn execute(
                             (r.ep.world.tcp(arm) - p).norm(),
                             r.ep.world.stick_moved_m()
                         );
+                        if let Some(w) = pred.target_weights(c, arm) {
+                            o.failure += &weights_reason(&w, arm, &level, axis_z, &r.ep.world);
+                        }
                     }
                     r.failed[r.chosen] = true;
                     let left = (0..r.spec.candidates.len()).any(|k| !r.failed[k]);
@@ -473,4 +476,43 @@ pub fn execute(
     out.into_iter()
         .map(|o| o.expect("every episode ended"))
         .collect()
+}
+
+/// The part of a missed grasp's failure that says where φ*'s hand came from: its distance in
+/// the plane from the stick as Ω read it (`level`: φ*'s TCP at the axis's height), how far
+/// Ω's ends are from the real axis, and the weights of φ*'s translation summed over the
+/// stick's ends, its centre, the goal and the TCPs. A target off Ω's stick is the weights'
+/// error; a target on Ω's stick but off the real one is Ω's reading of the scene.
+fn weights_reason(
+    w: &learn::predict::TargetWeights,
+    arm: world::Arm,
+    level: &nalgebra::Vector3<f64>,
+    axis_z: f64,
+    world: &sim::physics::SimWorld,
+) -> String {
+    let at = |i: usize| nalgebra::Vector3::new(w.points[i][0], w.points[i][1], axis_z);
+    let (e1, e2) = (at(2), at(3));
+    let d = e1 - e2;
+    let s = ((level - e2).dot(&d) / d.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+    let off = (level - (e2 + d * s)).norm();
+    let own = 4 + arm as usize;
+    let other = 4 + (1 - arm as usize);
+    let b = &w.weights;
+    let own_weight = if w.affine {
+        1.0 - (0..b.len())
+            .filter(|&j| j != own)
+            .map(|j| b[j])
+            .sum::<f64>()
+    } else {
+        b[own]
+    };
+    format!(
+        " (φ* is {off:.3} m in the plane from Ω's stick, whose ends are {:.3} and {:.3} m from the stick's axis; φ*'s weights: ends {:+.2}, centre {:+.2}, goal {:+.2}, own TCP {own_weight:+.2}, other TCP {:+.2})",
+        world.point_to_stick_axis(&e1),
+        world.point_to_stick_axis(&e2),
+        b[2] + b[3],
+        b[1],
+        b[0],
+        b[other],
+    )
 }

@@ -61,6 +61,12 @@ pub struct EnergyConfig {
     /// touch's weight on the goal are then a bias per action, where C's output need not
     /// carry which action the phase is in a form a linear head can read.
     pub action: bool,
+    /// With [`EnergyConfig::action`]: the one-hot is of the phase's action and which hand
+    /// holds the stick as the phase begins (none, left, right; [`crate::model::phase_symbol`]),
+    /// the logical state the skeleton gives. A first grasp's target lies on the stick where
+    /// Ω saw it, a handover's beside the hand that holds it; a touch with the stick is the
+    /// holder's. One bias per action mixes them.
+    pub holder: bool,
 }
 
 /// The action symbols whose one-hot c ends in with [`EnergyConfig::action`].
@@ -184,6 +190,7 @@ impl Default for EnergyConfig {
             points: false,
             affine: false,
             action: false,
+            holder: false,
         }
     }
 }
@@ -192,14 +199,22 @@ impl EnergyConfig {
     /// The width of c as ψ reads it: n_c, the scene's points with [`EnergyConfig::points`],
     /// the action's one-hot with [`EnergyConfig::action`].
     pub fn c_width(&self) -> i64 {
-        self.n_c
-            + if self.points { 2 * SCENE_POINTS } else { 0 }
-            + if self.action { ACTIONS } else { 0 }
+        self.n_c + if self.points { 2 * SCENE_POINTS } else { 0 } + self.phase_symbols()
     }
 
-    /// The width of what φ*'s heads read: n_c, and the action's one-hot.
+    /// The width of the phase's one-hot that c ends in: [`ACTIONS`] with
+    /// [`EnergyConfig::action`], three times that with [`EnergyConfig::holder`], else 0.
+    pub fn phase_symbols(&self) -> i64 {
+        match (self.action, self.holder) {
+            (false, _) => 0,
+            (true, false) => ACTIONS,
+            (true, true) => 3 * ACTIONS,
+        }
+    }
+
+    /// The width of what φ*'s heads read: n_c, and the phase's one-hot.
     fn head_width(&self) -> i64 {
-        self.n_c + if self.action { ACTIONS } else { 0 }
+        self.n_c + self.phase_symbols()
     }
 }
 
@@ -211,10 +226,10 @@ pub struct Energy {
     hidden: Vec<nn::Linear>,
     out: nn::Linear,
     /// φ*(c) of an anchored ψ.
-    target: Option<nn::Linear>,
+    pub(crate) target: Option<nn::Linear>,
     /// Per hand the weights of the scene's points in its translation ([`EnergyConfig::points`]).
-    point_weights: Option<nn::Linear>,
-    cfg: EnergyConfig,
+    pub(crate) point_weights: Option<nn::Linear>,
+    pub(crate) cfg: EnergyConfig,
 }
 
 impl Energy {
@@ -272,21 +287,11 @@ impl Energy {
     /// P_own + Σ_j β_j(c)·(P_j − P_own).
     pub fn target(&self, c: &Tensor) -> Option<Tensor> {
         let head = self.target.as_ref()?;
-        let own = if self.cfg.action {
-            let at = self.cfg.c_width() - ACTIONS;
-            Tensor::cat(&[c.narrow(1, 0, self.cfg.n_c), c.narrow(1, at, ACTIONS)], 1)
-        } else {
-            c.narrow(1, 0, self.cfg.n_c)
-        };
-        let base = own.apply(head);
-        let Some(w) = &self.point_weights else {
+        let base = self.head_input(c).apply(head);
+        let (Some(alpha), Some(points)) = (self.point_weights(c), self.scene_points(c)) else {
             return Some(base);
         };
         let b = c.size()[0];
-        let alpha = own.apply(w).reshape([b, 2, SCENE_POINTS]);
-        let points = c
-            .narrow(1, self.cfg.n_c, 2 * SCENE_POINTS)
-            .reshape([b, SCENE_POINTS, 2]);
         // B × 2 (hands) × 2 (x, y), then z = 0 and the same shift for the hand's three points.
         let shift = if self.cfg.affine {
             // The hands' own TCPs are the last two points; the shift takes the head's TCP
@@ -308,6 +313,36 @@ impl Energy {
             .expand([b, 2, 3, 3], false)
             .reshape([b, self.cfg.n_phi]);
         Some(base + shift)
+    }
+
+    /// What φ*'s heads read of c (B × n_c, and the action's one-hot after it with
+    /// [`EnergyConfig::action`]).
+    pub(crate) fn head_input(&self, c: &Tensor) -> Tensor {
+        if self.cfg.action {
+            let w = self.cfg.phase_symbols();
+            let at = self.cfg.c_width() - w;
+            Tensor::cat(&[c.narrow(1, 0, self.cfg.n_c), c.narrow(1, at, w)], 1)
+        } else {
+            c.narrow(1, 0, self.cfg.n_c)
+        }
+    }
+
+    /// Per hand the weights of the scene's points in φ*'s translation (B × 2 ×
+    /// [`SCENE_POINTS`]: α, or β with [`EnergyConfig::affine`]); None without
+    /// [`EnergyConfig::points`].
+    pub fn point_weights(&self, c: &Tensor) -> Option<Tensor> {
+        let w = self.point_weights.as_ref()?;
+        let b = c.size()[0];
+        Some(self.head_input(c).apply(w).reshape([b, 2, SCENE_POINTS]))
+    }
+
+    /// The table-plane points c ends in (B × [`SCENE_POINTS`] × 2) with
+    /// [`EnergyConfig::points`].
+    pub fn scene_points(&self, c: &Tensor) -> Option<Tensor> {
+        self.cfg.points.then(|| {
+            c.narrow(1, self.cfg.n_c, 2 * SCENE_POINTS)
+                .reshape([c.size()[0], SCENE_POINTS, 2])
+        })
     }
 
     /// f(φ, c): the MLP itself.

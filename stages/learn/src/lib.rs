@@ -14,6 +14,7 @@ pub mod init;
 pub mod model;
 pub mod predict;
 pub mod reason;
+pub mod target_fit;
 #[cfg(test)]
 mod tests;
 pub mod train;

@@ -214,11 +214,61 @@ impl Model {
             None => c,
         };
         let c = if self.cfg.energy.action {
-            with_action(&c, &x.action_ids.index_select(0, &x.c_index))
+            let ids = self.phase_ids(&x.action_ids, &x.lengths);
+            with_action(
+                &c,
+                &ids.index_select(0, &x.c_index),
+                self.cfg.energy.phase_symbols(),
+            )
         } else {
             c
         };
         (om, c)
+    }
+
+    /// Each image's phase symbol ([`phase_symbol`]; the action id without
+    /// `EnergyConfig::holder`): `action_ids` (ΣK) skeleton after skeleton, of `lengths`.
+    fn phase_ids(&self, action_ids: &Tensor, lengths: &[i64]) -> Tensor {
+        if !self.cfg.energy.holder {
+            return action_ids.shallow_clone();
+        }
+        let ids = Vec::<i64>::try_from(action_ids.to_device(Device::Cpu))
+            .expect("action ids are a 1-D i64 tensor");
+        let mut out = Vec::with_capacity(ids.len());
+        let mut at = 0;
+        for &k in lengths {
+            let skeleton = &ids[at..at + k as usize];
+            out.extend((0..skeleton.len()).map(|j| phase_symbol(skeleton, j, true)));
+            at += k as usize;
+        }
+        Tensor::from_slice(&out).to_device(action_ids.device())
+    }
+
+    /// Adds `x`'s phase ends to the least-squares fit of φ*'s heads
+    /// ([`crate::target_fit`]): each end's c, φ at the end (the target loss's target), its
+    /// weight and its phase's action.
+    pub fn accumulate_target_fit(&self, fit: &mut crate::target_fit::TargetFit, x: &Inputs) {
+        let rest = x.rows - x.transitions;
+        if x.n_traj == 0 || rest == 0 {
+            return;
+        }
+        tch::no_grad(|| {
+            let (_, c) = self.parameters(x);
+            let ends = x.trans_c.narrow(0, x.transitions, rest);
+            let actions = if self.cfg.energy.action {
+                self.phase_ids(&x.action_ids, &x.lengths)
+            } else {
+                x.action_ids.shallow_clone()
+            };
+            let actions = actions.index_select(0, &x.c_index).index_select(0, &ends);
+            self.energy.accumulate_target_fit(
+                fit,
+                &c.index_select(0, &ends),
+                &x.end_target,
+                &x.weight.narrow(0, x.transitions, rest),
+                &actions,
+            );
+        });
     }
 
     pub fn losses(&self, x: &Inputs, lc: &LossConfig) -> Losses {
@@ -298,13 +348,14 @@ impl Model {
     /// (k × n_φ): the adaptation network's last output, or ĉ_k without adaptation; with the
     /// skeleton's scene `points` (8, Ω's [`crate::reason::Reasoned::points`]) it ends in ψ's
     /// scene points ([`with_points`]); with [`crate::energy::EnergyConfig::action`] then in
-    /// the one-hot of the phase's action id `action` ([`with_action`]).
+    /// the one-hot of the phase's symbol ([`with_action`], [`phase_symbol`] of `actions`, the
+    /// skeleton's action ids up to and including phase k's).
     pub fn adapt(
         &self,
         c_hat: &Tensor,
         p: &Tensor,
         points: Option<&Tensor>,
-        action: i64,
+        actions: &[i64],
     ) -> Tensor {
         let k = c_hat.size()[0];
         let c = match &self.adapt {
@@ -317,7 +368,13 @@ impl Model {
             None => c,
         };
         let c = if self.cfg.energy.action {
-            with_action(&c, &Tensor::from_slice(&[action]).to_device(c.device()))
+            let e = &self.cfg.energy;
+            let symbol = phase_symbol(actions, k as usize - 1, e.holder);
+            with_action(
+                &c,
+                &Tensor::from_slice(&[symbol]).to_device(c.device()),
+                e.phase_symbols(),
+            )
         } else {
             c
         };
@@ -352,11 +409,32 @@ pub(crate) fn with_points(c: &Tensor, points: &Tensor, p: &Tensor) -> Tensor {
     Tensor::cat(&[c, points, &tcps], 1)
 }
 
-/// c (rows × …) with the one-hot of each row's phase action (`actions`, rows, i64) after it
-/// (`crate::energy::EnergyConfig::action`).
-pub(crate) fn with_action(c: &Tensor, actions: &Tensor) -> Tensor {
-    let onehot = actions
-        .one_hot(crate::energy::ACTIONS)
+/// The symbol of phase `k` (0-based) of a skeleton of `actions` (action ids): the action id,
+/// and with `holder` plus `ACTIONS`·h, h the hand that holds the stick as the phase begins (0
+/// none, 1 left, 2 right: the last grasp's before phase k).
+pub fn phase_symbol(actions: &[i64], k: usize, holder: bool) -> i64 {
+    use schemas::skeletons::ActionId;
+    let action = actions[k];
+    if !holder {
+        return action;
+    }
+    let h = actions[..k]
+        .iter()
+        .rev()
+        .find_map(|&a| match ActionId::from_id(a as u32) {
+            Some(ActionId::GraspL) => Some(1),
+            Some(ActionId::GraspR) => Some(2),
+            _ => None,
+        })
+        .unwrap_or(0);
+    action + crate::energy::ACTIONS * h
+}
+
+/// c (rows × …) with the one-hot of each row's phase symbol (`symbols`, rows, i64, below
+/// `width`) after it (`crate::energy::EnergyConfig::action`).
+pub(crate) fn with_action(c: &Tensor, symbols: &Tensor, width: i64) -> Tensor {
+    let onehot = symbols
+        .one_hot(width)
         .to_kind(c.kind())
         .to_device(c.device());
     Tensor::cat(&[c, &onehot], 1)

@@ -21,6 +21,17 @@ pub struct SkeletonPlan {
     pub actions: Vec<i64>,
 }
 
+/// [`Predictor::target_weights`]: one hand's weights over the scene's points and the points.
+#[derive(Debug, Clone)]
+pub struct TargetWeights {
+    /// β of `EnergyConfig::affine` (the hand's own TCP weighs 1 − Σβ), else α.
+    pub affine: bool,
+    /// `energy::SCENE_POINTS` weights.
+    pub weights: Vec<f64>,
+    /// `energy::SCENE_POINTS` table-plane points (m).
+    pub points: Vec<[f64; 2]>,
+}
+
 /// A trained model ready for inference.
 pub struct Predictor {
     pub model: Model,
@@ -86,7 +97,7 @@ impl Predictor {
                 &plan.c_hat.narrow(0, 0, k),
                 &p.to_device(plan.c_hat.device()),
                 plan.points.as_ref(),
-                plan.actions[k as usize - 1],
+                &plan.actions[..k as usize],
             )
         })
     }
@@ -98,6 +109,23 @@ impl Predictor {
         let t = to_f64(&t.flatten(0, -1));
         let o = 9 * arm as usize;
         Some([t[o], t[o + 1], t[o + 2]])
+    }
+
+    /// How φ*'s hand of `arm` is placed in the plane, for one episode's `c` (n_c): the
+    /// weights of the scene's points in its translation (α, or β with an affine target) and
+    /// the points themselves as c holds them (x, y: the goal, the stick's centre, end 1,
+    /// end 2 as Ω read them, the left and right TCPs at the switch); None without
+    /// `EnergyConfig::points`.
+    pub fn target_weights(&self, c: &Tensor, arm: world::Arm) -> Option<TargetWeights> {
+        let e = self.model.energy();
+        let c = c.unsqueeze(0);
+        let (w, p) = tch::no_grad(|| (e.point_weights(&c), e.scene_points(&c)));
+        let (w, p) = (to_f64(&w?.get(0).get(arm as i64)), to_f64(&p?));
+        Some(TargetWeights {
+            affine: e.config().affine,
+            weights: w,
+            points: p.chunks(2).map(|xy| [xy[0], xy[1]]).collect(),
+        })
     }
 
     /// Δq = π(q_i, c_i) and E_{c_i}(q_i) for a batch of episodes: `qs[i]` with parameters row

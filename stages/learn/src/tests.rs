@@ -1106,9 +1106,15 @@ fn an_affine_targets_hands_are_combinations_of_the_scenes_points() {
 /// and the c that training computes for a trajectory's phase (`Model::parameters`, from the
 /// batch's switches) is the c that inference computes from the same images and the switch
 /// configurations (`Predictor::plan` and `adapt`), points and the phase's action included
-/// (f64, to 1e-6: the batch holds p_k = φ(q) in f32).
+/// (f64, to 1e-6: the batch holds p_k = φ(q) in f32); with `EnergyConfig::holder`, the
+/// one-hot of the action and the hand holding the stick.
 #[test]
 fn the_scene_points_are_the_images_readings_and_reach_c_alike_in_training_and_inference() {
+    scene_points_reach_c_alike(false);
+    scene_points_reach_c_alike(true);
+}
+
+fn scene_points_reach_c_alike(holder: bool) {
     use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
     use crate::predict::Predictor;
     use schemas::skeletons::ActionId;
@@ -1119,20 +1125,25 @@ fn the_scene_points_are_the_images_readings_and_reach_c_alike_in_training_and_in
     mc.energy.anchored = true;
     mc.energy.points = true;
     mc.energy.action = true;
+    mc.energy.holder = holder;
     tch::manual_seed(8);
     let mut model = Model::new(mc, Device::Cpu);
     model.vs.double();
     let lc = LossConfig::default();
     let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Double);
     let (om, c) = tch::no_grad(|| model.parameters(&x));
-    // c ends in the phase's action's one-hot: trajectory 0's phases are grasp(R) (3) and
-    // touchStick(end 1) (4).
-    let actions = crate::energy::ACTIONS;
+    // c ends in the phase's one-hot: trajectory 0's phases are grasp(R) (3) and
+    // touchStick(end 1) (4), the second with the stick in the right hand (4 + 2·6 = 16).
+    let width = mc.energy.phase_symbols();
+    assert_eq!(width, if holder { 18 } else { 6 });
     let tail = |row: i64| {
-        Vec::<f64>::try_from(c.get(row).narrow(0, mc.energy.c_width() - actions, actions)).unwrap()
+        let t = Vec::<f64>::try_from(c.get(row).narrow(0, mc.energy.c_width() - width, width));
+        let t = t.unwrap();
+        assert_eq!(t.iter().sum::<f64>(), 1.0, "row {row}: {t:?}");
+        t.iter().position(|&v| v == 1.0).unwrap()
     };
-    assert_eq!(tail(0), [0.0, 0.0, 0.0, 1.0, 0.0, 0.0]);
-    assert_eq!(tail(1), [0.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
+    assert_eq!(tail(0), 3);
+    assert_eq!(tail(1), if holder { 16 } else { 4 });
     let g = dataset::SCENE_GEOMETRY;
     let geometry = Vec::<f64>::try_from(om.geometry.as_ref().unwrap().flatten(0, -1)).unwrap();
     let points = Vec::<f64>::try_from(om.points.as_ref().unwrap().flatten(0, -1)).unwrap();
@@ -1181,4 +1192,101 @@ fn the_scene_points_are_the_images_readings_and_reach_c_alike_in_training_and_in
             "phase {phase}: inference's c differs from training's by {d:e}"
         );
     }
+}
+
+/// Claimed: the least-squares fit of φ*'s heads ([`crate::target_fit`]) recovers an affine
+/// target whose heads are constant per action: planted heads (c-dependent weights at zero)
+/// give the phase ends; a fresh network fitted to them in two batches, with uneven weights,
+/// gives the same φ* on every row to 10 µm (the ridge's bias), for every action it saw.
+#[test]
+fn a_fitted_target_recovers_planted_affine_weights_per_action() {
+    use crate::energy::{ACTIONS, SCENE_POINTS};
+    let cfg = EnergyConfig {
+        anchored: true,
+        target_gain: 1.0,
+        points: true,
+        affine: true,
+        action: true,
+        ..EnergyConfig::default()
+    };
+    let n_c = cfg.n_c;
+    let (vs, planted) = network_with(4, cfg);
+    redraw(&vs, 11);
+    // Larger weights than the draw's ±1/√fan_in, so that hands move by tens of centimetres.
+    tch::no_grad(|| {
+        for name in ["psi.target.weight", "psi.affine.weight"] {
+            let w = &vs.variables()[name];
+            let _ = w.narrow(1, 0, n_c).zero_();
+            let _ = w.narrow(1, n_c, ACTIONS).g_mul_scalar_(8.0);
+        }
+    });
+    let actions = [0i64, 2, 3, 4];
+    let per = 30;
+    let mut rng = world::rng::SplitMix64::new(5);
+    let mut rows = Vec::new();
+    let mut ids = Vec::new();
+    for &a in &actions {
+        for _ in 0..per {
+            let mut row: Vec<f64> = (0..n_c).map(|_| 2.0 * rng.uniform() - 1.0).collect();
+            row.extend((0..2 * SCENE_POINTS).map(|_| rng.uniform() - 0.5));
+            row.extend((0..ACTIONS).map(|j| if j == a { 1.0 } else { 0.0 }));
+            rows.push(row);
+            ids.push(a);
+        }
+    }
+    let n = rows.len() as i64;
+    let c = Tensor::from_slice(&rows.concat()).reshape([n, cfg.c_width()]);
+    let ids = Tensor::from_slice(&ids);
+    let want = tch::no_grad(|| planted.target(&c).unwrap());
+    let w = Tensor::from_slice(&(0..n).map(|_| 0.2 + rng.uniform()).collect::<Vec<_>>());
+
+    let (_, fresh) = network_with(6, cfg);
+    let before = tch::no_grad(|| {
+        (fresh.target(&c).unwrap() - &want)
+            .abs()
+            .max()
+            .double_value(&[])
+    });
+    assert!(
+        before > 0.05,
+        "the fresh target is already {before} from the planted one"
+    );
+    let mut fit = crate::target_fit::TargetFit::default();
+    let half = n / 2;
+    for (at, len) in [(0, half), (half, n - half)] {
+        fresh.accumulate_target_fit(
+            &mut fit,
+            &c.narrow(0, at, len),
+            &want.narrow(0, at, len),
+            &w.narrow(0, at, len),
+            &ids.narrow(0, at, len),
+        );
+    }
+    assert_eq!(fresh.set_target_heads(&fit), actions.len());
+    let got = tch::no_grad(|| fresh.target(&c).unwrap());
+    let diff = (&got - &want).abs().max().double_value(&[]);
+    assert!(
+        diff < 1e-5,
+        "the fitted target is up to {diff} m from the planted one (fresh: {before})"
+    );
+}
+
+/// Claimed: a phase's symbol with the holder ([`crate::model::phase_symbol`]) is its action
+/// plus six times the hand that the skeleton's last grasp before it closed (1 left, 2
+/// right), and the action alone without the holder or before any grasp.
+#[test]
+fn a_phases_symbol_says_which_hand_holds_the_stick() {
+    use crate::model::phase_symbol;
+    let symbols = |a: &[i64], holder| {
+        (0..a.len())
+            .map(|k| phase_symbol(a, k, holder))
+            .collect::<Vec<_>>()
+    };
+    // grasp(L)-grasp(R)-touchStick(end1): the handover's grasp with the stick in the left
+    // hand, the touch with it in the right.
+    assert_eq!(symbols(&[2, 3, 4], true), [2, 3 + 6, 4 + 12]);
+    assert_eq!(symbols(&[3, 2, 5], true), [3, 2 + 12, 5 + 6]);
+    assert_eq!(symbols(&[2, 5], true), [2, 5 + 6]);
+    assert_eq!(symbols(&[1], true), [1]);
+    assert_eq!(symbols(&[2, 3, 4], false), [2, 3, 4]);
 }

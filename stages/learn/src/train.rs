@@ -111,6 +111,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         points: c.target_points,
         affine: c.affine_points,
         action: c.target_action,
+        holder: c.target_holder,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,
@@ -420,6 +421,27 @@ impl Run<'_> {
         Ok(())
     }
 
+    /// Sets φ*'s heads to their least-squares fit on `examples`' phase ends
+    /// ([`crate::target_fit`]), in the examples' order.
+    fn fit_target_heads(&self, examples: &[Example]) -> Result<(), StageError> {
+        let order: Vec<usize> = (0..examples.len()).collect();
+        let mut fit = crate::target_fit::TargetFit::default();
+        for idx in batches(examples, &order, self.cfg.batch) {
+            self.ctx.cancel.check()?;
+            let x = self.inputs(examples, &idx);
+            self.model.accumulate_target_fit(&mut fit, &x);
+        }
+        let groups = self.model.energy().set_target_heads(&fit);
+        self.ctx.progress(
+            0,
+            &format!(
+                "{}: φ*'s heads fitted by least squares on the training phases' ends, {groups} action groups",
+                self.cfg.run_id()
+            ),
+        );
+        Ok(())
+    }
+
     fn evaluate(&self, examples: &[Example]) -> Result<Sums, StageError> {
         let order: Vec<usize> = (0..examples.len()).collect();
         let mut sums = Sums::default();
@@ -552,6 +574,10 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         for p in run.model.reason().scene_head_params() {
             let _ = p.set_requires_grad(false);
         }
+    }
+    // After the scene head's fit: an affine target's weights multiply the points it reads.
+    if run.cfg.target_lsq && !state_path.exists() {
+        run.fit_target_heads(&train)?;
     }
     let mut state = if state_path.exists() {
         let text = std::fs::read_to_string(&state_path)

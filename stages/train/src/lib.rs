@@ -68,8 +68,13 @@ pub struct TrainConfig {
     pub target_points: bool,
     pub affine_points: bool,
     pub target_action: bool,
+    /// The target's one-hot is of the action and the hand holding the stick.
+    pub target_holder: bool,
     pub scene_input: String,
     pub scene_fit: bool,
+    /// φ*'s heads set per action by least squares before the first epoch
+    /// (`learn::target_fit`), then trained.
+    pub target_lsq: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -113,8 +118,10 @@ impl TrainConfig {
             target_points: c.bool("target_points")?,
             affine_points: c.bool("affine_points")?,
             target_action: c.bool("target_action")?,
+            target_holder: c.bool("target_holder")?,
             scene_input: c.str("scene_input")?.to_string(),
             scene_fit: c.bool("scene_fit")?,
+            target_lsq: c.bool("target_lsq")?,
             w_scene: c.float("w_scene")?,
             grasp_end1: c.bool("grasp_end1")?,
             coords: c.bool("coords")?,
@@ -154,6 +161,12 @@ impl TrainConfig {
                 "train.target_action = true gives an anchored ψ's target the phase's action, but train.anchored = false: set anchored = true",
             ));
         }
+        if cfg.target_holder && !cfg.target_action {
+            return Err(StageError::failed(
+                NAME,
+                "train.target_holder = true widens the target's action one-hot by the hand that holds the stick, but train.target_action = false: set target_action = true",
+            ));
+        }
         if cfg.affine_points && !cfg.target_points {
             return Err(StageError::failed(
                 NAME,
@@ -164,6 +177,15 @@ impl TrainConfig {
             return Err(StageError::failed(
                 NAME,
                 "train.scene_input = \"moments\" reads the masks' moments, but train.moments = false: set moments = true or scene_input = \"step\"",
+            ));
+        }
+        if cfg.target_lsq && (!cfg.anchored || (cfg.target_points && !cfg.affine_points)) {
+            return Err(StageError::failed(
+                NAME,
+                format!(
+                    "train.target_lsq = true fits an anchored ψ's target heads by least squares, which needs anchored = true and, with target_points, affine_points = true (the point weights of a plain translation are not fitted); here anchored = {}, target_points = {}, affine_points = {}",
+                    cfg.anchored, cfg.target_points, cfg.affine_points
+                ),
             ));
         }
         if cfg.scene_fit && cfg.scene_input != "moments" {
@@ -368,6 +390,13 @@ pub fn params() -> Vec<ParamSpec> {
             false,
             "c ends in the one-hot of the phase's action, and an anchored ψ's target heads read it beside C's output (learn::energy::EnergyConfig::action): per-action biases of the target",
         ),
+        // A grasp's target is on the stick as Ω saw it for a first grasp and beside the other
+        // hand for a handover; one bias per action mixed them (issue 15's notes).
+        ParamSpec::boolean(
+            "target_holder",
+            false,
+            "with target_action: the one-hot is of the phase's action and the hand that holds the stick as the phase begins, none, left or right (learn::model::phase_symbol), 18 entries",
+        ),
         // The scene head on the step's input fitted the training scenes three times closer
         // than the validation scenes, while a least-squares quadratic in the masks' moments
         // places the stick's centre and ends to a fraction of a pixel (issue 15's notes).
@@ -383,6 +412,13 @@ pub fn params() -> Vec<ParamSpec> {
             "scene_fit",
             false,
             "with scene_input = \"moments\": the scene head is set, before the first epoch, to the least-squares fit of its loss on the training split's images (learn::reason::Reason::set_scene_head), and then held",
+        ),
+        // Adam moves each weight about lr per step: an affine grasp target's weights, from
+        // 0, had summed to 0.7 over the stick's points after 15 epochs (issue 15's notes).
+        ParamSpec::boolean(
+            "target_lsq",
+            false,
+            "an anchored ψ's target heads are set, before the first epoch (after scene_fit), to the least-squares fit of the target loss per action with the weights on C's output at zero (learn::target_fit), then trained; with target_points it needs affine_points",
         ),
         // The target φ* reads the image through Ω; only the few rest rows of each trajectory
         // supervise it, and the CNN fits the training scenes' targets without learning where
@@ -589,6 +625,13 @@ mod tests {
         ]))
         .expect_err("an action for no target");
         assert!(err.to_string().contains("train.anchored = false"), "{err}");
+        // The holder widens the action's one-hot.
+        let err = TrainConfig::from_config(&config(&[("target_holder", Bool(true))]))
+            .expect_err("a holder without the action");
+        assert!(
+            err.to_string().contains("train.target_action = false"),
+            "{err}"
+        );
         // Affine points need the points.
         let affine = ("affine_points", Bool(true));
         let err = TrainConfig::from_config(&config(std::slice::from_ref(&affine)))
@@ -598,7 +641,7 @@ mod tests {
             "{err}"
         );
         assert!(
-            TrainConfig::from_config(&config(&[affine, points]))
+            TrainConfig::from_config(&config(&[affine.clone(), points.clone()]))
                 .unwrap()
                 .affine_points
         );
@@ -617,5 +660,21 @@ mod tests {
             err.to_string().contains("train.scene_input = \"step\""),
             "{err}"
         );
+        // The target fit needs a target, and solves only the affine point weights.
+        let lsq = ("target_lsq", Bool(true));
+        let unanchored = [
+            lsq.clone(),
+            ("anchored", Bool(false)),
+            ("target_gain", Float(0.0)),
+        ];
+        let err = TrainConfig::from_config(&config(&unanchored))
+            .expect_err("a target fit without an anchored ψ");
+        assert!(err.to_string().contains("anchored = false"), "{err}");
+        let anchored = ("anchored", Bool(true));
+        let plain = [lsq.clone(), anchored.clone(), points.clone()];
+        let err = TrainConfig::from_config(&config(&plain)).expect_err("plain point weights");
+        assert!(err.to_string().contains("affine_points = false"), "{err}");
+        let ok = [lsq, anchored, points, affine];
+        assert!(TrainConfig::from_config(&config(&ok)).unwrap().target_lsq);
     }
 }
