@@ -441,6 +441,29 @@ pub fn execute(
                             o.failure += &weights_reason(&w, arm, &level, axis_z, &r.ep.world);
                         }
                     }
+                    // A touch with the stick that missed: whether the holder's target would
+                    // put the end on the goal, and whether the hand got there.
+                    if let (Some(end), Some(arm), Some(c)) = (
+                        stick_end_of_touch(action),
+                        r.ep.world.holder(),
+                        &r.c[r.chosen],
+                    ) && !o.success
+                        && let Some(p) = pred.target_tcp(c, arm)
+                    {
+                        let p: nalgebra::Vector3<f64> = p.into();
+                        let w = &r.ep.world;
+                        let (e1, e2) = w.stick_ends();
+                        let tip = if end == 1 { e1 } else { e2 };
+                        // The TCP that would put the end on the goal with the stick held as
+                        // it is now, moved without turning.
+                        let there = r.spec.scene.goal() - (tip - w.tcp(arm));
+                        o.failure += &format!(
+                            " (the holder's target φ* is {:.3} m from the TCP that would put the end on the goal without turning the stick, {:.3} m in the table plane; the TCP ended {:.3} m from φ*'s)",
+                            (p - there).norm(),
+                            (p - there).xy().norm(),
+                            (w.tcp(arm) - p).norm(),
+                        );
+                    }
                     r.failed[r.chosen] = true;
                     let left = (0..r.spec.candidates.len()).any(|k| !r.failed[k]);
                     if !o.success && r.restarts < cfg.restarts && left {
@@ -515,4 +538,13 @@ fn weights_reason(
         b[0],
         b[other],
     )
+}
+
+/// Which end of the stick a touch with it touches (1 or 2); None for another action.
+fn stick_end_of_touch(a: ActionId) -> Option<u8> {
+    match a {
+        ActionId::TouchStickEnd1 => Some(1),
+        ActionId::TouchStickEnd2 => Some(2),
+        _ => None,
+    }
 }
