@@ -336,6 +336,17 @@ impl Energy {
         Some(self.head_input(c).apply(w).reshape([b, 2, SCENE_POINTS]))
     }
 
+    /// The affine point weights' parameters, for holding them after their fit
+    /// (`train.target_hold`).
+    pub fn point_weight_params(&self) -> Vec<Tensor> {
+        self.point_weights
+            .iter()
+            .flat_map(|l| {
+                std::iter::once(l.ws.shallow_clone()).chain(l.bs.iter().map(Tensor::shallow_clone))
+            })
+            .collect()
+    }
+
     /// The table-plane points c ends in (B × [`SCENE_POINTS`] × 2) with
     /// [`EnergyConfig::points`].
     pub fn scene_points(&self, c: &Tensor) -> Option<Tensor> {

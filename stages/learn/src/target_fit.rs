@@ -16,6 +16,10 @@ use tch::{Kind, Tensor};
 
 use crate::energy::{Energy, SCENE_POINTS};
 
+/// The affine weights' ridge as a distance (m): a weight is worth its size only where it moves
+/// the target by more than this per unit.
+pub const RIDGE_M: f64 = 0.01;
+
 /// The sums of the target loss's normal equations per group (the phase's action with
 /// `EnergyConfig::action`, one group without), accumulated by
 /// [`Energy::accumulate_target_fit`].
@@ -122,9 +126,11 @@ impl Energy {
     /// Sets φ*'s heads from `fit`: the weights on c's first n_c entries to zero; per group
     /// the base head's constant (its action's one-hot column, or the bias) to the weighted
     /// mean of φ at the phases' ends; with an affine target each hand's β to the solution
-    /// of its normal equations, (DᵀD + λI)⁻¹Dᵀ(x − P_own) with λ = 10⁻⁶·tr(DᵀD)/P (the own
-    /// TCP's column of D is zero, and λ holds its weight at 0). Returns the groups set;
-    /// a group without weight keeps zeros.
+    /// of its normal equations, (DᵀD + λI)⁻¹Dᵀ(x − P_own) with λ = Σw·[`RIDGE_M`]² (at least
+    /// 10⁻⁶·tr(DᵀD)/P): the own TCP's column of D is zero, and the stick's centre is nearly
+    /// the mean of its ends, so that without the ridge a large weight on the ends against
+    /// the centre would fit the training scenes' differences between Ω's readings. Returns
+    /// the groups set; a group without weight keeps zeros.
     pub fn set_target_heads(&self, fit: &TargetFit) -> usize {
         let Some(head) = &self.target else {
             return 0;
@@ -153,7 +159,8 @@ impl Energy {
                     let beta: Vec<Tensor> = (0..2)
                         .map(|h| {
                             let a = ata.get(h);
-                            let ridge = (a.trace().double_value(&[]) / p as f64 * 1e-6).max(1e-15);
+                            let relative = a.trace().double_value(&[]) / p as f64 * 1e-6;
+                            let ridge = relative.max(s.weight * RIDGE_M * RIDGE_M);
                             let a = &a + Tensor::eye(p, (Kind::Double, a.device())) * ridge;
                             Tensor::linalg_solve(&a, &atb.get(h), true)
                         })

@@ -579,6 +579,13 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
     if run.cfg.target_lsq && !state_path.exists() {
         run.fit_target_heads(&train)?;
     }
+    // Held, each phase's target is a fixed affine combination of the scene's points: Adam's
+    // noisy steps on the weights that read C's output would move it off the stick.
+    if run.cfg.target_hold {
+        for p in run.model.energy().point_weight_params() {
+            let _ = p.set_requires_grad(false);
+        }
+    }
     let mut state = if state_path.exists() {
         let text = std::fs::read_to_string(&state_path)
             .map_err(|e| fail(format!("{}: {e}", state_path.display())))?;

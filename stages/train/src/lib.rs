@@ -75,6 +75,8 @@ pub struct TrainConfig {
     /// φ*'s heads set per action by least squares before the first epoch
     /// (`learn::target_fit`), then trained.
     pub target_lsq: bool,
+    /// The affine point weights held at that fit.
+    pub target_hold: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -122,6 +124,7 @@ impl TrainConfig {
             scene_input: c.str("scene_input")?.to_string(),
             scene_fit: c.bool("scene_fit")?,
             target_lsq: c.bool("target_lsq")?,
+            target_hold: c.bool("target_hold")?,
             w_scene: c.float("w_scene")?,
             grasp_end1: c.bool("grasp_end1")?,
             coords: c.bool("coords")?,
@@ -185,6 +188,15 @@ impl TrainConfig {
                 format!(
                     "train.target_lsq = true fits an anchored ψ's target heads by least squares, which needs anchored = true and, with target_points, affine_points = true (the point weights of a plain translation are not fitted); here anchored = {}, target_points = {}, affine_points = {}",
                     cfg.anchored, cfg.target_points, cfg.affine_points
+                ),
+            ));
+        }
+        if cfg.target_hold && !(cfg.target_lsq && cfg.affine_points) {
+            return Err(StageError::failed(
+                NAME,
+                format!(
+                    "train.target_hold = true holds the affine point weights at their least-squares fit, which needs target_lsq = true and affine_points = true; here target_lsq = {}, affine_points = {}",
+                    cfg.target_lsq, cfg.affine_points
                 ),
             ));
         }
@@ -419,6 +431,13 @@ pub fn params() -> Vec<ParamSpec> {
             "target_lsq",
             false,
             "an anchored ψ's target heads are set, before the first epoch (after scene_fit), to the least-squares fit of the target loss per action with the weights on C's output at zero (learn::target_fit), then trained; with target_points it needs affine_points",
+        ),
+        // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
+        // the stick's points (issue 15's notes).
+        ParamSpec::boolean(
+            "target_hold",
+            false,
+            "with target_lsq and affine_points: the affine point weights are held at their fit (each phase's target a fixed affine combination of the scene's points per phase symbol); the base head, which gives the heights and the hand's turn, still trains",
         ),
         // The target φ* reads the image through Ω; only the few rest rows of each trajectory
         // supervise it, and the CNN fits the training scenes' targets without learning where
@@ -674,7 +693,24 @@ mod tests {
         let plain = [lsq.clone(), anchored.clone(), points.clone()];
         let err = TrainConfig::from_config(&config(&plain)).expect_err("plain point weights");
         assert!(err.to_string().contains("affine_points = false"), "{err}");
-        let ok = [lsq, anchored, points, affine];
+        let ok = [
+            lsq.clone(),
+            anchored.clone(),
+            points.clone(),
+            affine.clone(),
+        ];
         assert!(TrainConfig::from_config(&config(&ok)).unwrap().target_lsq);
+        // Holding the weights needs their fit.
+        let hold = ("target_hold", Bool(true));
+        let unfitted = [hold.clone(), anchored, points, affine];
+        let err = TrainConfig::from_config(&config(&unfitted)).expect_err("a hold without a fit");
+        assert!(err.to_string().contains("target_lsq = false"), "{err}");
+        let mut held = ok.to_vec();
+        held.push(hold);
+        assert!(
+            TrainConfig::from_config(&config(&held))
+                .unwrap()
+                .target_hold
+        );
     }
 }
