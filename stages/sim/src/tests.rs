@@ -55,10 +55,12 @@ fn a_resting_stick_stays_put() {
         end.pos
     );
     assert!(!w.goal_pressed());
+    assert!(w.stick_moved_m() < 2e-3, "moved {}", w.stick_moved_m());
 }
 
-/// Claimed: a stick welded to a hand follows the hand (the grasp holds while the arm moves),
-/// and falls back to the table when let go.
+/// Claimed: a stick welded to a hand follows the hand (the grasp holds while the arm moves;
+/// `stick_moved_m` says how far it was carried in the plane), and falls back to the table
+/// when let go.
 #[test]
 fn a_grasped_stick_moves_with_the_hand_and_falls_when_released() {
     let stick = [-0.3, 0.3];
@@ -89,6 +91,15 @@ fn a_grasped_stick_moves_with_the_hand_and_falls_when_released() {
     assert!(
         joint_slip < 5e-3,
         "the grasp joint is {joint_slip:.4} m apart"
+    );
+    // Grasped at its centre, the stick's centre moved in the plane as the TCP did.
+    let tcp = world::fk(&q).arm(world::Arm::Left).tcp().pos;
+    let carried = (tcp.x - stick[0]).hypot(tcp.y - stick[1]);
+    assert!(carried > 0.1, "the TCP moved only {carried:.3} m in the plane");
+    let moved = w.stick_moved_m();
+    assert!(
+        (moved - carried).abs() < 1e-2,
+        "the TCP moved {carried:.3} m in the plane, the stick's centre {moved:.3} m"
     );
     let z_held = w.stick_pose().pos.z;
     assert!(z_held > 0.2, "the held stick is at z = {z_held}");
