@@ -14,7 +14,8 @@ use std::collections::BTreeMap;
 
 use tch::{Kind, Tensor};
 
-use crate::energy::{Energy, SCENE_POINTS};
+use crate::energy::{ACTIONS, Energy, SCENE_POINTS};
+use schemas::skeletons::ActionId;
 
 /// The affine weights' ridge as a distance (m): a weight is worth its size only where it moves
 /// the target by more than this per unit.
@@ -26,7 +27,18 @@ pub const RIDGE_M: f64 = 0.01;
 #[derive(Debug, Default)]
 pub struct TargetFit {
     per_group: BTreeMap<i64, GroupSums>,
+    /// A first grasp's grasping hand counts its residual across Ω's stick fully and along it
+    /// at [`ALONG_WEIGHT`] (`train.target_lsq_across`; needs the holder's symbols).
+    across: bool,
 }
+
+/// The weight of a first grasp's residual along Ω's stick with [`TargetFit::across`]. Where
+/// along the stick the planner grasps varies from scene to scene, and a constant weight per
+/// symbol cannot follow it; counted fully, the least-squares trade of that error for the error
+/// across the stick puts the target a fifth of the way back towards the hand (weights summing
+/// to 0.8 over the stick with the scenes' true points, issue 15's notes). A grasp closes
+/// anywhere along the stick; this small weight only chooses where.
+pub const ALONG_WEIGHT: f64 = 0.01;
 
 #[derive(Debug)]
 struct GroupSums {
@@ -42,6 +54,14 @@ struct GroupSums {
 }
 
 impl TargetFit {
+    /// An empty fit; `across` as [`TargetFit::across`].
+    pub fn new(across: bool) -> Self {
+        Self {
+            per_group: BTreeMap::new(),
+            across,
+        }
+    }
+
     /// The phases counted per group.
     pub fn groups(&self) -> usize {
         self.per_group.len()
@@ -85,6 +105,7 @@ impl Energy {
                 want.index_select(0, &at),
                 w.index_select(0, &at),
             );
+            let grasp = self.first_grasp_hand(fit, g);
             let e = self.per_group_entry(fit, g, affine, opts);
             e.weight += wg.sum(Kind::Double).double_value(&[]);
             e.target += (&yg * wg.unsqueeze(1)).sum_dim_intlist(0, false, Kind::Double);
@@ -98,12 +119,44 @@ impl Energy {
                 let x = yg.reshape([n, 2, 9]).narrow(2, 0, 2);
                 let r = (x - &own).unsqueeze(-1);
                 let ww = wg.reshape([n, 1, 1, 1]);
-                let dt = d.transpose(2, 3);
+                let dt = match grasp {
+                    // Dᵀ·M per hand, M = nnᵀ + ε·uuᵀ for the grasping hand (n across Ω's
+                    // stick, u along it), the identity for the other.
+                    Some(hand) => {
+                        let axis = points.narrow(1, 2, 1) - points.narrow(1, 3, 1); // n × 1 × 2
+                        let norm = axis
+                            .square()
+                            .sum_dim_intlist(2, true, Kind::Double)
+                            .sqrt()
+                            .clamp_min(1e-9);
+                        let u = (axis / norm).squeeze_dim(1); // n × 2
+                        let across = Tensor::stack(&[-u.select(1, 1), u.select(1, 0)], 1);
+                        let outer = |v: &Tensor| v.unsqueeze(2).matmul(&v.unsqueeze(1));
+                        let m = outer(&across) + outer(&u) * ALONG_WEIGHT; // n × 2 × 2
+                        let eye = Tensor::eye(2, opts).expand([n, 2, 2], false);
+                        let hands = if hand == 0 { [m, eye] } else { [eye, m] };
+                        d.transpose(2, 3).matmul(&Tensor::stack(&hands, 1))
+                    }
+                    None => d.transpose(2, 3),
+                };
                 *ata += (dt.matmul(&d) * &ww).sum_dim_intlist(0, false, Kind::Double);
                 *atb += (dt.matmul(&r) * &ww)
                     .sum_dim_intlist(0, false, Kind::Double)
                     .squeeze_dim(-1);
             }
+        }
+    }
+
+    /// The grasping hand (0 left, 1 right) of group `g` when [`TargetFit::across`] applies to
+    /// it: a grasp with no hand holding the stick yet (the holder's symbols).
+    fn first_grasp_hand(&self, fit: &TargetFit, g: i64) -> Option<i64> {
+        if !fit.across || !self.cfg.holder || !(0..ACTIONS).contains(&g) {
+            return None;
+        }
+        match ActionId::from_id(g as u32)? {
+            ActionId::GraspL => Some(0),
+            ActionId::GraspR => Some(1),
+            _ => None,
         }
     }
 

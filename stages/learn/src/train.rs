@@ -425,7 +425,7 @@ impl Run<'_> {
     /// ([`crate::target_fit`]), in the examples' order.
     fn fit_target_heads(&self, examples: &[Example]) -> Result<(), StageError> {
         let order: Vec<usize> = (0..examples.len()).collect();
-        let mut fit = crate::target_fit::TargetFit::default();
+        let mut fit = crate::target_fit::TargetFit::new(self.cfg.target_lsq_across);
         for idx in batches(examples, &order, self.cfg.batch) {
             self.ctx.cancel.check()?;
             let x = self.inputs(examples, &idx);

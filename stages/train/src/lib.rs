@@ -75,6 +75,8 @@ pub struct TrainConfig {
     /// φ*'s heads set per action by least squares before the first epoch
     /// (`learn::target_fit`), then trained.
     pub target_lsq: bool,
+    /// A first grasp's residual counted across Ω's stick in that fit.
+    pub target_lsq_across: bool,
     /// The affine point weights held at that fit.
     pub target_hold: bool,
     pub w_scene: f64,
@@ -125,6 +127,7 @@ impl TrainConfig {
             scene_fit: c.bool("scene_fit")?,
             target_lsq: c.bool("target_lsq")?,
             target_hold: c.bool("target_hold")?,
+            target_lsq_across: c.bool("target_lsq_across")?,
             w_scene: c.float("w_scene")?,
             grasp_end1: c.bool("grasp_end1")?,
             coords: c.bool("coords")?,
@@ -188,6 +191,15 @@ impl TrainConfig {
                 format!(
                     "train.target_lsq = true fits an anchored ψ's target heads by least squares, which needs anchored = true and, with target_points, affine_points = true (the point weights of a plain translation are not fitted); here anchored = {}, target_points = {}, affine_points = {}",
                     cfg.anchored, cfg.target_points, cfg.affine_points
+                ),
+            ));
+        }
+        if cfg.target_lsq_across && !(cfg.target_lsq && cfg.affine_points && cfg.target_holder) {
+            return Err(StageError::failed(
+                NAME,
+                format!(
+                    "train.target_lsq_across = true counts a first grasp's residual across Ω's stick in the target heads' fit, which needs target_lsq, affine_points and target_holder (to tell a first grasp from a handover); here target_lsq = {}, affine_points = {}, target_holder = {}",
+                    cfg.target_lsq, cfg.affine_points, cfg.target_holder
                 ),
             ));
         }
@@ -431,6 +443,13 @@ pub fn params() -> Vec<ParamSpec> {
             "target_lsq",
             false,
             "an anchored ψ's target heads are set, before the first epoch (after scene_fit), to the least-squares fit of the target loss per action with the weights on C's output at zero (learn::target_fit), then trained; with target_points it needs affine_points",
+        ),
+        // With the scenes' true points, a constant weight per symbol fitted to every residual
+        // sums to 0.8 over the stick for a first grasp (issue 15's notes).
+        ParamSpec::boolean(
+            "target_lsq_across",
+            false,
+            "with target_lsq, affine_points and target_holder: the fit counts a first grasp's grasping hand's residual across Ω's stick fully and along it at 1% (learn::target_fit::ALONG_WEIGHT), so that its target lies on the stick wherever along it the planner grasped",
         ),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
         // the stick's points (issue 15's notes).
@@ -712,5 +731,13 @@ mod tests {
                 .unwrap()
                 .target_hold
         );
+        // Counting a first grasp across the stick needs to know which grasps are first.
+        let mut across = ok.to_vec();
+        across.push(("target_lsq_across", Bool(true)));
+        let err = TrainConfig::from_config(&config(&across)).expect_err("no holder");
+        assert!(err.to_string().contains("target_holder = false"), "{err}");
+        across.push(("target_action", Bool(true)));
+        across.push(("target_holder", Bool(true)));
+        assert!(TrainConfig::from_config(&config(&across)).unwrap().target_lsq_across);
     }
 }
