@@ -1292,3 +1292,98 @@ fn a_phases_symbol_says_which_hand_holds_the_stick() {
     assert_eq!(symbols(&[1], true), [1]);
     assert_eq!(symbols(&[2, 3, 4], false), [2, 3, 4]);
 }
+
+/// Claimed: with [`crate::target_fit::TargetFit::across`], a first grasp's fitted target lies
+/// on the stick as c's points hold it wherever along it the phases ended (to 1 mm), where the
+/// fit to every residual trades the along-stick error for one across it (more than 1 cm off
+/// the stick for some phase here); the other hand, which stays where it was, stays in both.
+#[test]
+fn a_first_grasps_fit_across_the_stick_keeps_its_target_on_it() {
+    use crate::energy::{ACTIONS, SCENE_POINTS};
+    let cfg = EnergyConfig {
+        anchored: true,
+        target_gain: 1.0,
+        points: true,
+        affine: true,
+        action: true,
+        holder: true,
+        ..EnergyConfig::default()
+    };
+    let (n_c, symbols) = (cfg.n_c, cfg.phase_symbols());
+    let mut rng = world::rng::SplitMix64::new(9);
+    let n = 80;
+    let (mut rows, mut want) = (Vec::new(), Vec::new());
+    for _ in 0..n {
+        let mut row: Vec<f64> = (0..n_c).map(|_| 2.0 * rng.uniform() - 1.0).collect();
+        // goal, centre, end 1, end 2, left TCP, right TCP: the stick anywhere within ±0.4 m.
+        let pts: Vec<[f64; 2]> = (0..SCENE_POINTS)
+            .map(|_| [0.8 * rng.uniform() - 0.4, 0.8 * rng.uniform() - 0.4])
+            .collect();
+        let centre = [(pts[2][0] + pts[3][0]) / 2.0, (pts[2][1] + pts[3][1]) / 2.0];
+        let pts: Vec<[f64; 2]> = pts
+            .iter()
+            .enumerate()
+            .map(|(j, p)| if j == 1 { centre } else { *p })
+            .collect();
+        row.extend(pts.iter().flatten());
+        row.extend((0..symbols).map(|j| if j == 2 { 1.0 } else { 0.0 }));
+        rows.push(row);
+        // The left hand grasps somewhere along the stick; the right one stays.
+        let t = 0.2 + 0.6 * rng.uniform();
+        let mut phi = vec![0.05; 18];
+        for k in 0..2 {
+            phi[k] = pts[3][k] + t * (pts[2][k] - pts[3][k]);
+            phi[9 + k] = pts[5][k];
+        }
+        want.extend(phi);
+    }
+    let c = Tensor::from_slice(&rows.concat()).reshape([n, cfg.c_width()]);
+    let want = Tensor::from_slice(&want).reshape([n, 18]);
+    let w = Tensor::ones([n], (Kind::Double, Device::Cpu));
+    let ids = Tensor::from_slice(&vec![2i64; n as usize]);
+    assert!(ACTIONS == 6 && symbols == 18);
+    let fitted = |across: bool| {
+        let (_, e) = network_with(12, cfg);
+        let mut fit = crate::target_fit::TargetFit::new(across);
+        e.accumulate_target_fit(&mut fit, &c, &want, &w, &ids);
+        assert_eq!(e.set_target_heads(&fit), 1);
+        let t = tch::no_grad(|| e.target(&c).unwrap());
+        let (t, c) = (
+            Vec::<f64>::try_from(t.flatten(0, -1)).unwrap(),
+            Vec::<f64>::try_from(c.flatten(0, -1)).unwrap(),
+        );
+        let width = cfg.c_width() as usize;
+        let (mut off_stick, mut off_stay) = (0.0f64, 0.0f64);
+        for i in 0..n as usize {
+            let p = |j: usize| {
+                nalgebra::Vector2::new(
+                    c[i * width + n_c as usize + 2 * j],
+                    c[i * width + n_c as usize + 2 * j + 1],
+                )
+            };
+            let (e1, e2) = (p(2), p(3));
+            let tcp = nalgebra::Vector2::new(t[i * 18], t[i * 18 + 1]);
+            let u = (e1 - e2).normalize();
+            let r = tcp - e2;
+            off_stick = off_stick.max((r - u * r.dot(&u)).norm());
+            off_stay =
+                off_stay.max((nalgebra::Vector2::new(t[i * 18 + 9], t[i * 18 + 10]) - p(5)).norm());
+        }
+        (off_stick, off_stay)
+    };
+    let (across, stay) = fitted(true);
+    let (every, stay_every) = fitted(false);
+    eprintln!("off the stick: {across:.2e} m across, {every:.3} m fitted to every residual");
+    assert!(
+        across < 1e-3,
+        "the first grasp's target is up to {across} m off the stick"
+    );
+    assert!(
+        every > 0.01,
+        "fitted to every residual, the target is only {every} m off the stick"
+    );
+    assert!(
+        stay < 1e-3 && stay_every < 1e-3,
+        "the right hand moved {stay} / {stay_every} m"
+    );
+}

@@ -95,7 +95,10 @@ fn a_grasped_stick_moves_with_the_hand_and_falls_when_released() {
     // Grasped at its centre, the stick's centre moved in the plane as the TCP did.
     let tcp = world::fk(&q).arm(world::Arm::Left).tcp().pos;
     let carried = (tcp.x - stick[0]).hypot(tcp.y - stick[1]);
-    assert!(carried > 0.1, "the TCP moved only {carried:.3} m in the plane");
+    assert!(
+        carried > 0.1,
+        "the TCP moved only {carried:.3} m in the plane"
+    );
     let moved = w.stick_moved_m();
     assert!(
         (moved - carried).abs() < 1e-2,

@@ -738,6 +738,10 @@ mod tests {
         assert!(err.to_string().contains("target_holder = false"), "{err}");
         across.push(("target_action", Bool(true)));
         across.push(("target_holder", Bool(true)));
-        assert!(TrainConfig::from_config(&config(&across)).unwrap().target_lsq_across);
+        assert!(
+            TrainConfig::from_config(&config(&across))
+                .unwrap()
+                .target_lsq_across
+        );
     }
 }
