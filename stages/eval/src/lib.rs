@@ -548,3 +548,44 @@ fn stick_end_of_touch(a: ActionId) -> Option<u8> {
         _ => None,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Claimed: a missed grasp's weights part says how far φ* is from Ω's stick (to the
+    /// segment between Ω's ends, in the plane), how far Ω's ends are from the real axis, and
+    /// the weights summed per kind, the own TCP's affine weight being 1 − Σ of the others'.
+    #[test]
+    fn a_grasps_weights_part_measures_from_omegas_stick() {
+        let scene = Scene::new([0.5, 0.6], [-0.3, 0.3], 0.0, 0.4);
+        let world = sim::physics::SimWorld::new(&scene, &world::q_home(), SimConfig::default());
+        let z = world.stick_pose().pos.z;
+        // Ω read end 1 right and end 2 2 cm off the axis, across it.
+        let points = vec![
+            [0.5, 0.6],
+            [-0.3, 0.3],
+            [-0.1, 0.3],
+            [-0.5, 0.32],
+            [0.3, 0.2],
+            [0.3, -0.2],
+        ];
+        let w = learn::predict::TargetWeights {
+            affine: true,
+            weights: vec![0.1, 0.2, 0.3, 0.15, 0.05, 0.25],
+            points,
+        };
+        // 5 cm across Ω's stick from end 1, beyond it along the axis: 5 cm from the segment.
+        let level = nalgebra::Vector3::new(-0.1, 0.25, z);
+        let said = weights_reason(&w, world::Arm::Right, &level, z, &world);
+        for part in [
+            "φ* is 0.050 m in the plane from Ω's stick",
+            "whose ends are 0.000 and 0.020 m from the stick's axis",
+            "ends +0.45, centre +0.20, goal +0.10",
+            // The right hand's own TCP weighs 1 − (0.1 + 0.2 + 0.3 + 0.15 + 0.05) = 0.2.
+            "own TCP +0.20, other TCP +0.05",
+        ] {
+            assert!(said.contains(part), "{part:?} not in {said:?}");
+        }
+    }
+}

@@ -67,6 +67,11 @@ pub struct EnergyConfig {
     /// Ω saw it, a handover's beside the hand that holds it; a touch with the stick is the
     /// holder's. One bias per action mixes them.
     pub holder: bool,
+    /// The target head's rows of the points' heights (z) get no gradient: they stay where
+    /// `train.target_lsq` set them, the mean height per phase symbol at the phases' ends. A
+    /// grasp's height is the same in every scene, and Adam's steps on its weights that read
+    /// C's output scatter it by centimetres.
+    pub hold_heights: bool,
 }
 
 /// The action symbols whose one-hot c ends in with [`EnergyConfig::action`].
@@ -191,6 +196,7 @@ impl Default for EnergyConfig {
             affine: false,
             action: false,
             holder: false,
+            hold_heights: false,
         }
     }
 }
@@ -287,7 +293,7 @@ impl Energy {
     /// P_own + Σ_j β_j(c)·(P_j − P_own).
     pub fn target(&self, c: &Tensor) -> Option<Tensor> {
         let head = self.target.as_ref()?;
-        let base = self.head_input(c).apply(head);
+        let base = self.base_target(head, &self.head_input(c));
         let (Some(alpha), Some(points)) = (self.point_weights(c), self.scene_points(c)) else {
             return Some(base);
         };
@@ -313,6 +319,25 @@ impl Energy {
             .expand([b, 2, 3, 3], false)
             .reshape([b, self.cfg.n_phi]);
         Some(base + shift)
+    }
+
+    /// The target head on its input; with [`EnergyConfig::hold_heights`] its height rows
+    /// detached, so that the value is the head's and only the other rows get a gradient.
+    fn base_target(&self, head: &nn::Linear, input: &Tensor) -> Tensor {
+        if !self.cfg.hold_heights {
+            return input.apply(head);
+        }
+        let rows = world::features::N_FEATURES as i64;
+        let z: Vec<f64> = (0..rows)
+            .map(|i| if i % 3 == 2 { 1.0 } else { 0.0 })
+            .collect();
+        let z = Tensor::from_slice(&z)
+            .to_kind(head.ws.kind())
+            .to_device(head.ws.device());
+        let held = |t: &Tensor, m: &Tensor| t * (1.0 - m) + t.detach() * m;
+        let w = held(&head.ws, &z.unsqueeze(1));
+        let b = head.bs.as_ref().map(|b| held(b, &z));
+        input.linear(&w, b.as_ref())
     }
 
     /// What φ*'s heads read of c (B × n_c, and the action's one-hot after it with

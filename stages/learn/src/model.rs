@@ -246,7 +246,7 @@ impl Model {
 
     /// Adds `x`'s phase ends to the least-squares fit of φ*'s heads
     /// ([`crate::target_fit`]): each end's c, φ at the end (the target loss's target), its
-    /// weight and its phase's action.
+    /// weight and its phase's symbol.
     pub fn accumulate_target_fit(&self, fit: &mut crate::target_fit::TargetFit, x: &Inputs) {
         let rest = x.rows - x.transitions;
         if x.n_traj == 0 || rest == 0 {
@@ -255,12 +255,10 @@ impl Model {
         tch::no_grad(|| {
             let (_, c) = self.parameters(x);
             let ends = x.trans_c.narrow(0, x.transitions, rest);
-            let actions = if self.cfg.energy.action {
-                self.phase_ids(&x.action_ids, &x.lengths)
-            } else {
-                x.action_ids.shallow_clone()
-            };
-            let actions = actions.index_select(0, &x.c_index).index_select(0, &ends);
+            let actions = self
+                .phase_ids(&x.action_ids, &x.lengths)
+                .index_select(0, &x.c_index)
+                .index_select(0, &ends);
             self.energy.accumulate_target_fit(
                 fit,
                 &c.index_select(0, &ends),

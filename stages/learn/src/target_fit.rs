@@ -4,11 +4,12 @@
 //! learning rate per step: an affine target's weights must travel from 0 (the hand stays
 //! where it is) to a sum of one over the stick's points before a grasp's target lies on the
 //! stick, and fifteen epochs of steps do not take them there. The heads' constant part per
-//! action (the columns of the action's one-hot, or the bias without it) is the part a
-//! least-squares fit can set before training: with the c-dependent weights at zero, φ* is a
-//! constant per action and, with `EnergyConfig::affine`, each hand's TCP the affine
-//! combination of the scene's points that fits the training phases' ends best. Training then
-//! learns what varies with c from there.
+//! phase symbol (the columns of the phase's one-hot, `EnergyConfig::action` and `holder`, or
+//! the bias without it) is the part a least-squares fit can set before training: with the
+//! c-dependent weights at zero, φ* is a constant per symbol and, with `EnergyConfig::affine`,
+//! each hand's TCP the affine combination of the scene's points that fits the training
+//! phases' ends best ([`TargetFit::across`] for first grasps). Training then learns what
+//! varies with c from there, or, with `train.target_hold`, only the base head does.
 
 use std::collections::BTreeMap;
 
@@ -21,8 +22,8 @@ use schemas::skeletons::ActionId;
 /// the target by more than this per unit.
 pub const RIDGE_M: f64 = 0.01;
 
-/// The sums of the target loss's normal equations per group (the phase's action with
-/// `EnergyConfig::action`, one group without), accumulated by
+/// The sums of the target loss's normal equations per group (the phase's symbol with
+/// `EnergyConfig::action`, `crate::model::phase_symbol`; one group without), accumulated by
 /// [`Energy::accumulate_target_fit`].
 #[derive(Debug, Default)]
 pub struct TargetFit {
@@ -61,18 +62,13 @@ impl TargetFit {
             across,
         }
     }
-
-    /// The phases counted per group.
-    pub fn groups(&self) -> usize {
-        self.per_group.len()
-    }
 }
 
 impl Energy {
     /// Adds phase ends to `fit`: `c` (rows × `EnergyConfig::c_width`) the phases'
     /// parameters, `want` (rows × n_φ) φ where each ended (the target loss's target), `w`
-    /// (rows) its weight in the loss, `actions` (rows, i64) each phase's action. Does
-    /// nothing for a ψ without a target.
+    /// (rows) its weight in the loss, `actions` (rows, i64) each phase's symbol (its action
+    /// id without `EnergyConfig::holder`). Does nothing for a ψ without a target.
     pub fn accumulate_target_fit(
         &self,
         fit: &mut TargetFit,

@@ -1387,3 +1387,43 @@ fn a_first_grasps_fit_across_the_stick_keeps_its_target_on_it() {
         "the right hand moved {stay} / {stay_every} m"
     );
 }
+
+/// Claimed: with `hold_heights` the target is the same as without, and a loss on it moves
+/// none of the target head's height rows (their gradient is zero) while its other rows get
+/// one; without it the height rows get one too.
+#[test]
+fn held_heights_take_no_gradient() {
+    let mut cfg = EnergyConfig {
+        anchored: true,
+        target_gain: 1.0,
+        action: true,
+        ..EnergyConfig::default()
+    };
+    let c = Tensor::randn([4, cfg.c_width()], (Kind::Double, Device::Cpu));
+    let grads = |cfg: EnergyConfig| {
+        let (vs, e) = network_with(13, cfg);
+        let t = e.target(&c).unwrap();
+        t.square().sum(Kind::Double).backward();
+        let g = vs.variables()["psi.target.weight"].grad();
+        let rows: Vec<f64> = (0..18)
+            .map(|i| g.get(i).abs().max().double_value(&[]))
+            .collect();
+        (
+            Vec::<f64>::try_from(t.detach().flatten(0, -1)).unwrap(),
+            rows,
+        )
+    };
+    let (free, free_rows) = grads(cfg);
+    cfg.hold_heights = true;
+    let (held, held_rows) = grads(cfg);
+    assert_eq!(free, held, "holding the heights changed the target");
+    for i in 0..18 {
+        let (f, h) = (free_rows[i], held_rows[i]);
+        assert!(f > 1e-6, "row {i}: no gradient without the hold");
+        if i % 3 == 2 {
+            assert_eq!(h, 0.0, "height row {i} got a gradient of {h}");
+        } else {
+            assert!((h - f).abs() < 1e-12, "row {i}: {h} held against {f} free");
+        }
+    }
+}

@@ -112,6 +112,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         affine: c.affine_points,
         action: c.target_action,
         holder: c.target_holder,
+        hold_heights: c.target_hold_heights,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,

@@ -77,6 +77,8 @@ pub struct TrainConfig {
     pub target_lsq: bool,
     /// A first grasp's residual counted across Ω's stick in that fit.
     pub target_lsq_across: bool,
+    /// The target head's height rows held at that fit.
+    pub target_hold_heights: bool,
     /// The affine point weights held at that fit.
     pub target_hold: bool,
     pub w_scene: f64,
@@ -127,6 +129,7 @@ impl TrainConfig {
             scene_fit: c.bool("scene_fit")?,
             target_lsq: c.bool("target_lsq")?,
             target_hold: c.bool("target_hold")?,
+            target_hold_heights: c.bool("target_hold_heights")?,
             target_lsq_across: c.bool("target_lsq_across")?,
             w_scene: c.float("w_scene")?,
             grasp_end1: c.bool("grasp_end1")?,
@@ -200,6 +203,15 @@ impl TrainConfig {
                 format!(
                     "train.target_lsq_across = true counts a first grasp's residual across Ω's stick in the target heads' fit, which needs target_lsq, affine_points and target_holder (to tell a first grasp from a handover); here target_lsq = {}, affine_points = {}, target_holder = {}",
                     cfg.target_lsq, cfg.affine_points, cfg.target_holder
+                ),
+            ));
+        }
+        if cfg.target_hold_heights && !(cfg.target_lsq && cfg.target_action) {
+            return Err(StageError::failed(
+                NAME,
+                format!(
+                    "train.target_hold_heights = true holds the target's heights at their least-squares fit per phase symbol, which needs target_lsq = true and target_action = true; here target_lsq = {}, target_action = {}",
+                    cfg.target_lsq, cfg.target_action
                 ),
             ));
         }
@@ -450,6 +462,13 @@ pub fn params() -> Vec<ParamSpec> {
             "target_lsq_across",
             false,
             "with target_lsq, affine_points and target_holder: the fit counts a first grasp's grasping hand's residual across Ω's stick fully and along it at 1% (learn::target_fit::ALONG_WEIGHT), so that its target lies on the stick wherever along it the planner grasped",
+        ),
+        // With the point weights held, a first grasp's remaining misses were its height:
+        // p10/p50/p90 −5.0/−1.9/+3.8 cm from the axis (issue 15's notes).
+        ParamSpec::boolean(
+            "target_hold_heights",
+            false,
+            "with target_lsq and target_action: the target head's height rows stay at their fit, the mean height of each point per phase symbol at the phases' ends (learn::energy::EnergyConfig::hold_heights)",
         ),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
         // the stick's points (issue 15's notes).
@@ -730,6 +749,17 @@ mod tests {
             TrainConfig::from_config(&config(&held))
                 .unwrap()
                 .target_hold
+        );
+        // Holding the heights needs their fit per phase symbol.
+        let mut heights = ok.to_vec();
+        heights.push(("target_hold_heights", Bool(true)));
+        let err = TrainConfig::from_config(&config(&heights)).expect_err("no action");
+        assert!(err.to_string().contains("target_action = false"), "{err}");
+        heights.push(("target_action", Bool(true)));
+        assert!(
+            TrainConfig::from_config(&config(&heights))
+                .unwrap()
+                .target_hold_heights
         );
         // Counting a first grasp across the stick needs to know which grasps are first.
         let mut across = ok.to_vec();
