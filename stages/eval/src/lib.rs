@@ -515,9 +515,7 @@ fn weights_reason(
 ) -> String {
     let at = |i: usize| nalgebra::Vector3::new(w.points[i][0], w.points[i][1], axis_z);
     let (e1, e2) = (at(2), at(3));
-    let d = e1 - e2;
-    let s = ((level - e2).dot(&d) / d.norm_squared().max(1e-12)).clamp(0.0, 1.0);
-    let off = (level - (e2 + d * s)).norm();
+    let off = world::collision::point_segment_distance(level, &e2, &e1);
     let own = 4 + arm as usize;
     let other = 4 + (1 - arm as usize);
     let b = &w.weights;

@@ -364,12 +364,7 @@ impl Energy {
     /// The affine point weights' parameters, for holding them after their fit
     /// (`train.target_hold`).
     pub fn point_weight_params(&self) -> Vec<Tensor> {
-        self.point_weights
-            .iter()
-            .flat_map(|l| {
-                std::iter::once(l.ws.shallow_clone()).chain(l.bs.iter().map(Tensor::shallow_clone))
-            })
-            .collect()
+        crate::init::linear_params(self.point_weights.as_ref())
     }
 
     /// The table-plane points c ends in (B × [`SCENE_POINTS`] × 2) with

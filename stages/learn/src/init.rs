@@ -12,6 +12,24 @@ fn uniform(fan: i64) -> Init {
     Init::Uniform { lo: -b, up: b }
 }
 
+/// The parameters of `layer` (none for None), its weight then its bias: what a setting that
+/// holds a fitted head hands to [`hold`].
+pub fn linear_params(layer: Option<&nn::Linear>) -> Vec<tch::Tensor> {
+    layer
+        .into_iter()
+        .flat_map(|l| {
+            std::iter::once(l.ws.shallow_clone()).chain(l.bs.iter().map(tch::Tensor::shallow_clone))
+        })
+        .collect()
+}
+
+/// Takes `params` out of training: no gradient reaches them, so Adam leaves them as they are.
+pub fn hold(params: Vec<tch::Tensor>) {
+    for p in params {
+        let _ = p.set_requires_grad(false);
+    }
+}
+
 /// A linear layer's config for `fan_in` inputs.
 pub fn linear(fan_in: i64) -> nn::LinearConfig {
     nn::LinearConfig {

@@ -405,12 +405,7 @@ impl Reason {
 
     /// The scene head's parameters, for freezing them after [`Reason::set_scene_head`].
     pub fn scene_head_params(&self) -> Vec<Tensor> {
-        self.geometry_head
-            .iter()
-            .flat_map(|l| {
-                std::iter::once(l.ws.shallow_clone()).chain(l.bs.iter().map(Tensor::shallow_clone))
-            })
-            .collect()
+        crate::init::linear_params(self.geometry_head.as_ref())
     }
 
     /// Per image (ΣK × `dataset::SCENE_GEOMETRY`, 0/1): which geometry entries its masks show.

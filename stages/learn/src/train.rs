@@ -398,18 +398,16 @@ impl Run<'_> {
     /// Sets the moments' scene head to its least-squares fit on `examples`' images
     /// ([`crate::reason::Reason::set_scene_head`]), in the examples' order.
     fn fit_scene_head(&self, examples: &[Example]) -> Result<(), StageError> {
-        let order: Vec<usize> = (0..examples.len()).collect();
         let mut fit = crate::reason::SceneFit::default();
-        for idx in batches(examples, &order, self.cfg.batch) {
-            self.ctx.cancel.check()?;
-            let x = self.inputs(examples, &idx);
+        self.in_order(examples, |x| {
             let (want, _) = x.geometry.as_ref().ok_or_else(|| {
                 fail("train.scene_fit fits the scene head to the scenes' geometry, which the training examples lack")
             })?;
             self.model
                 .reason()
                 .accumulate_scene_fit(&mut fit, &x.images, &x.action_ids, want);
-        }
+            Ok(())
+        })?;
         let symbols = self.model.reason().set_scene_head(&fit);
         let images: usize = fit.per_symbol.values().map(|(_, _, n)| n).sum();
         self.ctx.progress(
@@ -425,18 +423,16 @@ impl Run<'_> {
     /// Sets φ*'s heads to their least-squares fit on `examples`' phase ends
     /// ([`crate::target_fit`]), in the examples' order.
     fn fit_target_heads(&self, examples: &[Example]) -> Result<(), StageError> {
-        let order: Vec<usize> = (0..examples.len()).collect();
         let mut fit = crate::target_fit::TargetFit::new(self.cfg.target_lsq_across);
-        for idx in batches(examples, &order, self.cfg.batch) {
-            self.ctx.cancel.check()?;
-            let x = self.inputs(examples, &idx);
+        self.in_order(examples, |x| {
             self.model.accumulate_target_fit(&mut fit, &x);
-        }
+            Ok(())
+        })?;
         let groups = self.model.energy().set_target_heads(&fit);
         self.ctx.progress(
             0,
             &format!(
-                "{}: φ*'s heads fitted by least squares on the training phases' ends, {groups} action groups",
+                "{}: φ*'s heads fitted by least squares on the training phases' ends, {groups} phase symbols",
                 self.cfg.run_id()
             ),
         );
@@ -444,15 +440,27 @@ impl Run<'_> {
     }
 
     fn evaluate(&self, examples: &[Example]) -> Result<Sums, StageError> {
-        let order: Vec<usize> = (0..examples.len()).collect();
         let mut sums = Sums::default();
-        for idx in batches(examples, &order, self.cfg.batch) {
-            self.ctx.cancel.check()?;
-            let x = self.inputs(examples, &idx);
+        self.in_order(examples, |x| {
             let l = tch::no_grad(|| self.model.losses(&x, &self.lc));
             sums.add(&x, &l, self.cfg.beta);
-        }
+            Ok(())
+        })?;
         Ok(sums)
+    }
+
+    /// `each` on `examples`' batches in the examples' order, cancellable between batches.
+    fn in_order(
+        &self,
+        examples: &[Example],
+        mut each: impl FnMut(Inputs) -> Result<(), StageError>,
+    ) -> Result<(), StageError> {
+        let order: Vec<usize> = (0..examples.len()).collect();
+        for idx in batches(examples, &order, self.cfg.batch) {
+            self.ctx.cancel.check()?;
+            each(self.inputs(examples, &idx))?;
+        }
+        Ok(())
     }
 
     /// Parameters and Adam's state as one safetensors file, names sorted.
@@ -572,9 +580,7 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         if !state_path.exists() {
             run.fit_scene_head(&train)?;
         }
-        for p in run.model.reason().scene_head_params() {
-            let _ = p.set_requires_grad(false);
-        }
+        crate::init::hold(run.model.reason().scene_head_params());
     }
     // After the scene head's fit: an affine target's weights multiply the points it reads.
     if run.cfg.target_lsq && !state_path.exists() {
@@ -583,9 +589,7 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
     // Held, each phase's target is a fixed affine combination of the scene's points: Adam's
     // noisy steps on the weights that read C's output would move it off the stick.
     if run.cfg.target_hold {
-        for p in run.model.energy().point_weight_params() {
-            let _ = p.set_requires_grad(false);
-        }
+        crate::init::hold(run.model.energy().point_weight_params());
     }
     let mut state = if state_path.exists() {
         let text = std::fs::read_to_string(&state_path)

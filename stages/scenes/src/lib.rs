@@ -152,17 +152,10 @@ pub fn stick_ends(row: &SceneRow) -> ([f64; 2], [f64; 2]) {
     )
 }
 
+/// Distance in the plane from `p` to the segment [a, b].
 fn point_segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
-    let ab = [b[0] - a[0], b[1] - a[1]];
-    let ap = [p[0] - a[0], p[1] - a[1]];
-    let len2 = ab[0] * ab[0] + ab[1] * ab[1];
-    let t = if len2 > 0.0 {
-        ((ap[0] * ab[0] + ap[1] * ab[1]) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let d = [ap[0] - t * ab[0], ap[1] - t * ab[1]];
-    (d[0] * d[0] + d[1] * d[1]).sqrt()
+    let on_table = |xy: [f64; 2]| nalgebra::Vector3::new(xy[0], xy[1], 0.0);
+    world::collision::point_segment_distance(&on_table(p), &on_table(a), &on_table(b))
 }
 
 /// The placement rules of a physically possible scene.

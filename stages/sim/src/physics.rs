@@ -331,9 +331,7 @@ impl SimWorld {
     /// Distance from `p` to the stick's axis segment.
     pub fn point_to_stick_axis(&self, p: &Vector3<f64>) -> f64 {
         let (e1, e2) = self.stick_ends();
-        let d = e1 - e2;
-        let s = ((p - e2).dot(&d) / d.norm_squared()).clamp(0.0, 1.0);
-        (p - (e2 + d * s)).norm()
+        world::collision::point_segment_distance(p, &e2, &e1)
     }
 
     /// Whether anything was inside the goal button's sensor at the last step's detection (rapier

@@ -198,6 +198,18 @@ pub struct PairDistance {
     pub point_b: Vector3<f64>,
 }
 
+/// Distance from `p` to the segment [a, b] (to `a` for a segment of zero length).
+pub fn point_segment_distance(p: &Vector3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let ab = b - a;
+    let len2 = ab.norm_squared();
+    let t = if len2 > 0.0 {
+        ((p - a).dot(&ab) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (p - (a + ab * t)).norm()
+}
+
 /// Closest points between segments [p1, q1] and [p2, q2]: parameters (s, t) in [0, 1].
 pub fn segment_segment(
     p1: &Vector3<f64>,

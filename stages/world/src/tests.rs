@@ -380,3 +380,25 @@ fn joint_6_range_keeps_the_wrist_off_its_singularities() {
         }
     }
 }
+
+/// Claimed: a point's distance to a segment is to its nearest interior point when it projects
+/// inside, to the nearer end beyond either end, and to the point for a segment of no length.
+#[test]
+fn a_points_distance_to_a_segment_clamps_at_its_ends() {
+    use crate::collision::point_segment_distance as dist;
+    let (a, b) = (Vector3::new(0.0, 0.0, 0.0), Vector3::new(1.0, 0.0, 0.0));
+    let cases = [
+        (Vector3::new(0.3, 0.4, 0.0), 0.4),
+        (Vector3::new(1.3, 0.4, 0.0), 0.5),
+        (Vector3::new(-0.3, 0.0, 0.4), 0.5),
+    ];
+    for (p, want) in cases {
+        let got = dist(&p, &a, &b);
+        assert!((got - want).abs() < 1e-12, "{p:?}: {got} against {want}");
+        assert!(
+            (dist(&p, &b, &a) - want).abs() < 1e-12,
+            "{p:?}, ends swapped"
+        );
+    }
+    assert!((dist(&Vector3::new(0.0, 3.0, 4.0), &a, &a) - 5.0).abs() < 1e-12);
+}
