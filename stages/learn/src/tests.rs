@@ -1194,6 +1194,21 @@ fn scene_points_reach_c_alike(holder: bool) {
     }
 }
 
+/// An anchored ψ whose target is an affine combination of the scene's points with heads that
+/// read the phase's one-hot (of the action, and the stick's holder with `holder`): what the
+/// target fit sets.
+fn affine_action_target(holder: bool) -> EnergyConfig {
+    EnergyConfig {
+        anchored: true,
+        target_gain: 1.0,
+        points: true,
+        affine: true,
+        action: true,
+        holder,
+        ..EnergyConfig::default()
+    }
+}
+
 /// Claimed: the least-squares fit of φ*'s heads ([`crate::target_fit`]) recovers an affine
 /// target whose heads are constant per action: planted heads (c-dependent weights at zero)
 /// give the phase ends; a fresh network fitted to them in two batches, with uneven weights,
@@ -1202,14 +1217,7 @@ fn scene_points_reach_c_alike(holder: bool) {
 #[test]
 fn a_fitted_target_recovers_planted_affine_weights_per_action() {
     use crate::energy::{ACTIONS, SCENE_POINTS};
-    let cfg = EnergyConfig {
-        anchored: true,
-        target_gain: 1.0,
-        points: true,
-        affine: true,
-        action: true,
-        ..EnergyConfig::default()
-    };
+    let cfg = affine_action_target(false);
     let n_c = cfg.n_c;
     let (vs, planted) = network_with(4, cfg);
     redraw(&vs, 11);
@@ -1300,15 +1308,7 @@ fn a_phases_symbol_says_which_hand_holds_the_stick() {
 #[test]
 fn a_first_grasps_fit_across_the_stick_keeps_its_target_on_it() {
     use crate::energy::{ACTIONS, SCENE_POINTS};
-    let cfg = EnergyConfig {
-        anchored: true,
-        target_gain: 1.0,
-        points: true,
-        affine: true,
-        action: true,
-        holder: true,
-        ..EnergyConfig::default()
-    };
+    let cfg = affine_action_target(true);
     let (n_c, symbols) = (cfg.n_c, cfg.phase_symbols());
     let mut rng = world::rng::SplitMix64::new(9);
     let n = 80;

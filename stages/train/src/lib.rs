@@ -738,40 +738,39 @@ mod tests {
             affine.clone(),
         ];
         assert!(TrainConfig::from_config(&config(&ok)).unwrap().target_lsq);
+        // `flag` on `base` is refused with an error naming `missing`, and taken once `fixes`
+        // are set as well.
+        let needs = |base: &[(&str, pipeline::Value)],
+                     flag: &str,
+                     missing: &str,
+                     fixes: &[(&str, pipeline::Value)]| {
+            let mut sets = base.to_vec();
+            sets.push((flag, Bool(true)));
+            let err = TrainConfig::from_config(&config(&sets)).expect_err(flag);
+            assert!(err.to_string().contains(missing), "{flag}: {err}");
+            sets.extend_from_slice(fixes);
+            TrainConfig::from_config(&config(&sets)).unwrap()
+        };
         // Holding the weights needs their fit.
-        let hold = ("target_hold", Bool(true));
-        let unfitted = [hold.clone(), anchored, points, affine];
-        let err = TrainConfig::from_config(&config(&unfitted)).expect_err("a hold without a fit");
-        assert!(err.to_string().contains("target_lsq = false"), "{err}");
-        let mut held = ok.to_vec();
-        held.push(hold);
-        assert!(
-            TrainConfig::from_config(&config(&held))
-                .unwrap()
-                .target_hold
-        );
+        let unfitted = [anchored, points, affine];
+        assert!(needs(&unfitted, "target_hold", "target_lsq = false", &[lsq]).target_hold);
         // Holding the heights needs their fit per phase symbol.
-        let mut heights = ok.to_vec();
-        heights.push(("target_hold_heights", Bool(true)));
-        let err = TrainConfig::from_config(&config(&heights)).expect_err("no action");
-        assert!(err.to_string().contains("target_action = false"), "{err}");
-        heights.push(("target_action", Bool(true)));
-        assert!(
-            TrainConfig::from_config(&config(&heights))
-                .unwrap()
-                .target_hold_heights
+        let action = ("target_action", Bool(true));
+        let heights = needs(
+            &ok,
+            "target_hold_heights",
+            "target_action = false",
+            std::slice::from_ref(&action),
         );
+        assert!(heights.target_hold_heights);
         // Counting a first grasp across the stick needs to know which grasps are first.
-        let mut across = ok.to_vec();
-        across.push(("target_lsq_across", Bool(true)));
-        let err = TrainConfig::from_config(&config(&across)).expect_err("no holder");
-        assert!(err.to_string().contains("target_holder = false"), "{err}");
-        across.push(("target_action", Bool(true)));
-        across.push(("target_holder", Bool(true)));
-        assert!(
-            TrainConfig::from_config(&config(&across))
-                .unwrap()
-                .target_lsq_across
+        let holder = ("target_holder", Bool(true));
+        let across = needs(
+            &ok,
+            "target_lsq_across",
+            "target_holder = false",
+            &[action, holder],
         );
+        assert!(across.target_lsq_across);
     }
 }
