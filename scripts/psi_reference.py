@@ -16,11 +16,15 @@ TCP's offset and the approach and finger directions ((point - TCP) / 0.1 and / 0
 phi*'s normalised, times the lever, with pose_lever > 0. With `rigid_anchor` = 1 (the train
 setting), phi*(c) is first made a rigid hand's: per hand the TCP, the approach axis from the
 point 0.1 m back to the TCP, the finger axis orthogonalised against it, the points put back at
-0.1 and 0.05 m.
+0.1 and 0.05 m. With `rigid_targets` (the train settings target_rigid, 1, and
+target_rigid_handover, 2), c holds phi at the switch (18 entries after the points), and a touch
+with the held stick (and with 2 a handover's grasping hand) takes the rigid target of
+learn::rigid, re-implemented here (`touch_target`, `handover_target`).
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
 difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
 """
+import math
 import sys
 
 import torch
@@ -53,7 +57,105 @@ def linear(state, name):
     return lin
 
 
-def target_module(state, action=0):
+TOUCH_TURN_LEVER_M = 0.3
+HANDOVER_END_M = 0.05
+GOAL_HEIGHT_M = 0.02
+ACTIONS = 6
+
+
+def unit(v):
+    return v / v.norm().clamp_min(1e-12)
+
+
+def hand_frame(hand):
+    """TCP and axes x, y, z of a hand's three points (TCP, 0.1 m back along z, 0.05 m along y)."""
+    p = hand[0:3]
+    z = unit(p - hand[3:6])
+    y = hand[6:9] - p
+    y = unit(y - (y @ z) * z)
+    return p, torch.linalg.cross(y, z), y, z
+
+
+def touch_turn(d, a, lever):
+    """argmin over theta of -2|a||d| cos(delta - theta) + (lever theta)^2: a 1 degree grid, then
+    Newton's method."""
+    ad = float(a.norm() * d.norm())
+    delta = math.remainder(math.atan2(a[1], a[0]) - math.atan2(d[1], d[0]), 2 * math.pi)
+    cost = lambda t: -2 * ad * math.cos(delta - t) + lever**2 * t * t
+    t = min((-math.pi + 2 * math.pi * i / 360 for i in range(361)), key=cost)
+    for _ in range(8):
+        g = -2 * ad * math.sin(delta - t) + 2 * lever**2 * t
+        h = 2 * ad * math.cos(delta - t) + 2 * lever**2
+        if h <= 0:
+            break
+        nxt = min(max(t - g / h, -math.pi), math.pi)
+        if cost(nxt) > cost(t):
+            break
+        t = nxt
+    return t
+
+
+def touch_target(hand, end, goal):
+    """The holder turned about the vertical and moved so that the held end is at the goal."""
+    p0 = hand[0:3]
+    x = torch.linalg.cross((hand[6:9] - p0) / 0.05, (p0 - hand[3:6]) / 0.1)
+    lam = ((end - p0[:2]) @ x[:2]) / (x[:2] @ x[:2]).clamp_min(1e-12)
+    d = lam * x
+    theta = touch_turn(d[:2], goal[:2] - p0[:2], TOUCH_TURN_LEVER_M)
+    c, s = math.cos(theta), math.sin(theta)
+    rot = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=hand.dtype)
+    tcp = goal - rot @ d
+    return torch.cat([tcp + rot @ (hand[3 * k:3 * k + 3] - p0) for k in range(3)])
+
+
+def handover_target(holder_switch, holder_target, e1, e2):
+    """On the stick where the holder's target carries it, HANDOVER_END_M from the far end."""
+    p0, *r0 = hand_frame(holder_switch)
+    p1, *r1 = hand_frame(holder_target)
+    r0, r1 = torch.stack(r0, 1), torch.stack(r1, 1)
+    x0 = r0[:, 0]
+
+    def moved(e):
+        lam = ((e - p0[:2]) @ x0[:2]) / (x0[:2] @ x0[:2]).clamp_min(1e-12)
+        w = torch.cat([e, (p0[2] + lam * x0[2]).reshape(1)])
+        return p1 + r1 @ (r0.T @ (w - p0))
+
+    m1, m2 = moved(e1), moved(e2)
+    x = unit(m1 - m2)
+    u = unit(e1 - e2)
+    s1 = (p0[:2] - 0.5 * (e1 + e2)) @ u
+    s2 = -math.copysign(1.0, s1) * max(0.5 * (m1 - m2).norm().item() - HANDOVER_END_M, 0.0)
+    tcp = 0.5 * (m1 + m2) + s2 * x
+    down = torch.tensor([0.0, 0.0, -1.0], dtype=x.dtype)
+    z = unit(down - (down @ x) * x)
+    y = torch.linalg.cross(z, x)
+    return torch.cat([tcp, tcp - 0.1 * z, tcp + 0.05 * y])
+
+
+def with_rigid_targets(t, c, n_c, kinds):
+    """t with the rigid rows of learn::energy::Energy::with_rigid_targets."""
+    t = t.clone()
+    points = c[:, n_c:n_c + 12].reshape(-1, 6, 2)
+    switch = c[:, n_c + 12:n_c + 30]
+    heads = t.clone()
+    for row, s in enumerate(c[:, -3 * ACTIONS:].argmax(1).tolist()):
+        action, holder = s % ACTIONS, s // ACTIONS - 1
+        if holder < 0:
+            continue
+        if action in (4, 5):
+            end = points[row, 2 if action == 4 else 3]
+            goal = torch.cat([points[row, 0], torch.tensor([GOAL_HEIGHT_M], dtype=c.dtype)])
+            t[row, 9 * holder:9 * holder + 9] = touch_target(
+                switch[row, 9 * holder:9 * holder + 9], end, goal)
+        elif kinds >= 2 and action in (2, 3) and action - 2 != holder:
+            hand = action - 2
+            t[row, 9 * hand:9 * hand + 9] = handover_target(
+                switch[row, 9 * holder:9 * holder + 9], heads[row, 9 * holder:9 * holder + 9],
+                points[row, 2], points[row, 3])
+    return t
+
+
+def target_module(state, action=0, rigid_targets=0):
     """phi*(c) of an anchored psi, or None. With `psi.points` (the train setting
     target_points), c ends in six table-plane points (x, y) and each hand of phi* is shifted
     in the plane by a combination of them, its weights a Linear on c's first n_c entries;
@@ -91,7 +193,8 @@ def target_module(state, action=0):
         else:
             shift = alpha @ points
         shift = torch.cat([shift, torch.zeros(b, 2, 1, dtype=c.dtype)], dim=2)
-        return base + shift.unsqueeze(2).expand(b, 2, 3, 3).reshape(b, 18)
+        t = base + shift.unsqueeze(2).expand(b, 2, 3, 3).reshape(b, 18)
+        return with_rigid_targets(t, c, n_c, rigid_targets) if rigid_targets else t
 
     return target
 
@@ -133,7 +236,8 @@ def main():
     probe = load_file(sys.argv[2])
     phi, c = probe["phi"], probe["c"]
     action = int(probe["target_action"].item()) if "target_action" in probe else 0
-    net, target = psi_module(state), target_module(state, action)
+    kinds = int(probe["rigid_targets"].item()) if "rigid_targets" in probe else 0
+    net, target = psi_module(state), target_module(state, action, kinds)
     with torch.no_grad():
         out = net(torch.cat([phi, c], dim=1))
         if target is not None:

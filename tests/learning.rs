@@ -481,6 +481,7 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
                 (true, false) => 6.0,
                 (true, true) => 18.0,
             },
+            f64::from(u8::from(tc.target_rigid) + u8::from(tc.target_rigid_handover)),
         ],
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -1092,16 +1093,17 @@ fn convergence_under_noise_tells_holding_from_approaching() {
 /// and tampkit's ψ of them, and the settings the checkpoint does not hold, κ, whether the gain
 /// holds all of φ (`hand_rows`, 0/1), the pose rows' lever (0 without them) and whether the
 /// anchor is made a rigid hand's (`rigid_anchor`, 0/1), and the width of the phase's one-hot
-/// that c ends in (`target_action`: 0 without it, 6 of the action, 18 with the holder).
+/// that c ends in (`target_action`: 0 without it, 6 of the action, 18 with the holder), and
+/// which rigid targets it has (`rigid_targets`: 0 none, 1 the touch, 2 also the handover).
 fn psi_reference(
     ckpt: &Path,
     probe: &Path,
     [phi, c, psi]: [&Tensor; 3],
-    [gain, hand, lever, rigid, action]: [f64; 5],
+    [gain, hand, lever, rigid, action, kinds]: [f64; 6],
 ) -> std::process::Output {
     let scalar = |v: f64| Tensor::from_slice(&[v]).reshape([]);
     let (gain, hand, lever, rigid) = (scalar(gain), scalar(hand), scalar(lever), scalar(rigid));
-    let action = scalar(action);
+    let (action, kinds) = (scalar(action), scalar(kinds));
     Tensor::write_safetensors(
         &[
             ("phi", phi),
@@ -1112,6 +1114,7 @@ fn psi_reference(
             ("pose_lever", &lever),
             ("rigid_anchor", &rigid),
             ("target_action", &action),
+            ("rigid_targets", &kinds),
         ],
         probe,
     )
@@ -1177,8 +1180,24 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             0.6,
             true,
         ),
+        (
+            "pose-rigid-affine-action-holder-touch",
+            GainRows::Pose { lever: 0.6 },
+            0.0,
+            0.6,
+            true,
+        ),
+        (
+            "pose-rigid-affine-action-holder-handover",
+            GainRows::Pose { lever: 0.6 },
+            0.0,
+            0.6,
+            true,
+        ),
     ] {
-        let holder = name.ends_with("holder");
+        let handover = name.ends_with("handover");
+        let touch = handover || name.ends_with("touch");
+        let holder = touch || name.ends_with("holder");
         let action = holder || name.ends_with("action");
         let affine = action || name.ends_with("affine");
         let points = affine || name.ends_with("points");
@@ -1191,6 +1210,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.affine = affine;
         cfg.energy.action = action;
         cfg.energy.holder = holder;
+        cfg.energy.rigid_touch = touch;
+        cfg.energy.rigid_handover = handover;
         tch::manual_seed(3);
         let mut m = Model::new(cfg, Device::Cpu);
         m.vs.double();
@@ -1208,6 +1229,29 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             });
         }
         let c = Tensor::randn([5, cfg.energy.c_width()], (Kind::Double, Device::Cpu));
+        if touch {
+            // Rows whose symbols have rigid targets: touchStick(end 1) held left, (end 2)
+            // held right, grasp(R) held left (a handover), grasp(L) held right, and a touch
+            // with nobody holding; φ at the switch a real one, the points on the table.
+            use schemas::skeletons::ActionId as A;
+            let symbols = [
+                A::TouchStickEnd1.id() + 6,
+                A::TouchStickEnd2.id() + 12,
+                A::GraspR.id() + 6,
+                A::GraspL.id() + 12,
+                A::TouchStickEnd1.id(),
+            ];
+            let n_c = cfg.energy.n_c;
+            tch::no_grad(|| {
+                let _ = c.narrow(1, n_c, 12).g_mul_scalar_(0.3).g_add_scalar_(0.2);
+                c.narrow(1, n_c + 12, 18).copy_(&phi);
+                let mut onehot = c.narrow(1, cfg.energy.c_width() - 18, 18);
+                let _ = onehot.zero_();
+                for (row, s) in symbols.iter().enumerate() {
+                    let _ = onehot.get(row as i64).get(*s as i64).fill_(1.0);
+                }
+            });
+        }
         let psi = tch::no_grad(|| m.energy().forward(&phi, &c));
         let ckpt = dir.path().join(format!("{name}.safetensors"));
         m.save(&ckpt).unwrap();
@@ -1222,6 +1266,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                 lever,
                 f64::from(u8::from(rigid)),
                 cfg.energy.phase_symbols() as f64,
+                f64::from(u8::from(touch) + u8::from(handover)),
             ],
         );
         // The script's last line is its largest difference.

@@ -72,7 +72,20 @@ pub struct EnergyConfig {
     /// grasp's height is the same in every scene, and Adam's steps on its weights that read
     /// C's output scatter it by centimetres.
     pub hold_heights: bool,
+    /// With [`EnergyConfig::points`] and [`EnergyConfig::holder`]: c's stick points are where
+    /// the holders have carried the stick by the switch ([`crate::rigid::carry`]), c holds φ at
+    /// the switch ([`N_FEATURES`] entries after the points), and a touch with the held stick
+    /// takes, for the holding hand, the rigid target of [`crate::rigid::touch_target`] (no
+    /// parameters, no gradient) in place of the heads': the planner turns the held stick, and
+    /// no affine combination of the scene's points is where that puts the hand.
+    pub rigid_touch: bool,
+    /// With [`EnergyConfig::rigid_touch`]: a handover's grasping hand takes the rigid target
+    /// of [`crate::rigid::handover_target`], on the stick where the holder's target (the
+    /// heads') puts it; Ω's points show the stick where it lay before the holder moved it.
+    pub rigid_handover: bool,
 }
+
+const N_FEATURES: i64 = world::features::N_FEATURES as i64;
 
 /// The action symbols whose one-hot c ends in with [`EnergyConfig::action`].
 pub const ACTIONS: i64 = schemas::skeletons::ActionId::COUNT as i64;
@@ -197,15 +210,21 @@ impl Default for EnergyConfig {
             action: false,
             holder: false,
             hold_heights: false,
+            rigid_touch: false,
+            rigid_handover: false,
         }
     }
 }
 
 impl EnergyConfig {
     /// The width of c as ψ reads it: n_c, the scene's points with [`EnergyConfig::points`],
-    /// the action's one-hot with [`EnergyConfig::action`].
+    /// φ at the switch with [`EnergyConfig::rigid_touch`], the action's one-hot with
+    /// [`EnergyConfig::action`].
     pub fn c_width(&self) -> i64 {
-        self.n_c + if self.points { 2 * SCENE_POINTS } else { 0 } + self.phase_symbols()
+        self.n_c
+            + if self.points { 2 * SCENE_POINTS } else { 0 }
+            + if self.rigid_touch { N_FEATURES } else { 0 }
+            + self.phase_symbols()
     }
 
     /// The width of the phase's one-hot that c ends in: [`ACTIONS`] with
@@ -297,6 +316,16 @@ impl Energy {
         let (Some(alpha), Some(points)) = (self.point_weights(c), self.scene_points(c)) else {
             return Some(base);
         };
+        let t = self.point_target(c, base, &alpha, &points);
+        Some(if self.cfg.rigid_touch || self.cfg.rigid_handover {
+            self.with_rigid_targets(c, t)
+        } else {
+            t
+        })
+    }
+
+    /// The heads' target `base` with each hand moved in the plane by the point weights.
+    fn point_target(&self, c: &Tensor, base: Tensor, alpha: &Tensor, points: &Tensor) -> Tensor {
         let b = c.size()[0];
         // B × 2 (hands) × 2 (x, y), then z = 0 and the same shift for the hand's three points.
         let shift = if self.cfg.affine {
@@ -308,7 +337,7 @@ impl Energy {
             let head_tcp = base.reshape([b, 2, 9]).narrow(2, 0, 2);
             tcp - head_tcp
         } else {
-            alpha.matmul(&points)
+            alpha.matmul(points)
         };
         let shift = Tensor::cat(
             &[shift, Tensor::zeros([b, 2, 1], (c.kind(), c.device()))],
@@ -318,7 +347,110 @@ impl Energy {
             .unsqueeze(2)
             .expand([b, 2, 3, 3], false)
             .reshape([b, self.cfg.n_phi]);
-        Some(base + shift)
+        base + shift
+    }
+
+    /// `t` (B × n_φ) with the rigid targets of [`EnergyConfig::rigid_touch`] (the holding
+    /// hand's rows of a touch with the held stick, [`crate::rigid::touch_target`]) and of
+    /// [`EnergyConfig::rigid_handover`] (the grasping hand's rows of a handover,
+    /// [`crate::rigid::handover_target`] from the holder's rows of `t`), from c's points, φ at
+    /// the switch and phase symbol; those rows get no gradient.
+    fn with_rigid_targets(&self, c: &Tensor, t: Tensor) -> Tensor {
+        use schemas::skeletons::ActionId;
+        /// What a row's rigid rows are: (row, hand whose rows they are, what they are).
+        enum Rigid {
+            /// The holder touches the goal with end `0` (1 or 2).
+            Touch(usize),
+            /// The hand takes the stick from the other.
+            Handover,
+        }
+        let b = c.size()[0];
+        let w = self.cfg.phase_symbols();
+        let cpu = |x: &Tensor| -> Vec<f64> {
+            Vec::<f64>::try_from(
+                x.detach()
+                    .to_kind(Kind::Double)
+                    .to_device(tch::Device::Cpu)
+                    .flatten(0, -1),
+            )
+            .expect("a float tensor")
+        };
+        let symbols = Vec::<i64>::try_from(
+            c.narrow(1, self.cfg.c_width() - w, w)
+                .argmax(1, false)
+                .to_device(tch::Device::Cpu),
+        )
+        .expect("an i64 tensor");
+        let rigid: Vec<(usize, usize, Rigid)> = symbols
+            .iter()
+            .enumerate()
+            .filter_map(|(row, &s)| {
+                let holder = match s / ACTIONS {
+                    0 => return None,
+                    h => h as usize - 1,
+                };
+                match ActionId::from_id((s % ACTIONS) as u32)? {
+                    ActionId::TouchStickEnd1 if self.cfg.rigid_touch => {
+                        Some((row, holder, Rigid::Touch(1)))
+                    }
+                    ActionId::TouchStickEnd2 if self.cfg.rigid_touch => {
+                        Some((row, holder, Rigid::Touch(2)))
+                    }
+                    ActionId::GraspL if self.cfg.rigid_handover && holder == 1 => {
+                        Some((row, 0, Rigid::Handover))
+                    }
+                    ActionId::GraspR if self.cfg.rigid_handover && holder == 0 => {
+                        Some((row, 1, Rigid::Handover))
+                    }
+                    _ => None,
+                }
+            })
+            .collect();
+        if rigid.is_empty() {
+            return t;
+        }
+        let points = cpu(&c.narrow(1, self.cfg.n_c, 2 * SCENE_POINTS));
+        let switch = cpu(&c.narrow(1, self.cfg.n_c + 2 * SCENE_POINTS, N_FEATURES));
+        let heads = cpu(&t);
+        let n = N_FEATURES as usize;
+        let mut values = vec![0.0; b as usize * n];
+        let mut mask = vec![0.0; b as usize * n];
+        for (row, hand, what) in rigid {
+            let pt = |j: usize| {
+                let at = row * 2 * SCENE_POINTS as usize + 2 * j;
+                [points[at], points[at + 1]]
+            };
+            let at = row * n + 9 * hand;
+            let target = match what {
+                Rigid::Touch(end) => {
+                    let g = pt(0);
+                    crate::rigid::touch_target(
+                        &switch[at..at + 9],
+                        pt(1 + end),
+                        [g[0], g[1], world::scene::GOAL_HEIGHT_M],
+                        crate::rigid::TOUCH_TURN_LEVER_M,
+                    )
+                }
+                Rigid::Handover => {
+                    let holder = row * n + 9 * (1 - hand);
+                    crate::rigid::handover_target(
+                        &switch[holder..holder + 9],
+                        &heads[holder..holder + 9],
+                        [pt(2), pt(3)],
+                    )
+                }
+            };
+            values[at..at + 9].copy_from_slice(&target);
+            mask[at..at + 9].fill(1.0);
+        }
+        let tensor = |v: Vec<f64>| {
+            Tensor::from_slice(&v)
+                .reshape([b, N_FEATURES])
+                .to_kind(t.kind())
+                .to_device(t.device())
+        };
+        let mask = tensor(mask);
+        &t * (1.0 - &mask) + tensor(values) * mask
     }
 
     /// The target head on its input; with [`EnergyConfig::hold_heights`] its height rows

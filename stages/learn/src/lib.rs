@@ -1,6 +1,6 @@
 //! The learning stage's libtorch side (DESIGN.md §8): the networks Ω (`reason`), C
 //! (`adapt`), ψ and the policy of eq. 4 (`energy`), the model and its loss per variant
-//! (`model`), Adam with a state that can be saved (`adam`), the `train` stage's training run
+//! (`model`), a held stick as a rigid body (`rigid`), Adam with a state that can be saved (`adam`), the `train` stage's training run
 //! (`train`), inference for the evaluation (`predict`), the training benchmark (`bench`) and
 //! the runtime probe that proves the toolchain (PyTorch wheel in `.venv`, rpath to its
 //! `lib/`). Everything here links libtorch, so it only ever runs inside `tampkit-worker` (and
@@ -14,6 +14,7 @@ pub mod init;
 pub mod model;
 pub mod predict;
 pub mod reason;
+pub mod rigid;
 pub mod target_fit;
 #[cfg(test)]
 mod tests;

@@ -1110,11 +1110,14 @@ fn an_affine_targets_hands_are_combinations_of_the_scenes_points() {
 /// one-hot of the action and the hand holding the stick.
 #[test]
 fn the_scene_points_are_the_images_readings_and_reach_c_alike_in_training_and_inference() {
-    scene_points_reach_c_alike(false);
-    scene_points_reach_c_alike(true);
+    scene_points_reach_c_alike(false, false);
+    scene_points_reach_c_alike(true, false);
+    scene_points_reach_c_alike(true, true);
 }
 
-fn scene_points_reach_c_alike(holder: bool) {
+/// With `rigid`, c also holds φ at the switch and its stick points are carried
+/// (`EnergyConfig::rigid_touch`).
+fn scene_points_reach_c_alike(holder: bool, rigid: bool) {
     use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
     use crate::predict::Predictor;
     use schemas::skeletons::ActionId;
@@ -1126,6 +1129,7 @@ fn scene_points_reach_c_alike(holder: bool) {
     mc.energy.points = true;
     mc.energy.action = true;
     mc.energy.holder = holder;
+    mc.energy.rigid_touch = rigid;
     tch::manual_seed(8);
     let mut model = Model::new(mc, Device::Cpu);
     model.vs.double();
@@ -1426,4 +1430,140 @@ fn held_heights_take_no_gradient() {
             assert!((h - f).abs() < 1e-12, "row {i}: {h} held against {f} free");
         }
     }
+}
+
+/// Claimed: with `rigid_touch` a touch with the held stick takes, for the holding hand,
+/// `rigid::touch_target` of c's goal, end, and φ at the switch, and that hand's rows get no
+/// gradient; its other hand, and every row of another phase symbol (a touch with the stick
+/// still on the table, a handover), keep the heads' target and its gradient. With
+/// `rigid_handover` as well, the handover's grasping hand takes `rigid::handover_target` of
+/// the holder's switch pose, the holder's heads' target and c's ends, and nothing else changes.
+#[test]
+fn a_touch_with_the_held_stick_takes_the_rigid_target_for_its_holder() {
+    use crate::energy::{ACTIONS, SCENE_POINTS};
+    use schemas::skeletons::ActionId;
+    let mut cfg = affine_action_target(true);
+    cfg.rigid_touch = true;
+    let (vs, e) = network_with(17, cfg);
+    redraw(&vs, 3);
+    let n_c = cfg.n_c as usize;
+    // Rows: touchStick(end 2) held by the right hand, touchStick(end 1) held by the left,
+    // touchStick(end 1) with nobody holding, grasp(R) with the left holding (a handover).
+    let symbols = [
+        ActionId::TouchStickEnd2.id() as i64 + 2 * ACTIONS,
+        ActionId::TouchStickEnd1.id() as i64 + ACTIONS,
+        ActionId::TouchStickEnd1.id() as i64,
+        ActionId::GraspR.id() as i64 + ACTIONS,
+    ];
+    let mut rng = world::rng::SplitMix64::new(9);
+    let home = world::features::phi(&world::kinematics::fk(&world::q_home())).0;
+    let mut rows = Vec::new();
+    for &s in &symbols {
+        let mut row: Vec<f64> = (0..n_c).map(|_| 2.0 * rng.uniform() - 1.0).collect();
+        row.extend((0..2 * SCENE_POINTS).map(|_| rng.uniform() - 0.5));
+        row.extend(home.iter().map(|v| v + 0.05 * (rng.uniform() - 0.5)));
+        row.extend((0..3 * ACTIONS).map(|j| if j == s { 1.0 } else { 0.0 }));
+        rows.extend(row);
+    }
+    let c = Tensor::from_slice(&rows).reshape([4, cfg.c_width()]);
+    // The same rows without φ at the switch, as c is without `rigid_touch`.
+    let at_switch = n_c as i64 + 2 * SCENE_POINTS;
+    let c_plain = Tensor::cat(
+        &[
+            c.narrow(1, 0, at_switch),
+            c.narrow(1, at_switch + 18, 3 * ACTIONS),
+        ],
+        1,
+    );
+    let target = |e: &Energy| {
+        let t = e
+            .target(if e.cfg.rigid_touch { &c } else { &c_plain })
+            .unwrap();
+        t.square().sum(Kind::Double).backward();
+        let g = vs.variables()["psi.target.bias"].grad();
+        let out = (
+            Vec::<f64>::try_from(t.detach().flatten(0, -1)).unwrap(),
+            Vec::<f64>::try_from(g.flatten(0, -1)).unwrap(),
+        );
+        for (_, v) in vs.variables() {
+            if v.grad().defined() {
+                let _ = v.grad().zero_();
+            }
+        }
+        out
+    };
+    let (rigid, _) = target(&e);
+    let mut plain_cfg = e;
+    plain_cfg.cfg.rigid_touch = false;
+    let (plain, _) = target(&plain_cfg);
+    let width = cfg.c_width() as usize;
+    let at = |r: usize, j: usize| rows[r * width + j];
+    for (r, holder, end) in [
+        (0usize, Some(1usize), 3usize),
+        (1, Some(0), 2),
+        (2, None, 0),
+        (3, None, 0),
+    ] {
+        for hand in 0..2 {
+            let got = &rigid[r * 18 + 9 * hand..][..9];
+            let want: Vec<f64> = if holder == Some(hand) {
+                let sw = n_c + 2 * SCENE_POINTS as usize + 9 * hand;
+                let p = n_c;
+                crate::rigid::touch_target(
+                    &rows[r * width + sw..][..9],
+                    [at(r, p + 2 * end), at(r, p + 2 * end + 1)],
+                    [at(r, p), at(r, p + 1), world::scene::GOAL_HEIGHT_M],
+                    crate::rigid::TOUCH_TURN_LEVER_M,
+                )
+                .to_vec()
+            } else {
+                plain[r * 18 + 9 * hand..][..9].to_vec()
+            };
+            for i in 0..9 {
+                assert!(
+                    (got[i] - want[i]).abs() < 1e-12,
+                    "row {r}, hand {hand}, entry {i}: {} against {}",
+                    got[i],
+                    want[i]
+                );
+            }
+        }
+    }
+    // The base head's bias on the left TCP's height (entry 2: the affine shift is in the
+    // plane) gets the gradient of Σt² from the rows that still read it, 2·Σ t[r, 2] over rows
+    // 0, 2 and 3, and none from row 1, whose left hand is rigid.
+    plain_cfg.cfg.rigid_touch = true;
+    let (_, g) = target(&plain_cfg);
+    let want: f64 = [0usize, 2, 3]
+        .iter()
+        .map(|&r| 2.0 * rigid[r * 18 + 2])
+        .sum();
+    let share = 2.0 * plain[18 + 2];
+    assert!(
+        (g[2] - want).abs() < 1e-9 && share.abs() > 1e-3,
+        "bias gradient {} against {want} (row 1 would add {share})",
+        g[2]
+    );
+    plain_cfg.cfg.rigid_handover = true;
+    let (handover, _) = target(&plain_cfg);
+    let p = n_c;
+    let sw = n_c + 2 * SCENE_POINTS as usize;
+    let want = crate::rigid::handover_target(
+        &rows[3 * width + sw..][..9],
+        &plain[3 * 18..][..9],
+        [[at(3, p + 4), at(3, p + 5)], [at(3, p + 6), at(3, p + 7)]],
+    );
+    for i in 0..18 * 4 {
+        let w = if i >= 3 * 18 + 9 {
+            want[i - 3 * 18 - 9]
+        } else {
+            rigid[i]
+        };
+        assert!(
+            (handover[i] - w).abs() < 1e-12,
+            "entry {i} with the handover rigid: {} against {w}",
+            handover[i]
+        );
+    }
+    assert!((handover[3 * 18 + 9] - rigid[3 * 18 + 9]).abs() > 1e-3);
 }

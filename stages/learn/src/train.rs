@@ -113,6 +113,8 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         action: c.target_action,
         holder: c.target_holder,
         hold_heights: c.target_hold_heights,
+        rigid_touch: c.target_rigid,
+        rigid_handover: c.target_rigid_handover,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,

@@ -81,6 +81,12 @@ pub struct TrainConfig {
     pub target_hold_heights: bool,
     /// The affine point weights held at that fit.
     pub target_hold: bool,
+    /// A touch with the held stick takes a rigid target, from the stick's points carried
+    /// with the hands.
+    pub target_rigid: bool,
+    /// With it, a handover's grasping hand takes a rigid target on the stick where the
+    /// holder's target puts it.
+    pub target_rigid_handover: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -129,6 +135,8 @@ impl TrainConfig {
             scene_fit: c.bool("scene_fit")?,
             target_lsq: c.bool("target_lsq")?,
             target_hold: c.bool("target_hold")?,
+            target_rigid: c.bool("target_rigid")?,
+            target_rigid_handover: c.bool("target_rigid_handover")?,
             target_hold_heights: c.bool("target_hold_heights")?,
             target_lsq_across: c.bool("target_lsq_across")?,
             w_scene: c.float("w_scene")?,
@@ -213,6 +221,21 @@ impl TrainConfig {
                     "train.target_hold_heights = true holds the target's heights at their least-squares fit per phase symbol, which needs target_lsq = true and target_action = true; here target_lsq = {}, target_action = {}",
                     cfg.target_lsq, cfg.target_action
                 ),
+            ));
+        }
+        if cfg.target_rigid && !(cfg.anchored && cfg.target_points && cfg.target_holder) {
+            return Err(StageError::failed(
+                NAME,
+                format!(
+                    "train.target_rigid = true gives a touch with the held stick a rigid target from the scene's points and the hand holding the stick, which needs anchored, target_points and target_holder; here anchored = {}, target_points = {}, target_holder = {}",
+                    cfg.anchored, cfg.target_points, cfg.target_holder
+                ),
+            ));
+        }
+        if cfg.target_rigid_handover && !cfg.target_rigid {
+            return Err(StageError::failed(
+                NAME,
+                "train.target_rigid_handover = true puts a handover's grasping hand on the stick where the holder's target carries it, from the points and the switch's φ that train.target_rigid gives c; here target_rigid = false".to_string(),
             ));
         }
         if cfg.target_hold && !(cfg.target_lsq && cfg.affine_points) {
@@ -469,6 +492,20 @@ pub fn params() -> Vec<ParamSpec> {
             "target_hold_heights",
             false,
             "with target_lsq and target_action: the target head's height rows stay at their fit, the mean height of each point per phase symbol at the phases' ends (learn::energy::EnergyConfig::hold_heights)",
+        ),
+        // Of K2's grasped episodes in the physics evaluation, 180 of 183 missed the goal with
+        // the affine target; the planner turns the held stick p50 38° (issue 15's notes).
+        ParamSpec::boolean(
+            "target_rigid",
+            false,
+            "with anchored, target_points and target_holder: the stick's points in c are carried with the hand holding it (learn::rigid::carry), and a touch with the held stick takes for that hand the rigid target of learn::rigid::touch_target (its pose at the switch turned about the vertical and moved so that the stick's end is at the goal; no parameters) in place of the heads'",
+        ),
+        // Of K3's first grasps that closed, 183 of 193 then missed the handover, Ω's ends p50
+        // 36 cm from the stick the holder had moved (issue 15's notes).
+        ParamSpec::boolean(
+            "target_rigid_handover",
+            false,
+            "with target_rigid: a handover's grasping hand takes the rigid target of learn::rigid::handover_target, on the stick where the holder's target carries it (near the end on the far side from the holder, approaching from above), in place of the heads'",
         ),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
         // the stick's points (issue 15's notes).
@@ -752,7 +789,7 @@ mod tests {
             TrainConfig::from_config(&config(&sets)).unwrap()
         };
         // Holding the weights needs their fit.
-        let unfitted = [anchored, points, affine];
+        let unfitted = [anchored.clone(), points.clone(), affine];
         assert!(needs(&unfitted, "target_hold", "target_lsq = false", &[lsq]).target_hold);
         // Holding the heights needs their fit per phase symbol.
         let action = ("target_action", Bool(true));
@@ -772,5 +809,25 @@ mod tests {
             &[action, holder],
         );
         assert!(across.target_lsq_across);
+        // A rigid touch needs to know which hand holds the stick.
+        let rigid = needs(
+            &[anchored.clone(), points.clone()],
+            "target_rigid",
+            "target_holder = false",
+            &[("target_action", Bool(true)), ("target_holder", Bool(true))],
+        );
+        assert!(rigid.target_rigid);
+        let handover = needs(
+            &[
+                anchored.clone(),
+                points.clone(),
+                ("target_action", Bool(true)),
+                ("target_holder", Bool(true)),
+            ],
+            "target_rigid_handover",
+            "target_rigid = false",
+            &[("target_rigid", Bool(true))],
+        );
+        assert!(handover.target_rigid_handover);
     }
 }
