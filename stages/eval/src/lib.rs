@@ -458,11 +458,22 @@ pub fn execute(
                         // it is now, moved without turning.
                         let there = r.spec.scene.goal() - (tip - w.tcp(arm));
                         o.failure += &format!(
-                            " (the holder's target φ* is {:.3} m from the TCP that would put the end on the goal without turning the stick, {:.3} m in the table plane; the TCP ended {:.3} m from φ*'s)",
+                            " (the holder's target φ* is {:.3} m from the TCP that would put the end on the goal without turning the stick, {:.3} m in the table plane; the TCP ended {:.3} m from φ*'s",
                             (p - there).norm(),
                             (p - there).xy().norm(),
                             (w.tcp(arm) - p).norm(),
                         );
+                        // Whether φ*'s pose would put the end on the goal with the stick as
+                        // the hand holds it, and how far the hand's turn fell short of φ*'s.
+                        if let Some(hand) = pred.target_hand(c, arm) {
+                            let (end, yaw) = held_end_at(&hand, &world::fk(w.q()), arm, &tip);
+                            o.failure += &format!(
+                                "; at φ*'s pose the end would be {:.3} m from the goal, and the hand's x axis ended {:.0}° in yaw from φ*'s",
+                                (end - r.spec.scene.goal()).norm(),
+                                yaw.to_degrees()
+                            );
+                        }
+                        o.failure += ")";
                     }
                     r.failed[r.chosen] = true;
                     let left = (0..r.spec.candidates.len()).any(|k| !r.failed[k]);
@@ -539,6 +550,26 @@ fn weights_reason(
 }
 
 /// Which end of the stick a touch with it touches (1 or 2); None for another action.
+/// Where the stick's end `tip` (held by `arm` of `robot`) would be with the hand at the pose of
+/// φ*'s points `hand`, and the yaw (rad, in [−π, π]) from φ*'s x axis to the hand's.
+fn held_end_at(
+    hand: &[f64; 9],
+    robot: &world::RobotState,
+    arm: world::Arm,
+    tip: &nalgebra::Vector3<f64>,
+) -> (nalgebra::Vector3<f64>, f64) {
+    use nalgebra::{Matrix3, Vector3};
+    let tcp = robot.arm(arm).tcp();
+    let local = tcp.rot.transpose() * (tip - tcp.pos);
+    let (p, [x, y, z]) = learn::rigid::frame(hand);
+    let rot = Matrix3::from_columns(&[Vector3::from(x), Vector3::from(y), Vector3::from(z)]);
+    let now = tcp.rot.column(0);
+    let yaw = (now.y.atan2(now.x) - x[1].atan2(x[0]) + std::f64::consts::PI)
+        .rem_euclid(std::f64::consts::TAU)
+        - std::f64::consts::PI;
+    (Vector3::from(p) + rot * local, yaw)
+}
+
 fn stick_end_of_touch(a: ActionId) -> Option<u8> {
     match a {
         ActionId::TouchStickEnd1 => Some(1),
@@ -585,5 +616,30 @@ mod tests {
         ] {
             assert!(said.contains(part), "{part:?} not in {said:?}");
         }
+    }
+
+    /// Claimed: with φ*'s points the hand's own pose turned by 30° about the vertical through
+    /// its TCP, a held point 0.25 m along the hand's x axis would be where that turn takes it,
+    /// and the hand's yaw is −30° from φ*'s; at the hand's own pose, the point itself and 0°.
+    #[test]
+    fn a_held_end_at_targets_pose_moves_with_the_hand() {
+        let robot = world::fk(&world::q_home());
+        let arm = world::Arm::Left;
+        let tcp = robot.arm(arm).tcp();
+        let tip = tcp.pos + tcp.rot.column(0) * 0.25;
+        let (phi, _) = world::features::phi(&robot);
+        let own: [f64; 9] = std::array::from_fn(|i| phi[i]);
+        let (end, yaw) = held_end_at(&own, &robot, arm, &tip);
+        assert!((end - tip).norm() < 1e-9 && yaw.abs() < 1e-9, "{end} {yaw}");
+        let turn = nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), 0.5236);
+        let turned: [f64; 9] = std::array::from_fn(|i| {
+            let k = i / 3;
+            let v = nalgebra::Vector3::new(own[3 * k], own[3 * k + 1], own[3 * k + 2]) - tcp.pos;
+            (tcp.pos + turn * v)[i % 3]
+        });
+        let (end, yaw) = held_end_at(&turned, &robot, arm, &tip);
+        let want = tcp.pos + turn * (tip - tcp.pos);
+        assert!((end - want).norm() < 1e-9, "{end} against {want}");
+        assert!((yaw + 0.5236).abs() < 1e-9, "yaw {yaw}");
     }
 }

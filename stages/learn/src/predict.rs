@@ -105,10 +105,16 @@ impl Predictor {
     /// The TCP of `arm` in the target φ*(c) of an anchored ψ for one episode's `c` (n_c);
     /// None for a plain ψ.
     pub fn target_tcp(&self, c: &Tensor, arm: world::Arm) -> Option<[f64; 3]> {
+        self.target_hand(c, arm).map(|h| [h[0], h[1], h[2]])
+    }
+
+    /// The three points of `arm` in the target φ*(c) (TCP, back along the approach axis,
+    /// along the finger axis; world::features), as [`Predictor::target_tcp`].
+    pub fn target_hand(&self, c: &Tensor, arm: world::Arm) -> Option<[f64; 9]> {
         let t = tch::no_grad(|| self.model.energy().target(&c.unsqueeze(0)))?;
         let t = to_f64(&t.flatten(0, -1));
         let o = 9 * arm as usize;
-        Some([t[o], t[o + 1], t[o + 2]])
+        Some(std::array::from_fn(|i| t[o + i]))
     }
 
     /// How φ*'s hand of `arm` is placed in the plane, for one episode's `c` (n_c): the

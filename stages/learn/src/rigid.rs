@@ -169,7 +169,7 @@ pub const HANDOVER_END_M: f64 = 0.05;
 
 /// A hand's frame from its three points in φ: the TCP and the rotation [x y z], z from the
 /// back point to the TCP, y towards the finger point orthogonalised against z, x = y × z.
-fn frame(hand: &[f64]) -> ([f64; 3], [[f64; 3]; 3]) {
+pub fn frame(hand: &[f64]) -> ([f64; 3], [[f64; 3]; 3]) {
     let p = [hand[0], hand[1], hand[2]];
     let z = unit(std::array::from_fn(|i| hand[i] - hand[3 + i]));
     let yv: [f64; 3] = std::array::from_fn(|i| hand[6 + i] - hand[i]);
