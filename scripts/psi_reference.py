@@ -17,7 +17,7 @@ phi*'s normalised, times the lever, with pose_lever > 0. With `rigid_anchor` = 1
 setting), phi*(c) is first made a rigid hand's: per hand the TCP, the approach axis from the
 point 0.1 m back to the TCP, the finger axis orthogonalised against it, the points put back at
 0.1 and 0.05 m. With `rigid_targets` (the train settings target_rigid, 1, and
-target_rigid_handover, 2), c holds phi at the switch (18 entries after the points), and a touch
+target_rigid_handover, 2), c holds phi at the switch and the carried stick's ends in 3-D (18 + 6 entries after the points), and a touch
 with the held stick (and with 2 a handover's grasping hand) takes the rigid target of
 learn::rigid, re-implemented here (`touch_target`, `handover_target`).
 
@@ -98,9 +98,7 @@ def touch_turn(d, a, lever):
 def touch_target(hand, end, goal):
     """The holder turned about the vertical and moved so that the held end is at the goal."""
     p0 = hand[0:3]
-    x = torch.linalg.cross((hand[6:9] - p0) / 0.05, (p0 - hand[3:6]) / 0.1)
-    lam = ((end - p0[:2]) @ x[:2]) / (x[:2] @ x[:2]).clamp_min(1e-12)
-    d = lam * x
+    d = end - p0
     theta = touch_turn(d[:2], goal[:2] - p0[:2], TOUCH_TURN_LEVER_M)
     c, s = math.cos(theta), math.sin(theta)
     rot = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=hand.dtype)
@@ -113,17 +111,9 @@ def handover_target(holder_switch, holder_target, e1, e2):
     p0, *r0 = hand_frame(holder_switch)
     p1, *r1 = hand_frame(holder_target)
     r0, r1 = torch.stack(r0, 1), torch.stack(r1, 1)
-    x0 = r0[:, 0]
-
-    def moved(e):
-        lam = ((e - p0[:2]) @ x0[:2]) / (x0[:2] @ x0[:2]).clamp_min(1e-12)
-        w = torch.cat([e, (p0[2] + lam * x0[2]).reshape(1)])
-        return p1 + r1 @ (r0.T @ (w - p0))
-
-    m1, m2 = moved(e1), moved(e2)
+    m1, m2 = (p1 + r1 @ (r0.T @ (e - p0)) for e in (e1, e2))
     x = unit(m1 - m2)
-    u = unit(e1 - e2)
-    s1 = (p0[:2] - 0.5 * (e1 + e2)) @ u
+    s1 = (p0 - 0.5 * (e1 + e2)) @ unit(e1 - e2)
     s2 = -math.copysign(1.0, s1) * max(0.5 * (m1 - m2).norm().item() - HANDOVER_END_M, 0.0)
     tcp = 0.5 * (m1 + m2) + s2 * x
     down = torch.tensor([0.0, 0.0, -1.0], dtype=x.dtype)
@@ -133,25 +123,26 @@ def handover_target(holder_switch, holder_target, e1, e2):
 
 
 def with_rigid_targets(t, c, n_c, kinds):
-    """t with the rigid rows of learn::energy::Energy::with_rigid_targets."""
+    """t with the rigid rows of learn::energy::Energy::with_rigid_targets: c holds, after the
+    points, phi at the switch (18) and the carried stick's ends in 3-D (6)."""
     t = t.clone()
-    points = c[:, n_c:n_c + 12].reshape(-1, 6, 2)
+    goal = c[:, n_c:n_c + 2]
     switch = c[:, n_c + 12:n_c + 30]
+    ends = c[:, n_c + 30:n_c + 36].reshape(-1, 2, 3)
     heads = t.clone()
     for row, s in enumerate(c[:, -3 * ACTIONS:].argmax(1).tolist()):
         action, holder = s % ACTIONS, s // ACTIONS - 1
         if holder < 0:
             continue
         if action in (4, 5):
-            end = points[row, 2 if action == 4 else 3]
-            goal = torch.cat([points[row, 0], torch.tensor([GOAL_HEIGHT_M], dtype=c.dtype)])
+            g = torch.cat([goal[row], torch.tensor([GOAL_HEIGHT_M], dtype=c.dtype)])
             t[row, 9 * holder:9 * holder + 9] = touch_target(
-                switch[row, 9 * holder:9 * holder + 9], end, goal)
+                switch[row, 9 * holder:9 * holder + 9], ends[row, action - 4], g)
         elif kinds >= 2 and action in (2, 3) and action - 2 != holder:
             hand = action - 2
             t[row, 9 * hand:9 * hand + 9] = handover_target(
                 switch[row, 9 * holder:9 * holder + 9], heads[row, 9 * holder:9 * holder + 9],
-                points[row, 2], points[row, 3])
+                ends[row, 0], ends[row, 1])
     return t
 
 

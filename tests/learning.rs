@@ -1232,7 +1232,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         if touch {
             // Rows whose symbols have rigid targets: touchStick(end 1) held left, (end 2)
             // held right, grasp(R) held left (a handover), grasp(L) held right, and a touch
-            // with nobody holding; φ at the switch a real one, the points on the table.
+            // with nobody holding; φ at the switch a real one, the points on the table, the
+            // ends above them.
             use schemas::skeletons::ActionId as A;
             let symbols = [
                 A::TouchStickEnd1.id() + 6,
@@ -1245,6 +1246,12 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             tch::no_grad(|| {
                 let _ = c.narrow(1, n_c, 12).g_mul_scalar_(0.3).g_add_scalar_(0.2);
                 c.narrow(1, n_c + 12, 18).copy_(&phi);
+                // The ends in 3-D: the plane points' ends, 0.2 and 0.25 m up.
+                for e in 0..2 {
+                    let at = n_c + 30 + 3 * e;
+                    c.narrow(1, at, 2).copy_(&c.narrow(1, n_c + 4 + 2 * e, 2));
+                    let _ = c.narrow(1, at + 2, 1).fill_(0.2 + 0.05 * e as f64);
+                }
                 let mut onehot = c.narrow(1, cfg.energy.c_width() - 18, 18);
                 let _ = onehot.zero_();
                 for (row, s) in symbols.iter().enumerate() {

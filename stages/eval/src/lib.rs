@@ -440,6 +440,17 @@ pub fn execute(
                         if let Some(w) = pred.target_weights(c, arm) {
                             o.failure += &weights_reason(&w, arm, &level, axis_z, &r.ep.world);
                         }
+                        // A handover: whether the holder got to its own target, which is
+                        // where the stick was to be taken.
+                        if let Some(holder) = r.ep.world.holder()
+                            && let Some(h) = pred.target_tcp(c, holder)
+                        {
+                            let h: nalgebra::Vector3<f64> = h.into();
+                            o.failure += &format!(
+                                "; the holder's TCP ended {:.3} m from its φ*'s",
+                                (r.ep.world.tcp(holder) - h).norm()
+                            );
+                        }
                     }
                     // A touch with the stick that missed: whether the holder's target would
                     // put the end on the goal, and whether the hand got there.

@@ -73,8 +73,9 @@ pub struct EnergyConfig {
     /// C's output scatter it by centimetres.
     pub hold_heights: bool,
     /// With [`EnergyConfig::points`] and [`EnergyConfig::holder`]: c's stick points are where
-    /// the holders have carried the stick by the switch ([`crate::rigid::carry`]), c holds φ at
-    /// the switch ([`N_FEATURES`] entries after the points), and a touch with the held stick
+    /// the holders have carried the stick by the switch ([`crate::rigid::carried_stick`]), c
+    /// holds φ at the switch and the carried ends in 3-D ([`RIGID_WIDTH`] entries after the
+    /// points), and a touch with the held stick
     /// takes, for the holding hand, the rigid target of [`crate::rigid::touch_target`] (no
     /// parameters, no gradient) in place of the heads': the planner turns the held stick, and
     /// no affine combination of the scene's points is where that puts the hand.
@@ -86,6 +87,10 @@ pub struct EnergyConfig {
 }
 
 const N_FEATURES: i64 = world::features::N_FEATURES as i64;
+
+/// What c holds for the rigid targets ([`EnergyConfig::rigid_touch`]): φ at the switch, then
+/// the carried stick's end 1 and end 2 in 3-D.
+pub const RIGID_WIDTH: i64 = N_FEATURES + 6;
 
 /// The action symbols whose one-hot c ends in with [`EnergyConfig::action`].
 pub const ACTIONS: i64 = schemas::skeletons::ActionId::COUNT as i64;
@@ -223,7 +228,7 @@ impl EnergyConfig {
     pub fn c_width(&self) -> i64 {
         self.n_c
             + if self.points { 2 * SCENE_POINTS } else { 0 }
-            + if self.rigid_touch { N_FEATURES } else { 0 }
+            + if self.rigid_touch { RIGID_WIDTH } else { 0 }
             + self.phase_symbols()
     }
 
@@ -359,7 +364,7 @@ impl Energy {
         use schemas::skeletons::ActionId;
         /// What a row's rigid rows are: (row, hand whose rows they are, what they are).
         enum Rigid {
-            /// The holder touches the goal with end `0` (1 or 2).
+            /// The holder touches the goal with end `0` (0: end 1, 1: end 2).
             Touch(usize),
             /// The hand takes the stick from the other.
             Handover,
@@ -391,10 +396,10 @@ impl Energy {
                 };
                 match ActionId::from_id((s % ACTIONS) as u32)? {
                     ActionId::TouchStickEnd1 if self.cfg.rigid_touch => {
-                        Some((row, holder, Rigid::Touch(1)))
+                        Some((row, holder, Rigid::Touch(0)))
                     }
                     ActionId::TouchStickEnd2 if self.cfg.rigid_touch => {
-                        Some((row, holder, Rigid::Touch(2)))
+                        Some((row, holder, Rigid::Touch(1)))
                     }
                     ActionId::GraspL if self.cfg.rigid_handover && holder == 1 => {
                         Some((row, 0, Rigid::Handover))
@@ -410,33 +415,33 @@ impl Energy {
             return t;
         }
         let points = cpu(&c.narrow(1, self.cfg.n_c, 2 * SCENE_POINTS));
-        let switch = cpu(&c.narrow(1, self.cfg.n_c + 2 * SCENE_POINTS, N_FEATURES));
+        let block = cpu(&c.narrow(1, self.cfg.n_c + 2 * SCENE_POINTS, RIGID_WIDTH));
         let heads = cpu(&t);
         let n = N_FEATURES as usize;
         let mut values = vec![0.0; b as usize * n];
         let mut mask = vec![0.0; b as usize * n];
         for (row, hand, what) in rigid {
-            let pt = |j: usize| {
-                let at = row * 2 * SCENE_POINTS as usize + 2 * j;
-                [points[at], points[at + 1]]
-            };
             let at = row * n + 9 * hand;
+            let here = &block[row * RIGID_WIDTH as usize..][..RIGID_WIDTH as usize];
+            let switch = |arm: usize| &here[9 * arm..9 * arm + 9];
+            let ends: crate::rigid::StickEnds =
+                std::array::from_fn(|e| std::array::from_fn(|i| here[n + 3 * e + i]));
             let target = match what {
                 Rigid::Touch(end) => {
-                    let g = pt(0);
+                    let g = row * 2 * SCENE_POINTS as usize;
                     crate::rigid::touch_target(
-                        &switch[at..at + 9],
-                        pt(1 + end),
-                        [g[0], g[1], world::scene::GOAL_HEIGHT_M],
+                        switch(hand),
+                        ends[end],
+                        [points[g], points[g + 1], world::scene::GOAL_HEIGHT_M],
                         crate::rigid::TOUCH_TURN_LEVER_M,
                     )
                 }
                 Rigid::Handover => {
                     let holder = row * n + 9 * (1 - hand);
                     crate::rigid::handover_target(
-                        &switch[holder..holder + 9],
+                        switch(1 - hand),
                         &heads[holder..holder + 9],
-                        [pt(2), pt(3)],
+                        ends,
                     )
                 }
             };

@@ -210,12 +210,18 @@ impl Model {
             _ => c_hat,
         };
         let c = match &om.points {
-            Some(points) => with_points(
-                &c,
-                &points.index_select(0, &x.c_index),
-                &x.p,
-                self.cfg.energy.rigid_touch.then_some(&x.carry),
-            ),
+            Some(points) => {
+                let points = points.index_select(0, &x.c_index);
+                let stick = self.cfg.energy.rigid_touch.then(|| {
+                    carried_sticks(
+                        &points,
+                        &x.p,
+                        &x.action_ids.index_select(0, &x.c_index),
+                        &x.traj_lengths,
+                    )
+                });
+                with_points(&c, &points, &x.p, stick.as_ref())
+            }
             None => c,
         };
         let c = if self.cfg.energy.action {
@@ -366,27 +372,22 @@ impl Model {
             None => c_hat.shallow_clone(),
         };
         let c = c.narrow(0, k - 1, 1);
-        let carry = self.cfg.energy.rigid_touch.then(|| {
-            let switches = Vec::<f64>::try_from(
-                p.detach()
-                    .to_kind(Kind::Double)
-                    .to_device(Device::Cpu)
-                    .flatten(0, -1),
-            )
-            .expect("a float tensor");
-            let m = crate::rigid::carry(&switches, actions, k as usize - 1);
-            Tensor::from_slice(&m)
-                .reshape([1, 4])
-                .to_kind(c.kind())
-                .to_device(c.device())
-        });
         let c = match points {
-            Some(pts) => with_points(
-                &c,
-                &pts.unsqueeze(0),
-                &p.narrow(0, k - 1, 1),
-                carry.as_ref(),
-            ),
+            Some(pts) => {
+                let stick = self.cfg.energy.rigid_touch.then(|| {
+                    let rows = p.narrow(0, 0, k);
+                    let ids = Tensor::from_slice(&actions[..k as usize]).to_device(p.device());
+                    let all =
+                        carried_sticks(&pts.unsqueeze(0).expand([k, -1], false), &rows, &ids, &[k]);
+                    all.narrow(0, k - 1, 1)
+                });
+                with_points(
+                    &c,
+                    &pts.unsqueeze(0),
+                    &p.narrow(0, k - 1, 1),
+                    stick.as_ref(),
+                )
+            }
             None => c,
         };
         let c = if self.cfg.energy.action {
@@ -426,32 +427,81 @@ impl Model {
 /// c (rows × n_c) with ψ's scene points after it (`crate::energy::EnergyConfig::points`):
 /// the skeleton's goal, stick centre, end 1 and end 2 (`points`, rows × 8) and both TCPs'
 /// (x, y) in the row's p_k = φ(q) at the switch into its phase (`p`, rows × n_φ). With
-/// `carry` (rows × 4, each row's [`crate::rigid::PlaneMotion`] of the stick by its switch;
-/// `crate::energy::EnergyConfig::rigid_touch`) the stick's three points are moved by it, and
-/// p_k itself follows the TCPs.
+/// `stick` (rows × 6, each row's stick ends in 3-D at its switch, [`carried_sticks`];
+/// `crate::energy::EnergyConfig::rigid_touch`) the stick's points are the carried stick's,
+/// and p_k and the ends follow the TCPs (`crate::energy::RIGID_WIDTH`).
 pub(crate) fn with_points(
     c: &Tensor,
     points: &Tensor,
     p: &Tensor,
-    carry: Option<&Tensor>,
+    stick: Option<&Tensor>,
 ) -> Tensor {
     let tcps = Tensor::cat(&[p.narrow(1, 0, 2), p.narrow(1, 9, 2)], 1);
-    let Some(m) = carry else {
+    let Some(ends) = stick else {
         return Tensor::cat(&[c, points, &tcps], 1);
     };
-    let rows = points.size()[0];
-    let stick = points.narrow(1, 2, 6).reshape([rows, 3, 2]);
-    let (cos, sin) = (m.narrow(1, 0, 1), m.narrow(1, 1, 1));
-    let (x, y) = (stick.select(2, 0), stick.select(2, 1));
-    let moved = Tensor::stack(
+    let (e1, e2) = (ends.narrow(1, 0, 2), ends.narrow(1, 3, 2));
+    let centre = (&e1 + &e2) * 0.5;
+    Tensor::cat(
         &[
-            &cos * &x - &sin * &y + m.narrow(1, 2, 1),
-            &sin * &x + &cos * &y + m.narrow(1, 3, 1),
+            c,
+            &points.narrow(1, 0, 2),
+            &centre,
+            &e1,
+            &e2,
+            &tcps,
+            p,
+            ends,
         ],
-        2,
+        1,
     )
-    .reshape([rows, 6]);
-    Tensor::cat(&[c, &points.narrow(1, 0, 2), &moved, &tcps, p], 1)
+}
+
+/// Per (trajectory, phase) row, the stick's ends in 3-D at the switch into the phase
+/// ([`crate::rigid::carried_stick`]; rows × 6, no gradient): from each row's Ω points
+/// (`points`, rows × 8: the goal, centre, end 1, end 2), switch φ (`p`, rows × n_φ) and action
+/// id (`actions`, rows), the rows trajectory after trajectory, `lengths` phases each.
+pub(crate) fn carried_sticks(
+    points: &Tensor,
+    p: &Tensor,
+    actions: &Tensor,
+    lengths: &[i64],
+) -> Tensor {
+    let f64s = |t: &Tensor| {
+        Vec::<f64>::try_from(
+            t.detach()
+                .to_kind(Kind::Double)
+                .to_device(Device::Cpu)
+                .flatten(0, -1),
+        )
+        .expect("a float tensor")
+    };
+    let (pts, sw) = (f64s(points), f64s(p));
+    let ids = Vec::<i64>::try_from(actions.to_device(Device::Cpu)).expect("i64 action ids");
+    let n = world::features::N_FEATURES;
+    let mut out: Vec<f64> = Vec::with_capacity(ids.len() * 6);
+    let mut r0 = 0usize;
+    for &k in lengths {
+        let k = k as usize;
+        let ends = [
+            [pts[r0 * 8 + 4], pts[r0 * 8 + 5]],
+            [pts[r0 * 8 + 6], pts[r0 * 8 + 7]],
+        ];
+        for phase in 0..k {
+            let at = crate::rigid::carried_stick(
+                ends,
+                &sw[r0 * n..(r0 + k) * n],
+                &ids[r0..r0 + k],
+                phase,
+            );
+            out.extend(at.iter().flatten());
+        }
+        r0 += k;
+    }
+    Tensor::from_slice(&out)
+        .reshape([ids.len() as i64, 6])
+        .to_kind(points.kind())
+        .to_device(points.device())
 }
 
 /// The symbol of phase `k` (0-based) of a skeleton of `actions` (action ids): the action id,
@@ -514,9 +564,6 @@ pub struct Inputs {
     pub c_index: Tensor,
     /// Per (trajectory, phase): p_k = φ(q) at the switch into the phase (before its noise).
     pub p: Tensor,
-    /// Per (trajectory, phase): how the holders have moved the stick by the switch
-    /// ([`crate::rigid::carry`] of the trajectory's p), rows × 4.
-    pub carry: Tensor,
     /// Per transition: its (trajectory, phase) row and its example's Ω row for v̄_{k(t)}.
     pub trans_c: Tensor,
     pub trans_v_bar: Tensor,
@@ -605,7 +652,6 @@ impl Inputs {
         let mut traj_lengths = Vec::with_capacity(n_traj);
         let mut c_index = Vec::new();
         let mut p = Vec::new();
-        let mut carry: Vec<f64> = Vec::new();
         let mut trans_c = Vec::with_capacity(n);
         let mut trans_v_bar = Vec::with_capacity(n);
         let mut trans_traj = Vec::with_capacity(n);
@@ -648,14 +694,6 @@ impl Inputs {
                 };
                 let (f, _) = features_row_major(&q);
                 p.extend(f.map(|v| v as f32));
-            }
-            let actions = &b.action_ids[starts[e] as usize..][..k as usize];
-            let switches: Vec<f64> = p[row0 as usize * n_phi..]
-                .iter()
-                .map(|&v| f64::from(v))
-                .collect();
-            for phase in 0..k as usize {
-                carry.extend(crate::rigid::carry(&switches, actions, phase));
             }
             // A cost-to-go is a sum of non-negative costs: a trajectory with a v** below
             // V_FLOOR was driven by a broken quadratic model (they reach −7e6 in the medium
@@ -823,10 +861,6 @@ impl Inputs {
             traj_lengths,
             c_index: i64s(&c_index),
             p: f32s(&p, &[c_index.len() as i64, n_phi as i64]),
-            carry: Tensor::from_slice(&carry)
-                .reshape([c_index.len() as i64, 4])
-                .to_device(device)
-                .to_kind(kind),
             trans_c: i64s(&trans_c),
             trans_v_bar: i64s(&trans_v_bar),
             phi_prev: f32s(&phi_prev, &[rows, n_phi as i64]),

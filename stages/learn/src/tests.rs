@@ -1462,16 +1462,18 @@ fn a_touch_with_the_held_stick_takes_the_rigid_target_for_its_holder() {
         let mut row: Vec<f64> = (0..n_c).map(|_| 2.0 * rng.uniform() - 1.0).collect();
         row.extend((0..2 * SCENE_POINTS).map(|_| rng.uniform() - 0.5));
         row.extend(home.iter().map(|v| v + 0.05 * (rng.uniform() - 0.5)));
+        // The carried stick's ends in 3-D.
+        row.extend((0..6).map(|_| rng.uniform() - 0.5));
         row.extend((0..3 * ACTIONS).map(|j| if j == s { 1.0 } else { 0.0 }));
         rows.extend(row);
     }
     let c = Tensor::from_slice(&rows).reshape([4, cfg.c_width()]);
-    // The same rows without φ at the switch, as c is without `rigid_touch`.
+    // The same rows without φ at the switch and the ends, as c is without `rigid_touch`.
     let at_switch = n_c as i64 + 2 * SCENE_POINTS;
     let c_plain = Tensor::cat(
         &[
             c.narrow(1, 0, at_switch),
-            c.narrow(1, at_switch + 18, 3 * ACTIONS),
+            c.narrow(1, at_switch + crate::energy::RIGID_WIDTH, 3 * ACTIONS),
         ],
         1,
     );
@@ -1498,9 +1500,13 @@ fn a_touch_with_the_held_stick_takes_the_rigid_target_for_its_holder() {
     let (plain, _) = target(&plain_cfg);
     let width = cfg.c_width() as usize;
     let at = |r: usize, j: usize| rows[r * width + j];
+    // Row r's carried end e (0: end 1) in 3-D.
+    let end3 = |r: usize, e: usize| -> [f64; 3] {
+        std::array::from_fn(|i| rows[r * width + n_c + 2 * SCENE_POINTS as usize + 18 + 3 * e + i])
+    };
     for (r, holder, end) in [
-        (0usize, Some(1usize), 3usize),
-        (1, Some(0), 2),
+        (0usize, Some(1usize), 1usize),
+        (1, Some(0), 0),
         (2, None, 0),
         (3, None, 0),
     ] {
@@ -1511,7 +1517,7 @@ fn a_touch_with_the_held_stick_takes_the_rigid_target_for_its_holder() {
                 let p = n_c;
                 crate::rigid::touch_target(
                     &rows[r * width + sw..][..9],
-                    [at(r, p + 2 * end), at(r, p + 2 * end + 1)],
+                    end3(r, end),
                     [at(r, p), at(r, p + 1), world::scene::GOAL_HEIGHT_M],
                     crate::rigid::TOUCH_TURN_LEVER_M,
                 )
@@ -1546,12 +1552,11 @@ fn a_touch_with_the_held_stick_takes_the_rigid_target_for_its_holder() {
     );
     plain_cfg.cfg.rigid_handover = true;
     let (handover, _) = target(&plain_cfg);
-    let p = n_c;
     let sw = n_c + 2 * SCENE_POINTS as usize;
     let want = crate::rigid::handover_target(
         &rows[3 * width + sw..][..9],
         &plain[3 * 18..][..9],
-        [[at(3, p + 4), at(3, p + 5)], [at(3, p + 6), at(3, p + 7)]],
+        [end3(3, 0), end3(3, 1)],
     );
     for i in 0..18 * 4 {
         let w = if i >= 3 * 18 + 9 {

@@ -26,7 +26,8 @@ pub const NAME: &str = "train";
 /// 3: L_v is a Huber loss (`v_delta`).
 /// 4: the kept epoch's validation loss includes the rest rows' terms (`l_end`).
 /// 5: J's columns carried transposed through ψ (the same J, other float rounding).
-pub const VERSION: u32 = 5;
+/// 6: `target_rigid`'s stick carried in 3-D and closed on by the jaws (`learn::rigid`).
+pub const VERSION: u32 = 6;
 pub const VARIANTS: [&str; 4] = ["full", "mse", "no_adaptation", "no_recurrent"];
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
 pub const TARGET_FITS: [&str; 2] = ["end", "joint"];
