@@ -440,6 +440,7 @@ pub fn execute(
                         if let Some(w) = pred.target_weights(c, arm) {
                             o.failure += &weights_reason(&w, arm, &level, axis_z, &r.ep.world);
                         }
+                        o.failure += &stall_reason(r.ep.q(), arm, &p);
                         // A handover: whether the holder got to its own target, which is
                         // where the stick was to be taken.
                         if let Some(holder) = r.ep.world.holder()
@@ -484,6 +485,7 @@ pub fn execute(
                                 yaw.to_degrees()
                             );
                         }
+                        o.failure += &stall_reason(w.q(), arm, &p);
                         o.failure += ")";
                     }
                     r.failed[r.chosen] = true;
@@ -561,6 +563,25 @@ fn weights_reason(
 }
 
 /// Which end of the stick a touch with it touches (1 or 2); None for another action.
+/// Why a controller may have stopped short of φ*'s TCP `target`: how far that is from `arm`'s
+/// shoulder (its second joint's axis, which a Panda reaches about 0.85 m from), and which of
+/// the arm's joints ended at a limit of `q` (1-based, within 1e-3 rad).
+fn stall_reason(q: &[f64; DOF], arm: world::Arm, target: &nalgebra::Vector3<f64>) -> String {
+    let base = world::kinematics::base_pose(arm);
+    let shoulder = base.transform(&nalgebra::Vector3::new(0.0, 0.0, world::kinematics::DH_D_M[0]));
+    let (lo, hi) = world::kinematics::q_limits();
+    let o = arm.offset();
+    let at: Vec<String> = (0..world::kinematics::DOF_ARM)
+        .filter(|&j| q[o + j] - lo[o + j] < 1e-3 || hi[o + j] - q[o + j] < 1e-3)
+        .map(|j| (j + 1).to_string())
+        .collect();
+    format!(
+        "; φ*'s TCP is {:.3} m from the shoulder, the arm's joints at a limit: [{}]",
+        (target - shoulder).norm(),
+        at.join(", ")
+    )
+}
+
 /// Where the stick's end `tip` (held by `arm` of `robot`) would be with the hand at the pose of
 /// φ*'s points `hand`, and the yaw (rad, in [−π, π]) from φ*'s x axis to the hand's.
 fn held_end_at(
@@ -627,6 +648,22 @@ mod tests {
         ] {
             assert!(said.contains(part), "{part:?} not in {said:?}");
         }
+    }
+
+    /// Claimed: the stall reason measures from the shoulder (the base raised by d₁) and lists
+    /// the joints at a limit, 1-based, of the named arm only.
+    #[test]
+    fn a_stall_reason_names_the_joints_at_their_limits() {
+        let mut q = world::q_home();
+        let (lo, hi) = world::kinematics::q_limits();
+        q[3] = lo[3];
+        q[7 + 6] = hi[7 + 6];
+        let base = world::kinematics::base_pose(world::Arm::Left).pos;
+        let target = base + nalgebra::Vector3::new(0.0, 0.6, world::kinematics::DH_D_M[0]);
+        let left = stall_reason(&q, world::Arm::Left, &target);
+        assert!(left.contains("is 0.600 m from the shoulder") && left.contains("limit: [4]"), "{left}");
+        let right = stall_reason(&q, world::Arm::Right, &target);
+        assert!(right.contains("limit: [7]"), "{right}");
     }
 
     /// Claimed: with φ*'s points the hand's own pose turned by 30° about the vertical through
