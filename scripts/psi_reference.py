@@ -16,8 +16,8 @@ TCP's offset and the approach and finger directions ((point - TCP) / 0.1 and / 0
 phi*'s normalised, times the lever, with pose_lever > 0. With `rigid_anchor` = 1 (the train
 setting), phi*(c) is first made a rigid hand's: per hand the TCP, the approach axis from the
 point 0.1 m back to the TCP, the finger axis orthogonalised against it, the points put back at
-0.1 and 0.05 m. With `rigid_targets` (the train settings target_rigid, 1, and
-target_rigid_handover, 2), c holds phi at the switch and the carried stick's ends in 3-D (18 + 6 entries after the points), and a touch
+0.1 and 0.05 m. With `rigid_targets` (a bit mask of the train settings target_rigid,
+1, target_rigid_handover, 2, and target_rigid_grasp, 4), c holds phi at the switch and the carried stick's ends in 3-D (18 + 6 entries after the points), and a touch
 with the held stick (and with 2 a handover's grasping hand) takes the rigid target of
 learn::rigid, re-implemented here (`touch_target`, `handover_target`).
 
@@ -76,34 +76,64 @@ def hand_frame(hand):
     return p, torch.linalg.cross(y, z), y, z
 
 
-def touch_turn(d, a, lever):
-    """argmin over theta of -2|a||d| cos(delta - theta) + (lever theta)^2: a 1 degree grid, then
-    Newton's method."""
-    ad = float(a.norm() * d.norm())
-    delta = math.remainder(math.atan2(a[1], a[0]) - math.atan2(d[1], d[0]), 2 * math.pi)
-    cost = lambda t: -2 * ad * math.cos(delta - t) + lever**2 * t * t
-    t = min((-math.pi + 2 * math.pi * i / 360 for i in range(361)), key=cost)
-    for _ in range(8):
-        g = -2 * ad * math.sin(delta - t) + 2 * lever**2 * t
-        h = 2 * ad * math.cos(delta - t) + 2 * lever**2
-        if h <= 0:
-            break
-        nxt = min(max(t - g / h, -math.pi), math.pi)
-        if cost(nxt) > cost(t):
-            break
-        t = nxt
-    return t
+REACH_M = 0.85
+REACH_WEIGHT = 100.0
+SHOULDERS = ((-0.4, -0.3, 0.333), (0.4, -0.3, 0.333))
 
 
-def touch_target(hand, end, goal):
+def touch_turn(p0, d, goal, shoulder, lever):
+    """argmin over theta of the plane travel of p* = goal - R(theta) d from p0, (lever theta)^2
+    and REACH_WEIGHT max(0, |p* - shoulder| - REACH_M)^2: a 0.5 degree grid, then golden-section
+    search within a step of its best point."""
+    p0, d, goal = p0.tolist(), d.tolist(), goal.tolist()
+
+    def cost(t):
+        c, s = math.cos(t), math.sin(t)
+        p = (goal[0] - (c * d[0] - s * d[1]), goal[1] - (s * d[0] + c * d[1]), goal[2] - d[2])
+        out = max(math.dist(p, shoulder) - REACH_M, 0.0)
+        return (p[0] - p0[0]) ** 2 + (p[1] - p0[1]) ** 2 + (lever * t) ** 2 + REACH_WEIGHT * out * out
+
+    step = 2 * math.pi / 720
+    best, best_t = math.inf, 0.0
+    for i in range(721):
+        t = -math.pi + step * i
+        c = cost(t)
+        if c < best:
+            best, best_t = c, t
+    lo, hi = max(best_t - step, -math.pi), min(best_t + step, math.pi)
+    g = 0.5 * (math.sqrt(5) - 1)
+    for _ in range(40):
+        a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+        if cost(a) < cost(b):
+            hi = b
+        else:
+            lo = a
+    return 0.5 * (lo + hi)
+
+
+def touch_target(hand, arm, end, goal):
     """The holder turned about the vertical and moved so that the held end is at the goal."""
     p0 = hand[0:3]
     d = end - p0
-    theta = touch_turn(d[:2], goal[:2] - p0[:2], TOUCH_TURN_LEVER_M)
+    theta = touch_turn(p0, d, goal, SHOULDERS[arm], TOUCH_TURN_LEVER_M)
     c, s = math.cos(theta), math.sin(theta)
     rot = torch.tensor([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]], dtype=hand.dtype)
     tcp = goal - rot @ d
     return torch.cat([tcp + rot @ (hand[3 * k:3 * k + 3] - p0) for k in range(3)])
+
+
+def first_grasp_target(heads, switch_tcp, e1, e2):
+    """The heads' hand moved in the plane onto the axis point nearest the TCP at the switch."""
+    centre = 0.5 * (e1 + e2)
+    axis = (e1 - e2)[:2]
+    lim = max(0.5 * axis.norm().item() - HANDOVER_END_M, 0.0)
+    u = axis / axis.norm().clamp_min(1e-12)
+    s = min(max(((switch_tcp[:2] - centre[:2]) @ u).item(), -lim), lim)
+    shift = centre[:2] + s * u - heads[:2]
+    out = heads.clone()
+    for k in range(3):
+        out[3 * k:3 * k + 2] += shift
+    return out
 
 
 def handover_target(holder_switch, holder_target, e1, e2):
@@ -133,12 +163,17 @@ def with_rigid_targets(t, c, n_c, kinds):
     for row, s in enumerate(c[:, -3 * ACTIONS:].argmax(1).tolist()):
         action, holder = s % ACTIONS, s // ACTIONS - 1
         if holder < 0:
+            if kinds & 4 and action in (2, 3):
+                hand = action - 2
+                t[row, 9 * hand:9 * hand + 9] = first_grasp_target(
+                    heads[row, 9 * hand:9 * hand + 9], switch[row, 9 * hand:9 * hand + 3],
+                    ends[row, 0], ends[row, 1])
             continue
-        if action in (4, 5):
+        if kinds & 1 and action in (4, 5):
             g = torch.cat([goal[row], torch.tensor([GOAL_HEIGHT_M], dtype=c.dtype)])
             t[row, 9 * holder:9 * holder + 9] = touch_target(
-                switch[row, 9 * holder:9 * holder + 9], ends[row, action - 4], g)
-        elif kinds >= 2 and action in (2, 3) and action - 2 != holder:
+                switch[row, 9 * holder:9 * holder + 9], holder, ends[row, action - 4], g)
+        elif kinds & 2 and action in (2, 3) and action - 2 != holder:
             hand = action - 2
             t[row, 9 * hand:9 * hand + 9] = handover_target(
                 switch[row, 9 * holder:9 * holder + 9], heads[row, 9 * holder:9 * holder + 9],

@@ -481,7 +481,11 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
                 (true, false) => 6.0,
                 (true, true) => 18.0,
             },
-            f64::from(u8::from(tc.target_rigid) + u8::from(tc.target_rigid_handover)),
+            f64::from(
+                u8::from(tc.target_rigid)
+                    + 2 * u8::from(tc.target_rigid_handover)
+                    + 4 * u8::from(tc.target_rigid_grasp),
+            ),
         ],
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -1094,7 +1098,8 @@ fn convergence_under_noise_tells_holding_from_approaching() {
 /// holds all of φ (`hand_rows`, 0/1), the pose rows' lever (0 without them) and whether the
 /// anchor is made a rigid hand's (`rigid_anchor`, 0/1), and the width of the phase's one-hot
 /// that c ends in (`target_action`: 0 without it, 6 of the action, 18 with the holder), and
-/// which rigid targets it has (`rigid_targets`: 0 none, 1 the touch, 2 also the handover).
+/// which rigid targets it has (`rigid_targets`, a bit mask: 1 the touch, 2 the handover, 4 the
+/// first grasp).
 fn psi_reference(
     ckpt: &Path,
     probe: &Path,
@@ -1194,8 +1199,16 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             0.6,
             true,
         ),
+        (
+            "pose-rigid-affine-action-holder-handover-grasp",
+            GainRows::Pose { lever: 0.6 },
+            0.0,
+            0.6,
+            true,
+        ),
     ] {
-        let handover = name.ends_with("handover");
+        let grasp = name.ends_with("grasp");
+        let handover = grasp || name.ends_with("handover");
         let touch = handover || name.ends_with("touch");
         let holder = touch || name.ends_with("holder");
         let action = holder || name.ends_with("action");
@@ -1212,6 +1225,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.holder = holder;
         cfg.energy.rigid_touch = touch;
         cfg.energy.rigid_handover = handover;
+        cfg.energy.rigid_grasp = grasp;
         tch::manual_seed(3);
         let mut m = Model::new(cfg, Device::Cpu);
         m.vs.double();
@@ -1231,8 +1245,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         let c = Tensor::randn([5, cfg.energy.c_width()], (Kind::Double, Device::Cpu));
         if touch {
             // Rows whose symbols have rigid targets: touchStick(end 1) held left, (end 2)
-            // held right, grasp(R) held left (a handover), grasp(L) held right, and a touch
-            // with nobody holding; φ at the switch a real one, the points on the table, the
+            // held right, grasp(R) held left (a handover), grasp(L) held right, and a first
+            // grasp(R); φ at the switch a real one, the points on the table, the
             // ends above them.
             use schemas::skeletons::ActionId as A;
             let symbols = [
@@ -1240,7 +1254,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                 A::TouchStickEnd2.id() + 12,
                 A::GraspR.id() + 6,
                 A::GraspL.id() + 12,
-                A::TouchStickEnd1.id(),
+                A::GraspR.id(),
             ];
             let n_c = cfg.energy.n_c;
             tch::no_grad(|| {
@@ -1273,7 +1287,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                 lever,
                 f64::from(u8::from(rigid)),
                 cfg.energy.phase_symbols() as f64,
-                f64::from(u8::from(touch) + u8::from(handover)),
+                f64::from(u8::from(touch) + 2 * u8::from(handover) + 4 * u8::from(grasp)),
             ],
         );
         // The script's last line is its largest difference.

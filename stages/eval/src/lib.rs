@@ -568,7 +568,11 @@ fn weights_reason(
 /// the arm's joints ended at a limit of `q` (1-based, within 1e-3 rad).
 fn stall_reason(q: &[f64; DOF], arm: world::Arm, target: &nalgebra::Vector3<f64>) -> String {
     let base = world::kinematics::base_pose(arm);
-    let shoulder = base.transform(&nalgebra::Vector3::new(0.0, 0.0, world::kinematics::DH_D_M[0]));
+    let shoulder = base.transform(&nalgebra::Vector3::new(
+        0.0,
+        0.0,
+        world::kinematics::DH_D_M[0],
+    ));
     let (lo, hi) = world::kinematics::q_limits();
     let o = arm.offset();
     let at: Vec<String> = (0..world::kinematics::DOF_ARM)
@@ -661,7 +665,10 @@ mod tests {
         let base = world::kinematics::base_pose(world::Arm::Left).pos;
         let target = base + nalgebra::Vector3::new(0.0, 0.6, world::kinematics::DH_D_M[0]);
         let left = stall_reason(&q, world::Arm::Left, &target);
-        assert!(left.contains("is 0.600 m from the shoulder") && left.contains("limit: [4]"), "{left}");
+        assert!(
+            left.contains("is 0.600 m from the shoulder") && left.contains("limit: [4]"),
+            "{left}"
+        );
         let right = stall_reason(&q, world::Arm::Right, &target);
         assert!(right.contains("limit: [7]"), "{right}");
     }

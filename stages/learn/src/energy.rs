@@ -84,6 +84,10 @@ pub struct EnergyConfig {
     /// of [`crate::rigid::handover_target`], on the stick where the holder's target (the
     /// heads') puts it; Ω's points show the stick where it lay before the holder moved it.
     pub rigid_handover: bool,
+    /// With [`EnergyConfig::rigid_touch`]: a first grasp's hand is the heads' moved in the
+    /// plane onto the stick's axis nearest its TCP at the switch
+    /// ([`crate::rigid::first_grasp_target`]).
+    pub rigid_grasp: bool,
 }
 
 const N_FEATURES: i64 = world::features::N_FEATURES as i64;
@@ -217,6 +221,7 @@ impl Default for EnergyConfig {
             hold_heights: false,
             rigid_touch: false,
             rigid_handover: false,
+            rigid_grasp: false,
         }
     }
 }
@@ -322,11 +327,13 @@ impl Energy {
             return Some(base);
         };
         let t = self.point_target(c, base, &alpha, &points);
-        Some(if self.cfg.rigid_touch || self.cfg.rigid_handover {
-            self.with_rigid_targets(c, t)
-        } else {
-            t
-        })
+        Some(
+            if self.cfg.rigid_touch || self.cfg.rigid_handover || self.cfg.rigid_grasp {
+                self.with_rigid_targets(c, t)
+            } else {
+                t
+            },
+        )
     }
 
     /// The heads' target `base` with each hand moved in the plane by the point weights.
@@ -356,9 +363,11 @@ impl Energy {
     }
 
     /// `t` (B × n_φ) with the rigid targets of [`EnergyConfig::rigid_touch`] (the holding
-    /// hand's rows of a touch with the held stick, [`crate::rigid::touch_target`]) and of
+    /// hand's rows of a touch with the held stick, [`crate::rigid::touch_target`]), of
     /// [`EnergyConfig::rigid_handover`] (the grasping hand's rows of a handover,
-    /// [`crate::rigid::handover_target`] from the holder's rows of `t`), from c's points, φ at
+    /// [`crate::rigid::handover_target`] from the holder's rows of `t`) and of
+    /// [`EnergyConfig::rigid_grasp`] (a first grasp's, [`crate::rigid::first_grasp_target`]
+    /// from its rows of `t`), from c's points, φ at
     /// the switch and phase symbol; those rows get no gradient.
     fn with_rigid_targets(&self, c: &Tensor, t: Tensor) -> Tensor {
         use schemas::skeletons::ActionId;
@@ -368,6 +377,8 @@ impl Energy {
             Touch(usize),
             /// The hand takes the stick from the other.
             Handover,
+            /// The hand takes the stick from the table.
+            FirstGrasp,
         }
         let b = c.size()[0];
         let w = self.cfg.phase_symbols();
@@ -391,7 +402,17 @@ impl Energy {
             .enumerate()
             .filter_map(|(row, &s)| {
                 let holder = match s / ACTIONS {
-                    0 => return None,
+                    0 => {
+                        return match ActionId::from_id(s as u32)? {
+                            ActionId::GraspL if self.cfg.rigid_grasp => {
+                                Some((row, 0, Rigid::FirstGrasp))
+                            }
+                            ActionId::GraspR if self.cfg.rigid_grasp => {
+                                Some((row, 1, Rigid::FirstGrasp))
+                            }
+                            _ => None,
+                        };
+                    }
                     h => h as usize - 1,
                 };
                 match ActionId::from_id((s % ACTIONS) as u32)? {
@@ -431,9 +452,18 @@ impl Energy {
                     let g = row * 2 * SCENE_POINTS as usize;
                     crate::rigid::touch_target(
                         switch(hand),
+                        hand,
                         ends[end],
                         [points[g], points[g + 1], world::scene::GOAL_HEIGHT_M],
                         crate::rigid::TOUCH_TURN_LEVER_M,
+                    )
+                }
+                Rigid::FirstGrasp => {
+                    let own = switch(hand);
+                    crate::rigid::first_grasp_target(
+                        &heads[at..at + 9],
+                        [own[0], own[1], own[2]],
+                        ends,
                     )
                 }
                 Rigid::Handover => {

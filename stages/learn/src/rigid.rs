@@ -133,55 +133,87 @@ pub fn carried_stick(
     at
 }
 
-/// The turn θ (rad, in [−π, π]) of a touch with a held stick: with d the held end's offset
-/// from the TCP and a the goal's (both in the plane), the TCP goes to p* = goal − R(θ)·d, and
-/// θ minimises ‖p* − p₀‖² + (ℓθ)² = ‖a‖² + ‖d‖² − 2‖a‖‖d‖·cos(δ − θ) + (ℓθ)², δ the angle
-/// from d to a. `lever` ℓ in m ([`TOUCH_TURN_LEVER_M`]). Solved on a 1° grid, then by
-/// Newton's method from its best point.
-pub fn touch_turn(d: [f64; 2], a: [f64; 2], lever: f64) -> f64 {
+/// How far from its shoulder (the second joint's axis) a hand's target is kept without cost
+/// (m): the LGP solutions' first grasps and touches lie p90 0.88 m from it, and a stretched
+/// Panda, whose TCP reaches about 1 m, loses a direction of motion before it gets there.
+pub const REACH_M: f64 = 0.85;
+
+/// The weight of a touch target's excess beyond [`REACH_M`] against its travel (1/1, m²).
+pub const REACH_WEIGHT: f64 = 100.0;
+
+/// The shoulder of `arm` (0 left, 1 right): its base raised by the first link.
+pub fn shoulder(arm: usize) -> [f64; 3] {
+    let a = if arm == 0 {
+        world::Arm::Left
+    } else {
+        world::Arm::Right
+    };
+    let base = world::kinematics::base_pose(a);
+    let d1 = world::kinematics::DH_D_M[0];
+    std::array::from_fn(|i| base.pos[i] + base.rot[(i, 2)] * d1)
+}
+
+/// The turn θ (rad, in [−π, π]) of a touch with a held stick by the hand whose TCP is at `p0`
+/// holding the end at offset `d` from it (3-D): the TCP goes to p*(θ) = goal − R(θ)·d, and θ
+/// minimises ‖p* − p₀‖² (in the plane) + (ℓθ)² + w·max(0, ‖p* − shoulder‖ − REACH_M)²,
+/// `lever` ℓ in m ([`TOUCH_TURN_LEVER_M`]), w = [`REACH_WEIGHT`]: the least travel and turn
+/// that keeps the hand within reach. Solved on a 0.5° grid, then by golden-section search
+/// within a grid step of its best point.
+pub fn touch_turn(
+    p0: [f64; 3],
+    d: [f64; 3],
+    goal: [f64; 3],
+    shoulder: [f64; 3],
+    lever: f64,
+) -> f64 {
     use std::f64::consts::PI;
-    let ad = (a[0].hypot(a[1])) * (d[0].hypot(d[1]));
-    let delta = wrap(a[1].atan2(a[0]) - d[1].atan2(d[0]));
-    let l2 = lever * lever;
-    let cost = |t: f64| -2.0 * ad * (delta - t).cos() + l2 * t * t;
-    let n = 360;
-    let mut best = (f64::INFINITY, 0.0);
-    for i in 0..=n {
-        let t = -PI + 2.0 * PI * i as f64 / n as f64;
-        let c = cost(t);
-        if c < best.0 {
-            best = (c, t);
+    let cost = |t: f64| {
+        let (s, c) = t.sin_cos();
+        let p = [
+            goal[0] - (c * d[0] - s * d[1]),
+            goal[1] - (s * d[0] + c * d[1]),
+            goal[2] - d[2],
+        ];
+        let travel = (p[0] - p0[0]).powi(2) + (p[1] - p0[1]).powi(2);
+        let out = (dot(sub(p, shoulder), sub(p, shoulder)).sqrt() - REACH_M).max(0.0);
+        travel + (lever * t).powi(2) + REACH_WEIGHT * out * out
+    };
+    let n = 720;
+    let step = 2.0 * PI / n as f64;
+    let best = (0..=n)
+        .map(|i| -PI + step * i as f64)
+        .fold((f64::INFINITY, 0.0), |b, t| {
+            let c = cost(t);
+            if c < b.0 { (c, t) } else { b }
+        })
+        .1;
+    let (mut lo, mut hi) = ((best - step).max(-PI), (best + step).min(PI));
+    let g = 0.5 * (5f64.sqrt() - 1.0);
+    for _ in 0..40 {
+        let (a, b) = (hi - g * (hi - lo), lo + g * (hi - lo));
+        if cost(a) < cost(b) {
+            hi = b;
+        } else {
+            lo = a;
         }
     }
-    let mut t = best.1;
-    for _ in 0..8 {
-        let g = -2.0 * ad * (delta - t).sin() + 2.0 * l2 * t;
-        let h = 2.0 * ad * (delta - t).cos() + 2.0 * l2;
-        if h <= 0.0 {
-            break;
-        }
-        let next = (t - g / h).clamp(-PI, PI);
-        if cost(next) > cost(t) {
-            break;
-        }
-        t = next;
-    }
-    t
+    0.5 * (lo + hi)
 }
 
-fn wrap(a: f64) -> f64 {
-    use std::f64::consts::{PI, TAU};
-    (a + PI).rem_euclid(TAU) - PI
-}
-
-/// The target of a touch with a held stick for the holding hand (9 values as in φ): `hand`
-/// is its three points at the switch, `end` the stick's end to touch there (3-D, carried),
-/// `goal` the goal's centre. The hand is turned about the vertical through its TCP by
-/// [`touch_turn`]'s θ and moved so that the end is at the goal.
-pub fn touch_target(hand: &[f64], end: [f64; 3], goal: [f64; 3], lever: f64) -> [f64; 9] {
+/// The target of a touch with a held stick for hand `arm` (9 values as in φ): `hand` is its
+/// three points at the switch, `end` the stick's end to touch there (3-D, carried), `goal` the
+/// goal's centre. The hand is turned about the vertical through its TCP by [`touch_turn`]'s θ
+/// and moved so that the end is at the goal.
+pub fn touch_target(
+    hand: &[f64],
+    arm: usize,
+    end: [f64; 3],
+    goal: [f64; 3],
+    lever: f64,
+) -> [f64; 9] {
     let p0 = [hand[0], hand[1], hand[2]];
     let d = sub(end, p0);
-    let theta = touch_turn([d[0], d[1]], [goal[0] - p0[0], goal[1] - p0[1]], lever);
+    let theta = touch_turn(p0, d, goal, shoulder(arm), lever);
     let (s, c) = theta.sin_cos();
     let rot = |v: [f64; 3]| [c * v[0] - s * v[1], s * v[0] + c * v[1], v[2]];
     let tcp = sub(goal, rot(d));
@@ -193,6 +225,26 @@ pub fn touch_target(hand: &[f64], end: [f64; 3], goal: [f64; 3], lever: f64) -> 
         }
     }
     out
+}
+
+/// The target of a first grasp (9 values as in φ): the heads' hand (`heads`: its heights and
+/// its turn) moved in the plane so that its TCP is over the point of the stick's axis nearest
+/// the hand's TCP at the switch (`switch_tcp`), kept [`HANDOVER_END_M`] from the ends. The LGP
+/// solutions grasp p50 4 cm from that point; a constant weight per symbol cannot follow where
+/// along the stick the planner grasped, and may put the target beyond the arm's reach.
+pub fn first_grasp_target(heads: &[f64], switch_tcp: [f64; 3], ends: StickEnds) -> [f64; 9] {
+    let centre: [f64; 3] = std::array::from_fn(|i| 0.5 * (ends[0][i] + ends[1][i]));
+    let axis = sub(ends[0], ends[1]);
+    let half = 0.5 * (axis[0].hypot(axis[1]));
+    let u = unit([axis[0], axis[1], 0.0]);
+    let lim = (half - HANDOVER_END_M).max(0.0);
+    let s =
+        ((switch_tcp[0] - centre[0]) * u[0] + (switch_tcp[1] - centre[1]) * u[1]).clamp(-lim, lim);
+    let shift = [
+        centre[0] + s * u[0] - heads[0],
+        centre[1] + s * u[1] - heads[1],
+    ];
+    std::array::from_fn(|i| heads[i] + if i % 3 < 2 { shift[i % 3] } else { 0.0 })
 }
 
 /// The target of a handover's grasping hand (9 values as in φ): on the stick where the
@@ -358,35 +410,80 @@ mod tests {
         }
     }
 
-    /// The cost touch_turn minimises, ‖p* − p₀‖² + (ℓθ)².
-    fn travel(d: [f64; 2], a: [f64; 2], lever: f64, t: f64) -> f64 {
+    fn wrap(a: f64) -> f64 {
+        (a + PI).rem_euclid(2.0 * PI) - PI
+    }
+
+    /// Where the TCP goes for a turn t, and the cost touch_turn minimises (with `reach`).
+    fn tcp_at(d: [f64; 3], goal: [f64; 3], t: f64) -> [f64; 3] {
         let (s, c) = t.sin_cos();
-        let p = [a[0] - (c * d[0] - s * d[1]), a[1] - (s * d[0] + c * d[1])];
-        p[0] * p[0] + p[1] * p[1] + (lever * t).powi(2)
+        [
+            goal[0] - (c * d[0] - s * d[1]),
+            goal[1] - (s * d[0] + c * d[1]),
+            goal[2] - d[2],
+        ]
+    }
+
+    fn cost(
+        p0: [f64; 3],
+        d: [f64; 3],
+        goal: [f64; 3],
+        arm: usize,
+        lever: f64,
+        reach: bool,
+        t: f64,
+    ) -> f64 {
+        let p = tcp_at(d, goal, t);
+        let far = sub(p, shoulder(arm));
+        let out = (dot(far, far).sqrt() - REACH_M).max(0.0);
+        (p[0] - p0[0]).powi(2)
+            + (p[1] - p0[1]).powi(2)
+            + (lever * t).powi(2)
+            + if reach { REACH_WEIGHT * out * out } else { 0.0 }
+    }
+
+    fn scan(f: impl Fn(f64) -> f64) -> (f64, f64) {
+        (0..=36_000)
+            .map(|i| -PI + 2.0 * PI * i as f64 / 36_000.0)
+            .fold(
+                (f64::INFINITY, 0.0),
+                |b, t| if f(t) < b.0 { (f(t), t) } else { b },
+            )
     }
 
     /// Claimed: the touch target is the switch pose turned about the vertical through the TCP
-    /// and moved so that the held end is at the goal (in 3-D); its turn minimises travel plus
-    /// (ℓθ)², below every angle of a 0.01° scan; with ℓ = 0 the TCP lands on the circle about
-    /// the goal where it is nearest its start.
+    /// and moved so that the held end is at the goal (in 3-D); its turn minimises travel,
+    /// (ℓθ)² and the reach penalty, to below every angle of a 0.01° scan; with ℓ = 0 and the
+    /// goal near the shoulder the TCP lands on the circle about the goal where it is nearest
+    /// its start; with a goal whose least-travel turn leaves the arm's reach, the turn keeps the
+    /// TCP within 1 cm of REACH_M.
     #[test]
-    fn a_touch_target_puts_the_held_end_on_the_goal_by_a_turn_about_the_vertical() {
-        let (p0, yaw) = ([0.1, 0.45, 0.05], 0.7f64);
-        let h = hand_moved(&hand(p0, yaw), &motion([1.0, 0.2, 0.0], 0.3, p0, [0.0; 3]));
-        // The end 0.25 m from the TCP, lower by 3 cm, 2 cm off the hand's x axis.
-        let end = [
-            p0[0] + 0.25 * yaw.cos() - 0.02 * yaw.sin(),
-            p0[1] + 0.25 * yaw.sin() + 0.02 * yaw.cos(),
-            p0[2] - 0.03,
-        ];
-        let goal = [-0.2, 0.7, world::scene::GOAL_HEIGHT_M];
-        let d = sub(end, p0);
-        for lever in [0.0, TOUCH_TURN_LEVER_M, 2.0] {
-            let t = touch_target(&h, end, goal, lever);
+    fn a_touch_target_puts_the_held_end_on_the_goal_by_a_turn_within_reach() {
+        let arm = 1;
+        let g = world::scene::GOAL_HEIGHT_M;
+        // (TCP at the switch, its yaw, the end's reach along x, the goal): near the shoulder;
+        // then a hand out beyond the goal, whose least travel leaves the reach.
+        let near = ([0.3, 0.4, 0.05], 2.2, 0.25, [0.2, 0.3, g]);
+        let out = ([-0.2, 0.75, 0.05], 0.3, 0.4, [0.0, 0.45, g]);
+        for ((p0, yaw, reach, goal), lever) in [
+            (near, 0.0),
+            (near, TOUCH_TURN_LEVER_M),
+            (out, 0.0),
+            (out, TOUCH_TURN_LEVER_M),
+        ] {
+            let yaw: f64 = yaw;
+            let h = hand_moved(&hand(p0, yaw), &motion([1.0, 0.2, 0.0], 0.3, p0, [0.0; 3]));
+            // The end `reach` from the TCP, lower by 3 cm, 2 cm off the hand's x axis.
+            let end = [
+                p0[0] + reach * yaw.cos() - 0.02 * yaw.sin(),
+                p0[1] + reach * yaw.sin() + 0.02 * yaw.cos(),
+                p0[2] - 0.03,
+            ];
+            let d = sub(end, p0);
+            let t = touch_target(&h, arm, end, goal, lever);
             let (from, to) = (frame(&h), frame(&t));
             let got = moved(&from, &to, end);
             assert!(close(got, goal, 1e-12), "lever {lever}: the end at {got:?}");
-            // A turn about the vertical: the axes' heights kept.
             for k in 0..3 {
                 assert!(
                     (from.1[k][2] - to.1[k][2]).abs() < 1e-12,
@@ -394,22 +491,67 @@ mod tests {
                 );
             }
             let turn = wrap(to.1[0][1].atan2(to.1[0][0]) - from.1[0][1].atan2(from.1[0][0]));
-            let a = [goal[0] - p0[0], goal[1] - p0[1]];
-            let best = (0..=36_000)
-                .map(|i| travel([d[0], d[1]], a, lever, -PI + 2.0 * PI * i as f64 / 36_000.0))
-                .fold(f64::INFINITY, f64::min);
-            let cost = travel([d[0], d[1]], a, lever, turn);
+            let (best, _) = scan(|t| cost(p0, d, goal, arm, lever, true, t));
+            let c = cost(p0, d, goal, arm, lever, true, turn);
             assert!(
-                cost <= best + 1e-9,
-                "lever {lever}: {cost} above the scan's {best}"
+                c <= best + 1e-9,
+                "goal {goal:?}, lever {lever}: {c} above the scan's {best}"
             );
-            if lever == 0.0 {
-                let r = d[0].hypot(d[1]);
-                let away = [p0[0] - goal[0], p0[1] - goal[1]];
-                let n = away[0].hypot(away[1]);
+            let far = |p: [f64; 3]| dot(sub(p, shoulder(arm)), sub(p, shoulder(arm))).sqrt();
+            let (_, free) = scan(|t| cost(p0, d, goal, arm, lever, false, t));
+            if far(tcp_at(d, goal, free)) <= REACH_M {
+                if lever == 0.0 {
+                    let r = d[0].hypot(d[1]);
+                    let away = [p0[0] - goal[0], p0[1] - goal[1]];
+                    let n = away[0].hypot(away[1]);
+                    for i in 0..2 {
+                        let want = goal[i] + r * away[i] / n;
+                        assert!((t[i] - want).abs() < 1e-6, "{i}: {} against {want}", t[i]);
+                    }
+                }
+            } else {
+                let (unbound, bound) = (far(tcp_at(d, goal, free)), far([t[0], t[1], t[2]]));
+                assert!(
+                    unbound > REACH_M + 0.05,
+                    "the case does not test the reach: {unbound}"
+                );
+                assert!(
+                    bound < REACH_M + 0.01,
+                    "lever {lever}: the TCP {bound} m from the shoulder ({unbound} without the reach)"
+                );
+            }
+        }
+    }
+
+    /// Claimed: a first grasp's target is the heads' hand moved in the plane until its TCP is
+    /// on the stick's axis at the point nearest the TCP at the switch, heights and shape kept;
+    /// a TCP beyond an end gets the point HANDOVER_END_M from that end.
+    #[test]
+    fn a_first_grasps_target_is_on_the_axis_nearest_the_hand() {
+        let (yaw, length) = (0.6f64, 0.46);
+        let u = [yaw.cos(), yaw.sin(), 0.0];
+        let centre = [0.1, 0.5, world::scene::STICK_RADIUS_M];
+        let at = |s: f64| -> [f64; 3] { std::array::from_fn(|i| centre[i] + s * u[i]) };
+        let ends = [at(0.5 * length), at(-0.5 * length)];
+        let heads = hand([0.4, 0.1, 0.03], 1.0);
+        let n = [-u[1], u[0], 0.0];
+        for (s, want) in [(0.07, 0.07), (-0.5, -(0.5 * length - HANDOVER_END_M))] {
+            let tcp =
+                std::array::from_fn(|i| at(s)[i] + 0.2 * n[i] + if i == 2 { 0.3 } else { 0.0 });
+            let got = first_grasp_target(&heads, tcp, ends);
+            let on = at(want);
+            assert!(
+                (got[0] - on[0]).abs() < 1e-12 && (got[1] - on[1]).abs() < 1e-12,
+                "{got:?} against {on:?}"
+            );
+            for k in 0..3 {
+                assert_eq!(got[3 * k + 2], heads[3 * k + 2], "height of point {k}");
                 for i in 0..2 {
-                    let want = goal[i] + r * away[i] / n;
-                    assert!((t[i] - want).abs() < 1e-6, "{i}: {} against {want}", t[i]);
+                    let rel = |h: &[f64]| h[3 * k + i] - h[i];
+                    assert!(
+                        (rel(&got) - rel(&heads)).abs() < 1e-12,
+                        "shape of point {k}"
+                    );
                 }
             }
         }

@@ -1517,6 +1517,7 @@ fn a_touch_with_the_held_stick_takes_the_rigid_target_for_its_holder() {
                 let p = n_c;
                 crate::rigid::touch_target(
                     &rows[r * width + sw..][..9],
+                    hand,
                     end3(r, end),
                     [at(r, p), at(r, p + 1), world::scene::GOAL_HEIGHT_M],
                     crate::rigid::TOUCH_TURN_LEVER_M,

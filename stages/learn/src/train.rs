@@ -115,6 +115,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         hold_heights: c.target_hold_heights,
         rigid_touch: c.target_rigid,
         rigid_handover: c.target_rigid_handover,
+        rigid_grasp: c.target_rigid_grasp,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,

@@ -27,7 +27,8 @@ pub const NAME: &str = "train";
 /// 4: the kept epoch's validation loss includes the rest rows' terms (`l_end`).
 /// 5: J's columns carried transposed through ψ (the same J, other float rounding).
 /// 6: `target_rigid`'s stick carried in 3-D and closed on by the jaws (`learn::rigid`).
-pub const VERSION: u32 = 6;
+/// 7: `target_rigid`'s touch keeps the hand within reach of its shoulder.
+pub const VERSION: u32 = 7;
 pub const VARIANTS: [&str; 4] = ["full", "mse", "no_adaptation", "no_recurrent"];
 pub const DEVICES: [&str; 2] = ["cpu", "cuda"];
 pub const TARGET_FITS: [&str; 2] = ["end", "joint"];
@@ -88,6 +89,8 @@ pub struct TrainConfig {
     /// With it, a handover's grasping hand takes a rigid target on the stick where the
     /// holder's target puts it.
     pub target_rigid_handover: bool,
+    /// With it, a first grasp's hand goes onto the stick nearest its TCP at the switch.
+    pub target_rigid_grasp: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -138,6 +141,7 @@ impl TrainConfig {
             target_hold: c.bool("target_hold")?,
             target_rigid: c.bool("target_rigid")?,
             target_rigid_handover: c.bool("target_rigid_handover")?,
+            target_rigid_grasp: c.bool("target_rigid_grasp")?,
             target_hold_heights: c.bool("target_hold_heights")?,
             target_lsq_across: c.bool("target_lsq_across")?,
             w_scene: c.float("w_scene")?,
@@ -237,6 +241,12 @@ impl TrainConfig {
             return Err(StageError::failed(
                 NAME,
                 "train.target_rigid_handover = true puts a handover's grasping hand on the stick where the holder's target carries it, from the points and the switch's φ that train.target_rigid gives c; here target_rigid = false".to_string(),
+            ));
+        }
+        if cfg.target_rigid_grasp && !cfg.target_rigid {
+            return Err(StageError::failed(
+                NAME,
+                "train.target_rigid_grasp = true puts a first grasp's hand on the stick nearest its TCP at the switch, from the points and the switch's φ that train.target_rigid gives c; here target_rigid = false".to_string(),
             ));
         }
         if cfg.target_hold && !(cfg.target_lsq && cfg.affine_points) {
@@ -507,6 +517,14 @@ pub fn params() -> Vec<ParamSpec> {
             "target_rigid_handover",
             false,
             "with target_rigid: a handover's grasping hand takes the rigid target of learn::rigid::handover_target, on the stick where the holder's target carries it (near the end on the far side from the holder, approaching from above), in place of the heads'",
+        ),
+        // Of the first grasps that missed with the rigid touch and handover, φ*'s TCP was p50
+        // 0.94 m from the arm's shoulder; the LGP's grasps lie p50 4 cm from the point of the
+        // axis nearest the hand (issue 15's notes).
+        ParamSpec::boolean(
+            "target_rigid_grasp",
+            false,
+            "with target_rigid: a first grasp's hand takes the heads' target moved in the plane onto the point of the stick's axis nearest its TCP at the switch (learn::rigid::first_grasp_target)",
         ),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
         // the stick's points (issue 15's notes).
@@ -830,5 +848,17 @@ mod tests {
             &[("target_rigid", Bool(true))],
         );
         assert!(handover.target_rigid_handover);
+        let grasp = needs(
+            &[
+                anchored.clone(),
+                points.clone(),
+                ("target_action", Bool(true)),
+                ("target_holder", Bool(true)),
+            ],
+            "target_rigid_grasp",
+            "target_rigid = false",
+            &[("target_rigid", Bool(true))],
+        );
+        assert!(grasp.target_rigid_grasp);
     }
 }
