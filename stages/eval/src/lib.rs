@@ -686,7 +686,10 @@ mod tests {
         let own: [f64; 9] = std::array::from_fn(|i| phi[i]);
         let (end, yaw) = held_end_at(&own, &robot, arm, &tip);
         assert!((end - tip).norm() < 1e-9 && yaw.abs() < 1e-9, "{end} {yaw}");
-        let turn = nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), 0.5236);
+        let turn = nalgebra::Rotation3::from_axis_angle(
+            &nalgebra::Vector3::z_axis(),
+            std::f64::consts::FRAC_PI_6,
+        );
         let turned: [f64; 9] = std::array::from_fn(|i| {
             let k = i / 3;
             let v = nalgebra::Vector3::new(own[3 * k], own[3 * k + 1], own[3 * k + 2]) - tcp.pos;
@@ -695,6 +698,9 @@ mod tests {
         let (end, yaw) = held_end_at(&turned, &robot, arm, &tip);
         let want = tcp.pos + turn * (tip - tcp.pos);
         assert!((end - want).norm() < 1e-9, "{end} against {want}");
-        assert!((yaw + 0.5236).abs() < 1e-9, "yaw {yaw}");
+        assert!(
+            (yaw + std::f64::consts::FRAC_PI_6).abs() < 1e-9,
+            "yaw {yaw}"
+        );
     }
 }
