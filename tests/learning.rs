@@ -1151,62 +1151,28 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     // In f64, so that what is compared is the two implementations and not f32's rounding,
     // which reaches 1e-5 on ψ's larger entries.
     let (phi, _) = learn::energy::features(&qs, Kind::Double);
+    let pose = GainRows::Pose { lever: 0.6 };
+    // The targets that follow the scene's points, each case adding to the one before, on the
+    // rigid anchor's pose rows.
+    let targets = [
+        "pose-rigid-points",
+        "pose-rigid-affine",
+        "pose-rigid-affine-action",
+        "pose-rigid-affine-action-holder",
+        "pose-rigid-affine-action-holder-touch",
+        "pose-rigid-affine-action-holder-handover",
+        "pose-rigid-affine-action-holder-handover-grasp",
+    ];
     for (name, rows, hand, lever, rigid) in [
         ("tcp", GainRows::Tcp, 0.0, 0.0, false),
         ("hand", GainRows::Hand, 1.0, 0.0, false),
-        ("pose", GainRows::Pose { lever: 0.6 }, 0.0, 0.6, false),
+        ("pose", pose, 0.0, 0.6, false),
         ("tcp-rigid", GainRows::Tcp, 0.0, 0.0, true),
-        ("pose-rigid", GainRows::Pose { lever: 0.6 }, 0.0, 0.6, true),
-        (
-            "pose-rigid-points",
-            GainRows::Pose { lever: 0.6 },
-            0.0,
-            0.6,
-            true,
-        ),
-        (
-            "pose-rigid-affine",
-            GainRows::Pose { lever: 0.6 },
-            0.0,
-            0.6,
-            true,
-        ),
-        (
-            "pose-rigid-affine-action",
-            GainRows::Pose { lever: 0.6 },
-            0.0,
-            0.6,
-            true,
-        ),
-        (
-            "pose-rigid-affine-action-holder",
-            GainRows::Pose { lever: 0.6 },
-            0.0,
-            0.6,
-            true,
-        ),
-        (
-            "pose-rigid-affine-action-holder-touch",
-            GainRows::Pose { lever: 0.6 },
-            0.0,
-            0.6,
-            true,
-        ),
-        (
-            "pose-rigid-affine-action-holder-handover",
-            GainRows::Pose { lever: 0.6 },
-            0.0,
-            0.6,
-            true,
-        ),
-        (
-            "pose-rigid-affine-action-holder-handover-grasp",
-            GainRows::Pose { lever: 0.6 },
-            0.0,
-            0.6,
-            true,
-        ),
-    ] {
+        ("pose-rigid", pose, 0.0, 0.6, true),
+    ]
+    .into_iter()
+    .chain(targets.map(|name| (name, pose, 0.0, 0.6, true)))
+    {
         let grasp = name.ends_with("grasp");
         let handover = grasp || name.ends_with("handover");
         let touch = handover || name.ends_with("touch");

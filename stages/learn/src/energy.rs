@@ -382,15 +382,6 @@ impl Energy {
         }
         let b = c.size()[0];
         let w = self.cfg.phase_symbols();
-        let cpu = |x: &Tensor| -> Vec<f64> {
-            Vec::<f64>::try_from(
-                x.detach()
-                    .to_kind(Kind::Double)
-                    .to_device(tch::Device::Cpu)
-                    .flatten(0, -1),
-            )
-            .expect("a float tensor")
-        };
         let symbols = Vec::<i64>::try_from(
             c.narrow(1, self.cfg.c_width() - w, w)
                 .argmax(1, false)
@@ -435,29 +426,33 @@ impl Energy {
         if rigid.is_empty() {
             return t;
         }
-        let points = cpu(&c.narrow(1, self.cfg.n_c, 2 * SCENE_POINTS));
-        let block = cpu(&c.narrow(1, self.cfg.n_c + 2 * SCENE_POINTS, RIGID_WIDTH));
-        let heads = cpu(&t);
+        // A batch's rows are its phases' c repeated once per transition: each distinct row is
+        // solved once.
+        let width = self.cfg.c_width() as usize;
+        let rows = crate::to_f64(c);
+        let heads = crate::to_f64(&t);
         let n = N_FEATURES as usize;
         let mut values = vec![0.0; b as usize * n];
         let mut mask = vec![0.0; b as usize * n];
+        let mut solved: std::collections::HashMap<Vec<u64>, [f64; 9]> =
+            std::collections::HashMap::new();
         for (row, hand, what) in rigid {
             let at = row * n + 9 * hand;
-            let here = &block[row * RIGID_WIDTH as usize..][..RIGID_WIDTH as usize];
-            let switch = |arm: usize| &here[9 * arm..9 * arm + 9];
+            let here = &rows[row * width..][..width];
+            let key: Vec<u64> = here.iter().map(|v| v.to_bits()).collect();
+            let points = &here[self.cfg.n_c as usize..];
+            let block = &points[2 * SCENE_POINTS as usize..];
+            let switch = |arm: usize| &block[9 * arm..9 * arm + 9];
             let ends: crate::rigid::StickEnds =
-                std::array::from_fn(|e| std::array::from_fn(|i| here[n + 3 * e + i]));
-            let target = match what {
-                Rigid::Touch(end) => {
-                    let g = row * 2 * SCENE_POINTS as usize;
-                    crate::rigid::touch_target(
-                        switch(hand),
-                        hand,
-                        ends[end],
-                        [points[g], points[g + 1], world::scene::GOAL_HEIGHT_M],
-                        crate::rigid::TOUCH_TURN_LEVER_M,
-                    )
-                }
+                std::array::from_fn(|e| std::array::from_fn(|i| block[n + 3 * e + i]));
+            let target = *solved.entry(key).or_insert_with(|| match what {
+                Rigid::Touch(end) => crate::rigid::touch_target(
+                    switch(hand),
+                    hand,
+                    ends[end],
+                    [points[0], points[1], world::scene::GOAL_HEIGHT_M],
+                    crate::rigid::TOUCH_TURN_LEVER_M,
+                ),
                 Rigid::FirstGrasp => {
                     let own = switch(hand);
                     crate::rigid::first_grasp_target(
@@ -474,7 +469,7 @@ impl Energy {
                         ends,
                     )
                 }
-            };
+            });
             values[at..at + 9].copy_from_slice(&target);
             mask[at..at + 9].fill(1.0);
         }

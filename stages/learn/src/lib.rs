@@ -22,6 +22,17 @@ pub mod train;
 
 use tch::{Device, Kind, Tensor};
 
+/// A tensor's values as f64 on the CPU, flattened, without its graph.
+pub(crate) fn to_f64(t: &Tensor) -> Vec<f64> {
+    Vec::<f64>::try_from(
+        t.detach()
+            .to_kind(Kind::Double)
+            .to_device(Device::Cpu)
+            .flatten(0, -1),
+    )
+    .expect("a tensor of numbers")
+}
+
 /// What the linked libtorch can do on this machine.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TorchInfo {

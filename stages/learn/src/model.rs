@@ -467,16 +467,7 @@ pub(crate) fn carried_sticks(
     actions: &Tensor,
     lengths: &[i64],
 ) -> Tensor {
-    let f64s = |t: &Tensor| {
-        Vec::<f64>::try_from(
-            t.detach()
-                .to_kind(Kind::Double)
-                .to_device(Device::Cpu)
-                .flatten(0, -1),
-        )
-        .expect("a float tensor")
-    };
-    let (pts, sw) = (f64s(points), f64s(p));
+    let (pts, sw) = (crate::to_f64(points), crate::to_f64(p));
     let ids = Vec::<i64>::try_from(actions.to_device(Device::Cpu)).expect("i64 action ids");
     let n = world::features::N_FEATURES;
     let mut out: Vec<f64> = Vec::with_capacity(ids.len() * 6);

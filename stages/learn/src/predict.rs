@@ -4,10 +4,11 @@
 
 use std::path::Path;
 
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Tensor};
 
 use crate::energy::{energy, features, policy};
 use crate::model::{Model, ModelConfig};
+use crate::to_f64;
 
 /// Ω's outputs for one skeleton: ĉ_{1:K} (K × n_c), z and v̄_{1:K}.
 #[derive(Debug)]
@@ -150,13 +151,4 @@ impl Predictor {
             .collect();
         (dq, to_f64(&e))
     }
-}
-
-fn to_f64(t: &Tensor) -> Vec<f64> {
-    Vec::<f64>::try_from(
-        t.to_kind(Kind::Double)
-            .to_device(Device::Cpu)
-            .flatten(0, -1),
-    )
-    .expect("a tensor of numbers")
 }

@@ -298,6 +298,16 @@ mod tests {
         h
     }
 
+    /// A stick lying on the table centred at `centre` (x, y) along `yaw`, `length` long: the
+    /// point of its axis `s` from the centre towards end 1, and its ends.
+    fn lying(centre: [f64; 2], yaw: f64, length: f64) -> (impl Fn(f64) -> [f64; 3], StickEnds) {
+        let c = [centre[0], centre[1], world::scene::STICK_RADIUS_M];
+        let u = [yaw.cos(), yaw.sin(), 0.0];
+        let at = move |s: f64| -> [f64; 3] { std::array::from_fn(|i| c[i] + s * u[i]) };
+        let ends = [at(0.5 * length), at(-0.5 * length)];
+        (at, ends)
+    }
+
     fn phi(left: [f64; 9], right: [f64; 9]) -> Vec<f64> {
         left.iter().chain(&right).copied().collect()
     }
@@ -341,12 +351,8 @@ mod tests {
     fn the_carried_stick_follows_the_hand_that_holds_it_and_the_jaws_that_close_on_it() {
         let actions =
             [ActionId::GraspL, ActionId::GraspR, ActionId::TouchStickEnd1].map(|a| a.id() as i64);
-        let r = world::scene::STICK_RADIUS_M;
         let (yaw, length) = (0.4f64, 0.46);
-        let u = [yaw.cos(), yaw.sin(), 0.0];
-        let centre = [-0.2, 0.5, r];
-        let at = |s: f64| -> [f64; 3] { std::array::from_fn(|i| centre[i] + s * u[i]) };
-        let ends = [at(0.5 * length), at(-0.5 * length)];
+        let (at, ends) = lying([-0.2, 0.5], yaw, length);
         let omega = ends.map(|e| [e[0], e[1]]);
         let grasp = hand(at(0.1), yaw);
         let m = motion([0.3, -0.2, 1.0], 0.8, at(0.1), [0.1, 0.05, 0.2]);
@@ -529,12 +535,9 @@ mod tests {
     #[test]
     fn a_first_grasps_target_is_on_the_axis_nearest_the_hand() {
         let (yaw, length) = (0.6f64, 0.46);
-        let u = [yaw.cos(), yaw.sin(), 0.0];
-        let centre = [0.1, 0.5, world::scene::STICK_RADIUS_M];
-        let at = |s: f64| -> [f64; 3] { std::array::from_fn(|i| centre[i] + s * u[i]) };
-        let ends = [at(0.5 * length), at(-0.5 * length)];
+        let (at, ends) = lying([0.1, 0.5], yaw, length);
         let heads = hand([0.4, 0.1, 0.03], 1.0);
-        let n = [-u[1], u[0], 0.0];
+        let n = [-yaw.sin(), yaw.cos(), 0.0];
         for (s, want) in [(0.07, 0.07), (-0.5, -(0.5 * length - HANDOVER_END_M))] {
             let tcp =
                 std::array::from_fn(|i| at(s)[i] + 0.2 * n[i] + if i == 2 { 0.3 } else { 0.0 });
@@ -566,10 +569,7 @@ mod tests {
     #[test]
     fn a_handovers_target_is_on_the_stick_where_the_holders_target_puts_it() {
         let (yaw, length) = (0.6f64, 0.46);
-        let u = [yaw.cos(), yaw.sin(), 0.0];
-        let centre = [0.1, 0.5, world::scene::STICK_RADIUS_M];
-        let at = |s: f64| -> [f64; 3] { std::array::from_fn(|i| centre[i] + s * u[i]) };
-        let ends = [at(0.5 * length), at(-0.5 * length)];
+        let (at, ends) = lying([0.1, 0.5], yaw, length);
         let switch = hand(at(0.1), yaw);
         let m = motion([0.3, -0.2, 1.0], 0.8, at(0.1), [-0.05, 0.1, 0.2]);
         let got = handover_target(&switch, &hand_moved(&switch, &m), ends);

@@ -836,28 +836,26 @@ mod tests {
             &[("target_action", Bool(true)), ("target_holder", Bool(true))],
         );
         assert!(rigid.target_rigid);
+        // Both read what target_rigid gives c.
+        let rigid_base = [
+            anchored.clone(),
+            points.clone(),
+            ("target_action", Bool(true)),
+            ("target_holder", Bool(true)),
+        ];
+        let on = [("target_rigid", Bool(true))];
         let handover = needs(
-            &[
-                anchored.clone(),
-                points.clone(),
-                ("target_action", Bool(true)),
-                ("target_holder", Bool(true)),
-            ],
+            &rigid_base,
             "target_rigid_handover",
             "target_rigid = false",
-            &[("target_rigid", Bool(true))],
+            &on,
         );
         assert!(handover.target_rigid_handover);
         let grasp = needs(
-            &[
-                anchored.clone(),
-                points.clone(),
-                ("target_action", Bool(true)),
-                ("target_holder", Bool(true)),
-            ],
+            &rigid_base,
             "target_rigid_grasp",
             "target_rigid = false",
-            &[("target_rigid", Bool(true))],
+            &on,
         );
         assert!(grasp.target_rigid_grasp);
     }
