@@ -16,10 +16,13 @@ TCP's offset and the approach and finger directions ((point - TCP) / 0.1 and / 0
 phi*'s normalised, times the lever, with pose_lever > 0. With `rigid_anchor` = 1 (the train
 setting), phi*(c) is first made a rigid hand's: per hand the TCP, the approach axis from the
 point 0.1 m back to the TCP, the finger axis orthogonalised against it, the points put back at
-0.1 and 0.05 m. With `rigid_targets` (a bit mask of the train settings target_rigid,
-1, target_rigid_handover, 2, and target_rigid_grasp, 4), c holds phi at the switch and the carried stick's ends in 3-D (18 + 6 entries after the points), and a touch
-with the held stick (and with 2 a handover's grasping hand) takes the rigid target of
-learn::rigid, re-implemented here (`touch_target`, `handover_target`).
+0.1 and 0.05 m. With `rigid_targets` (a bit mask of the train settings target_rigid, 1,
+target_rigid_handover, 2, target_rigid_grasp, 4, and target_rigid_reach, 8), c holds phi at
+the switch and the carried stick's ends in 3-D (18 + 6 entries after the points), and a touch
+with the held stick (with 2 a handover's grasping hand, with 4 a first grasp's) takes the
+rigid target of learn::rigid, re-implemented here (`touch_target`, `handover_target`,
+`first_grasp_target`); with 8 a first grasp's target is then kept within reach
+(`within_reach`).
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
 difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
@@ -136,6 +139,33 @@ def first_grasp_target(heads, switch_tcp, e1, e2):
     return out
 
 
+def within_reach(hand, arm, e1, e2):
+    """A first grasp's hand beyond REACH_M from its shoulder slid along the stick (in the
+    plane) to the nearest place within it, HANDOVER_END_M from the ends at most, or to the one
+    nearest the shoulder where none is within reach."""
+    sh = torch.tensor(SHOULDERS[arm], dtype=hand.dtype)
+    w = hand[0:3] - sh
+    if w.norm().item() <= REACH_M:
+        return hand
+    axis = (e1 - e2)[:2]
+    u = axis / axis.norm().clamp_min(1e-12)
+    lim = max(0.5 * axis.norm().item() - HANDOVER_END_M, 0.0)
+    s0 = ((hand[:2] - 0.5 * (e1 + e2)[:2]) @ u).item()
+    # The slides t within reach solve |w + t u|^2 <= REACH_M^2 (u in the plane).
+    b, ww = (w[:2] @ u).item(), (w @ w).item()
+    disc = b * b - ww + REACH_M ** 2
+    if disc < 0:
+        t = -b
+    else:
+        roots = (-b - math.sqrt(disc), -b + math.sqrt(disc))
+        t = min(roots, key=abs)
+    slide = min(max(s0 + t, -lim), lim) - s0
+    out = hand.clone()
+    for k in range(3):
+        out[3 * k:3 * k + 2] += slide * u
+    return out
+
+
 def handover_target(holder_switch, holder_target, e1, e2):
     """On the stick where the holder's target carries it, HANDOVER_END_M from the far end."""
     p0, *r0 = hand_frame(holder_switch)
@@ -163,11 +193,15 @@ def with_rigid_targets(t, c, n_c, kinds):
     for row, s in enumerate(c[:, -3 * ACTIONS:].argmax(1).tolist()):
         action, holder = s % ACTIONS, s // ACTIONS - 1
         if holder < 0:
-            if kinds & 4 and action in (2, 3):
+            if kinds & 12 and action in (2, 3):
                 hand = action - 2
-                t[row, 9 * hand:9 * hand + 9] = first_grasp_target(
-                    heads[row, 9 * hand:9 * hand + 9], switch[row, 9 * hand:9 * hand + 3],
-                    ends[row, 0], ends[row, 1])
+                target = heads[row, 9 * hand:9 * hand + 9]
+                if kinds & 4:
+                    target = first_grasp_target(
+                        target, switch[row, 9 * hand:9 * hand + 3], ends[row, 0], ends[row, 1])
+                if kinds & 8:
+                    target = within_reach(target, hand, ends[row, 0], ends[row, 1])
+                t[row, 9 * hand:9 * hand + 9] = target
             continue
         if kinds & 1 and action in (4, 5):
             g = torch.cat([goal[row], torch.tensor([GOAL_HEIGHT_M], dtype=c.dtype)])

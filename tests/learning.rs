@@ -1162,6 +1162,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         "pose-rigid-affine-action-holder-touch",
         "pose-rigid-affine-action-holder-handover",
         "pose-rigid-affine-action-holder-handover-grasp",
+        "pose-rigid-affine-action-holder-handover-reach",
     ];
     for (name, rows, hand, lever, rigid) in [
         ("tcp", GainRows::Tcp, 0.0, 0.0, false),
@@ -1173,8 +1174,9 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     .into_iter()
     .chain(targets.map(|name| (name, pose, 0.0, 0.6, true)))
     {
+        let reach = name.ends_with("reach");
         let grasp = name.ends_with("grasp");
-        let handover = grasp || name.ends_with("handover");
+        let handover = grasp || reach || name.ends_with("handover");
         let touch = handover || name.ends_with("touch");
         let holder = touch || name.ends_with("holder");
         let action = holder || name.ends_with("action");
@@ -1192,6 +1194,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.rigid_touch = touch;
         cfg.energy.rigid_handover = handover;
         cfg.energy.rigid_grasp = grasp;
+        cfg.energy.rigid_reach = reach;
         tch::manual_seed(3);
         let mut m = Model::new(cfg, Device::Cpu);
         m.vs.double();
@@ -1242,6 +1245,23 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         let psi = tch::no_grad(|| m.energy().forward(&phi, &c));
         let ckpt = dir.path().join(format!("{name}.safetensors"));
         m.save(&ckpt).unwrap();
+        if reach {
+            // The same parameters without the reach: only the first grasp's row (4), whose
+            // heads' target lies beyond the right arm's reach here, moves, so the case checks
+            // the slide itself.
+            let mut without = cfg;
+            without.energy.rigid_reach = false;
+            let mut m0 = Model::new(without, Device::Cpu);
+            m0.vs.double();
+            m0.load(&ckpt).unwrap();
+            let psi0 = tch::no_grad(|| m0.energy().forward(&phi, &c));
+            let rows = (&psi - &psi0).abs().amax(1, false);
+            let rows = Vec::<f64>::try_from(rows).unwrap();
+            assert!(
+                rows[..4].iter().all(|&d| d == 0.0) && rows[4] > 1e-3,
+                "{name}: ψ's rows moved by the reach {rows:?}"
+            );
+        }
         let probe = dir.path().join(format!("{name}-probe.safetensors"));
         let out = psi_reference(
             &ckpt,
@@ -1253,7 +1273,12 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                 lever,
                 f64::from(u8::from(rigid)),
                 cfg.energy.phase_symbols() as f64,
-                f64::from(u8::from(touch) + 2 * u8::from(handover) + 4 * u8::from(grasp)),
+                f64::from(
+                    u8::from(touch)
+                        + 2 * u8::from(handover)
+                        + 4 * u8::from(grasp)
+                        + 8 * u8::from(reach),
+                ),
             ],
         );
         // The script's last line is its largest difference.

@@ -93,6 +93,9 @@ pub struct ParamSpec {
     pub kind: ParamKind,
     pub default: Value,
     pub doc: &'static str,
+    /// Whether the setting is part of the stage's cache key at its default value
+    /// ([`ParamSpec::unkeyed_at_default`]); at any other value it always is.
+    pub keyed_at_default: bool,
 }
 
 impl ParamSpec {
@@ -102,6 +105,7 @@ impl ParamSpec {
             kind: ParamKind::Int { min, max },
             default: Value::Int(default),
             doc,
+            keyed_at_default: true,
         }
     }
     pub fn float(key: &'static str, min: f64, max: f64, default: f64, doc: &'static str) -> Self {
@@ -110,6 +114,7 @@ impl ParamSpec {
             kind: ParamKind::Float { min, max },
             default: Value::Float(default),
             doc,
+            keyed_at_default: true,
         }
     }
     pub fn range(
@@ -124,6 +129,7 @@ impl ParamSpec {
             kind: ParamKind::Range { min, max },
             default: Value::Range(default),
             doc,
+            keyed_at_default: true,
         }
     }
     pub fn choice(
@@ -137,6 +143,7 @@ impl ParamSpec {
             kind: ParamKind::Choice(choices),
             default: Value::Str(default.into()),
             doc,
+            keyed_at_default: true,
         }
     }
     pub fn string(key: &'static str, default: &str, doc: &'static str) -> Self {
@@ -145,14 +152,30 @@ impl ParamSpec {
             kind: ParamKind::Str,
             default: Value::Str(default.into()),
             doc,
+            keyed_at_default: true,
         }
     }
+    /// A setting added to a stage whose artifacts already fill stores, whose default does
+    /// what the stage did before it existed: left out of the cache key while it holds its
+    /// default, so that adding it keeps every earlier key, and the artifacts under them,
+    /// valid. Any other value is keyed as every setting is.
+    pub fn unkeyed_at_default(mut self) -> Self {
+        self.keyed_at_default = false;
+        self
+    }
+
+    /// Whether `value` of this setting goes into the cache key.
+    pub fn keyed(&self, value: &Value) -> bool {
+        self.keyed_at_default || *value != self.default
+    }
+
     pub fn boolean(key: &'static str, default: bool, doc: &'static str) -> Self {
         Self {
             key,
             kind: ParamKind::Bool,
             default: Value::Bool(default),
             doc,
+            keyed_at_default: true,
         }
     }
 }

@@ -206,7 +206,8 @@ impl Plan {
                 .iter()
                 .map(|(a, i)| (a.clone(), stages[*i].key.clone()))
                 .collect();
-            let key = cache_key(s.name(), s.version(), &config, s.uses_seed(), &input_keys);
+            let keyed = keyed_values(&config, &s.params());
+            let key = cache_key(s.name(), s.version(), &keyed, s.uses_seed(), &input_keys);
             stages.push(PlannedStage {
                 stage: s,
                 config,
@@ -244,7 +245,21 @@ impl Plan {
     }
 }
 
-/// BLAKE3 over the canonical JSON of what determines a stage's output.
+/// `config` without the settings that stay out of the cache key at their default
+/// ([`crate::config::ParamSpec::unkeyed_at_default`]) where they hold it.
+pub fn keyed_values(config: &StageConfig, params: &[crate::config::ParamSpec]) -> StageConfig {
+    let mut keyed = config.clone();
+    keyed.values.retain(|k, v| {
+        params
+            .iter()
+            .find(|p| p.key == k.as_str())
+            .is_none_or(|p| p.keyed(v))
+    });
+    keyed
+}
+
+/// BLAKE3 over the canonical JSON of what determines a stage's output: `config` as
+/// [`keyed_values`] leaves it.
 pub fn cache_key(
     stage: &str,
     version: u32,
@@ -510,5 +525,58 @@ mod tests {
             Err(PlanError::Cycle(c)) => assert_eq!(c, "a → b → a"),
             other => panic!("expected a cycle, got {:?}", other.err()),
         }
+    }
+
+    /// A stage "a" whose settings are `n` and `extra`.
+    struct Grown(Vec<ParamSpec>);
+    impl Stage for Grown {
+        fn name(&self) -> &'static str {
+            "a"
+        }
+        fn version(&self) -> u32 {
+            1
+        }
+        fn params(&self) -> Vec<ParamSpec> {
+            let mut p = vec![ParamSpec::int("n", 0, 10, 1, "n")];
+            p.extend(self.0.iter().cloned());
+            p
+        }
+        fn inputs(&self) -> Vec<&'static str> {
+            vec![]
+        }
+        fn outputs(&self) -> Vec<&'static str> {
+            vec!["a"]
+        }
+        fn shards(&self, _: &StageConfig, _: &Inputs) -> Result<Vec<ShardSpec>, StageError> {
+            Ok(vec![])
+        }
+        fn run_shard(&self, _: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
+            Ok(ShardOutcome::default())
+        }
+    }
+
+    /// Claimed: a setting added `unkeyed_at_default` leaves the stage's key as it was before
+    /// the setting existed while it holds its default, and changes it at any other value; an
+    /// ordinary added setting changes it at its default too.
+    #[test]
+    fn a_setting_added_unkeyed_at_its_default_keeps_the_earlier_key() {
+        let key = |extra: Vec<ParamSpec>, overrides: &[&str]| {
+            let mut r = Registry::new();
+            r.register(Arc::new(Grown(extra)));
+            Plan::build(&r, &exp(&r, "[a]\n", overrides))
+                .unwrap()
+                .stages[0]
+                .key
+                .clone()
+        };
+        let before = key(vec![], &[]);
+        let added = || ParamSpec::boolean("new", false, "a new setting").unkeyed_at_default();
+        assert_eq!(key(vec![added()], &[]), before);
+        assert_eq!(key(vec![added()], &["a.new=false"]), before);
+        assert_ne!(key(vec![added()], &["a.new=true"]), before);
+        let keyed = ParamSpec::boolean("new", false, "a new setting");
+        assert_ne!(key(vec![keyed], &[]), before);
+        // The settings keyed as before beside it.
+        assert_ne!(key(vec![added()], &["a.n=2"]), before);
     }
 }

@@ -88,6 +88,10 @@ pub struct EnergyConfig {
     /// plane onto the stick's axis nearest its TCP at the switch
     /// ([`crate::rigid::first_grasp_target`]).
     pub rigid_grasp: bool,
+    /// With [`EnergyConfig::rigid_touch`]: a first grasp's target beyond the arm's reach
+    /// slides along the stick to within it ([`crate::rigid::within_reach`]); the slide is
+    /// detached and the heads' rows keep their gradient.
+    pub rigid_reach: bool,
 }
 
 const N_FEATURES: i64 = world::features::N_FEATURES as i64;
@@ -222,6 +226,7 @@ impl Default for EnergyConfig {
             rigid_touch: false,
             rigid_handover: false,
             rigid_grasp: false,
+            rigid_reach: false,
         }
     }
 }
@@ -328,7 +333,11 @@ impl Energy {
         };
         let t = self.point_target(c, base, &alpha, &points);
         Some(
-            if self.cfg.rigid_touch || self.cfg.rigid_handover || self.cfg.rigid_grasp {
+            if self.cfg.rigid_touch
+                || self.cfg.rigid_handover
+                || self.cfg.rigid_grasp
+                || self.cfg.rigid_reach
+            {
                 self.with_rigid_targets(c, t)
             } else {
                 t
@@ -367,8 +376,10 @@ impl Energy {
     /// [`EnergyConfig::rigid_handover`] (the grasping hand's rows of a handover,
     /// [`crate::rigid::handover_target`] from the holder's rows of `t`) and of
     /// [`EnergyConfig::rigid_grasp`] (a first grasp's, [`crate::rigid::first_grasp_target`]
-    /// from its rows of `t`), from c's points, φ at
-    /// the switch and phase symbol; those rows get no gradient.
+    /// from its rows of `t`), from c's points, φ at the switch and phase symbol; those rows
+    /// get no gradient. With [`EnergyConfig::rigid_reach`] a first grasp's rows (the heads'
+    /// or `rigid_grasp`'s) are then kept within reach ([`crate::rigid::within_reach`]) by a
+    /// detached slide, through which the heads' rows keep their gradient.
     fn with_rigid_targets(&self, c: &Tensor, t: Tensor) -> Tensor {
         use schemas::skeletons::ActionId;
         /// What a row's rigid rows are: (row, hand whose rows they are, what they are).
@@ -381,6 +392,7 @@ impl Energy {
             FirstGrasp,
         }
         let b = c.size()[0];
+        let first_grasp = self.cfg.rigid_grasp || self.cfg.rigid_reach;
         let w = self.cfg.phase_symbols();
         let symbols = Vec::<i64>::try_from(
             c.narrow(1, self.cfg.c_width() - w, w)
@@ -395,12 +407,8 @@ impl Energy {
                 let holder = match s / ACTIONS {
                     0 => {
                         return match ActionId::from_id(s as u32)? {
-                            ActionId::GraspL if self.cfg.rigid_grasp => {
-                                Some((row, 0, Rigid::FirstGrasp))
-                            }
-                            ActionId::GraspR if self.cfg.rigid_grasp => {
-                                Some((row, 1, Rigid::FirstGrasp))
-                            }
+                            ActionId::GraspL if first_grasp => Some((row, 0, Rigid::FirstGrasp)),
+                            ActionId::GraspR if first_grasp => Some((row, 1, Rigid::FirstGrasp)),
                             _ => None,
                         };
                     }
@@ -434,6 +442,8 @@ impl Energy {
         let n = N_FEATURES as usize;
         let mut values = vec![0.0; b as usize * n];
         let mut mask = vec![0.0; b as usize * n];
+        // The detached slides of `rigid_reach` on the heads' rows.
+        let mut slide = vec![0.0; b as usize * n];
         let mut solved: std::collections::HashMap<Vec<u64>, [f64; 9]> =
             std::collections::HashMap::new();
         for (row, hand, what) in rigid {
@@ -455,11 +465,20 @@ impl Energy {
                 ),
                 Rigid::FirstGrasp => {
                     let own = switch(hand);
-                    crate::rigid::first_grasp_target(
-                        &heads[at..at + 9],
-                        [own[0], own[1], own[2]],
-                        ends,
-                    )
+                    let target = if self.cfg.rigid_grasp {
+                        crate::rigid::first_grasp_target(
+                            &heads[at..at + 9],
+                            [own[0], own[1], own[2]],
+                            ends,
+                        )
+                    } else {
+                        std::array::from_fn(|i| heads[at + i])
+                    };
+                    if self.cfg.rigid_reach {
+                        crate::rigid::within_reach(&target, hand, ends)
+                    } else {
+                        target
+                    }
                 }
                 Rigid::Handover => {
                     let holder = row * n + 9 * (1 - hand);
@@ -470,8 +489,14 @@ impl Energy {
                     )
                 }
             });
-            values[at..at + 9].copy_from_slice(&target);
-            mask[at..at + 9].fill(1.0);
+            if matches!(what, Rigid::FirstGrasp) && !self.cfg.rigid_grasp {
+                for i in 0..9 {
+                    slide[at + i] = target[i] - heads[at + i];
+                }
+            } else {
+                values[at..at + 9].copy_from_slice(&target);
+                mask[at..at + 9].fill(1.0);
+            }
         }
         let tensor = |v: Vec<f64>| {
             Tensor::from_slice(&v)
@@ -480,7 +505,7 @@ impl Energy {
                 .to_device(t.device())
         };
         let mask = tensor(mask);
-        &t * (1.0 - &mask) + tensor(values) * mask
+        &t * (1.0 - &mask) + tensor(values) * mask + tensor(slide)
     }
 
     /// The target head on its input; with [`EnergyConfig::hold_heights`] its height rows

@@ -247,6 +247,44 @@ pub fn first_grasp_target(heads: &[f64], switch_tcp: [f64; 3], ends: StickEnds) 
     std::array::from_fn(|i| heads[i] + if i % 3 < 2 { shift[i % 3] } else { 0.0 })
 }
 
+/// A first grasp's target `hand` (9 values as in φ) for arm `arm` (0 left, 1 right) kept
+/// within reach of the arm's [`shoulder`]: a TCP farther than [`REACH_M`] from it slides in the
+/// plane along the stick's axis (`ends`), its heights and turn kept, to the nearest place
+/// within [`REACH_M`], no nearer an end than [`HANDOVER_END_M`]; where no such place is within
+/// reach, to the one nearest the shoulder. A target within reach is returned as it is. The
+/// heads place a first grasp by fixed weights on the stick's points, which may leave it
+/// beyond what the arm can reach on a long stick; the planner grasps within reach (issue 15's
+/// notes).
+pub fn within_reach(hand: &[f64], arm: usize, ends: StickEnds) -> [f64; 9] {
+    let mut out: [f64; 9] = std::array::from_fn(|i| hand[i]);
+    let w = sub([hand[0], hand[1], hand[2]], shoulder(arm));
+    let (ww, r2) = (dot(w, w), REACH_M * REACH_M);
+    if ww <= r2 {
+        return out;
+    }
+    let axis = sub(ends[0], ends[1]);
+    let u = unit([axis[0], axis[1], 0.0]);
+    let centre: [f64; 3] = std::array::from_fn(|i| 0.5 * (ends[0][i] + ends[1][i]));
+    let lim = (0.5 * axis[0].hypot(axis[1]) - HANDOVER_END_M).max(0.0);
+    let s0 = (hand[0] - centre[0]) * u[0] + (hand[1] - centre[1]) * u[1];
+    // ‖w + t·u‖² = ‖w‖² + 2t(w·u) + t² ≤ R²: the roots' product ‖w‖² − R² > 0, so both lie
+    // on one side of t = 0, and the nearer one is the least slide within reach.
+    let b = dot(w, u);
+    let disc = b * b - ww + r2;
+    let t = if disc < 0.0 {
+        -b
+    } else {
+        let root = disc.sqrt();
+        if b > 0.0 { -b + root } else { -b - root }
+    };
+    let slide = (s0 + t).clamp(-lim, lim) - s0;
+    for k in 0..3 {
+        out[3 * k] += slide * u[0];
+        out[3 * k + 1] += slide * u[1];
+    }
+    out
+}
+
 /// The target of a handover's grasping hand (9 values as in φ): on the stick where the
 /// holder's target puts it, whatever the holder's target is. `holder_switch` is the holding
 /// hand's three points at the switch, `holder_target` its target's, `ends` the stick's ends
@@ -556,6 +594,104 @@ mod tests {
                         "shape of point {k}"
                     );
                 }
+            }
+        }
+    }
+
+    /// Claimed: a first grasp's target beyond REACH_M slides along the stick to the nearest
+    /// place within reach, with the hand's heights and shape kept: against a 0.1 mm scan of
+    /// the stick (the least slide among places within reach, else the place nearest the
+    /// shoulder, both within the end margin), on a stick that runs away from the shoulder (the
+    /// hand ends at REACH_M), one whose reachable part is inside the end margin (the hand
+    /// stops at the margin) and one out of reach (the axis point nearest the shoulder); a
+    /// target within reach comes back as it is.
+    #[test]
+    fn a_first_grasps_target_is_kept_within_reach_along_the_stick() {
+        let arm = 1;
+        let sh = shoulder(arm);
+        let dist = |p: &[f64]| dot(sub([p[0], p[1], p[2]], sh), sub([p[0], p[1], p[2]], sh)).sqrt();
+        let dir = -1.9f64;
+        let radial = |r: f64| [sh[0] + r * dir.cos(), sh[1] + r * dir.sin()];
+        // (stick centre, its yaw, length, the heads' place along it, what the hand must do).
+        let cases = [
+            (radial(0.9), dir, 0.8, 0.3, "slide to REACH_M"),
+            (radial(1.15), dir, 0.8, 0.3, "stop at the end margin"),
+            (radial(1.1), dir + 1.5, 0.5, 0.1, "nearest the shoulder"),
+            (radial(0.6), dir, 0.4, 0.05, "unchanged"),
+        ];
+        for (centre, yaw, length, s0, what) in cases {
+            let (at, ends) = lying(centre, yaw, length);
+            let n = [-yaw.sin(), yaw.cos(), 0.0];
+            let tcp: [f64; 3] = std::array::from_fn(|i| at(s0)[i] + 0.002 * n[i]);
+            let heads = hand([tcp[0], tcp[1], 0.03], 0.4 + yaw);
+            let got = within_reach(&heads, arm, ends);
+            // The scan: the hand slid by t along the stick (end 2 → end 1).
+            let lim = 0.5 * length - HANDOVER_END_M;
+            let u = unit(sub(ends[0], ends[1]));
+            let moved_by = |t: f64| -> [f64; 3] {
+                std::array::from_fn(|i| heads[i] + if i < 2 { t * u[i] } else { 0.0 })
+            };
+            let slides: Vec<f64> = (0..=((2.0 * lim) / 1e-4).round() as usize)
+                .map(|i| -lim + 1e-4 * i as f64 - s0)
+                .collect();
+            let inside: Vec<f64> = slides
+                .iter()
+                .copied()
+                .filter(|&t| dist(&moved_by(t)) <= REACH_M)
+                .collect();
+            let want = if dist(&heads) <= REACH_M {
+                0.0
+            } else if let Some(t) = inside
+                .iter()
+                .copied()
+                .min_by(|a, b| a.abs().total_cmp(&b.abs()))
+            {
+                t
+            } else {
+                slides
+                    .iter()
+                    .copied()
+                    .min_by(|a, b| dist(&moved_by(*a)).total_cmp(&dist(&moved_by(*b))))
+                    .unwrap()
+            };
+            let slid = (got[0] - heads[0]) * u[0] + (got[1] - heads[1]) * u[1];
+            assert!(
+                (slid - want).abs() < 1.5e-4,
+                "{what}: slid {slid:.5} m, the scan's {want:.5}"
+            );
+            for k in 0..3 {
+                assert_eq!(
+                    got[3 * k + 2],
+                    heads[3 * k + 2],
+                    "{what}: height of point {k}"
+                );
+                for i in 0..2 {
+                    let moved = got[3 * k + i] - heads[3 * k + i];
+                    assert!(
+                        (moved - slid * u[i]).abs() < 1e-12,
+                        "{what}: point {k} moved off the axis"
+                    );
+                }
+            }
+            match what {
+                "slide to REACH_M" => {
+                    assert!(
+                        (dist(&got) - REACH_M).abs() < 1e-9,
+                        "{what}: {:.6} m",
+                        dist(&got)
+                    );
+                    assert!(slid.abs() > 0.05, "{what}: the case must move the hand");
+                }
+                "stop at the end margin" => assert!(
+                    dist(&got) > REACH_M && (slid + s0 + lim).abs() < 1e-12,
+                    "{what}: {:.4} m from the shoulder, at {:.4}",
+                    dist(&got),
+                    slid + s0
+                ),
+                "nearest the shoulder" => {
+                    assert!(dist(&got) > REACH_M && slid.abs() > 0.01, "{what}")
+                }
+                _ => assert_eq!(got, heads, "{what}"),
             }
         }
     }

@@ -1573,3 +1573,115 @@ fn a_touch_with_the_held_stick_takes_the_rigid_target_for_its_holder() {
     }
     assert!((handover[3 * 18 + 9] - rigid[3 * 18 + 9]).abs() > 1e-3);
 }
+
+/// Claimed: with `rigid_reach` a first grasp's target beyond its arm's reach is the heads'
+/// slid along c's carried stick by `rigid::within_reach`, and the heads keep their gradient
+/// through it (a detached offset: the base head's bias on a TCP's height gets 2·Σ t over every
+/// row, as without the reach); a first grasp within reach and a touch keep the heads' target.
+#[test]
+fn a_first_grasp_beyond_reach_slides_along_the_stick_and_keeps_the_heads_gradient() {
+    use crate::energy::{ACTIONS, SCENE_POINTS};
+    use schemas::skeletons::ActionId;
+    let mut cfg = affine_action_target(true);
+    cfg.rigid_touch = true;
+    let (vs, mut e) = network_with(17, cfg);
+    redraw(&vs, 3);
+    let n_c = cfg.n_c as usize;
+    // First grasps by each hand (nobody holding), twice, and a touch with the stick on the
+    // table.
+    let symbols = [
+        ActionId::GraspR.id() as i64,
+        ActionId::GraspL.id() as i64,
+        ActionId::GraspR.id() as i64,
+        ActionId::GraspL.id() as i64,
+        ActionId::TouchStickEnd1.id() as i64,
+    ];
+    let mut rng = world::rng::SplitMix64::new(9);
+    let home = world::features::phi(&world::kinematics::fk(&world::q_home())).0;
+    let mut rows = Vec::new();
+    for &s in &symbols {
+        rows.extend((0..n_c).map(|_| 2.0 * rng.uniform() - 1.0));
+        rows.extend((0..2 * SCENE_POINTS).map(|_| 2.0 * rng.uniform() - 1.0));
+        rows.extend(home.iter().map(|v| v + 0.05 * (rng.uniform() - 0.5)));
+        rows.extend([0.0; 6]);
+        rows.extend((0..3 * ACTIONS).map(|j| if j == s { 1.0 } else { 0.0 }));
+    }
+    let width = cfg.c_width() as usize;
+    let k = symbols.len();
+    let target = |e: &Energy, rows: &[f64]| {
+        let c = Tensor::from_slice(rows).reshape([k as i64, cfg.c_width()]);
+        let t = e.target(&c).unwrap();
+        t.square().sum(Kind::Double).backward();
+        let g = vs.variables()["psi.target.bias"].grad();
+        let out = (
+            Vec::<f64>::try_from(t.detach().flatten(0, -1)).unwrap(),
+            Vec::<f64>::try_from(g.flatten(0, -1)).unwrap(),
+        );
+        for (_, v) in vs.variables() {
+            if v.grad().defined() {
+                let _ = v.grad().zero_();
+            }
+        }
+        out
+    };
+    let (plain, _) = target(&e, &rows);
+    // Each row's carried stick: 1.2 m long through the heads' TCP of the row's grasping hand
+    // (the right for the touch), pointing at that arm's shoulder.
+    for r in 0..k {
+        let hand = usize::from(r % 2 == 0);
+        let tcp = &plain[r * 18 + 9 * hand..][..3];
+        let sh = crate::rigid::shoulder(hand);
+        let d = (tcp[0] - sh[0]).hypot(tcp[1] - sh[1]);
+        let u = [(tcp[0] - sh[0]) / d, (tcp[1] - sh[1]) / d];
+        let at = r * width + n_c + 2 * SCENE_POINTS as usize + 18;
+        for (e, s) in [(0, 0.6), (1, -0.6)] {
+            rows[at + 3 * e] = tcp[0] + s * u[0];
+            rows[at + 3 * e + 1] = tcp[1] + s * u[1];
+            rows[at + 3 * e + 2] = world::scene::STICK_RADIUS_M;
+        }
+    }
+    let (_, plain_grad) = target(&e, &rows);
+    e.cfg.rigid_reach = true;
+    let (reach, grad) = target(&e, &rows);
+    let mut slid = 0;
+    for r in 0..k {
+        let end = |e: usize| -> [f64; 3] {
+            let at = r * width + n_c + 2 * SCENE_POINTS as usize + 18 + 3 * e;
+            std::array::from_fn(|i| rows[at + i])
+        };
+        for hand in 0..2 {
+            let heads = &plain[r * 18 + 9 * hand..][..9];
+            let grasping = r < 4 && hand == usize::from(r % 2 == 0);
+            let want: Vec<f64> = if grasping {
+                crate::rigid::within_reach(heads, hand, [end(0), end(1)]).to_vec()
+            } else {
+                heads.to_vec()
+            };
+            let got = &reach[r * 18 + 9 * hand..][..9];
+            for i in 0..9 {
+                assert!(
+                    (got[i] - want[i]).abs() < 1e-12,
+                    "row {r}, hand {hand}, entry {i}: {} against {}",
+                    got[i],
+                    want[i]
+                );
+            }
+            if (got[0] - heads[0]).hypot(got[1] - heads[1]) > 0.01 {
+                slid += 1;
+            }
+        }
+    }
+    assert!(
+        (1..4).contains(&slid),
+        "{slid} of the 4 first grasps slid: the case needs targets beyond reach and within it"
+    );
+    for i in [2, 11] {
+        let want: f64 = (0..k).map(|r| 2.0 * reach[r * 18 + i]).sum();
+        assert!(
+            (grad[i] - want).abs() < 1e-9 && (grad[i] - plain_grad[i]).abs() < 1e-9,
+            "bias {i}: gradient {} against 2·Σt = {want} (without the reach {})",
+            grad[i],
+            plain_grad[i]
+        );
+    }
+}

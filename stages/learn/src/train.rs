@@ -116,6 +116,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         rigid_touch: c.target_rigid,
         rigid_handover: c.target_rigid_handover,
         rigid_grasp: c.target_rigid_grasp,
+        rigid_reach: c.target_rigid_reach,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,

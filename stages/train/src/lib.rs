@@ -91,6 +91,9 @@ pub struct TrainConfig {
     pub target_rigid_handover: bool,
     /// With it, a first grasp's hand goes onto the stick nearest its TCP at the switch.
     pub target_rigid_grasp: bool,
+    /// With it, a first grasp's target beyond the arm's reach slides along the stick to
+    /// within it.
+    pub target_rigid_reach: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -142,6 +145,7 @@ impl TrainConfig {
             target_rigid: c.bool("target_rigid")?,
             target_rigid_handover: c.bool("target_rigid_handover")?,
             target_rigid_grasp: c.bool("target_rigid_grasp")?,
+            target_rigid_reach: c.bool("target_rigid_reach")?,
             target_hold_heights: c.bool("target_hold_heights")?,
             target_lsq_across: c.bool("target_lsq_across")?,
             w_scene: c.float("w_scene")?,
@@ -247,6 +251,12 @@ impl TrainConfig {
             return Err(StageError::failed(
                 NAME,
                 "train.target_rigid_grasp = true puts a first grasp's hand on the stick nearest its TCP at the switch, from the points and the switch's φ that train.target_rigid gives c; here target_rigid = false".to_string(),
+            ));
+        }
+        if cfg.target_rigid_reach && !cfg.target_rigid {
+            return Err(StageError::failed(
+                NAME,
+                "train.target_rigid_reach = true slides a first grasp's target along the stick to within the arm's reach, from the stick's ends that train.target_rigid gives c; here target_rigid = false".to_string(),
             ));
         }
         if cfg.target_hold && !(cfg.target_lsq && cfg.affine_points) {
@@ -526,6 +536,16 @@ pub fn params() -> Vec<ParamSpec> {
             false,
             "with target_rigid: a first grasp's hand takes the heads' target moved in the plane onto the point of the stick's axis nearest its TCP at the switch (learn::rigid::first_grasp_target)",
         ),
+        // Of the first grasps that missed with the rigid touch and handover, φ*'s TCP was p50
+        // 0.99 m from the arm's shoulder, where the arm stalled p50 7 cm short of it (issue
+        // 15's notes). Added after the train artifacts of the settings before it: out of the
+        // key at its default.
+        ParamSpec::boolean(
+            "target_rigid_reach",
+            false,
+            "with target_rigid: a first grasp's target farther than learn::rigid::REACH_M (0.85 m) from the arm's shoulder slides along the stick to the nearest place within it (learn::rigid::within_reach); the heads still train through it",
+        )
+        .unkeyed_at_default(),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
         // the stick's points (issue 15's notes).
         ParamSpec::boolean(
@@ -858,5 +878,12 @@ mod tests {
             &on,
         );
         assert!(grasp.target_rigid_grasp);
+        let reach = needs(
+            &rigid_base,
+            "target_rigid_reach",
+            "target_rigid = false",
+            &on,
+        );
+        assert!(reach.target_rigid_reach);
     }
 }
