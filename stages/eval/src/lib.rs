@@ -46,6 +46,9 @@ pub struct ExecConfig {
     /// Restarts from the initial configuration after a failed attempt, while candidates
     /// that have not failed remain.
     pub restarts: usize,
+    /// The controller holds a joint at its limit there and steps the others
+    /// ([`Predictor::step_within`]); without, eq. 4's step is clamped at the limits.
+    pub joint_limits: bool,
     /// Keep every state of every episode ([`EpisodeResult::trace`]).
     pub trace: bool,
     /// A scripted disturbance over the first steps of each attempt (Fig. 3).
@@ -112,6 +115,7 @@ impl Default for ExecConfig {
             noise_std: 0.0,
             seed: 0,
             restarts: 0,
+            joint_limits: false,
             trace: false,
             script: None,
         }
@@ -321,7 +325,12 @@ pub fn execute(
         if rows.is_empty() {
             break;
         }
-        let (dqs, es) = pred.step(&qs, &Tensor::stack(&cs, 0));
+        let limits = (lo, hi);
+        let (dqs, es) = pred.step_within(
+            &qs,
+            &Tensor::stack(&cs, 0),
+            cfg.joint_limits.then_some(&limits),
+        );
         let mut at = 0;
         while at < rows.len() {
             let i = rows[at].0;

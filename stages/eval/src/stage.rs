@@ -299,6 +299,7 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
             } else {
                 0
             },
+            joint_limits: cfg.joint_limits,
             trace: cfg.mcap,
             script: (cfg.mode == "switching").then(crate::Script::fig3),
         };

@@ -39,6 +39,8 @@ pub struct EvalConfig {
     pub converged_dq: f64,
     pub phase_steps: usize,
     pub restarts: usize,
+    /// The controller keeps a joint at its limit there (`learn::energy::policy_within`).
+    pub joint_limits: bool,
     pub grasp_reach: f64,
     pub goal_radius: f64,
     pub slip: f64,
@@ -62,6 +64,7 @@ impl EvalConfig {
             converged_dq: c.float("converged_dq")?,
             phase_steps: c.usize("phase_steps")?,
             restarts: c.usize("restarts")?,
+            joint_limits: c.bool("joint_limits")?,
             grasp_reach: c.float("grasp_reach")?,
             goal_radius: c.float("goal_radius")?,
             slip: c.float("slip")?,
@@ -133,6 +136,16 @@ pub fn params() -> Vec<ParamSpec> {
             3,
             "restarts from the initial configuration in mode restarts (paper: 3)",
         ),
+        // Of the phases that missed with the rigid touch and handover, 80 of 187 ended with a
+        // joint of the moving arm at a limit, where the executor clamps it and eq. 4's step
+        // keeps pushing it there (issue 15's notes). Added after the eval artifacts of the
+        // settings before it: out of the key at its default.
+        ParamSpec::boolean(
+            "joint_limits",
+            false,
+            "the controller knows the joint limits: a joint at a limit that eq. 4's step would take beyond it is held there and the other joints take the best step without it (the quadratic of eq. 4 minimised within the limits, learn::energy::policy_within); false is eq. 4's step, clamped at the limits by the executor",
+        )
+        .unkeyed_at_default(),
         ParamSpec::float(
             "grasp_reach",
             1e-4,
@@ -333,6 +346,7 @@ mod tests {
             converged_dq: 1e-3,
             phase_steps: 60,
             restarts: 3,
+            joint_limits: false,
             grasp_reach: 0.03,
             goal_radius: 0.1,
             slip: 0.02,

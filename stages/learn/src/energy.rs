@@ -692,6 +692,70 @@ pub fn policy(psi: &Tensor, j: &Tensor, r: f64) -> Tensor {
     rhs.cholesky_solve(&l, false).squeeze_dim(-1)
 }
 
+/// Which way a joint sits at one of its limits for [`policy_within`]: +1 at its upper limit,
+/// −1 at its lower, 0 between them.
+pub type AtLimit = i8;
+
+/// Eq. 4's step with the joints at their limits kept there where the step would take them
+/// beyond: Δq minimises ½ΔqᵀRΔq + ½‖ψ + JΔq‖² subject to Δq_j ≤ 0 for a joint at its upper
+/// limit and Δq_j ≥ 0 at its lower (`at_limit`, B × n_q). A primal active set: a joint the
+/// free step pushes out joins it (its column of J left out, so its Δq_j is 0), a joint whose
+/// multiplier says the quadratic would fall by moving it inwards leaves it, until neither
+/// happens (at most 2·n_q solves; one where no joint is at a limit). No gradients: for
+/// inference.
+pub fn policy_within(psi: &Tensor, j: &Tensor, r: f64, at_limit: &[Vec<AtLimit>]) -> Tensor {
+    let (b, n_q) = (j.size()[0] as usize, j.size()[2] as usize);
+    let mut active = vec![vec![false; n_q]; b];
+    let mut dq = policy(psi, j, r);
+    if at_limit.iter().all(|row| row.iter().all(|&s| s == 0)) {
+        return dq;
+    }
+    let jt = j.transpose(1, 2);
+    for _ in 0..2 * n_q {
+        let step = crate::to_f64(&dq);
+        // ∂/∂Δq of the quadratic at the step: RΔq + Jᵀ(ψ + JΔq).
+        let grad = &dq * r
+            + jt.matmul(&(j.matmul(&dq.unsqueeze(-1)) + psi.unsqueeze(-1)))
+                .squeeze_dim(-1);
+        let grad = crate::to_f64(&grad);
+        let mut added = false;
+        for (i, row) in at_limit.iter().enumerate() {
+            for (k, &side) in row.iter().enumerate() {
+                let d = step[i * n_q + k];
+                if side != 0 && !active[i][k] && f64::from(side) * d > 0.0 {
+                    active[i][k] = true;
+                    added = true;
+                }
+            }
+        }
+        let mut released = false;
+        if !added {
+            for (i, row) in at_limit.iter().enumerate() {
+                for (k, &side) in row.iter().enumerate() {
+                    // Moving inwards (−side) lowers the quadratic where side·g > 0.
+                    if active[i][k] && f64::from(side) * grad[i * n_q + k] > 0.0 {
+                        active[i][k] = false;
+                        released = true;
+                    }
+                }
+            }
+        }
+        if !added && !released {
+            break;
+        }
+        let keep: Vec<f64> = active
+            .iter()
+            .flat_map(|row| row.iter().map(|&a| if a { 0.0 } else { 1.0 }))
+            .collect();
+        let keep = Tensor::from_slice(&keep)
+            .reshape([b as i64, 1, n_q as i64])
+            .to_kind(j.kind())
+            .to_device(j.device());
+        dq = policy(psi, &(j * keep), r);
+    }
+    dq
+}
+
 /// φ(q) and ∂φ/∂q row-major: ∂φ_i/∂q_j at i·14 + j (nalgebra stores column-major).
 pub fn features_row_major(
     q: &[f64; world::DOF],

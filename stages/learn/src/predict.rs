@@ -6,9 +6,13 @@ use std::path::Path;
 
 use tch::{Device, Tensor};
 
-use crate::energy::{energy, features, policy};
+use crate::energy::{AtLimit, energy, features, policy, policy_within};
 use crate::model::{Model, ModelConfig};
 use crate::to_f64;
+
+/// How near a joint must be to a limit to count as at it ([`Predictor::step_within`]), rad:
+/// the executor clamps a joint onto its limit exactly.
+pub const AT_LIMIT_RAD: f64 = 1e-9;
 
 /// Ω's outputs for one skeleton: ĉ_{1:K} (K × n_c), z and v̄_{1:K}.
 #[derive(Debug)]
@@ -138,11 +142,46 @@ impl Predictor {
     /// Δq = π(q_i, c_i) and E_{c_i}(q_i) for a batch of episodes: `qs[i]` with parameters row
     /// i of `c` (B × `EnergyConfig::c_width`, rows of [`Predictor::adapt`]).
     pub fn step(&self, qs: &[[f64; world::DOF]], c: &Tensor) -> (Vec<[f64; world::DOF]>, Vec<f64>) {
+        self.step_within(qs, c, None)
+    }
+
+    /// [`Predictor::step`] with the joint limits (lo, hi) where given: a joint at a limit (to
+    /// [`AT_LIMIT_RAD`]) is not moved beyond it, and the other joints' step is the best
+    /// without it ([`policy_within`]), where the executor would clamp the joint and keep the
+    /// rest of eq. 4's step.
+    pub fn step_within(
+        &self,
+        qs: &[[f64; world::DOF]],
+        c: &Tensor,
+        limits: Option<&([f64; world::DOF], [f64; world::DOF])>,
+    ) -> (Vec<[f64; world::DOF]>, Vec<f64>) {
         let (phi, dphi) = features(qs, c.kind());
         let (phi, dphi) = (phi.to_device(c.device()), dphi.to_device(c.device()));
         let (dq, e) = tch::no_grad(|| {
             let (psi, j) = self.model.energy().forward_with_jacobian(&phi, c, &dphi);
-            (policy(&psi, &j, self.r), energy(&psi))
+            let dq = match limits {
+                Some((lo, hi)) => {
+                    let at_limit: Vec<Vec<AtLimit>> = qs
+                        .iter()
+                        .map(|q| {
+                            (0..world::DOF)
+                                .map(|k| {
+                                    if q[k] >= hi[k] - AT_LIMIT_RAD {
+                                        1
+                                    } else if q[k] <= lo[k] + AT_LIMIT_RAD {
+                                        -1
+                                    } else {
+                                        0
+                                    }
+                                })
+                                .collect()
+                        })
+                        .collect();
+                    policy_within(&psi, &j, self.r, &at_limit)
+                }
+                None => policy(&psi, &j, self.r),
+            };
+            (dq, energy(&psi))
         });
         let flat = to_f64(&dq.flatten(0, -1));
         let dq = flat

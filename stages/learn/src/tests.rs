@@ -337,6 +337,92 @@ fn the_policy_is_the_minimiser_of_eq_4() {
     }
 }
 
+/// The minimiser of ½r‖d‖² + ½‖ψ + Jd‖² subject to side_i·d_i ≤ 0 for the joints with
+/// `at_limit[i]` = side ≠ 0, by brute force: a dense LU solve (f64) with each subset of those
+/// joints held at zero, the feasible solution of least cost.
+fn constrained_argmin(psi: &Tensor, j: &Tensor, r: f64, at_limit: &[i8]) -> DVector<f64> {
+    let (n_e, n) = (j.size()[1] as usize, j.size()[2] as usize);
+    let jm = DMatrix::from_row_slice(n_e, n, &Vec::<f64>::try_from(j.flatten(0, -1)).unwrap());
+    let psi = DVector::from_vec(Vec::<f64>::try_from(psi.flatten(0, -1)).unwrap());
+    let cost =
+        |d: &DVector<f64>| 0.5 * r * d.norm_squared() + 0.5 * (&psi + &jm * d).norm_squared();
+    let limited: Vec<usize> = (0..n).filter(|&i| at_limit[i] != 0).collect();
+    let mut best: Option<(f64, DVector<f64>)> = None;
+    for mask in 0..(1u32 << limited.len()) {
+        let mut m = DMatrix::identity(n, n) * r + jm.transpose() * &jm;
+        let mut rhs = -(jm.transpose() * &psi);
+        for (b, &h) in limited.iter().enumerate() {
+            if mask & (1 << b) != 0 {
+                m.row_mut(h).fill(0.0);
+                m.column_mut(h).fill(0.0);
+                m[(h, h)] = 1.0;
+                rhs[h] = 0.0;
+            }
+        }
+        let d = m.lu().solve(&rhs).unwrap();
+        let feasible = limited
+            .iter()
+            .all(|&i| f64::from(at_limit[i]) * d[i] <= 1e-12);
+        if feasible && best.as_ref().is_none_or(|(b, _)| cost(&d) < *b) {
+            best = Some((cost(&d), d));
+        }
+    }
+    best.expect("holding every limited joint is feasible").1
+}
+
+/// Claimed: with joints at their limits the step minimises eq. 4's quadratic within them:
+/// `policy_within` equals [`constrained_argmin`] in eight configurations of a network with
+/// six joints at a limit (four at the limit the free step moves them towards, two at the
+/// other), in at least one of which a limit binds, and in a hand-made case whose free step
+/// moves a joint that pushes out uphill, so that a joint must leave the active set again;
+/// with no joint at a limit it is the free step.
+#[test]
+fn the_policy_within_the_limits_is_the_constrained_minimiser_of_eq_4() {
+    use crate::energy::policy_within;
+    let check = |psi: &Tensor, j: &Tensor, r: f64, at_limit: &[i8], what: &str| -> Vec<f64> {
+        let got = policy_within(psi, j, r, &[at_limit.to_vec()]).flatten(0, -1);
+        let got = DVector::from_vec(Vec::<f64>::try_from(got).unwrap());
+        let want = constrained_argmin(psi, j, r, at_limit);
+        let err = (&got - &want).amax() / want.amax();
+        assert!(
+            err < 1e-9,
+            "{what}: Δq {got} differs from the constrained argmin {want} by {err:.2e}"
+        );
+        got.iter().copied().collect()
+    };
+    let (_vs, e) = network(2);
+    let n = world::DOF;
+    let mut binding = 0;
+    for k in 0..8 {
+        let (q, c) = (config(k), params(k, 64));
+        let (phi, dphi) = features(&[q], Kind::Double);
+        let (psi, j) = e.forward_with_jacobian(&phi, &c, &dphi);
+        let free = Vec::<f64>::try_from(policy(&psi, &j, R).flatten(0, -1)).unwrap();
+        let none =
+            Vec::<f64>::try_from(policy_within(&psi, &j, R, &[vec![0; n]]).flatten(0, -1)).unwrap();
+        assert_eq!(none, free, "configuration {k}: no joint at a limit");
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by(|a, b| free[*b].abs().total_cmp(&free[*a].abs()));
+        let mut at_limit = vec![0i8; n];
+        for (i, &jnt) in order[..6].iter().enumerate() {
+            let towards = if free[jnt] > 0.0 { 1 } else { -1 };
+            at_limit[jnt] = if i % 3 < 2 { towards } else { -towards };
+        }
+        let got = check(&psi, &j, R, &at_limit, &format!("configuration {k}"));
+        if (0..n).any(|i| free[i] * f64::from(at_limit[i]) > 0.0 && got[i] == 0.0) {
+            binding += 1;
+        }
+    }
+    assert!(binding > 0, "no configuration had a binding limit");
+    // Two coupled joints: the free step [−0.63, 0.20] pushes both out of the limits they sit
+    // at, but with both held the quadratic falls as joint 1 moves inwards (∂/∂d₁ = 0.5 > 0 at
+    // its upper limit): the answer holds joint 0 only, d = [0, −0.25].
+    let j = Tensor::from_slice(&[1.3, 1.3, 0.5, -0.5]).reshape([1, 2, 2]);
+    let psi = Tensor::from_slice(&[1.5 / 2.6, 0.5]).reshape([1, 2]);
+    let got = check(&psi, &j, 0.1, &[-1, 1], "the coupled pair");
+    assert!(got[0] == 0.0 && got[1] < -0.2, "the coupled pair: {got:?}");
+}
+
 #[test]
 fn a_loss_on_the_policy_trains_the_weights_through_j() {
     let (vs, e) = network(3);
