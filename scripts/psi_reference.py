@@ -17,12 +17,14 @@ phi*'s normalised, times the lever, with pose_lever > 0. With `rigid_anchor` = 1
 setting), phi*(c) is first made a rigid hand's: per hand the TCP, the approach axis from the
 point 0.1 m back to the TCP, the finger axis orthogonalised against it, the points put back at
 0.1 and 0.05 m. With `rigid_targets` (a bit mask of the train settings target_rigid, 1,
-target_rigid_handover, 2, target_rigid_grasp, 4, and target_rigid_reach, 8), c holds phi at
+target_rigid_handover, 2, target_rigid_grasp, 4, target_rigid_reach, 8, and
+target_rigid_reach_handover, 16), c holds phi at
 the switch and the carried stick's ends in 3-D (18 + 6 entries after the points), and a touch
 with the held stick (with 2 a handover's grasping hand, with 4 a first grasp's) takes the
 rigid target of learn::rigid, re-implemented here (`touch_target`, `handover_target`,
 `first_grasp_target`); with 8 a first grasp's target is then kept within reach
-(`within_reach`).
+(`within_reach`), with 16 a handover's holder and grasping hand (`hold_within_reach`,
+`handover_within_reach`).
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
 difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
@@ -166,6 +168,51 @@ def within_reach(hand, arm, e1, e2):
     return out
 
 
+HANDOVER_GAP_M = 0.1
+
+
+def least_slide(b, ww):
+    """The least t with |w + t u| <= REACH_M (b = w.u, ww = |w|^2 > REACH_M^2), or the t
+    nearest the shoulder where there is none."""
+    disc = b * b - ww + REACH_M ** 2
+    if disc < 0:
+        return -b
+    return min((-b - math.sqrt(disc), -b + math.sqrt(disc)), key=abs)
+
+
+def hold_within_reach(hand, arm):
+    """A holder's target beyond REACH_M moved in the plane straight towards its shoulder."""
+    sh = torch.tensor(SHOULDERS[arm], dtype=hand.dtype)
+    w = hand[0:3] - sh
+    if w.norm().item() <= REACH_M:
+        return hand
+    keep = math.sqrt(max(REACH_M ** 2 - w[2].item() ** 2, 0.0)) / max(w[:2].norm().item(), 1e-12)
+    out = hand.clone()
+    for k in range(3):
+        out[3 * k:3 * k + 2] -= (1.0 - keep) * w[:2]
+    return out
+
+
+def handover_within_reach(holder_switch, holder_target, e1, e2, arm):
+    """handover_target slid along the carried stick towards the holder into the grasping
+    arm's reach, no nearer the holder than HANDOVER_GAP_M."""
+    out = handover_target(holder_switch, holder_target, e1, e2)
+    sh = torch.tensor(SHOULDERS[arm], dtype=out.dtype)
+    w = out[0:3] - sh
+    if w.norm().item() <= REACH_M:
+        return out
+    p0, *r0 = hand_frame(holder_switch)
+    p1, *r1 = hand_frame(holder_target)
+    r0, r1 = torch.stack(r0, 1), torch.stack(r1, 1)
+    m1, m2 = (p1 + r1 @ (r0.T @ (e - p0)) for e in (e1, e2))
+    x = unit(m1 - m2)
+    along = ((p1 - out[0:3]) @ x).item()
+    room = along - math.copysign(HANDOVER_GAP_M, along)
+    room = room if room * along > 0 else 0.0
+    t = min(max(least_slide((w @ x).item(), (w @ w).item()), min(room, 0.0)), max(room, 0.0))
+    return out + t * torch.cat([x, x, x])
+
+
 def handover_target(holder_switch, holder_target, e1, e2):
     """On the stick where the holder's target carries it, HANDOVER_END_M from the far end."""
     p0, *r0 = hand_frame(holder_switch)
@@ -209,9 +256,14 @@ def with_rigid_targets(t, c, n_c, kinds):
                 switch[row, 9 * holder:9 * holder + 9], holder, ends[row, action - 4], g)
         elif kinds & 2 and action in (2, 3) and action - 2 != holder:
             hand = action - 2
-            t[row, 9 * hand:9 * hand + 9] = handover_target(
-                switch[row, 9 * holder:9 * holder + 9], heads[row, 9 * holder:9 * holder + 9],
-                ends[row, 0], ends[row, 1])
+            sw, hold = switch[row, 9 * holder:9 * holder + 9], heads[row, 9 * holder:9 * holder + 9]
+            if kinds & 16:
+                hold = hold_within_reach(hold, holder)
+                t[row, 9 * holder:9 * holder + 9] = hold
+                t[row, 9 * hand:9 * hand + 9] = handover_within_reach(
+                    sw, hold, ends[row, 0], ends[row, 1], hand)
+            else:
+                t[row, 9 * hand:9 * hand + 9] = handover_target(sw, hold, ends[row, 0], ends[row, 1])
     return t
 
 

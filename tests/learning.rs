@@ -1163,6 +1163,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         "pose-rigid-affine-action-holder-handover",
         "pose-rigid-affine-action-holder-handover-grasp",
         "pose-rigid-affine-action-holder-handover-reach",
+        "pose-rigid-affine-action-holder-handover-reach-both",
     ];
     for (name, rows, hand, lever, rigid) in [
         ("tcp", GainRows::Tcp, 0.0, 0.0, false),
@@ -1174,7 +1175,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     .into_iter()
     .chain(targets.map(|name| (name, pose, 0.0, 0.6, true)))
     {
-        let reach = name.ends_with("reach");
+        let both = name.ends_with("both");
+        let reach = both || name.ends_with("reach");
         let grasp = name.ends_with("grasp");
         let handover = grasp || reach || name.ends_with("handover");
         let touch = handover || name.ends_with("touch");
@@ -1195,6 +1197,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.rigid_handover = handover;
         cfg.energy.rigid_grasp = grasp;
         cfg.energy.rigid_reach = reach;
+        cfg.energy.rigid_reach_handover = both;
         tch::manual_seed(3);
         let mut m = Model::new(cfg, Device::Cpu);
         m.vs.double();
@@ -1246,19 +1249,23 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         let ckpt = dir.path().join(format!("{name}.safetensors"));
         m.save(&ckpt).unwrap();
         if reach {
-            // The same parameters without the reach: only the first grasp's row (4), whose
-            // heads' target lies beyond the right arm's reach here, moves, so the case checks
-            // the slide itself.
+            // The same parameters without the reach (of the first grasp, or with `both` of the
+            // handover): only the first grasp's row (4), whose heads' target lies beyond the
+            // right arm's reach here, or the handovers' (2, 3) move, so the case checks the
+            // slides themselves.
             let mut without = cfg;
-            without.energy.rigid_reach = false;
+            without.energy.rigid_reach = both;
+            without.energy.rigid_reach_handover = false;
             let mut m0 = Model::new(without, Device::Cpu);
             m0.vs.double();
             m0.load(&ckpt).unwrap();
             let psi0 = tch::no_grad(|| m0.energy().forward(&phi, &c));
             let rows = (&psi - &psi0).abs().amax(1, false);
             let rows = Vec::<f64>::try_from(rows).unwrap();
+            let moved = if both { [2, 3] } else { [4, 4] };
             assert!(
-                rows[..4].iter().all(|&d| d == 0.0) && rows[4] > 1e-3,
+                (0..5).all(|r| moved.contains(&r) || rows[r] == 0.0)
+                    && moved.iter().any(|&r| rows[r] > 1e-3),
                 "{name}: ψ's rows moved by the reach {rows:?}"
             );
         }
@@ -1277,7 +1284,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                     u8::from(touch)
                         + 2 * u8::from(handover)
                         + 4 * u8::from(grasp)
-                        + 8 * u8::from(reach),
+                        + 8 * u8::from(reach)
+                        + 16 * u8::from(both),
                 ),
             ],
         );

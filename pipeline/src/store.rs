@@ -103,6 +103,30 @@ pub struct Artifact {
     pub manifest: Manifest,
 }
 
+impl Artifact {
+    /// The settings its stage ran with, as the manifest records them, for a stage whose
+    /// settings are `params` now: a setting added since, out of the key at its default
+    /// ([`crate::config::ParamSpec::unkeyed_at_default`]), is absent from an artifact written
+    /// before it existed, and that artifact ran as its default does.
+    pub fn settings(
+        &self,
+        stage: &str,
+        params: &[crate::config::ParamSpec],
+    ) -> crate::stage::StageConfig {
+        let mut values = self.manifest.config.clone();
+        for p in params.iter().filter(|p| !p.keyed_at_default) {
+            values
+                .entry(p.key.to_string())
+                .or_insert_with(|| p.default.clone());
+        }
+        crate::stage::StageConfig {
+            stage: stage.into(),
+            values,
+            seed: self.manifest.seed.unwrap_or(0),
+        }
+    }
+}
+
 /// The folder of an artifact that holds its recordings (`.rrd`).
 pub const RECORDINGS: &str = "recordings";
 
@@ -596,4 +620,49 @@ fn read_shard(dir: &Path) -> Result<ShardRecord> {
         }
     }
     Ok(rec)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Claimed: an artifact's settings fill in the default of a setting added since it was
+    /// written when that setting is out of the key at its default, and only then: a missing
+    /// keyed setting stays missing (so that reading it fails), and a recorded value is kept.
+    #[test]
+    fn an_artifacts_settings_take_the_default_of_a_setting_added_since() {
+        use crate::config::ParamSpec;
+        let mut config = BTreeMap::new();
+        config.insert("n".to_string(), Value::Int(4));
+        config.insert("recorded".to_string(), Value::Bool(true));
+        let art = Artifact {
+            dir: PathBuf::new(),
+            manifest: Manifest {
+                format: 1,
+                stage: "a".into(),
+                version: 1,
+                key: "k".into(),
+                config,
+                seed: Some(3),
+                inputs: BTreeMap::new(),
+                files: Vec::new(),
+                rows: BTreeMap::new(),
+                shards: 1,
+                timings: Timings::default(),
+                project_version: String::new(),
+            },
+        };
+        let params = [
+            ParamSpec::int("n", 0, 10, 1, "n"),
+            ParamSpec::boolean("added", false, "added later").unkeyed_at_default(),
+            ParamSpec::boolean("recorded", false, "recorded").unkeyed_at_default(),
+            ParamSpec::boolean("keyed", false, "keyed"),
+        ];
+        let c = art.settings("a", &params);
+        assert_eq!(c.values.get("added"), Some(&Value::Bool(false)));
+        assert_eq!(c.values.get("recorded"), Some(&Value::Bool(true)));
+        assert_eq!(c.values.get("n"), Some(&Value::Int(4)));
+        assert_eq!(c.values.get("keyed"), None);
+        assert_eq!((c.stage.as_str(), c.seed), ("a", 3));
+    }
 }

@@ -64,14 +64,11 @@ fn fail(e: impl std::fmt::Display) -> StageError {
 
 /// The training run's settings, as its artifact's manifest records them.
 fn train_config(train: &pipeline::store::Artifact) -> Result<TrainConfig, StageError> {
-    TrainConfig::from_config(&StageConfig {
-        stage: "train".into(),
-        values: train.manifest.config.clone(),
-        seed: train.manifest.seed.unwrap_or(0),
-    })
-    .map_err(|e| StageError::Input {
-        artifact: "train".into(),
-        message: format!("its manifest's settings: {e}"),
+    TrainConfig::from_config(&train.settings("train", &train_stage::params())).map_err(|e| {
+        StageError::Input {
+            artifact: "train".into(),
+            message: format!("its manifest's settings: {e}"),
+        }
     })
 }
 

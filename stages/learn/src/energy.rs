@@ -92,6 +92,11 @@ pub struct EnergyConfig {
     /// slides along the stick to within it ([`crate::rigid::within_reach`]); the slide is
     /// detached and the heads' rows keep their gradient.
     pub rigid_reach: bool,
+    /// With [`EnergyConfig::rigid_handover`]: a handover's holder target beyond its arm's
+    /// reach moves towards its shoulder ([`crate::rigid::hold_within_reach`], a detached
+    /// slide on the heads' rows), and the grasping hand's target slides along the stick to
+    /// within its arm's reach ([`crate::rigid::handover_within_reach`]).
+    pub rigid_reach_handover: bool,
 }
 
 const N_FEATURES: i64 = world::features::N_FEATURES as i64;
@@ -227,6 +232,7 @@ impl Default for EnergyConfig {
             rigid_handover: false,
             rigid_grasp: false,
             rigid_reach: false,
+            rigid_reach_handover: false,
         }
     }
 }
@@ -379,7 +385,9 @@ impl Energy {
     /// from its rows of `t`), from c's points, φ at the switch and phase symbol; those rows
     /// get no gradient. With [`EnergyConfig::rigid_reach`] a first grasp's rows (the heads'
     /// or `rigid_grasp`'s) are then kept within reach ([`crate::rigid::within_reach`]) by a
-    /// detached slide, through which the heads' rows keep their gradient.
+    /// detached slide, through which the heads' rows keep their gradient; with
+    /// [`EnergyConfig::rigid_reach_handover`] so are a handover's holder's (and its grasping
+    /// hand's rule follows the holder's target so kept).
     fn with_rigid_targets(&self, c: &Tensor, t: Tensor) -> Tensor {
         use schemas::skeletons::ActionId;
         /// What a row's rigid rows are: (row, hand whose rows they are, what they are).
@@ -481,14 +489,22 @@ impl Energy {
                     }
                 }
                 Rigid::Handover => {
-                    let holder = row * n + 9 * (1 - hand);
-                    crate::rigid::handover_target(
-                        switch(1 - hand),
-                        &heads[holder..holder + 9],
-                        ends,
-                    )
+                    let holder = &heads[row * n + 9 * (1 - hand)..][..9];
+                    if self.cfg.rigid_reach_handover {
+                        let hold = crate::rigid::hold_within_reach(holder, 1 - hand);
+                        crate::rigid::handover_within_reach(switch(1 - hand), &hold, ends, hand)
+                    } else {
+                        crate::rigid::handover_target(switch(1 - hand), holder, ends)
+                    }
                 }
             });
+            if matches!(what, Rigid::Handover) && self.cfg.rigid_reach_handover {
+                let at = row * n + 9 * (1 - hand);
+                let hold = crate::rigid::hold_within_reach(&heads[at..at + 9], 1 - hand);
+                for i in 0..9 {
+                    slide[at + i] = hold[i] - heads[at + i];
+                }
+            }
             if matches!(what, Rigid::FirstGrasp) && !self.cfg.rigid_grasp {
                 for i in 0..9 {
                     slide[at + i] = target[i] - heads[at + i];

@@ -267,20 +267,81 @@ pub fn within_reach(hand: &[f64], arm: usize, ends: StickEnds) -> [f64; 9] {
     let centre: [f64; 3] = std::array::from_fn(|i| 0.5 * (ends[0][i] + ends[1][i]));
     let lim = (0.5 * axis[0].hypot(axis[1]) - HANDOVER_END_M).max(0.0);
     let s0 = (hand[0] - centre[0]) * u[0] + (hand[1] - centre[1]) * u[1];
-    // ‖w + t·u‖² = ‖w‖² + 2t(w·u) + t² ≤ R²: the roots' product ‖w‖² − R² > 0, so both lie
-    // on one side of t = 0, and the nearer one is the least slide within reach.
-    let b = dot(w, u);
-    let disc = b * b - ww + r2;
-    let t = if disc < 0.0 {
-        -b
-    } else {
-        let root = disc.sqrt();
-        if b > 0.0 { -b + root } else { -b - root }
-    };
+    let t = least_slide(dot(w, u), ww);
     let slide = (s0 + t).clamp(-lim, lim) - s0;
     for k in 0..3 {
         out[3 * k] += slide * u[0];
         out[3 * k + 1] += slide * u[1];
+    }
+    out
+}
+
+/// The least slide t along a unit direction u that brings a point at w from the shoulder
+/// (‖w‖ > [`REACH_M`], `b` = w·u, `ww` = ‖w‖²) within [`REACH_M`], or the one nearest the
+/// shoulder where no slide does. ‖w + t·u‖² = ‖w‖² + 2tb + t² ≤ R²: the roots' product
+/// ‖w‖² − R² is positive, so both lie on one side of t = 0 and the nearer one is the least.
+fn least_slide(b: f64, ww: f64) -> f64 {
+    let disc = b * b - ww + REACH_M * REACH_M;
+    if disc < 0.0 {
+        -b
+    } else {
+        let root = disc.sqrt();
+        if b > 0.0 { -b + root } else { -b - root }
+    }
+}
+
+/// How near a handover's grasping hand may slide to the holder's TCP along the stick
+/// ([`handover_within_reach`]), m: the two hands' fingers and palms side by side.
+pub const HANDOVER_GAP_M: f64 = 0.1;
+
+/// A handover holder's target `hand` (9 values as in φ) for arm `arm` kept within reach: a
+/// TCP farther than [`REACH_M`] from the shoulder moves in the plane straight towards it
+/// (heights and turn kept) until it is [`REACH_M`] away, or over it where its height alone
+/// is more. The stick, fixed in the hand, moves with it.
+pub fn hold_within_reach(hand: &[f64], arm: usize) -> [f64; 9] {
+    let mut out: [f64; 9] = std::array::from_fn(|i| hand[i]);
+    let sh = shoulder(arm);
+    let w = sub([hand[0], hand[1], hand[2]], sh);
+    if dot(w, w) <= REACH_M * REACH_M {
+        return out;
+    }
+    let rho = w[0].hypot(w[1]);
+    let keep = (REACH_M * REACH_M - w[2] * w[2]).max(0.0).sqrt() / rho.max(1e-12);
+    for k in 0..3 {
+        out[3 * k] -= (1.0 - keep) * w[0];
+        out[3 * k + 1] -= (1.0 - keep) * w[1];
+    }
+    out
+}
+
+/// [`handover_target`] kept within reach of the grasping arm `arm`: a grasp farther than
+/// [`REACH_M`] from that arm's shoulder slides along the stick (where the holder's target
+/// carries it) towards the holder, by the least slide that brings it within reach, stopping
+/// [`HANDOVER_GAP_M`] short of the holder's TCP. The far end the planner hands over at may
+/// lie beyond the other arm's reach where the holder's target is a mean over scenes.
+pub fn handover_within_reach(
+    holder_switch: &[f64],
+    holder_target: &[f64],
+    ends: StickEnds,
+    arm: usize,
+) -> [f64; 9] {
+    let mut out = handover_target(holder_switch, holder_target, ends);
+    let w = sub([out[0], out[1], out[2]], shoulder(arm));
+    let ww = dot(w, w);
+    if ww <= REACH_M * REACH_M {
+        return out;
+    }
+    let (from, to) = (frame(holder_switch), frame(holder_target));
+    let x = unit(sub(moved(&from, &to, ends[0]), moved(&from, &to, ends[1])));
+    // From the grasp to the holder along the stick, less the gap; no slide past it.
+    let along = dot(sub(to.0, [out[0], out[1], out[2]]), x);
+    let room = along - along.signum() * HANDOVER_GAP_M;
+    let room = if room * along > 0.0 { room } else { 0.0 };
+    let t = least_slide(dot(w, x), ww).clamp(room.min(0.0), room.max(0.0));
+    for k in 0..3 {
+        for i in 0..3 {
+            out[3 * k + i] += t * x[i];
+        }
     }
     out
 }
@@ -694,6 +755,123 @@ mod tests {
                 _ => assert_eq!(got, heads, "{what}"),
             }
         }
+    }
+
+    /// Claimed: a handover holder's target beyond REACH_M moves in the plane straight towards
+    /// its shoulder until REACH_M away, heights and the hand's shape kept; one within reach
+    /// comes back as it is.
+    #[test]
+    fn a_holders_target_is_kept_within_reach_towards_its_shoulder() {
+        let arm = 0;
+        let sh = shoulder(arm);
+        let far = hand([sh[0] + 0.7, sh[1] + 0.9, 0.25], 0.3);
+        let got = hold_within_reach(&far, arm);
+        let d = |h: &[f64]| dot(sub([h[0], h[1], h[2]], sh), sub([h[0], h[1], h[2]], sh)).sqrt();
+        assert!(
+            (d(&got) - REACH_M).abs() < 1e-12,
+            "{:.6} m from the shoulder",
+            d(&got)
+        );
+        let (mx, my) = (got[0] - far[0], got[1] - far[1]);
+        // Straight towards the shoulder: the move is along −(p − shoulder) in the plane.
+        assert!(
+            (mx * 0.9 - my * 0.7).abs() < 1e-12 && mx < -0.1,
+            "moved ({mx}, {my})"
+        );
+        for k in 0..3 {
+            assert_eq!(got[3 * k + 2], far[3 * k + 2], "height of point {k}");
+            assert!((got[3 * k] - far[3 * k] - mx).abs() < 1e-12);
+            assert!((got[3 * k + 1] - far[3 * k + 1] - my).abs() < 1e-12);
+        }
+        let near = hand([sh[0] + 0.3, sh[1] + 0.4, 0.25], 0.3);
+        assert_eq!(hold_within_reach(&near, arm), near);
+    }
+
+    /// Claimed: a handover's grasp beyond the grasping arm's reach slides along the stick, as
+    /// the holder's target carries it, towards the holder by the least slide within reach, and
+    /// no nearer the holder than HANDOVER_GAP_M: against a 0.1 mm scan of the slides (the least
+    /// within reach, else the one nearest the shoulder), with the holder's target moved level
+    /// and turned about a tilted axis; the hand's pose is the rule's moved along the stick; a
+    /// grasp within reach is the rule's.
+    #[test]
+    fn a_handovers_grasp_is_kept_within_reach_along_the_stick() {
+        let (yaw, length) = (std::f64::consts::FRAC_PI_2, 0.8);
+        let (at, ends) = lying([0.0, 0.5], yaw, length);
+        let switch = hand(at(-0.3), yaw);
+        let arm = 1;
+        let sh = shoulder(arm);
+        let dist = |p: [f64; 3]| dot(sub(p, sh), sub(p, sh)).sqrt();
+        let cases = [
+            (
+                "level",
+                motion([0.0, 0.0, 1.0], 0.0, at(-0.3), [0.1, 0.0, 0.15]),
+            ),
+            (
+                "tilted",
+                motion([0.3, -0.2, 1.0], 0.3, at(-0.3), [0.1, 0.05, 0.2]),
+            ),
+            (
+                "far",
+                motion([0.0, 0.0, 1.0], 0.0, at(-0.3), [-0.6, 0.5, 0.2]),
+            ),
+        ];
+        for (what, m) in cases {
+            let target = hand_moved(&switch, &m);
+            let plain = handover_target(&switch, &target, ends);
+            let got = handover_within_reach(&switch, &target, ends, arm);
+            let tcp = |h: &[f64; 9]| [h[0], h[1], h[2]];
+            assert!(
+                dist(tcp(&plain)) > REACH_M,
+                "{what}: the rule's grasp must be beyond reach"
+            );
+            let x = unit(sub(m(ends[0]), m(ends[1])));
+            let along = dot(sub(tcp(&target), tcp(&plain)), x);
+            let room = along - along.signum() * HANDOVER_GAP_M;
+            let slides: Vec<f64> = (0..=(room.abs() / 1e-4) as usize)
+                .map(|i| room.signum() * 1e-4 * i as f64)
+                .collect();
+            let p = |t: f64| -> [f64; 3] { std::array::from_fn(|i| plain[i] + t * x[i]) };
+            let want = slides
+                .iter()
+                .copied()
+                .find(|&t| dist(p(t)) <= REACH_M)
+                .unwrap_or_else(|| {
+                    slides
+                        .iter()
+                        .copied()
+                        .min_by(|a, b| dist(p(*a)).total_cmp(&dist(p(*b))))
+                        .unwrap()
+                });
+            let slid = dot(sub(tcp(&got), tcp(&plain)), x);
+            assert!(
+                (slid - want).abs() < 1.5e-4,
+                "{what}: slid {slid:.5} m, the scan's {want:.5}"
+            );
+            for i in 0..9 {
+                assert!(
+                    (got[i] - plain[i] - slid * x[i % 3]).abs() < 1e-12,
+                    "{what}: entry {i} moved off the stick"
+                );
+            }
+            match what {
+                "far" => assert!(
+                    dist(tcp(&got)) > REACH_M && (slid - room).abs() < 1e-12,
+                    "{what}: stops at the gap"
+                ),
+                _ => assert!(
+                    (dist(tcp(&got)) - REACH_M).abs() < 1e-9 && slid.abs() > 0.05,
+                    "{what}: {:.6} m after a slide of {slid:.4}",
+                    dist(tcp(&got))
+                ),
+            }
+        }
+        let near = hand_moved(
+            &switch,
+            &motion([0.0, 0.0, 1.0], 0.0, at(-0.3), [0.3, -0.45, 0.1]),
+        );
+        let plain = handover_target(&switch, &near, ends);
+        assert!(dist([plain[0], plain[1], plain[2]]) <= REACH_M);
+        assert_eq!(handover_within_reach(&switch, &near, ends, arm), plain);
     }
 
     /// Claimed: a handover's grasping hand goes onto the stick where the holder's target puts

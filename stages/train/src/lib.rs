@@ -94,6 +94,8 @@ pub struct TrainConfig {
     /// With it, a first grasp's target beyond the arm's reach slides along the stick to
     /// within it.
     pub target_rigid_reach: bool,
+    /// With target_rigid_handover, a handover's holder and grasping hand kept within reach.
+    pub target_rigid_reach_handover: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -146,6 +148,7 @@ impl TrainConfig {
             target_rigid_handover: c.bool("target_rigid_handover")?,
             target_rigid_grasp: c.bool("target_rigid_grasp")?,
             target_rigid_reach: c.bool("target_rigid_reach")?,
+            target_rigid_reach_handover: c.bool("target_rigid_reach_handover")?,
             target_hold_heights: c.bool("target_hold_heights")?,
             target_lsq_across: c.bool("target_lsq_across")?,
             w_scene: c.float("w_scene")?,
@@ -257,6 +260,12 @@ impl TrainConfig {
             return Err(StageError::failed(
                 NAME,
                 "train.target_rigid_reach = true slides a first grasp's target along the stick to within the arm's reach, from the stick's ends that train.target_rigid gives c; here target_rigid = false".to_string(),
+            ));
+        }
+        if cfg.target_rigid_reach_handover && !cfg.target_rigid_handover {
+            return Err(StageError::failed(
+                NAME,
+                "train.target_rigid_reach_handover = true keeps a handover's hands within reach, which needs the rigid handover target of train.target_rigid_handover; here target_rigid_handover = false".to_string(),
             ));
         }
         if cfg.target_hold && !(cfg.target_lsq && cfg.affine_points) {
@@ -544,6 +553,16 @@ pub fn params() -> Vec<ParamSpec> {
             "target_rigid_reach",
             false,
             "with target_rigid: a first grasp's target farther than learn::rigid::REACH_M (0.85 m) from the arm's shoulder slides along the stick to the nearest place within it (learn::rigid::within_reach); the heads still train through it",
+        )
+        .unkeyed_at_default(),
+        // With the first grasp's reach, 78 of the 170 missed phases were handovers: the
+        // grasping arm's φ* p50 0.9 m from its shoulder, some of the holders stalled short of
+        // theirs (issue 15's notes). Added after the train artifacts of the settings before
+        // it: out of the key at its default.
+        ParamSpec::boolean(
+            "target_rigid_reach_handover",
+            false,
+            "with target_rigid_handover: a handover's holder target farther than learn::rigid::REACH_M from its shoulder moves towards it (learn::rigid::hold_within_reach), and the grasping hand's target slides along the stick towards the holder to within its own arm's reach, no nearer the holder than learn::rigid::HANDOVER_GAP_M (learn::rigid::handover_within_reach)",
         )
         .unkeyed_at_default(),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
@@ -885,5 +904,15 @@ mod tests {
             &on,
         );
         assert!(reach.target_rigid_reach);
+        let reach_handover = needs(
+            &rigid_base,
+            "target_rigid_reach_handover",
+            "target_rigid_handover = false",
+            &[
+                ("target_rigid", Bool(true)),
+                ("target_rigid_handover", Bool(true)),
+            ],
+        );
+        assert!(reach_handover.target_rigid_reach_handover);
     }
 }

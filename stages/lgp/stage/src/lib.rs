@@ -83,7 +83,7 @@ impl LgpConfig {
 }
 
 /// The stage's parameters, with the program's and solver's defaults.
-fn params() -> Vec<ParamSpec> {
+pub fn params() -> Vec<ParamSpec> {
     let (n, s) = (NlpConfig::default(), SolverConfig::default());
     vec![
         ParamSpec::int(

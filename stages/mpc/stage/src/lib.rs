@@ -494,14 +494,11 @@ pub fn record_rollout(
 
 /// The `lgp` artifact's program and solver settings (from its manifest).
 pub fn lgp_config_of(artifact: &pipeline::store::Artifact) -> Result<LgpConfig, StageError> {
-    let c = StageConfig {
-        stage: "lgp".into(),
-        values: artifact.manifest.config.clone(),
-        seed: artifact.manifest.seed.unwrap_or(0),
-    };
-    LgpConfig::from_config(&c).map_err(|e| StageError::Input {
-        artifact: "lgp".into(),
-        message: format!("its manifest's config: {e}"),
+    LgpConfig::from_config(&artifact.settings("lgp", &lgp_stage::params())).map_err(|e| {
+        StageError::Input {
+            artifact: "lgp".into(),
+            message: format!("its manifest's config: {e}"),
+        }
     })
 }
 
