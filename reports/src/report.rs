@@ -11,7 +11,7 @@ use crate::render::{self, Curve};
 use crate::tables::{self, EvalRun, Table};
 
 /// Bump when the same artifacts give another report.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 pub const DIR: &str = "report";
 pub const FILES: [&str; 3] = ["report.md", "report.csv", "report.html"];
 

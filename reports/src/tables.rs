@@ -357,8 +357,8 @@ pub fn table_two(runs: &[EvalRun]) -> Table {
     }
 }
 
-/// Scene-level success (eq. 6), without and with restarts and disturbance, and the final
-/// distance.
+/// Scene-level success (eq. 6), without and with restarts and disturbance, and in Fig. 3's
+/// switching scenario (which the paper shows and does not count).
 pub fn scene_level(runs: &[EvalRun]) -> Table {
     let mut rows = Vec::new();
     for v in variants(runs) {
@@ -396,6 +396,8 @@ pub fn scene_level(runs: &[EvalRun]) -> Table {
             ),
             cell("restarts", false, Some(paper::SCENE_SUCCESS_RESTARTS[0])),
             cell("restarts", true, Some(paper::SCENE_SUCCESS_RESTARTS[1])),
+            cell("switching", false, None),
+            cell("switching", true, None),
         ];
         if cells.iter().any(|c| !c.values.is_empty()) {
             rows.push((v.clone(), cells));
@@ -409,6 +411,8 @@ pub fn scene_level(runs: &[EvalRun]) -> Table {
             "disturbance".into(),
             "restarts, no disturbance".into(),
             "restarts, disturbance".into(),
+            "switching (Fig. 3), no disturbance".into(),
+            "switching (Fig. 3), disturbance".into(),
         ],
         rows,
     }
@@ -624,6 +628,25 @@ mod tests {
         );
         assert_eq!(cells[1].mean(), 0.0, "top-ranked cheapest in neither");
         assert!((cells[2].mean() - 100.0 * (2.0 / 3.0 + 0.5) / 2.0).abs() < 1e-9);
+        // Scene level: each mode's and disturbance's column, the switching scenario's too.
+        let mode = |m: &str, d: f64, s: [bool; 4]| EvalRun {
+            mode: m.into(),
+            disturbance: d,
+            ..run(0, s)
+        };
+        let s = scene_level(&[
+            mode("scene", 0.0, [true, false, false, false]),
+            mode("restarts", 0.03, [true, true, true, false]),
+            mode("switching", 0.0, [true, true, false, false]),
+            mode("switching", 0.03, [true, false, true, true]),
+        ]);
+        let means: Vec<f64> = s.rows[0].1.iter().map(|c| c.mean()).collect();
+        assert_eq!(means.len(), s.columns.len());
+        assert_eq!(
+            [means[0], means[3], means[4], means[5]],
+            [25.0, 75.0, 50.0, 75.0]
+        );
+        assert!(means[1].is_nan() && means[2].is_nan(), "{means:?}");
         // The final distance: the finite ones of both seeds, in cm.
         let d = final_distance(&runs);
         let (m, _) = mean_std(&[1.0, 3.0, 5.0, 1.0, 3.0, 5.0]);
