@@ -463,6 +463,11 @@ impl Energy {
             let switch = |arm: usize| &block[9 * arm..9 * arm + 9];
             let ends: crate::rigid::StickEnds =
                 std::array::from_fn(|e| std::array::from_fn(|i| block[n + 3 * e + i]));
+            // A handover's holder: its heads' rows, and where `rigid_reach_handover` keeps them.
+            let holder_at = row * n + 9 * (1 - hand);
+            let holder = &heads[holder_at..holder_at + 9];
+            let hold = (matches!(what, Rigid::Handover) && self.cfg.rigid_reach_handover)
+                .then(|| crate::rigid::hold_within_reach(holder, 1 - hand));
             let target = *solved.entry(key).or_insert_with(|| match what {
                 Rigid::Touch(end) => crate::rigid::touch_target(
                     switch(hand),
@@ -488,21 +493,16 @@ impl Energy {
                         target
                     }
                 }
-                Rigid::Handover => {
-                    let holder = &heads[row * n + 9 * (1 - hand)..][..9];
-                    if self.cfg.rigid_reach_handover {
-                        let hold = crate::rigid::hold_within_reach(holder, 1 - hand);
-                        crate::rigid::handover_within_reach(switch(1 - hand), &hold, ends, hand)
-                    } else {
-                        crate::rigid::handover_target(switch(1 - hand), holder, ends)
+                Rigid::Handover => match &hold {
+                    Some(hold) => {
+                        crate::rigid::handover_within_reach(switch(1 - hand), hold, ends, hand)
                     }
-                }
+                    None => crate::rigid::handover_target(switch(1 - hand), holder, ends),
+                },
             });
-            if matches!(what, Rigid::Handover) && self.cfg.rigid_reach_handover {
-                let at = row * n + 9 * (1 - hand);
-                let hold = crate::rigid::hold_within_reach(&heads[at..at + 9], 1 - hand);
+            if let Some(hold) = hold {
                 for i in 0..9 {
-                    slide[at + i] = hold[i] - heads[at + i];
+                    slide[holder_at + i] = hold[i] - heads[holder_at + i];
                 }
             }
             if matches!(what, Rigid::FirstGrasp) && !self.cfg.rigid_grasp {

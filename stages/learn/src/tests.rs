@@ -1518,6 +1518,24 @@ fn held_heights_take_no_gradient() {
     }
 }
 
+/// φ*(c) of `e` (flattened) and the gradient of Σφ*² w.r.t. the target head's bias, the
+/// gradients of `vs` zeroed after.
+fn target_and_bias_grad(vs: &nn::VarStore, e: &Energy, c: &Tensor) -> (Vec<f64>, Vec<f64>) {
+    let t = e.target(c).unwrap();
+    t.square().sum(Kind::Double).backward();
+    let g = vs.variables()["psi.target.bias"].grad();
+    let out = (
+        Vec::<f64>::try_from(t.detach().flatten(0, -1)).unwrap(),
+        Vec::<f64>::try_from(g.flatten(0, -1)).unwrap(),
+    );
+    for (_, v) in vs.variables() {
+        if v.grad().defined() {
+            let _ = v.grad().zero_();
+        }
+    }
+    out
+}
+
 /// Claimed: with `rigid_touch` a touch with the held stick takes, for the holding hand,
 /// `rigid::touch_target` of c's goal, end, and φ at the switch, and that hand's rows get no
 /// gradient; its other hand, and every row of another phase symbol (a touch with the stick
@@ -1563,23 +1581,8 @@ fn a_touch_with_the_held_stick_takes_the_rigid_target_for_its_holder() {
         ],
         1,
     );
-    let target = |e: &Energy| {
-        let t = e
-            .target(if e.cfg.rigid_touch { &c } else { &c_plain })
-            .unwrap();
-        t.square().sum(Kind::Double).backward();
-        let g = vs.variables()["psi.target.bias"].grad();
-        let out = (
-            Vec::<f64>::try_from(t.detach().flatten(0, -1)).unwrap(),
-            Vec::<f64>::try_from(g.flatten(0, -1)).unwrap(),
-        );
-        for (_, v) in vs.variables() {
-            if v.grad().defined() {
-                let _ = v.grad().zero_();
-            }
-        }
-        out
-    };
+    let target =
+        |e: &Energy| target_and_bias_grad(&vs, e, if e.cfg.rigid_touch { &c } else { &c_plain });
     let (rigid, _) = target(&e);
     let mut plain_cfg = e;
     plain_cfg.cfg.rigid_touch = false;
@@ -1695,20 +1698,11 @@ fn a_first_grasp_beyond_reach_slides_along_the_stick_and_keeps_the_heads_gradien
     let width = cfg.c_width() as usize;
     let k = symbols.len();
     let target = |e: &Energy, rows: &[f64]| {
-        let c = Tensor::from_slice(rows).reshape([k as i64, cfg.c_width()]);
-        let t = e.target(&c).unwrap();
-        t.square().sum(Kind::Double).backward();
-        let g = vs.variables()["psi.target.bias"].grad();
-        let out = (
-            Vec::<f64>::try_from(t.detach().flatten(0, -1)).unwrap(),
-            Vec::<f64>::try_from(g.flatten(0, -1)).unwrap(),
-        );
-        for (_, v) in vs.variables() {
-            if v.grad().defined() {
-                let _ = v.grad().zero_();
-            }
-        }
-        out
+        target_and_bias_grad(
+            &vs,
+            e,
+            &Tensor::from_slice(rows).reshape([k as i64, cfg.c_width()]),
+        )
     };
     let (plain, _) = target(&e, &rows);
     // Each row's carried stick: 1.2 m long through the heads' TCP of the row's grasping hand
