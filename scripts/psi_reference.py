@@ -18,13 +18,15 @@ setting), phi*(c) is first made a rigid hand's: per hand the TCP, the approach a
 point 0.1 m back to the TCP, the finger axis orthogonalised against it, the points put back at
 0.1 and 0.05 m. With `rigid_targets` (a bit mask of the train settings target_rigid, 1,
 target_rigid_handover, 2, target_rigid_grasp, 4, target_rigid_reach, 8, and
-target_rigid_reach_handover, 16), c holds phi at
+target_rigid_reach_handover, 16, target_rigid_lever, 32), c holds phi at
 the switch and the carried stick's ends in 3-D (18 + 6 entries after the points), and a touch
 with the held stick (with 2 a handover's grasping hand, with 4 a first grasp's) takes the
 rigid target of learn::rigid, re-implemented here (`touch_target`, `handover_target`,
 `first_grasp_target`); with 8 a first grasp's target is then kept within reach
 (`within_reach`), with 16 a handover's holder and grasping hand (`hold_within_reach`,
-`handover_within_reach`).
+`handover_within_reach`); with 32 c holds the next phase's action (7 entries before the
+phase's one-hot), and a grasp before a touch with the stick slides along it until it leaves
+the touch its lever (`first_grasp_with_lever`, `handover_with_lever`).
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
 difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
@@ -213,6 +215,73 @@ def handover_within_reach(holder_switch, holder_target, e1, e2, arm):
     return out + t * torch.cat([x, x, x])
 
 
+LEVER_MARGIN_M = 0.05
+
+
+def least_lever(arm, goal):
+    """The lever from the grasp to the touched end that holds the end on the goal within
+    REACH_M of the shoulder (the TCP at the goal's height), and LEVER_MARGIN_M more."""
+    w = goal - torch.tensor(SHOULDERS[arm], dtype=goal.dtype)
+    rho = math.sqrt(max(REACH_M ** 2 - w[2].item() ** 2, 0.0))
+    return w[:2].norm().item() - rho + LEVER_MARGIN_M
+
+
+def lever_slide(w, x, lo, hi, end, lever):
+    """The least slide t of a grasp at w from the shoulder along x, within [lo, hi] and
+    REACH_M, that leaves the end (at `end` along x) `lever` away; 0 where it is already; the
+    reachable place nearest that where none does; 0 where none is reachable."""
+    b_lo, b_hi = (-math.inf, end - lever) if end > 0 else (end + lever, math.inf)
+    if b_lo <= 0.0 <= b_hi:
+        return 0.0
+    b, ww = (w @ x).item(), (w @ w).item()
+    disc = b * b - ww + REACH_M ** 2
+    if disc < 0:
+        return 0.0
+    r_lo, r_hi = max(-b - math.sqrt(disc), lo), min(-b + math.sqrt(disc), hi)
+    if r_lo > r_hi:
+        return 0.0
+    a, z = max(r_lo, b_lo), min(r_hi, b_hi)
+    if a <= z:
+        return min(max(0.0, a), z)
+    return r_lo if end > 0 else r_hi
+
+
+def first_grasp_with_lever(hand, arm, e1, e2, end, goal):
+    """A first grasp slid in the plane along the stick until the touched end is least_lever
+    away (within reach, HANDOVER_END_M from the ends)."""
+    axis = (e1 - e2)[:2]
+    u = axis / axis.norm().clamp_min(1e-12)
+    half = 0.5 * axis.norm().item()
+    lim = max(half - HANDOVER_END_M, 0.0)
+    s0 = ((hand[:2] - 0.5 * (e1 + e2)[:2]) @ u).item()
+    w = hand[0:3] - torch.tensor(SHOULDERS[arm], dtype=hand.dtype)
+    u3 = torch.cat([u, torch.zeros(1, dtype=u.dtype)])
+    to_end = half - s0 if end == 0 else -half - s0
+    t = lever_slide(w, u3, -lim - s0, lim - s0, to_end, least_lever(arm, goal))
+    return hand + t * torch.cat([u3, u3, u3])
+
+
+def handover_with_lever(holder_switch, holder_target, e1, e2, arm, end, goal):
+    """handover_within_reach slid along the carried stick until the touched end is
+    least_lever away, HANDOVER_GAP_M short of the holder, HANDOVER_END_M from the ends."""
+    out = handover_within_reach(holder_switch, holder_target, e1, e2, arm)
+    p0, *r0 = hand_frame(holder_switch)
+    p1, *r1 = hand_frame(holder_target)
+    r0, r1 = torch.stack(r0, 1), torch.stack(r1, 1)
+    m1, m2 = (p1 + r1 @ (r0.T @ (e - p0)) for e in (e1, e2))
+    x = unit(m1 - m2)
+    g = out[0:3]
+    c1, c2, h = ((m1 - g) @ x).item(), ((m2 - g) @ x).item(), ((p1 - g) @ x).item()
+    lo, hi = c2 + HANDOVER_END_M, c1 - HANDOVER_END_M
+    if h > 0:
+        hi = min(hi, h - HANDOVER_GAP_M)
+    else:
+        lo = max(lo, h + HANDOVER_GAP_M)
+    w = g - torch.tensor(SHOULDERS[arm], dtype=g.dtype)
+    t = lever_slide(w, x, lo, hi, (c1, c2)[end], least_lever(arm, goal))
+    return out + t * torch.cat([x, x, x])
+
+
 def handover_target(holder_switch, holder_target, e1, e2):
     """On the stick where the holder's target carries it, HANDOVER_END_M from the far end."""
     p0, *r0 = hand_frame(holder_switch)
@@ -237,8 +306,14 @@ def with_rigid_targets(t, c, n_c, kinds):
     switch = c[:, n_c + 12:n_c + 30]
     ends = c[:, n_c + 30:n_c + 36].reshape(-1, 2, 3)
     heads = t.clone()
+    g3 = torch.cat([goal, torch.full((goal.shape[0], 1), GOAL_HEIGHT_M, dtype=c.dtype)], 1)
+    # With 32, the next phase's touch with the stick: its end (0, 1), or None.
+    nexts = c[:, -3 * ACTIONS - ACTIONS - 1:-3 * ACTIONS].argmax(1).tolist() if kinds & 32 \
+        else [None] * c.shape[0]
+    levers = [n - 4 if n in (4, 5) else None for n in nexts]
     for row, s in enumerate(c[:, -3 * ACTIONS:].argmax(1).tolist()):
         action, holder = s % ACTIONS, s // ACTIONS - 1
+        lever = levers[row]
         if holder < 0:
             if kinds & 12 and action in (2, 3):
                 hand = action - 2
@@ -248,6 +323,9 @@ def with_rigid_targets(t, c, n_c, kinds):
                         target, switch[row, 9 * hand:9 * hand + 3], ends[row, 0], ends[row, 1])
                 if kinds & 8:
                     target = within_reach(target, hand, ends[row, 0], ends[row, 1])
+                if lever is not None:
+                    target = first_grasp_with_lever(
+                        target, hand, ends[row, 0], ends[row, 1], lever, g3[row])
                 t[row, 9 * hand:9 * hand + 9] = target
             continue
         if kinds & 1 and action in (4, 5):
@@ -260,8 +338,12 @@ def with_rigid_targets(t, c, n_c, kinds):
             if kinds & 16:
                 hold = hold_within_reach(hold, holder)
                 t[row, 9 * holder:9 * holder + 9] = hold
-                t[row, 9 * hand:9 * hand + 9] = handover_within_reach(
-                    sw, hold, ends[row, 0], ends[row, 1], hand)
+                if lever is not None:
+                    t[row, 9 * hand:9 * hand + 9] = handover_with_lever(
+                        sw, hold, ends[row, 0], ends[row, 1], hand, lever, g3[row])
+                else:
+                    t[row, 9 * hand:9 * hand + 9] = handover_within_reach(
+                        sw, hold, ends[row, 0], ends[row, 1], hand)
             else:
                 t[row, 9 * hand:9 * hand + 9] = handover_target(sw, hold, ends[row, 0], ends[row, 1])
     return t

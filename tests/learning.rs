@@ -1164,6 +1164,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         "pose-rigid-affine-action-holder-handover-grasp",
         "pose-rigid-affine-action-holder-handover-reach",
         "pose-rigid-affine-action-holder-handover-reach-both",
+        "pose-rigid-affine-action-holder-handover-reach-both-lever",
     ];
     for (name, rows, hand, lever, rigid) in [
         ("tcp", GainRows::Tcp, 0.0, 0.0, false),
@@ -1175,7 +1176,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     .into_iter()
     .chain(targets.map(|name| (name, pose, 0.0, 0.6, true)))
     {
-        let both = name.ends_with("both");
+        let next = name.ends_with("lever");
+        let both = next || name.ends_with("both");
         let reach = both || name.ends_with("reach");
         let grasp = name.ends_with("grasp");
         let handover = grasp || reach || name.ends_with("handover");
@@ -1198,6 +1200,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.rigid_grasp = grasp;
         cfg.energy.rigid_reach = reach;
         cfg.energy.rigid_reach_handover = both;
+        cfg.energy.rigid_lever = next;
         tch::manual_seed(3);
         let mut m = Model::new(cfg, Device::Cpu);
         m.vs.double();
@@ -1245,6 +1248,54 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                 }
             });
         }
+        // The next phases of the lever's case: none after the touches (rows 0, 1), a touch
+        // with end 1 after the handovers (2, 3) and with end 2 after the first grasp (4).
+        let next_is = |c: &Tensor, next: [u32; 5]| {
+            let c = c.copy();
+            let mut onehot = c.narrow(1, cfg.energy.c_width() - 18 - 7, 7);
+            tch::no_grad(|| {
+                let _ = onehot.zero_();
+                for (row, a) in next.iter().enumerate() {
+                    let _ = onehot.get(row as i64).get(*a as i64).fill_(1.0);
+                }
+            });
+            c
+        };
+        let c = if next {
+            use schemas::skeletons::ActionId as A;
+            let (t1, t2) = (A::TouchStickEnd1.id(), A::TouchStickEnd2.id());
+            // φ* moves by the lever's slide only where a touch follows: never in rows 0 and
+            // 1, and for some goal (c's first point) in one of the others, where the stick is
+            // within reach and the goal far enough for a touch to need a lever.
+            let n_c = cfg.energy.n_c;
+            let moved_by = |c: &Tensor| {
+                let t = |c: &Tensor| m.energy().target(c).unwrap();
+                let d = tch::no_grad(|| (t(c) - t(&next_is(c, [6; 5]))).abs().amax(1, false));
+                Vec::<f64>::try_from(d).unwrap()
+            };
+            let goals = (0..5)
+                .flat_map(|i| (0..5).map(move |j| (-0.6 + 0.3 * i as f64, 0.4 + 0.25 * j as f64)));
+            let mut found = None;
+            for (x, y) in goals {
+                let c = next_is(&c, [6, 6, t1, t1, t2]);
+                tch::no_grad(|| {
+                    let _ = c.narrow(1, n_c, 1).fill_(x);
+                    let _ = c.narrow(1, n_c + 1, 1).fill_(y);
+                });
+                let rows = moved_by(&c);
+                assert!(
+                    rows[..2].iter().all(|&r| r == 0.0),
+                    "{name}: rows 0, 1 moved {rows:?}"
+                );
+                if rows[2..].iter().any(|&r| r > 1e-3) {
+                    found = Some(c);
+                    break;
+                }
+            }
+            found.unwrap_or_else(|| panic!("{name}: the lever moved no row for any goal"))
+        } else {
+            c
+        };
         let psi = tch::no_grad(|| m.energy().forward(&phi, &c));
         let ckpt = dir.path().join(format!("{name}.safetensors"));
         m.save(&ckpt).unwrap();
@@ -1285,7 +1336,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                         + 2 * u8::from(handover)
                         + 4 * u8::from(grasp)
                         + 8 * u8::from(reach)
-                        + 16 * u8::from(both),
+                        + 16 * u8::from(both)
+                        + 32 * u8::from(next),
                 ),
             ],
         );

@@ -97,6 +97,12 @@ pub struct EnergyConfig {
     /// slide on the heads' rows), and the grasping hand's target slides along the stick to
     /// within its arm's reach ([`crate::rigid::handover_within_reach`]).
     pub rigid_reach_handover: bool,
+    /// With [`EnergyConfig::rigid_reach`] and [`EnergyConfig::rigid_reach_handover`]: c
+    /// holds the next phase's action ([`NEXT_WIDTH`], before the phase's one-hot), and a
+    /// grasp (first or handover) followed by a touch with the stick slides along it until it
+    /// leaves the touch the lever it needs ([`crate::rigid::first_grasp_with_lever`],
+    /// [`crate::rigid::handover_with_lever`]).
+    pub rigid_lever: bool,
 }
 
 const N_FEATURES: i64 = world::features::N_FEATURES as i64;
@@ -107,6 +113,10 @@ pub const RIGID_WIDTH: i64 = N_FEATURES + 6;
 
 /// The action symbols whose one-hot c ends in with [`EnergyConfig::action`].
 pub const ACTIONS: i64 = schemas::skeletons::ActionId::COUNT as i64;
+
+/// The one-hot of the next phase's action that c holds with [`EnergyConfig::rigid_lever`]:
+/// the action id, or [`ACTIONS`] after the last phase.
+pub const NEXT_WIDTH: i64 = ACTIONS + 1;
 
 /// The table-plane points c ends in with [`EnergyConfig::points`]: the goal, the stick's
 /// centre, end 1, end 2 (from Ω's geometry head) and the left and right TCPs at the switch.
@@ -233,18 +243,20 @@ impl Default for EnergyConfig {
             rigid_grasp: false,
             rigid_reach: false,
             rigid_reach_handover: false,
+            rigid_lever: false,
         }
     }
 }
 
 impl EnergyConfig {
     /// The width of c as ψ reads it: n_c, the scene's points with [`EnergyConfig::points`],
-    /// φ at the switch with [`EnergyConfig::rigid_touch`], the action's one-hot with
-    /// [`EnergyConfig::action`].
+    /// φ at the switch with [`EnergyConfig::rigid_touch`], the next phase's action with
+    /// [`EnergyConfig::rigid_lever`], the action's one-hot with [`EnergyConfig::action`].
     pub fn c_width(&self) -> i64 {
         self.n_c
             + if self.points { 2 * SCENE_POINTS } else { 0 }
             + if self.rigid_touch { RIGID_WIDTH } else { 0 }
+            + if self.rigid_lever { NEXT_WIDTH } else { 0 }
             + self.phase_symbols()
     }
 
@@ -408,6 +420,25 @@ impl Energy {
                 .to_device(tch::Device::Cpu),
         )
         .expect("an i64 tensor");
+        // The next phase's touch with the stick, by end (0: end 1, 1: end 2).
+        let next_touch: Vec<Option<usize>> = if self.cfg.rigid_lever {
+            let at = self.cfg.c_width() - w - NEXT_WIDTH;
+            Vec::<i64>::try_from(
+                c.narrow(1, at, NEXT_WIDTH)
+                    .argmax(1, false)
+                    .to_device(tch::Device::Cpu),
+            )
+            .expect("an i64 tensor")
+            .into_iter()
+            .map(|a| match ActionId::from_id(a as u32) {
+                Some(ActionId::TouchStickEnd1) => Some(0),
+                Some(ActionId::TouchStickEnd2) => Some(1),
+                _ => None,
+            })
+            .collect()
+        } else {
+            vec![None; b as usize]
+        };
         let rigid: Vec<(usize, usize, Rigid)> = symbols
             .iter()
             .enumerate()
@@ -468,12 +499,14 @@ impl Energy {
             let holder = &heads[holder_at..holder_at + 9];
             let hold = (matches!(what, Rigid::Handover) && self.cfg.rigid_reach_handover)
                 .then(|| crate::rigid::hold_within_reach(holder, 1 - hand));
+            let goal = [points[0], points[1], world::scene::GOAL_HEIGHT_M];
+            let lever = next_touch[row];
             let target = *solved.entry(key).or_insert_with(|| match what {
                 Rigid::Touch(end) => crate::rigid::touch_target(
                     switch(hand),
                     hand,
                     ends[end],
-                    [points[0], points[1], world::scene::GOAL_HEIGHT_M],
+                    goal,
                     crate::rigid::TOUCH_TURN_LEVER_M,
                 ),
                 Rigid::FirstGrasp => {
@@ -487,17 +520,31 @@ impl Energy {
                     } else {
                         std::array::from_fn(|i| heads[at + i])
                     };
-                    if self.cfg.rigid_reach {
+                    let target = if self.cfg.rigid_reach {
                         crate::rigid::within_reach(&target, hand, ends)
                     } else {
                         target
+                    };
+                    match lever {
+                        Some(end) => {
+                            crate::rigid::first_grasp_with_lever(&target, hand, ends, end, goal)
+                        }
+                        None => target,
                     }
                 }
-                Rigid::Handover => match &hold {
-                    Some(hold) => {
+                Rigid::Handover => match (&hold, lever) {
+                    (Some(hold), Some(end)) => crate::rigid::handover_with_lever(
+                        switch(1 - hand),
+                        hold,
+                        ends,
+                        hand,
+                        end,
+                        goal,
+                    ),
+                    (Some(hold), None) => {
                         crate::rigid::handover_within_reach(switch(1 - hand), hold, ends, hand)
                     }
-                    None => crate::rigid::handover_target(switch(1 - hand), holder, ends),
+                    (None, _) => crate::rigid::handover_target(switch(1 - hand), holder, ends),
                 },
             });
             if let Some(hold) = hold {

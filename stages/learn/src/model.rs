@@ -224,6 +224,16 @@ impl Model {
             }
             None => c,
         };
+        let c = if self.cfg.energy.rigid_lever {
+            let next = next_actions(&x.action_ids, &x.lengths);
+            with_action(
+                &c,
+                &next.index_select(0, &x.c_index),
+                crate::energy::NEXT_WIDTH,
+            )
+        } else {
+            c
+        };
         let c = if self.cfg.energy.action {
             let ids = self.phase_ids(&x.action_ids, &x.lengths);
             with_action(
@@ -358,7 +368,9 @@ impl Model {
     /// skeleton's scene `points` (8, Ω's [`crate::reason::Reasoned::points`]) it ends in ψ's
     /// scene points ([`with_points`]); with [`crate::energy::EnergyConfig::action`] then in
     /// the one-hot of the phase's symbol ([`with_action`], [`phase_symbol`] of `actions`, the
-    /// skeleton's action ids up to and including phase k's).
+    /// skeleton's action ids, at least up to and including phase k's), after the next
+    /// phase's action with [`crate::energy::EnergyConfig::rigid_lever`] ([`next_actions`];
+    /// `actions` then the whole skeleton's).
     pub fn adapt(
         &self,
         c_hat: &Tensor,
@@ -389,6 +401,19 @@ impl Model {
                 )
             }
             None => c,
+        };
+        let c = if self.cfg.energy.rigid_lever {
+            let next = actions
+                .get(k as usize)
+                .copied()
+                .unwrap_or(crate::energy::ACTIONS);
+            with_action(
+                &c,
+                &Tensor::from_slice(&[next]).to_device(c.device()),
+                crate::energy::NEXT_WIDTH,
+            )
+        } else {
+            c
         };
         let c = if self.cfg.energy.action {
             let e = &self.cfg.energy;
@@ -493,6 +518,27 @@ pub(crate) fn carried_sticks(
         .reshape([ids.len() as i64, 6])
         .to_kind(points.kind())
         .to_device(points.device())
+}
+
+/// Each image's next action (`crate::energy::EnergyConfig::rigid_lever`): the action id of
+/// the phase after it in its skeleton, or `crate::energy::ACTIONS` for the last phase;
+/// `action_ids` (ΣK) skeleton after skeleton, of `lengths`.
+pub(crate) fn next_actions(action_ids: &Tensor, lengths: &[i64]) -> Tensor {
+    let ids = Vec::<i64>::try_from(action_ids.to_device(Device::Cpu))
+        .expect("action ids are a 1-D i64 tensor");
+    let mut out = Vec::with_capacity(ids.len());
+    let mut at = 0;
+    for &k in lengths {
+        let skeleton = &ids[at..at + k as usize];
+        out.extend((0..skeleton.len()).map(|j| {
+            skeleton
+                .get(j + 1)
+                .copied()
+                .unwrap_or(crate::energy::ACTIONS)
+        }));
+        at += k as usize;
+    }
+    Tensor::from_slice(&out).to_device(action_ids.device())
 }
 
 /// The symbol of phase `k` (0-based) of a skeleton of `actions` (action ids): the action id,

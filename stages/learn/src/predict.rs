@@ -92,7 +92,8 @@ impl Predictor {
     }
 
     /// c_k of one episode at its switch into phase k (0-based): C over ĉ_{1:k+1} and the
-    /// observations p_{1:k+1} = φ(q) at the switches so far (one row of `qs` per switch).
+    /// observations p_{1:k+1} = φ(q) at the switches so far (one row of `qs` per switch), and
+    /// the skeleton's actions.
     pub fn adapt(&self, plan: &SkeletonPlan, qs: &[[f64; world::DOF]]) -> Tensor {
         let k = qs.len() as i64;
         let kind = plan.c_hat.kind();
@@ -102,7 +103,7 @@ impl Predictor {
                 &plan.c_hat.narrow(0, 0, k),
                 &p.to_device(plan.c_hat.device()),
                 plan.points.as_ref(),
-                &plan.actions[..k as usize],
+                &plan.actions,
             )
         })
     }

@@ -346,6 +346,136 @@ pub fn handover_within_reach(
     out
 }
 
+/// The lever a touch with the held stick leaves beyond the least one (m,
+/// [`least_lever`]): at the least lever the touch's TCP is [`REACH_M`] from the shoulder,
+/// the arm stretched; 5 cm more leaves the turn room.
+pub const LEVER_MARGIN_M: f64 = 0.05;
+
+/// The least lever (m, from the grasp to the touched end along the stick) with which arm
+/// `arm` can hold the stick's end on `goal` within [`REACH_M`] of its shoulder, and
+/// [`LEVER_MARGIN_M`] more. Turned about the goal, the TCP sweeps a circle of the lever's
+/// radius in the plane, whose point nearest the shoulder is D − ℓ from it (D the goal's
+/// distance from the shoulder in the plane), at the goal's height (the hand holds the stick
+/// on its axis): within reach where D − ℓ ≤ √(REACH_M² − dz²).
+pub fn least_lever(arm: usize, goal: [f64; 3]) -> f64 {
+    let w = sub(goal, shoulder(arm));
+    let rho = (REACH_M * REACH_M - w[2] * w[2]).max(0.0).sqrt();
+    w[0].hypot(w[1]) - rho + LEVER_MARGIN_M
+}
+
+/// The slide t along a line p₀ + t·x (x unit) for a grasp at p₀ by arm `arm` that leaves
+/// the lever to a touched end at `end` (its coordinate along x from p₀) at least `lever`:
+/// none (0) where it does already; else the least slide within `range` (the stick's margins
+/// and the holder's gap) and within [`REACH_M`] of the shoulder that does, or where none does
+/// the place within both nearest to one that does; 0 where no place on the line is within
+/// both. `w` is p₀ from the shoulder, so that the reach's slides solve ‖w + t·x‖ ≤ REACH_M.
+fn lever_slide(w: [f64; 3], x: [f64; 3], range: (f64, f64), end: f64, lever: f64) -> f64 {
+    // The lever's bound: the grasp stays `lever` short of the end, on its side.
+    let (lo, hi) = if end > 0.0 {
+        (f64::NEG_INFINITY, end - lever)
+    } else {
+        (end + lever, f64::INFINITY)
+    };
+    if (lo..=hi).contains(&0.0) {
+        return 0.0;
+    }
+    let b = dot(w, x);
+    let disc = b * b - dot(w, w) + REACH_M * REACH_M;
+    if disc < 0.0 {
+        return 0.0;
+    }
+    let (r_lo, r_hi) = (
+        (-b - disc.sqrt()).max(range.0),
+        (-b + disc.sqrt()).min(range.1),
+    );
+    if r_lo > r_hi {
+        return 0.0;
+    }
+    let (a, z) = (r_lo.max(lo), r_hi.min(hi));
+    if a <= z {
+        0f64.clamp(a, z)
+    } else if end > 0.0 {
+        r_lo
+    } else {
+        r_hi
+    }
+}
+
+/// A first grasp's target `hand` (9 values as in φ, after [`within_reach`]) for arm `arm`
+/// when the next phase touches `goal` with end `end` (0: end 1, 1: end 2) of the stick
+/// (`ends`): where the grasp leaves a lever along the stick to that end shorter than
+/// [`least_lever`], the target slides in the plane along the stick (heights and turn kept)
+/// by the least slide that leaves it, no nearer an end than [`HANDOVER_END_M`] and within
+/// [`REACH_M`] of the shoulder; where no place does both, to the place within reach nearest
+/// one that does. The planner chooses where along the stick to grasp together with the touch
+/// that follows; a grasp too near the touched end leaves no turn of the stick that brings
+/// the hand within reach (issue 15's notes).
+pub fn first_grasp_with_lever(
+    hand: &[f64],
+    arm: usize,
+    ends: StickEnds,
+    end: usize,
+    goal: [f64; 3],
+) -> [f64; 9] {
+    let mut out: [f64; 9] = std::array::from_fn(|i| hand[i]);
+    let axis = sub(ends[0], ends[1]);
+    let u = unit([axis[0], axis[1], 0.0]);
+    let centre: [f64; 3] = std::array::from_fn(|i| 0.5 * (ends[0][i] + ends[1][i]));
+    let half = 0.5 * axis[0].hypot(axis[1]);
+    let lim = (half - HANDOVER_END_M).max(0.0);
+    let s0 = (hand[0] - centre[0]) * u[0] + (hand[1] - centre[1]) * u[1];
+    let w = sub([hand[0], hand[1], hand[2]], shoulder(arm));
+    let to_end = if end == 0 { half - s0 } else { -half - s0 };
+    let t = lever_slide(w, u, (-lim - s0, lim - s0), to_end, least_lever(arm, goal));
+    for k in 0..3 {
+        out[3 * k] += t * u[0];
+        out[3 * k + 1] += t * u[1];
+    }
+    out
+}
+
+/// [`handover_within_reach`] when the next phase touches `goal` with end `end` (0: end 1,
+/// 1: end 2) held by the grasping arm `arm`: where the grasp leaves a lever along the stick
+/// (where the holder's target carries it) to that end shorter than [`least_lever`], it
+/// slides along the stick by the least slide that leaves it, stopping [`HANDOVER_GAP_M`]
+/// short of the holder, [`HANDOVER_END_M`] from the ends and within [`REACH_M`] of its own
+/// shoulder; where no place does all, to the place nearest one that does.
+pub fn handover_with_lever(
+    holder_switch: &[f64],
+    holder_target: &[f64],
+    ends: StickEnds,
+    arm: usize,
+    end: usize,
+    goal: [f64; 3],
+) -> [f64; 9] {
+    let mut out = handover_within_reach(holder_switch, holder_target, ends, arm);
+    let (from, to) = (frame(holder_switch), frame(holder_target));
+    let carried = ends.map(|e| moved(&from, &to, e));
+    let x = unit(sub(carried[0], carried[1]));
+    let p0 = [out[0], out[1], out[2]];
+    let along = |p: [f64; 3]| dot(sub(p, p0), x);
+    let (c1, c2, h) = (along(carried[0]), along(carried[1]), along(to.0));
+    let (mut lo, mut hi) = (c2 + HANDOVER_END_M, c1 - HANDOVER_END_M);
+    if h > 0.0 {
+        hi = hi.min(h - HANDOVER_GAP_M);
+    } else {
+        lo = lo.max(h + HANDOVER_GAP_M);
+    }
+    let t = lever_slide(
+        sub(p0, shoulder(arm)),
+        x,
+        (lo, hi),
+        [c1, c2][end],
+        least_lever(arm, goal),
+    );
+    for k in 0..3 {
+        for i in 0..3 {
+            out[3 * k + i] += t * x[i];
+        }
+    }
+    out
+}
+
 /// The target of a handover's grasping hand (9 values as in φ): on the stick where the
 /// holder's target puts it, whatever the holder's target is. `holder_switch` is the holding
 /// hand's three points at the switch, `holder_target` its target's, `ends` the stick's ends
@@ -872,6 +1002,238 @@ mod tests {
         let plain = handover_target(&switch, &near, ends);
         assert!(dist([plain[0], plain[1], plain[2]]) <= REACH_M);
         assert_eq!(handover_within_reach(&switch, &near, ends, arm), plain);
+    }
+
+    /// The slide a 0.1 mm scan finds for a grasp at p(t) = p(0) + t·x, `slides` the places
+    /// the stick's margins (and a holder's gap) allow: none where the lever to the touched end
+    /// (`lever(t)`) is at least `least` already; else the least slide within reach that leaves
+    /// it; else, of the places within reach, the one with the longest lever.
+    fn lever_scan(
+        slides: &[f64],
+        within: impl Fn(f64) -> bool,
+        lever: impl Fn(f64) -> f64,
+        least: f64,
+    ) -> f64 {
+        if lever(0.0) >= least {
+            return 0.0;
+        }
+        let reachable: Vec<f64> = slides.iter().copied().filter(|&t| within(t)).collect();
+        reachable
+            .iter()
+            .copied()
+            .filter(|&t| lever(t) >= least)
+            .min_by(|a, b| a.abs().total_cmp(&b.abs()))
+            .or_else(|| {
+                reachable
+                    .iter()
+                    .copied()
+                    .max_by(|a, b| lever(*a).total_cmp(&lever(*b)))
+            })
+            .unwrap_or(0.0)
+    }
+
+    /// Claimed: a first grasp followed by a touch with the stick slides along it (heights and
+    /// turn kept) by the least slide that leaves the touched end at least `least_lever` away,
+    /// within reach and the end margin (against a 0.1 mm scan), for either end; the touch
+    /// target that follows from the slid grasp is then within REACH_M of the shoulder where
+    /// the unslid one is not (up to the few mm of its penalty); a grasp with lever enough is
+    /// unchanged; where the lever and the reach conflict, the grasp stays within reach.
+    #[test]
+    fn a_first_grasp_before_a_touch_leaves_the_lever_the_touch_needs() {
+        let arm = 0;
+        let sh = shoulder(arm);
+        let dist = |p: [f64; 3]| dot(sub(p, sh), sub(p, sh)).sqrt();
+        let radial = |r: f64, deg: f64| {
+            let a = deg.to_radians();
+            [sh[0] + r * a.cos(), sh[1] + r * a.sin()]
+        };
+        let goal = |r: f64, deg: f64| {
+            let g = radial(r, deg);
+            [g[0], g[1], world::scene::GOAL_HEIGHT_M]
+        };
+        // (stick centre, yaw, length, the hand's place along it, touched end, goal, case).
+        let cases = [
+            (
+                radial(0.6, 75.0),
+                0.3,
+                0.6,
+                0.2,
+                0,
+                goal(1.15, 50.0),
+                "slide",
+            ),
+            (
+                radial(0.6, 75.0),
+                0.3,
+                0.6,
+                -0.2,
+                1,
+                goal(1.15, 50.0),
+                "slide",
+            ),
+            (
+                radial(0.6, 75.0),
+                0.3,
+                0.6,
+                -0.2,
+                0,
+                goal(1.15, 50.0),
+                "unchanged",
+            ),
+            (
+                radial(0.75, 75.0),
+                0.3,
+                0.3,
+                0.05,
+                0,
+                goal(1.4, 50.0),
+                "conflict",
+            ),
+        ];
+        for (centre, yaw, length, s0, end, goal, what) in cases {
+            let (at, ends) = lying(centre, yaw, length);
+            let heads = hand([at(s0)[0], at(s0)[1], 0.03], yaw + 0.1);
+            let got = first_grasp_with_lever(&heads, arm, ends, end, goal);
+            let u = unit(sub(ends[0], ends[1]));
+            let tcp = |t: f64| -> [f64; 3] {
+                std::array::from_fn(|i| heads[i] + if i < 2 { t * u[i] } else { 0.0 })
+            };
+            let half = 0.5 * length;
+            let lever = |t: f64| {
+                if end == 0 {
+                    half - s0 - t
+                } else {
+                    half + s0 + t
+                }
+            };
+            let lim = half - HANDOVER_END_M;
+            let slides: Vec<f64> = (0..=((2.0 * lim) / 1e-4).round() as usize)
+                .map(|i| -lim + 1e-4 * i as f64 - s0)
+                .collect();
+            let least = least_lever(arm, goal);
+            let want = lever_scan(&slides, |t| dist(tcp(t)) <= REACH_M, lever, least);
+            let slid = (got[0] - heads[0]) * u[0] + (got[1] - heads[1]) * u[1];
+            let label = format!("{what} (end {})", end + 1);
+            assert!(
+                (slid - want).abs() < 1.5e-4,
+                "{label}: slid {slid:.5} m, the scan's {want:.5}"
+            );
+            for k in 0..3 {
+                assert_eq!(got[3 * k + 2], heads[3 * k + 2], "{label}: height {k}");
+                for i in 0..2 {
+                    let moved = got[3 * k + i] - heads[3 * k + i];
+                    assert!((moved - slid * u[i]).abs() < 1e-12, "{label}: off the axis");
+                }
+            }
+            // The touch that follows, the stick held where the grasp put the hand.
+            let touch = |h: &[f64; 9]| {
+                let t = touch_target(h, arm, ends[end], goal, TOUCH_TURN_LEVER_M);
+                dist([t[0], t[1], t[2]])
+            };
+            match what {
+                "slide" => {
+                    assert!(
+                        (lever(slid) - least).abs() < 1e-9 && slid.abs() > 0.05,
+                        "{label}: lever {:.4} against {least:.4}",
+                        lever(slid)
+                    );
+                    // touch_turn's reach is a penalty, whose optimum lies a few mm beyond it.
+                    assert!(
+                        touch(&heads) > REACH_M + 0.02 && touch(&got) <= REACH_M + 0.005,
+                        "{label}: the touch's TCP {:.4} m from the shoulder, {:.4} before",
+                        touch(&got),
+                        touch(&heads)
+                    );
+                }
+                "unchanged" => assert_eq!(got, heads, "{label}"),
+                _ => assert!(
+                    lever(slid) < least
+                        && slid.abs() > 0.01
+                        && ((dist(tcp(slid)) - REACH_M).abs() < 1e-9
+                            || (slid + s0).abs() > lim - 1e-12),
+                    "{label}: slid {slid:.4}, {:.4} m from the shoulder",
+                    dist(tcp(slid))
+                ),
+            }
+        }
+    }
+
+    /// Claimed: a handover's grasp followed by a touch with the end beside it slides along
+    /// the carried stick towards the holder by the least slide that leaves the lever
+    /// `least_lever` needs, within the grasping arm's reach and HANDOVER_GAP_M short of the
+    /// holder (against a 0.1 mm scan); the touch target that follows is then within REACH_M;
+    /// a touch with the end beside the holder, whose lever is long, leaves the grasp where
+    /// `handover_within_reach` put it; where the gap stops the slide, the grasp stops there.
+    #[test]
+    fn a_handovers_grasp_before_a_touch_leaves_the_lever_the_touch_needs() {
+        let (yaw, length) = (std::f64::consts::FRAC_PI_2, 0.8);
+        let (at, ends) = lying([0.0, 0.5], yaw, length);
+        let switch = hand(at(-0.3), yaw);
+        let arm = 1;
+        let sh = shoulder(arm);
+        let dist = |p: [f64; 3]| dot(sub(p, sh), sub(p, sh)).sqrt();
+        let on_table = |x: f64, y: f64| [x, y, world::scene::GOAL_HEIGHT_M];
+        let lift = motion([0.0, 0.0, 1.0], 0.0, at(-0.3), [0.1, -0.2, 0.15]);
+        let cases = [
+            (0, on_table(0.45, 0.9), "slide"),
+            (1, on_table(0.45, 0.9), "unchanged"),
+            (0, on_table(0.9, 1.2), "gap"),
+        ];
+        for (end, goal, what) in cases {
+            let target = hand_moved(&switch, &lift);
+            let plain = handover_within_reach(&switch, &target, ends, arm);
+            let got = handover_with_lever(&switch, &target, ends, arm, end, goal);
+            let tcp = |h: &[f64; 9]| [h[0], h[1], h[2]];
+            let carried = [lift(ends[0]), lift(ends[1])];
+            let x = unit(sub(carried[0], carried[1]));
+            let along = |p: [f64; 3]| dot(sub(p, tcp(&plain)), x);
+            let (c1, c2, h) = (along(carried[0]), along(carried[1]), along(tcp(&target)));
+            // The holder is towards end 2 from the grasp, which the rule put on end 1's side.
+            assert!(h < 0.0, "{what}: the holder at {h:.3} along the stick");
+            let (lo, hi) = (
+                (c2 + HANDOVER_END_M).max(h + HANDOVER_GAP_M),
+                c1 - HANDOVER_END_M,
+            );
+            let slides: Vec<f64> = (0..=((hi - lo) / 1e-4) as usize)
+                .map(|i| lo + 1e-4 * i as f64)
+                .collect();
+            let p = |t: f64| -> [f64; 3] { std::array::from_fn(|i| plain[i] + t * x[i]) };
+            let lever = |t: f64| ([c1, c2][end] - t).abs();
+            let least = least_lever(arm, goal);
+            let want = lever_scan(&slides, |t| dist(p(t)) <= REACH_M, lever, least);
+            let slid = dot(sub(tcp(&got), tcp(&plain)), x);
+            assert!(
+                (slid - want).abs() < 1.5e-4,
+                "{what}: slid {slid:.5} m, the scan's {want:.5}"
+            );
+            for i in 0..9 {
+                assert!(
+                    (got[i] - plain[i] - slid * x[i % 3]).abs() < 1e-12,
+                    "{what}: entry {i} moved off the stick"
+                );
+            }
+            let touch = |h: &[f64; 9]| {
+                let t = touch_target(h, arm, carried[end], goal, TOUCH_TURN_LEVER_M);
+                dist([t[0], t[1], t[2]])
+            };
+            match what {
+                "slide" => assert!(
+                    (lever(slid) - least).abs() < 1e-9
+                        && slid < -0.05
+                        && touch(&plain) > REACH_M + 0.02
+                        && touch(&got) <= REACH_M + 0.005,
+                    "{what}: slid {slid:.4}, lever {:.4} against {least:.4}, the touch {:.3} m from the shoulder ({:.3} before)",
+                    lever(slid),
+                    touch(&got),
+                    touch(&plain)
+                ),
+                "unchanged" => assert_eq!(got, plain, "{what}"),
+                _ => assert!(
+                    lever(slid) < least && (slid - lo).abs() < 1e-9,
+                    "{what}: slid {slid:.4}, the gap's stop {lo:.4}"
+                ),
+            }
+        }
     }
 
     /// Claimed: a handover's grasping hand goes onto the stick where the holder's target puts

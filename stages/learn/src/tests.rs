@@ -1193,17 +1193,20 @@ fn an_affine_targets_hands_are_combinations_of_the_scenes_points() {
 /// batch's switches) is the c that inference computes from the same images and the switch
 /// configurations (`Predictor::plan` and `adapt`), points and the phase's action included
 /// (f64, to 1e-6: the batch holds p_k = φ(q) in f32); with `EnergyConfig::holder`, the
-/// one-hot of the action and the hand holding the stick.
+/// one-hot of the action and the hand holding the stick; with `EnergyConfig::rigid_lever`,
+/// the next phase's action.
 #[test]
 fn the_scene_points_are_the_images_readings_and_reach_c_alike_in_training_and_inference() {
-    scene_points_reach_c_alike(false, false);
-    scene_points_reach_c_alike(true, false);
-    scene_points_reach_c_alike(true, true);
+    scene_points_reach_c_alike(false, false, false);
+    scene_points_reach_c_alike(true, false, false);
+    scene_points_reach_c_alike(true, true, false);
+    scene_points_reach_c_alike(true, true, true);
 }
 
 /// With `rigid`, c also holds φ at the switch and its stick points are carried
-/// (`EnergyConfig::rigid_touch`).
-fn scene_points_reach_c_alike(holder: bool, rigid: bool) {
+/// (`EnergyConfig::rigid_touch`); with `lever`, the next phase's action before the phase's
+/// one-hot (`EnergyConfig::rigid_lever`).
+fn scene_points_reach_c_alike(holder: bool, rigid: bool, lever: bool) {
     use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
     use crate::predict::Predictor;
     use schemas::skeletons::ActionId;
@@ -1216,6 +1219,7 @@ fn scene_points_reach_c_alike(holder: bool, rigid: bool) {
     mc.energy.action = true;
     mc.energy.holder = holder;
     mc.energy.rigid_touch = rigid;
+    mc.energy.rigid_lever = lever;
     tch::manual_seed(8);
     let mut model = Model::new(mc, Device::Cpu);
     model.vs.double();
@@ -1234,6 +1238,17 @@ fn scene_points_reach_c_alike(holder: bool, rigid: bool) {
     };
     assert_eq!(tail(0), 3);
     assert_eq!(tail(1), if holder { 16 } else { 4 });
+    if lever {
+        // The next phase's: touchStick(end 1) after the grasp, none (6) after the touch.
+        let next = |row: i64| {
+            let at = mc.energy.c_width() - width - crate::energy::NEXT_WIDTH;
+            let t = Vec::<f64>::try_from(c.get(row).narrow(0, at, crate::energy::NEXT_WIDTH));
+            let t = t.unwrap();
+            assert_eq!(t.iter().sum::<f64>(), 1.0, "row {row}: {t:?}");
+            t.iter().position(|&v| v == 1.0).unwrap()
+        };
+        assert_eq!((next(0), next(1)), (4, 6));
+    }
     let g = dataset::SCENE_GEOMETRY;
     let geometry = Vec::<f64>::try_from(om.geometry.as_ref().unwrap().flatten(0, -1)).unwrap();
     let points = Vec::<f64>::try_from(om.points.as_ref().unwrap().flatten(0, -1)).unwrap();

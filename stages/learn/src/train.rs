@@ -118,6 +118,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         rigid_grasp: c.target_rigid_grasp,
         rigid_reach: c.target_rigid_reach,
         rigid_reach_handover: c.target_rigid_reach_handover,
+        rigid_lever: c.target_rigid_lever,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,

@@ -96,6 +96,9 @@ pub struct TrainConfig {
     pub target_rigid_reach: bool,
     /// With target_rigid_handover, a handover's holder and grasping hand kept within reach.
     pub target_rigid_reach_handover: bool,
+    /// With both reaches, a grasp followed by a touch with the stick leaves the touch the
+    /// lever it needs (c holds the next phase's action).
+    pub target_rigid_lever: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -149,6 +152,7 @@ impl TrainConfig {
             target_rigid_grasp: c.bool("target_rigid_grasp")?,
             target_rigid_reach: c.bool("target_rigid_reach")?,
             target_rigid_reach_handover: c.bool("target_rigid_reach_handover")?,
+            target_rigid_lever: c.bool("target_rigid_lever")?,
             target_hold_heights: c.bool("target_hold_heights")?,
             target_lsq_across: c.bool("target_lsq_across")?,
             w_scene: c.float("w_scene")?,
@@ -266,6 +270,15 @@ impl TrainConfig {
             return Err(StageError::failed(
                 NAME,
                 "train.target_rigid_reach_handover = true keeps a handover's hands within reach, which needs the rigid handover target of train.target_rigid_handover; here target_rigid_handover = false".to_string(),
+            ));
+        }
+        if cfg.target_rigid_lever && !(cfg.target_rigid_reach && cfg.target_rigid_reach_handover) {
+            return Err(StageError::failed(
+                NAME,
+                format!(
+                    "train.target_rigid_lever = true slides a grasp along the stick from where the reaches of train.target_rigid_reach and train.target_rigid_reach_handover put it; here target_rigid_reach = {}, target_rigid_reach_handover = {}",
+                    cfg.target_rigid_reach, cfg.target_rigid_reach_handover
+                ),
             ));
         }
         if cfg.target_hold && !(cfg.target_lsq && cfg.affine_points) {
@@ -563,6 +576,15 @@ pub fn params() -> Vec<ParamSpec> {
             "target_rigid_reach_handover",
             false,
             "with target_rigid_handover: a handover's holder target farther than learn::rigid::REACH_M from its shoulder moves towards it (learn::rigid::hold_within_reach), and the grasping hand's target slides along the stick towards the holder to within its own arm's reach, no nearer the holder than learn::rigid::HANDOVER_GAP_M (learn::rigid::handover_within_reach)",
+        )
+        .unkeyed_at_default(),
+        // With both reaches, 57 of the 74 touches that failed had φ* beyond REACH_M: the
+        // grasp before left too short a lever for any turn of the stick to bring the hand
+        // within reach (issue 15's notes). Out of the key at its default.
+        ParamSpec::boolean(
+            "target_rigid_lever",
+            false,
+            "with target_rigid_reach and target_rigid_reach_handover: c holds the next phase's action, and a grasp (first or handover) followed by a touch with the stick slides along it until the lever to the touched end is at least learn::rigid::least_lever (the goal's distance from the arm's shoulder less its reach, and LEVER_MARGIN_M = 0.05 m), within the arm's reach (learn::rigid::first_grasp_with_lever, learn::rigid::handover_with_lever)",
         )
         .unkeyed_at_default(),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
@@ -914,5 +936,24 @@ mod tests {
             ],
         );
         assert!(reach_handover.target_rigid_reach_handover);
+        let reaches = [
+            ("target_rigid", Bool(true)),
+            ("target_rigid_handover", Bool(true)),
+            ("target_rigid_reach", Bool(true)),
+            ("target_rigid_reach_handover", Bool(true)),
+        ];
+        let mut lever = None;
+        for missing in ["target_rigid_reach", "target_rigid_reach_handover"] {
+            let mut base = rigid_base.to_vec();
+            base.extend(reaches.iter().filter(|(k, _)| *k != missing).cloned());
+            lever = Some(needs(
+                &base,
+                "target_rigid_lever",
+                &format!("{missing} = false"),
+                &[(missing, Bool(true))],
+            ));
+        }
+        let lever = lever.unwrap();
+        assert!(lever.target_rigid_lever);
     }
 }
