@@ -18,7 +18,7 @@ setting), phi*(c) is first made a rigid hand's: per hand the TCP, the approach a
 point 0.1 m back to the TCP, the finger axis orthogonalised against it, the points put back at
 0.1 and 0.05 m. With `rigid_targets` (a bit mask of the train settings target_rigid, 1,
 target_rigid_handover, 2, target_rigid_grasp, 4, target_rigid_reach, 8, and
-target_rigid_reach_handover, 16, target_rigid_lever, 32), c holds phi at
+target_rigid_reach_handover, 16, target_rigid_lever, 32, target_rigid_follow, 64), c holds phi at
 the switch and the carried stick's ends in 3-D (18 + 6 entries after the points), and a touch
 with the held stick (with 2 a handover's grasping hand, with 4 a first grasp's) takes the
 rigid target of learn::rigid, re-implemented here (`touch_target`, `handover_target`,
@@ -26,7 +26,9 @@ rigid target of learn::rigid, re-implemented here (`touch_target`, `handover_tar
 (`within_reach`), with 16 a handover's holder and grasping hand (`hold_within_reach`,
 `handover_within_reach`); with 32 c holds the next phase's action (7 entries before the
 phase's one-hot), and a grasp before a touch with the stick slides along it until it leaves
-the touch its lever (`first_grasp_with_lever`, `handover_with_lever`).
+the touch its lever (`first_grasp_with_lever`, `handover_with_lever`); with 64 a handover's
+grasping hand takes the stick where the holder's rows of phi hold it, in place of the
+holder's target.
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
 difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
@@ -298,7 +300,7 @@ def handover_target(holder_switch, holder_target, e1, e2):
     return torch.cat([tcp, tcp - 0.1 * z, tcp + 0.05 * y])
 
 
-def with_rigid_targets(t, c, n_c, kinds):
+def with_rigid_targets(t, c, n_c, kinds, phi=None):
     """t with the rigid rows of learn::energy::Energy::with_rigid_targets: c holds, after the
     points, phi at the switch (18) and the carried stick's ends in 3-D (6)."""
     t = t.clone()
@@ -338,6 +340,8 @@ def with_rigid_targets(t, c, n_c, kinds):
             if kinds & 16:
                 hold = hold_within_reach(hold, holder)
                 t[row, 9 * holder:9 * holder + 9] = hold
+                if kinds & 64 and phi is not None:
+                    hold = phi[row, 9 * holder:9 * holder + 9]
                 if lever is not None:
                     t[row, 9 * hand:9 * hand + 9] = handover_with_lever(
                         sw, hold, ends[row, 0], ends[row, 1], hand, lever, g3[row])
@@ -368,10 +372,10 @@ def target_module(state, action=0, rigid_targets=0):
 
     affine = "psi.affine.weight" in state
     if not affine and "psi.points.weight" not in state:
-        return lambda c: head(head_input(c))
+        return lambda c, phi=None: head(head_input(c))
     weights = linear(state, "psi.affine" if affine else "psi.points")
 
-    def target(c):
+    def target(c, phi=None):
         own, b = head_input(c), c.shape[0]
         alpha = weights(own).reshape(b, 2, 6)
         points = c[:, n_c:n_c + 12].reshape(b, 6, 2)
@@ -388,7 +392,7 @@ def target_module(state, action=0, rigid_targets=0):
             shift = alpha @ points
         shift = torch.cat([shift, torch.zeros(b, 2, 1, dtype=c.dtype)], dim=2)
         t = base + shift.unsqueeze(2).expand(b, 2, 3, 3).reshape(b, 18)
-        return with_rigid_targets(t, c, n_c, rigid_targets) if rigid_targets else t
+        return with_rigid_targets(t, c, n_c, rigid_targets, phi) if rigid_targets else t
 
     return target
 
@@ -436,7 +440,7 @@ def main():
         out = net(torch.cat([phi, c], dim=1))
         if target is not None:
             rigid = "rigid_anchor" in probe and probe["rigid_anchor"].item() > 0
-            anchor = rigid_hands(target(c)) if rigid else target(c)
+            anchor = rigid_hands(target(c, phi)) if rigid else target(c, phi)
             out = out - net(torch.cat([anchor, c], dim=1))
             kappa = probe["target_gain"].item() if "target_gain" in probe else 0.0
             if kappa > 0:

@@ -1165,6 +1165,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         "pose-rigid-affine-action-holder-handover-reach",
         "pose-rigid-affine-action-holder-handover-reach-both",
         "pose-rigid-affine-action-holder-handover-reach-both-lever",
+        "pose-rigid-affine-action-holder-handover-reach-both-lever-follow",
     ];
     for (name, rows, hand, lever, rigid) in [
         ("tcp", GainRows::Tcp, 0.0, 0.0, false),
@@ -1176,7 +1177,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     .into_iter()
     .chain(targets.map(|name| (name, pose, 0.0, 0.6, true)))
     {
-        let next = name.ends_with("lever");
+        let follow = name.ends_with("follow");
+        let next = follow || name.ends_with("lever");
         let both = next || name.ends_with("both");
         let reach = both || name.ends_with("reach");
         let grasp = name.ends_with("grasp");
@@ -1201,6 +1203,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.rigid_reach = reach;
         cfg.energy.rigid_reach_handover = both;
         cfg.energy.rigid_lever = next;
+        cfg.energy.rigid_follow = follow;
         tch::manual_seed(3);
         let mut m = Model::new(cfg, Device::Cpu);
         m.vs.double();
@@ -1296,6 +1299,20 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         } else {
             c
         };
+        if follow {
+            // Only the handovers' grasps (rows 2, 3) follow φ's holder, and they move.
+            let rows = tch::no_grad(|| {
+                let e = m.energy();
+                (e.target_at(&phi, &c).unwrap() - e.target(&c).unwrap())
+                    .abs()
+                    .amax(1, false)
+            });
+            let rows = Vec::<f64>::try_from(rows).unwrap();
+            assert!(
+                [0, 1, 4].iter().all(|&r| rows[r] == 0.0) && rows[2] > 1e-3 && rows[3] > 1e-3,
+                "{name}: φ*'s rows moved by following φ {rows:?}"
+            );
+        }
         let psi = tch::no_grad(|| m.energy().forward(&phi, &c));
         let ckpt = dir.path().join(format!("{name}.safetensors"));
         m.save(&ckpt).unwrap();
@@ -1337,7 +1354,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                         + 4 * u8::from(grasp)
                         + 8 * u8::from(reach)
                         + 16 * u8::from(both)
-                        + 32 * u8::from(next),
+                        + 32 * u8::from(next)
+                        + 64 * u8::from(follow),
                 ),
             ],
         );

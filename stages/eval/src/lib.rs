@@ -429,7 +429,7 @@ pub fn execute(
                     if let (Some(arm), Some(c)) =
                         (sim::replay::arm_of_grasp(action), &r.c[r.chosen])
                         && !o.success
-                        && let Some(p) = pred.target_tcp(c, arm)
+                        && let Some(p) = pred.target_tcp(r.ep.q(), c, arm)
                     {
                         // In the plane and in height apart: a target at the right place
                         // on the table but at the wrong height misses as well.
@@ -453,7 +453,7 @@ pub fn execute(
                         // A handover: whether the holder got to its own target, which is
                         // where the stick was to be taken.
                         if let Some(holder) = r.ep.world.holder()
-                            && let Some(h) = pred.target_tcp(c, holder)
+                            && let Some(h) = pred.target_tcp(r.ep.q(), c, holder)
                         {
                             let h: nalgebra::Vector3<f64> = h.into();
                             o.failure += &format!(
@@ -469,7 +469,7 @@ pub fn execute(
                         r.ep.world.holder(),
                         &r.c[r.chosen],
                     ) && !o.success
-                        && let Some(p) = pred.target_tcp(c, arm)
+                        && let Some(p) = pred.target_tcp(r.ep.q(), c, arm)
                     {
                         let p: nalgebra::Vector3<f64> = p.into();
                         let w = &r.ep.world;
@@ -486,7 +486,7 @@ pub fn execute(
                         );
                         // Whether φ*'s pose would put the end on the goal with the stick as
                         // the hand holds it, and how far the hand's turn fell short of φ*'s.
-                        if let Some(hand) = pred.target_hand(c, arm) {
+                        if let Some(hand) = pred.target_hand(w.q(), c, arm) {
                             let (end, yaw) = held_end_at(&hand, &world::fk(w.q()), arm, &tip);
                             o.failure += &format!(
                                 "; at φ*'s pose the end would be {:.3} m from the goal, and the hand's x axis ended {:.0}° in yaw from φ*'s",

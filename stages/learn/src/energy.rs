@@ -103,6 +103,12 @@ pub struct EnergyConfig {
     /// leaves the touch the lever it needs ([`crate::rigid::first_grasp_with_lever`],
     /// [`crate::rigid::handover_with_lever`]).
     pub rigid_lever: bool,
+    /// With [`EnergyConfig::rigid_reach_handover`]: a handover's grasping hand takes the
+    /// stick where the holder holds it now, in φ, rather than where the holder's target will
+    /// put it: its rule target is computed with the holder's rows of φ in place of the
+    /// holder's target, and enters ψ detached, so that J (of f and of the gain rows) is as
+    /// for a target of c alone. ψ's target then depends on φ ([`Energy::target_at`]).
+    pub rigid_follow: bool,
 }
 
 const N_FEATURES: i64 = world::features::N_FEATURES as i64;
@@ -244,6 +250,7 @@ impl Default for EnergyConfig {
             rigid_reach: false,
             rigid_reach_handover: false,
             rigid_lever: false,
+            rigid_follow: false,
         }
     }
 }
@@ -344,6 +351,17 @@ impl Energy {
     /// with [`EnergyConfig::affine`] translated so that its TCP is at
     /// P_own + Σ_j β_j(c)·(P_j − P_own).
     pub fn target(&self, c: &Tensor) -> Option<Tensor> {
+        self.target_with(None, c)
+    }
+
+    /// [`Energy::target`] at `phi` (B × n_φ): with [`EnergyConfig::rigid_follow`] a
+    /// handover's grasping hand follows the holder's rows of `phi`; the same as
+    /// [`Energy::target`] without it.
+    pub fn target_at(&self, phi: &Tensor, c: &Tensor) -> Option<Tensor> {
+        self.target_with(Some(phi), c)
+    }
+
+    fn target_with(&self, phi: Option<&Tensor>, c: &Tensor) -> Option<Tensor> {
         let head = self.target.as_ref()?;
         let base = self.base_target(head, &self.head_input(c));
         let (Some(alpha), Some(points)) = (self.point_weights(c), self.scene_points(c)) else {
@@ -356,7 +374,7 @@ impl Energy {
                 || self.cfg.rigid_grasp
                 || self.cfg.rigid_reach
             {
-                self.with_rigid_targets(c, t)
+                self.with_rigid_targets(c, t, phi.filter(|_| self.cfg.rigid_follow))
             } else {
                 t
             },
@@ -399,8 +417,10 @@ impl Energy {
     /// or `rigid_grasp`'s) are then kept within reach ([`crate::rigid::within_reach`]) by a
     /// detached slide, through which the heads' rows keep their gradient; with
     /// [`EnergyConfig::rigid_reach_handover`] so are a handover's holder's (and its grasping
-    /// hand's rule follows the holder's target so kept).
-    fn with_rigid_targets(&self, c: &Tensor, t: Tensor) -> Tensor {
+    /// hand's rule follows the holder's target so kept); with `now` (φ, B × n_φ;
+    /// [`EnergyConfig::rigid_follow`]) a handover's grasping hand's rule takes the holder's
+    /// rows of `now` in place of its target.
+    fn with_rigid_targets(&self, c: &Tensor, t: Tensor, now: Option<&Tensor>) -> Tensor {
         use schemas::skeletons::ActionId;
         /// What a row's rigid rows are: (row, hand whose rows they are, what they are).
         enum Rigid {
@@ -478,6 +498,7 @@ impl Energy {
         let width = self.cfg.c_width() as usize;
         let rows = crate::to_f64(c);
         let heads = crate::to_f64(&t);
+        let now = now.map(crate::to_f64);
         let n = N_FEATURES as usize;
         let mut values = vec![0.0; b as usize * n];
         let mut mask = vec![0.0; b as usize * n];
@@ -488,7 +509,18 @@ impl Energy {
         for (row, hand, what) in rigid {
             let at = row * n + 9 * hand;
             let here = &rows[row * width..][..width];
-            let key: Vec<u64> = here.iter().map(|v| v.to_bits()).collect();
+            // Where the grasp follows the holder, its target depends on φ's row too.
+            let holder_now = match (&what, &now) {
+                (Rigid::Handover, Some(now)) => {
+                    Some(&now[row * n + 9 * (1 - hand)..row * n + 9 * (1 - hand) + 9])
+                }
+                _ => None,
+            };
+            let key: Vec<u64> = here
+                .iter()
+                .chain(holder_now.into_iter().flatten())
+                .map(|v| v.to_bits())
+                .collect();
             let points = &here[self.cfg.n_c as usize..];
             let block = &points[2 * SCENE_POINTS as usize..];
             let switch = |arm: usize| &block[9 * arm..9 * arm + 9];
@@ -532,7 +564,7 @@ impl Energy {
                         None => target,
                     }
                 }
-                Rigid::Handover => match (&hold, lever) {
+                Rigid::Handover => match (hold.as_ref().map(|h| holder_now.unwrap_or(h)), lever) {
                     (Some(hold), Some(end)) => crate::rigid::handover_with_lever(
                         switch(1 - hand),
                         hold,
@@ -637,8 +669,8 @@ impl Energy {
 
     /// φ*(c) as ψ sees it: detached when only the target loss trains it, and a rigid hand's
     /// with [`EnergyConfig::rigid_anchor`].
-    fn anchor(&self, c: &Tensor) -> Option<Tensor> {
-        self.target(c).map(|t| {
+    fn anchor(&self, phi: &Tensor, c: &Tensor) -> Option<Tensor> {
+        self.target_at(phi, c).map(|t| {
             let t = if self.cfg.detach_target {
                 t.detach()
             } else {
@@ -655,7 +687,7 @@ impl Energy {
     /// ψ from f(φ, c) and the anchor φ*: f − f(φ*, c), then the target-gain rows
     /// √κ·(x(φ) − x(φ*)) when κ > 0; f itself when not anchored.
     fn anchored(&self, f: Tensor, phi: &Tensor, c: &Tensor) -> Tensor {
-        let Some(t) = self.anchor(c) else {
+        let Some(t) = self.anchor(phi, c) else {
             return f;
         };
         let psi = f - self.mlp(&t, c);

@@ -320,8 +320,10 @@ impl Model {
                 let e_rest = energy(&psi.narrow(0, x.transitions, rest));
                 let w = x.weight.narrow(0, x.transitions, rest);
                 let mut l = (e_rest * &w).sum(d.kind()) / n * lc.w_end;
-                if let Some(t) = self.energy.target(&c_t.narrow(0, x.transitions, rest))
-                    && lc.w_target > 0.0
+                if let Some(t) = self.energy.target_at(
+                    &x.phi_prev.narrow(0, x.transitions, rest),
+                    &c_t.narrow(0, x.transitions, rest),
+                ) && lc.w_target > 0.0
                 {
                     let miss = (t - &x.end_target)
                         .square()

@@ -108,16 +108,29 @@ impl Predictor {
         })
     }
 
-    /// The TCP of `arm` in the target φ*(c) of an anchored ψ for one episode's `c` (n_c);
-    /// None for a plain ψ.
-    pub fn target_tcp(&self, c: &Tensor, arm: world::Arm) -> Option<[f64; 3]> {
-        self.target_hand(c, arm).map(|h| [h[0], h[1], h[2]])
+    /// The TCP of `arm` in the target φ*(c) of an anchored ψ for one episode's `c` (n_c) at
+    /// its configuration `q` (on which a handover's grasp depends with
+    /// `EnergyConfig::rigid_follow`); None for a plain ψ.
+    pub fn target_tcp(
+        &self,
+        q: &[f64; world::DOF],
+        c: &Tensor,
+        arm: world::Arm,
+    ) -> Option<[f64; 3]> {
+        self.target_hand(q, c, arm).map(|h| [h[0], h[1], h[2]])
     }
 
     /// The three points of `arm` in the target φ*(c) (TCP, back along the approach axis,
     /// along the finger axis; world::features), as [`Predictor::target_tcp`].
-    pub fn target_hand(&self, c: &Tensor, arm: world::Arm) -> Option<[f64; 9]> {
-        let t = tch::no_grad(|| self.model.energy().target(&c.unsqueeze(0)))?;
+    pub fn target_hand(
+        &self,
+        q: &[f64; world::DOF],
+        c: &Tensor,
+        arm: world::Arm,
+    ) -> Option<[f64; 9]> {
+        let (phi, _) = features(std::slice::from_ref(q), c.kind());
+        let phi = phi.to_device(c.device());
+        let t = tch::no_grad(|| self.model.energy().target_at(&phi, &c.unsqueeze(0)))?;
         let t = to_f64(&t.flatten(0, -1));
         let o = 9 * arm as usize;
         Some(std::array::from_fn(|i| t[o + i]))

@@ -1678,6 +1678,98 @@ fn a_touch_with_the_held_stick_takes_the_rigid_target_for_its_holder() {
     assert!((handover[3 * 18 + 9] - rigid[3 * 18 + 9]).abs() > 1e-3);
 }
 
+/// Claimed: with `rigid_follow` a handover's grasping hand takes `rigid::handover_within_reach`
+/// with the holder's rows of φ in place of the holder's target, so that its target moves with
+/// φ's holder and with nothing else, and the holder keeps its own target (the heads' kept
+/// within reach); without φ (`Energy::target`) the grasp is the holder's target's, as
+/// without `rigid_follow`; and ψ's anchor is the one at the φ it is evaluated at.
+#[test]
+fn a_handovers_grasp_follows_the_holder_where_phi_has_it() {
+    use crate::energy::{ACTIONS, SCENE_POINTS};
+    use schemas::skeletons::ActionId;
+    let mut cfg = affine_action_target(true);
+    cfg.rigid_touch = true;
+    cfg.rigid_handover = true;
+    cfg.rigid_reach = true;
+    cfg.rigid_reach_handover = true;
+    cfg.rigid_follow = true;
+    let (vs, e) = network_with(17, cfg);
+    redraw(&vs, 3);
+    let n_c = cfg.n_c as usize;
+    let mut rng = world::rng::SplitMix64::new(11);
+    let q = |k: usize, by: f64| {
+        let mut q = world::q_home();
+        q[k] += by;
+        q[7 + k] -= by;
+        q
+    };
+    let qs = [q(1, 0.0), q(1, 0.2), q(3, -0.3)];
+    let (phi, _) = crate::energy::features(&qs, Kind::Double);
+    let sw = Vec::<f64>::try_from(phi.get(0)).unwrap();
+    // One handover row, grasp(R) with the left hand holding, φ at the switch qs[0]'s.
+    let mut row: Vec<f64> = (0..n_c).map(|_| 2.0 * rng.uniform() - 1.0).collect();
+    row.extend((0..2 * SCENE_POINTS).map(|_| 0.3 * (rng.uniform() - 0.5)));
+    row.extend(&sw);
+    // The stick in the left hand at the switch: along y through its TCP.
+    let tcp = [sw[0], sw[1], sw[2]];
+    row.extend([tcp[0], tcp[1] + 0.1, tcp[2], tcp[0], tcp[1] - 0.4, tcp[2]]);
+    let symbol = ActionId::GraspR.id() as i64 + ACTIONS;
+    row.extend((0..3 * ACTIONS).map(|j| if j == symbol { 1.0 } else { 0.0 }));
+    let c = Tensor::from_slice(&row)
+        .reshape([1, cfg.c_width()])
+        .repeat([3, 1]);
+    let ends: crate::rigid::StickEnds = std::array::from_fn(|k| {
+        std::array::from_fn(|i| row[n_c + 2 * SCENE_POINTS as usize + 18 + 3 * k + i])
+    });
+    let of = |t: &Tensor| Vec::<f64>::try_from(t.flatten(0, -1)).unwrap();
+    let (at_phi, plain) = tch::no_grad(|| {
+        (
+            of(&e.target_at(&phi, &c).unwrap()),
+            of(&e.target(&c).unwrap()),
+        )
+    });
+    let phis = of(&phi);
+    for r in 0..3 {
+        let holder = &phis[r * 18..][..9];
+        let want = crate::rigid::handover_within_reach(&sw, holder, ends, 1);
+        let hold = &plain[r * 18..][..9];
+        let without = crate::rigid::handover_within_reach(&sw, hold, ends, 1);
+        for i in 0..9 {
+            assert!(
+                (at_phi[r * 18 + 9 + i] - want[i]).abs() < 1e-12,
+                "φ {r}: the grasp's entry {i}: {} against {}",
+                at_phi[r * 18 + 9 + i],
+                want[i]
+            );
+            assert!(
+                (plain[r * 18 + 9 + i] - without[i]).abs() < 1e-12,
+                "no φ: entry {i}"
+            );
+            assert_eq!(
+                at_phi[r * 18 + i],
+                plain[r * 18 + i],
+                "φ {r}: the holder's entry {i}"
+            );
+        }
+    }
+    // The grasp moves as φ's holder does.
+    let moved = (0..9)
+        .map(|i| (at_phi[18 + 9 + i] - at_phi[9 + i]).abs())
+        .fold(0.0, f64::max);
+    assert!(moved > 0.01, "the grasp moved {moved} m with the holder");
+    // ψ is anchored at the target at its φ: with the grasp following the holder it differs
+    // from ψ without at each φ here, none of which has the holder at its target.
+    let psi = tch::no_grad(|| e.forward(&phi, &c));
+    let mut still = e;
+    still.cfg.rigid_follow = false;
+    let psi0 = tch::no_grad(|| still.forward(&phi, &c));
+    let d = of(&(&psi - &psi0).abs().amax(1, false));
+    assert!(
+        d.iter().all(|&d| d > 1e-6),
+        "ψ with and without following: {d:?}"
+    );
+}
+
 /// Claimed: with `rigid_reach` a first grasp's target beyond its arm's reach is the heads'
 /// slid along c's carried stick by `rigid::within_reach`, and the heads keep their gradient
 /// through it (a detached offset: the base head's bias on a TCP's height gets 2·Σ t over every

@@ -99,6 +99,8 @@ pub struct TrainConfig {
     /// With both reaches, a grasp followed by a touch with the stick leaves the touch the
     /// lever it needs (c holds the next phase's action).
     pub target_rigid_lever: bool,
+    /// With target_rigid_reach_handover, a handover's grasp follows the holder where φ has it.
+    pub target_rigid_follow: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -153,6 +155,7 @@ impl TrainConfig {
             target_rigid_reach: c.bool("target_rigid_reach")?,
             target_rigid_reach_handover: c.bool("target_rigid_reach_handover")?,
             target_rigid_lever: c.bool("target_rigid_lever")?,
+            target_rigid_follow: c.bool("target_rigid_follow")?,
             target_hold_heights: c.bool("target_hold_heights")?,
             target_lsq_across: c.bool("target_lsq_across")?,
             w_scene: c.float("w_scene")?,
@@ -279,6 +282,12 @@ impl TrainConfig {
                     "train.target_rigid_lever = true slides a grasp along the stick from where the reaches of train.target_rigid_reach and train.target_rigid_reach_handover put it; here target_rigid_reach = {}, target_rigid_reach_handover = {}",
                     cfg.target_rigid_reach, cfg.target_rigid_reach_handover
                 ),
+            ));
+        }
+        if cfg.target_rigid_follow && !cfg.target_rigid_reach_handover {
+            return Err(StageError::failed(
+                NAME,
+                "train.target_rigid_follow = true puts a handover's grasp on the stick where the holder holds it now, by the rule of train.target_rigid_reach_handover; here target_rigid_reach_handover = false".to_string(),
             ));
         }
         if cfg.target_hold && !(cfg.target_lsq && cfg.affine_points) {
@@ -585,6 +594,15 @@ pub fn params() -> Vec<ParamSpec> {
             "target_rigid_lever",
             false,
             "with target_rigid_reach and target_rigid_reach_handover: c holds the next phase's action, and a grasp (first or handover) followed by a touch with the stick slides along it until the lever to the touched end is at least learn::rigid::least_lever (the goal's distance from the arm's shoulder less its reach, and LEVER_MARGIN_M = 0.05 m), within the arm's reach (learn::rigid::first_grasp_with_lever, learn::rigid::handover_with_lever)",
+        )
+        .unkeyed_at_default(),
+        // With both reaches, 54 of the 152 failures were handovers: the grasping hand reached
+        // its target in 25 of them, the holder its own in 13, so the stick was not where the
+        // rule put the grasp (issue 15's notes). Out of the key at its default.
+        ParamSpec::boolean(
+            "target_rigid_follow",
+            false,
+            "with target_rigid_reach_handover: a handover's grasping hand takes the stick where the holder holds it in the current φ, not where the holder's target will put it (the rule's target detached, so ψ's target depends on φ and J is as for a target of c)",
         )
         .unkeyed_at_default(),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
@@ -954,6 +972,15 @@ mod tests {
             ));
         }
         let lever = lever.unwrap();
+        let mut follow = rigid_base.to_vec();
+        follow.extend_from_slice(&reaches[..2]);
+        let follow = needs(
+            &follow,
+            "target_rigid_follow",
+            "target_rigid_reach_handover = false",
+            &[("target_rigid_reach_handover", Bool(true))],
+        );
+        assert!(follow.target_rigid_follow);
         assert!(lever.target_rigid_lever);
     }
 }
