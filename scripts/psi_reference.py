@@ -18,7 +18,8 @@ setting), phi*(c) is first made a rigid hand's: per hand the TCP, the approach a
 point 0.1 m back to the TCP, the finger axis orthogonalised against it, the points put back at
 0.1 and 0.05 m. With `rigid_targets` (a bit mask of the train settings target_rigid, 1,
 target_rigid_handover, 2, target_rigid_grasp, 4, target_rigid_reach, 8, and
-target_rigid_reach_handover, 16, target_rigid_lever, 32, target_rigid_follow, 64), c holds phi at
+target_rigid_reach_handover, 16, target_rigid_lever, 32, target_rigid_follow, 64,
+target_rigid_lever_ahead, 128), c holds phi at
 the switch and the carried stick's ends in 3-D (18 + 6 entries after the points), and a touch
 with the held stick (with 2 a handover's grasping hand, with 4 a first grasp's) takes the
 rigid target of learn::rigid, re-implemented here (`touch_target`, `handover_target`,
@@ -28,7 +29,8 @@ rigid target of learn::rigid, re-implemented here (`touch_target`, `handover_tar
 phase's one-hot), and a grasp before a touch with the stick slides along it until it leaves
 the touch its lever (`first_grasp_with_lever`, `handover_with_lever`); with 64 a handover's
 grasping hand takes the stick where the holder's rows of phi hold it, in place of the
-holder's target.
+holder's target; with 128 c also holds the action after the next (7 more), and a first grasp
+before a handover and a touch keeps the other hand its lever (`first_grasp_before_handover`).
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
 difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
@@ -248,9 +250,10 @@ def lever_slide(w, x, lo, hi, end, lever):
     return r_lo if end > 0 else r_hi
 
 
-def first_grasp_with_lever(hand, arm, e1, e2, end, goal):
+def first_grasp_with_lever(hand, arm, e1, e2, end, goal, lever=None, far_side_only=False):
     """A first grasp slid in the plane along the stick until the touched end is least_lever
-    away (within reach, HANDOVER_END_M from the ends)."""
+    away (within reach, HANDOVER_END_M from the ends); `lever` in its place if given, and with
+    far_side_only a grasp on the touched end's side of the centre unchanged."""
     axis = (e1 - e2)[:2]
     u = axis / axis.norm().clamp_min(1e-12)
     half = 0.5 * axis.norm().item()
@@ -259,8 +262,19 @@ def first_grasp_with_lever(hand, arm, e1, e2, end, goal):
     w = hand[0:3] - torch.tensor(SHOULDERS[arm], dtype=hand.dtype)
     u3 = torch.cat([u, torch.zeros(1, dtype=u.dtype)])
     to_end = half - s0 if end == 0 else -half - s0
-    t = lever_slide(w, u3, -lim - s0, lim - s0, to_end, least_lever(arm, goal))
+    if far_side_only and abs(to_end) < half:
+        return hand
+    lever = least_lever(arm, goal) if lever is None else lever
+    t = lever_slide(w, u3, -lim - s0, lim - s0, to_end, lever)
     return hand + t * torch.cat([u3, u3, u3])
+
+
+def first_grasp_before_handover(hand, arm, e1, e2, end, goal):
+    """A first grasp before the other hand takes the stick and touches with `end`: on the far
+    side of the centre from that end, it keeps least_lever of the other arm and
+    HANDOVER_GAP_M from it."""
+    lever = least_lever(1 - arm, goal) + HANDOVER_GAP_M
+    return first_grasp_with_lever(hand, arm, e1, e2, end, goal, lever, True)
 
 
 def handover_with_lever(holder_switch, holder_target, e1, e2, arm, end, goal):
@@ -310,7 +324,10 @@ def with_rigid_targets(t, c, n_c, kinds, phi=None):
     heads = t.clone()
     g3 = torch.cat([goal, torch.full((goal.shape[0], 1), GOAL_HEIGHT_M, dtype=c.dtype)], 1)
     # With 32, the next phase's touch with the stick: its end (0, 1), or None.
-    nexts = c[:, -3 * ACTIONS - ACTIONS - 1:-3 * ACTIONS].argmax(1).tolist() if kinds & 32 \
+    blocks = (1 if kinds & 32 else 0) + (1 if kinds & 32 and kinds & 128 else 0)
+    at = -3 * ACTIONS - blocks * (ACTIONS + 1)
+    nexts = c[:, at:at + ACTIONS + 1].argmax(1).tolist() if blocks else [None] * c.shape[0]
+    afters = c[:, at + ACTIONS + 1:at + 2 * (ACTIONS + 1)].argmax(1).tolist() if blocks == 2 \
         else [None] * c.shape[0]
     levers = [n - 4 if n in (4, 5) else None for n in nexts]
     for row, s in enumerate(c[:, -3 * ACTIONS:].argmax(1).tolist()):
@@ -328,6 +345,9 @@ def with_rigid_targets(t, c, n_c, kinds, phi=None):
                 if lever is not None:
                     target = first_grasp_with_lever(
                         target, hand, ends[row, 0], ends[row, 1], lever, g3[row])
+                elif nexts[row] in (2, 3) and nexts[row] - 2 != hand and afters[row] in (4, 5):
+                    target = first_grasp_before_handover(
+                        target, hand, ends[row, 0], ends[row, 1], afters[row] - 4, g3[row])
                 t[row, 9 * hand:9 * hand + 9] = target
             continue
         if kinds & 1 and action in (4, 5):

@@ -1166,6 +1166,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         "pose-rigid-affine-action-holder-handover-reach-both",
         "pose-rigid-affine-action-holder-handover-reach-both-lever",
         "pose-rigid-affine-action-holder-handover-reach-both-lever-follow",
+        "pose-rigid-affine-action-holder-handover-reach-both-lever-follow-ahead",
     ];
     for (name, rows, hand, lever, rigid) in [
         ("tcp", GainRows::Tcp, 0.0, 0.0, false),
@@ -1177,7 +1178,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     .into_iter()
     .chain(targets.map(|name| (name, pose, 0.0, 0.6, true)))
     {
-        let follow = name.ends_with("follow");
+        let ahead = name.ends_with("ahead");
+        let follow = ahead || name.ends_with("follow");
         let next = follow || name.ends_with("lever");
         let both = next || name.ends_with("both");
         let reach = both || name.ends_with("reach");
@@ -1204,6 +1206,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.rigid_reach_handover = both;
         cfg.energy.rigid_lever = next;
         cfg.energy.rigid_follow = follow;
+        cfg.energy.rigid_lever_ahead = ahead;
         tch::manual_seed(3);
         let mut m = Model::new(cfg, Device::Cpu);
         m.vs.double();
@@ -1252,16 +1255,21 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             });
         }
         // The next phases of the lever's case: none after the touches (rows 0, 1), a touch
-        // with end 1 after the handovers (2, 3) and with end 2 after the first grasp (4).
-        let next_is = |c: &Tensor, next: [u32; 5]| {
+        // with end 1 after the handovers (2, 3) and with end 2 after the first grasp (4); with
+        // `ahead`, a handover to the left hand after the first grasp, then the touch.
+        let blocks = cfg.energy.next_blocks();
+        let next_is = |c: &Tensor, next: [[u32; 5]; 2]| {
             let c = c.copy();
-            let mut onehot = c.narrow(1, cfg.energy.c_width() - 18 - 7, 7);
-            tch::no_grad(|| {
-                let _ = onehot.zero_();
-                for (row, a) in next.iter().enumerate() {
-                    let _ = onehot.get(row as i64).get(*a as i64).fill_(1.0);
-                }
-            });
+            for (b, actions) in next.iter().take(blocks as usize).enumerate() {
+                let at = cfg.energy.c_width() - 18 - 7 * (blocks - b as i64);
+                let mut onehot = c.narrow(1, at, 7);
+                tch::no_grad(|| {
+                    let _ = onehot.zero_();
+                    for (row, a) in actions.iter().enumerate() {
+                        let _ = onehot.get(row as i64).get(*a as i64).fill_(1.0);
+                    }
+                });
+            }
             c
         };
         let c = if next {
@@ -1273,14 +1281,46 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             let n_c = cfg.energy.n_c;
             let moved_by = |c: &Tensor| {
                 let t = |c: &Tensor| m.energy().target(c).unwrap();
-                let d = tch::no_grad(|| (t(c) - t(&next_is(c, [6; 5]))).abs().amax(1, false));
+                let none = next_is(c, [[6; 5]; 2]);
+                let d = tch::no_grad(|| (t(c) - t(&none)).abs().amax(1, false));
                 Vec::<f64>::try_from(d).unwrap()
             };
-            let goals = (0..5)
-                .flat_map(|i| (0..5).map(move |j| (-0.6 + 0.3 * i as f64, 0.4 + 0.25 * j as f64)));
+            // With `ahead`, row 4's stick too: 0.8 m long, centred before the right arm, at
+            // one of four yaws, touched with either end.
+            let sticks: Vec<Option<(f64, u32)>> = if ahead {
+                (0..4)
+                    .flat_map(|k| [(k, t1), (k, t2)])
+                    .map(|(k, e)| Some((std::f64::consts::FRAC_PI_4 * k as f64, e)))
+                    .collect()
+            } else {
+                vec![None]
+            };
+            let goals: Vec<(f64, f64)> = (0..5)
+                .flat_map(|i| (0..5).map(move |j| (-0.6 + 0.3 * i as f64, 0.4 + 0.25 * j as f64)))
+                .collect();
             let mut found = None;
-            for (x, y) in goals {
-                let c = next_is(&c, [6, 6, t1, t1, t2]);
+            for (stick, &(x, y)) in sticks
+                .iter()
+                .flat_map(|s| goals.iter().map(move |g| (s, g)))
+            {
+                let c = match stick {
+                    Some((yaw, end)) => {
+                        let c = next_is(&c, [[6, 6, t1, t1, A::GraspL.id()], [6, 6, 6, 6, *end]]);
+                        let (dx, dy) = (0.4 * yaw.cos(), 0.4 * yaw.sin());
+                        let ends = [0.4 + dx, 0.25 + dy, 0.03, 0.4 - dx, 0.25 - dy, 0.03];
+                        tch::no_grad(|| {
+                            // ĉ at zero, so that the heads' hand is their biases', near the
+                            // table, and not a random reading's.
+                            let _ = c.get(4).narrow(0, 0, n_c).zero_();
+                            let _ = c
+                                .get(4)
+                                .narrow(0, n_c + 30, 6)
+                                .copy_(&Tensor::from_slice(&ends).to_kind(Kind::Double));
+                        });
+                        c
+                    }
+                    None => next_is(&c, [[6, 6, t1, t1, t2], [6; 5]]),
+                };
                 tch::no_grad(|| {
                     let _ = c.narrow(1, n_c, 1).fill_(x);
                     let _ = c.narrow(1, n_c + 1, 1).fill_(y);
@@ -1290,7 +1330,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                     rows[..2].iter().all(|&r| r == 0.0),
                     "{name}: rows 0, 1 moved {rows:?}"
                 );
-                if rows[2..].iter().any(|&r| r > 1e-3) {
+                // With `ahead`, the first grasp (row 4) must be the one that moves.
+                if (ahead && rows[4] > 1e-3) || (!ahead && rows[2..].iter().any(|&r| r > 1e-3)) {
                     found = Some(c);
                     break;
                 }
@@ -1355,7 +1396,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                         + 8 * u8::from(reach)
                         + 16 * u8::from(both)
                         + 32 * u8::from(next)
-                        + 64 * u8::from(follow),
+                        + 64 * u8::from(follow)
+                        + 128 * u8::from(ahead),
                 ),
             ],
         );

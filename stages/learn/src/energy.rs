@@ -109,6 +109,11 @@ pub struct EnergyConfig {
     /// holder's target, and enters ψ detached, so that J (of f and of the gain rows) is as
     /// for a target of c alone. ψ's target then depends on φ ([`Energy::target_at`]).
     pub rigid_follow: bool,
+    /// With [`EnergyConfig::rigid_lever`]: c also holds the action after the next
+    /// ([`NEXT_WIDTH`] more, after the next's), and a first grasp whose next phase hands the
+    /// stick over and whose phase after that touches with it keeps the other hand the lever
+    /// that touch needs ([`crate::rigid::first_grasp_before_handover`]).
+    pub rigid_lever_ahead: bool,
 }
 
 const N_FEATURES: i64 = world::features::N_FEATURES as i64;
@@ -251,6 +256,7 @@ impl Default for EnergyConfig {
             rigid_reach_handover: false,
             rigid_lever: false,
             rigid_follow: false,
+            rigid_lever_ahead: false,
         }
     }
 }
@@ -263,8 +269,15 @@ impl EnergyConfig {
         self.n_c
             + if self.points { 2 * SCENE_POINTS } else { 0 }
             + if self.rigid_touch { RIGID_WIDTH } else { 0 }
-            + if self.rigid_lever { NEXT_WIDTH } else { 0 }
+            + self.next_blocks() * NEXT_WIDTH
             + self.phase_symbols()
+    }
+
+    /// How many of the next phases' actions c holds ([`NEXT_WIDTH`] each, before the phase's
+    /// one-hot): the next with [`EnergyConfig::rigid_lever`], and the one after it with
+    /// [`EnergyConfig::rigid_lever_ahead`].
+    pub fn next_blocks(&self) -> i64 {
+        i64::from(self.rigid_lever) + i64::from(self.rigid_lever && self.rigid_lever_ahead)
     }
 
     /// The width of the phase's one-hot that c ends in: [`ACTIONS`] with
@@ -440,24 +453,48 @@ impl Energy {
                 .to_device(tch::Device::Cpu),
         )
         .expect("an i64 tensor");
-        // The next phase's touch with the stick, by end (0: end 1, 1: end 2).
-        let next_touch: Vec<Option<usize>> = if self.cfg.rigid_lever {
-            let at = self.cfg.c_width() - w - NEXT_WIDTH;
-            Vec::<i64>::try_from(
-                c.narrow(1, at, NEXT_WIDTH)
-                    .argmax(1, false)
-                    .to_device(tch::Device::Cpu),
-            )
-            .expect("an i64 tensor")
-            .into_iter()
-            .map(|a| match ActionId::from_id(a as u32) {
-                Some(ActionId::TouchStickEnd1) => Some(0),
-                Some(ActionId::TouchStickEnd2) => Some(1),
-                _ => None,
+        // The next phases' actions c holds (`rigid_lever`): block i is phase k + 1 + i's.
+        let blocks = self.cfg.next_blocks();
+        let ahead: Vec<Vec<Option<ActionId>>> = (0..blocks)
+            .map(|i| {
+                let at = self.cfg.c_width() - w - NEXT_WIDTH * (blocks - i);
+                Vec::<i64>::try_from(
+                    c.narrow(1, at, NEXT_WIDTH)
+                        .argmax(1, false)
+                        .to_device(tch::Device::Cpu),
+                )
+                .expect("an i64 tensor")
+                .into_iter()
+                .map(|a| ActionId::from_id(a as u32))
+                .collect()
             })
-            .collect()
-        } else {
-            vec![None; b as usize]
+            .collect();
+        let touch_end = |a: Option<ActionId>| match a {
+            Some(ActionId::TouchStickEnd1) => Some(0),
+            Some(ActionId::TouchStickEnd2) => Some(1),
+            _ => None,
+        };
+        // The next phase's touch with the stick, by end (0: end 1, 1: end 2).
+        let next_touch: Vec<Option<usize>> = match ahead.first() {
+            Some(next) => next.iter().map(|&a| touch_end(a)).collect(),
+            None => vec![None; b as usize],
+        };
+        // A handover next and then a touch (`rigid_lever_ahead`): the hand that will take the
+        // stick, and the touch's end.
+        let handover_then_touch: Vec<Option<(usize, usize)>> = match ahead.as_slice() {
+            [next, after] => next
+                .iter()
+                .zip(after)
+                .map(|(&n, &a)| {
+                    let taker = match n {
+                        Some(ActionId::GraspL) => 0,
+                        Some(ActionId::GraspR) => 1,
+                        _ => return None,
+                    };
+                    touch_end(a).map(|e| (taker, e))
+                })
+                .collect(),
+            _ => vec![None; b as usize],
         };
         let rigid: Vec<(usize, usize, Rigid)> = symbols
             .iter()
@@ -557,11 +594,16 @@ impl Energy {
                     } else {
                         target
                     };
-                    match lever {
-                        Some(end) => {
+                    match (lever, handover_then_touch[row]) {
+                        (Some(end), _) => {
                             crate::rigid::first_grasp_with_lever(&target, hand, ends, end, goal)
                         }
-                        None => target,
+                        (None, Some((taker, end))) if taker != hand => {
+                            crate::rigid::first_grasp_before_handover(
+                                &target, hand, ends, end, goal,
+                            )
+                        }
+                        _ => target,
                     }
                 }
                 Rigid::Handover => match (hold.as_ref().map(|h| holder_now.unwrap_or(h)), lever) {

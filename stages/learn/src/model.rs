@@ -224,16 +224,14 @@ impl Model {
             }
             None => c,
         };
-        let c = if self.cfg.energy.rigid_lever {
-            let next = next_actions(&x.action_ids, &x.lengths);
+        let c = (1..=self.cfg.energy.next_blocks()).fold(c, |c, ahead| {
+            let next = next_actions(&x.action_ids, &x.lengths, ahead as usize);
             with_action(
                 &c,
                 &next.index_select(0, &x.c_index),
                 crate::energy::NEXT_WIDTH,
             )
-        } else {
-            c
-        };
+        });
         let c = if self.cfg.energy.action {
             let ids = self.phase_ids(&x.action_ids, &x.lengths);
             with_action(
@@ -404,9 +402,10 @@ impl Model {
             }
             None => c,
         };
-        let c = if self.cfg.energy.rigid_lever {
+        // Phase k's index is k − 1: the next phases' are k, k + 1.
+        let c = (0..self.cfg.energy.next_blocks()).fold(c, |c, i| {
             let next = actions
-                .get(k as usize)
+                .get((k + i) as usize)
                 .copied()
                 .unwrap_or(crate::energy::ACTIONS);
             with_action(
@@ -414,9 +413,7 @@ impl Model {
                 &Tensor::from_slice(&[next]).to_device(c.device()),
                 crate::energy::NEXT_WIDTH,
             )
-        } else {
-            c
-        };
+        });
         let c = if self.cfg.energy.action {
             let e = &self.cfg.energy;
             let symbol = phase_symbol(actions, k as usize - 1, e.holder);
@@ -522,10 +519,10 @@ pub(crate) fn carried_sticks(
         .to_device(points.device())
 }
 
-/// Each image's next action (`crate::energy::EnergyConfig::rigid_lever`): the action id of
-/// the phase after it in its skeleton, or `crate::energy::ACTIONS` for the last phase;
-/// `action_ids` (ΣK) skeleton after skeleton, of `lengths`.
-pub(crate) fn next_actions(action_ids: &Tensor, lengths: &[i64]) -> Tensor {
+/// Each image's action `ahead` phases on (`crate::energy::EnergyConfig::rigid_lever`, 1 the
+/// next): the action id of that phase in its skeleton, or `crate::energy::ACTIONS` beyond the
+/// last; `action_ids` (ΣK) skeleton after skeleton, of `lengths`.
+pub(crate) fn next_actions(action_ids: &Tensor, lengths: &[i64], ahead: usize) -> Tensor {
     let ids = Vec::<i64>::try_from(action_ids.to_device(Device::Cpu))
         .expect("action ids are a 1-D i64 tensor");
     let mut out = Vec::with_capacity(ids.len());
@@ -534,7 +531,7 @@ pub(crate) fn next_actions(action_ids: &Tensor, lengths: &[i64]) -> Tensor {
         let skeleton = &ids[at..at + k as usize];
         out.extend((0..skeleton.len()).map(|j| {
             skeleton
-                .get(j + 1)
+                .get(j + ahead)
                 .copied()
                 .unwrap_or(crate::energy::ACTIONS)
         }));

@@ -417,6 +417,41 @@ pub fn first_grasp_with_lever(
     end: usize,
     goal: [f64; 3],
 ) -> [f64; 9] {
+    slide_to_lever(hand, arm, ends, end, least_lever(arm, goal), false)
+}
+
+/// A first grasp's target `hand` (9 values as in φ, after [`within_reach`]) for arm `arm`
+/// when the next phase hands the stick to the other arm and the one after that touches
+/// `goal` with end `end` (0: end 1, 1: end 2). The other hand takes the stick on the far side
+/// of the centre from this one ([`handover_target`]) and slides towards it no nearer than
+/// [`HANDOVER_GAP_M`] ([`handover_with_lever`]), so where this grasp is on the far side of the
+/// centre from the touched end, the other hand grasps between it and that end, and its lever
+/// is at most this grasp's distance from the end less the gap: this grasp then slides along
+/// the stick, as [`first_grasp_with_lever`] does, until that distance is the other arm's
+/// [`least_lever`] and the gap. A grasp on the touched end's side leaves the other hand the
+/// far end, and the whole stick as its lever, and is returned as it is.
+pub fn first_grasp_before_handover(
+    hand: &[f64],
+    arm: usize,
+    ends: StickEnds,
+    end: usize,
+    goal: [f64; 3],
+) -> [f64; 9] {
+    let lever = least_lever(1 - arm, goal) + HANDOVER_GAP_M;
+    slide_to_lever(hand, arm, ends, end, lever, true)
+}
+
+/// `hand` slid in the plane along the stick by [`lever_slide`] until its distance from end
+/// `end` along it is `lever`, within reach of arm `arm` and the ends' margins; with
+/// `far_side_only`, only a hand on the far side of the stick's centre from that end moves.
+fn slide_to_lever(
+    hand: &[f64],
+    arm: usize,
+    ends: StickEnds,
+    end: usize,
+    lever: f64,
+    far_side_only: bool,
+) -> [f64; 9] {
     let mut out: [f64; 9] = std::array::from_fn(|i| hand[i]);
     let axis = sub(ends[0], ends[1]);
     let u = unit([axis[0], axis[1], 0.0]);
@@ -426,7 +461,11 @@ pub fn first_grasp_with_lever(
     let s0 = (hand[0] - centre[0]) * u[0] + (hand[1] - centre[1]) * u[1];
     let w = sub([hand[0], hand[1], hand[2]], shoulder(arm));
     let to_end = if end == 0 { half - s0 } else { -half - s0 };
-    let t = lever_slide(w, u, (-lim - s0, lim - s0), to_end, least_lever(arm, goal));
+    // On the end's side of the centre, the hand is nearer the end than half the stick.
+    if far_side_only && to_end.abs() < half {
+        return out;
+    }
+    let t = lever_slide(w, u, (-lim - s0, lim - s0), to_end, lever);
     for k in 0..3 {
         out[3 * k] += t * u[0];
         out[3 * k + 1] += t * u[1];
@@ -1154,6 +1193,83 @@ mod tests {
                     "{label}: slid {slid:.4}, {:.4} m from the shoulder",
                     dist(tcp(slid))
                 ),
+            }
+        }
+    }
+
+    /// Claimed: a first grasp before a handover to the other arm and a touch with end e
+    /// slides along the stick away from e, by the least slide within its own reach and the
+    /// end margin that leaves e the other arm's least_lever and HANDOVER_GAP_M away (against
+    /// a 0.1 mm scan), where it is on the far side of the centre from e (the other hand then
+    /// grasps between them), or to the edge of its reach where that is short of it; on e's
+    /// side, or far enough from it, it is unchanged.
+    #[test]
+    fn a_first_grasp_before_a_handover_leaves_the_other_hand_its_lever() {
+        let arm = 1;
+        let sh = shoulder(arm);
+        let dist = |p: [f64; 3]| dot(sub(p, sh), sub(p, sh)).sqrt();
+        // The stick across the table before the right arm, end 1 towards the left arm.
+        let (yaw, length) = (PI, 0.8);
+        let (at, ends) = lying([0.3, 0.45], yaw, length);
+        // The left arm touches a goal far to its left, the lever it needs 0.5 to 0.8 m.
+        let goal = [-1.2, 0.7, world::scene::GOAL_HEIGHT_M];
+        let least = least_lever(0, goal) + HANDOVER_GAP_M;
+        assert!((0.5..0.8).contains(&least), "the case's lever {least}");
+        for (s0, end, what) in [
+            (-0.1, 0, "slide"),
+            (0.1, 1, "reach"),
+            (0.2, 0, "unchanged"),
+            (-0.3, 0, "unchanged"),
+        ] {
+            let heads = hand([at(s0)[0], at(s0)[1], 0.03], yaw);
+            let got = first_grasp_before_handover(&heads, arm, ends, end, goal);
+            let u = unit(sub(ends[0], ends[1]));
+            let tcp = |t: f64| -> [f64; 3] {
+                std::array::from_fn(|i| heads[i] + if i < 2 { t * u[i] } else { 0.0 })
+            };
+            let half = 0.5 * length;
+            let lever = |t: f64| {
+                if end == 0 {
+                    half - s0 - t
+                } else {
+                    half + s0 + t
+                }
+            };
+            let lim = half - HANDOVER_END_M;
+            let slides: Vec<f64> = (0..=((2.0 * lim) / 1e-4).round() as usize)
+                .map(|i| -lim + 1e-4 * i as f64 - s0)
+                .collect();
+            let far_side = lever(0.0) >= half;
+            let want = if far_side {
+                lever_scan(&slides, |t| dist(tcp(t)) <= REACH_M, lever, least)
+            } else {
+                0.0
+            };
+            let slid = (got[0] - heads[0]) * u[0] + (got[1] - heads[1]) * u[1];
+            let label = format!("{what} (s {s0}, end {})", end + 1);
+            assert!(
+                (slid - want).abs() < 1.5e-4,
+                "{label}: slid {slid:.5} m, the scan's {want:.5}"
+            );
+            for k in 0..3 {
+                assert_eq!(got[3 * k + 2], heads[3 * k + 2], "{label}: height {k}");
+            }
+            match what {
+                "slide" => assert!(
+                    far_side && (lever(slid) - least).abs() < 1e-9 && slid.abs() > 0.05,
+                    "{label}: lever {:.4} against {least:.4}",
+                    lever(slid)
+                ),
+                "reach" => assert!(
+                    far_side
+                        && lever(slid) < least
+                        && slid > 0.05
+                        && (dist(tcp(slid)) - REACH_M).abs() < 1e-9,
+                    "{label}: lever {:.4}, {:.4} m from the shoulder",
+                    lever(slid),
+                    dist(tcp(slid))
+                ),
+                _ => assert_eq!(got, heads, "{label}"),
             }
         }
     }

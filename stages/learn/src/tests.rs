@@ -1197,16 +1197,18 @@ fn an_affine_targets_hands_are_combinations_of_the_scenes_points() {
 /// the next phase's action.
 #[test]
 fn the_scene_points_are_the_images_readings_and_reach_c_alike_in_training_and_inference() {
-    scene_points_reach_c_alike(false, false, false);
-    scene_points_reach_c_alike(true, false, false);
-    scene_points_reach_c_alike(true, true, false);
-    scene_points_reach_c_alike(true, true, true);
+    scene_points_reach_c_alike(false, false, 0);
+    scene_points_reach_c_alike(true, false, 0);
+    scene_points_reach_c_alike(true, true, 0);
+    scene_points_reach_c_alike(true, true, 1);
+    scene_points_reach_c_alike(true, true, 2);
 }
 
 /// With `rigid`, c also holds φ at the switch and its stick points are carried
-/// (`EnergyConfig::rigid_touch`); with `lever`, the next phase's action before the phase's
-/// one-hot (`EnergyConfig::rigid_lever`).
-fn scene_points_reach_c_alike(holder: bool, rigid: bool, lever: bool) {
+/// (`EnergyConfig::rigid_touch`); with `ahead` 1, the next phase's action before the phase's
+/// one-hot (`EnergyConfig::rigid_lever`), with 2 the one after it too
+/// (`EnergyConfig::rigid_lever_ahead`).
+fn scene_points_reach_c_alike(holder: bool, rigid: bool, ahead: i64) {
     use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant};
     use crate::predict::Predictor;
     use schemas::skeletons::ActionId;
@@ -1219,7 +1221,8 @@ fn scene_points_reach_c_alike(holder: bool, rigid: bool, lever: bool) {
     mc.energy.action = true;
     mc.energy.holder = holder;
     mc.energy.rigid_touch = rigid;
-    mc.energy.rigid_lever = lever;
+    mc.energy.rigid_lever = ahead > 0;
+    mc.energy.rigid_lever_ahead = ahead > 1;
     tch::manual_seed(8);
     let mut model = Model::new(mc, Device::Cpu);
     model.vs.double();
@@ -1238,16 +1241,19 @@ fn scene_points_reach_c_alike(holder: bool, rigid: bool, lever: bool) {
     };
     assert_eq!(tail(0), 3);
     assert_eq!(tail(1), if holder { 16 } else { 4 });
-    if lever {
-        // The next phase's: touchStick(end 1) after the grasp, none (6) after the touch.
+    // The next phases': touchStick(end 1) after the grasp, none (6) after the touch, and
+    // none after either two phases on.
+    assert_eq!(mc.energy.next_blocks(), ahead);
+    for (block, want) in [(4, 6), (6, 6)].iter().take(ahead as usize).enumerate() {
         let next = |row: i64| {
-            let at = mc.energy.c_width() - width - crate::energy::NEXT_WIDTH;
+            let at =
+                mc.energy.c_width() - width - crate::energy::NEXT_WIDTH * (ahead - block as i64);
             let t = Vec::<f64>::try_from(c.get(row).narrow(0, at, crate::energy::NEXT_WIDTH));
             let t = t.unwrap();
             assert_eq!(t.iter().sum::<f64>(), 1.0, "row {row}: {t:?}");
             t.iter().position(|&v| v == 1.0).unwrap()
         };
-        assert_eq!((next(0), next(1)), (4, 6));
+        assert_eq!((next(0), next(1)), *want, "block {block}");
     }
     let g = dataset::SCENE_GEOMETRY;
     let geometry = Vec::<f64>::try_from(om.geometry.as_ref().unwrap().flatten(0, -1)).unwrap();

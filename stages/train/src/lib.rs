@@ -101,6 +101,9 @@ pub struct TrainConfig {
     pub target_rigid_lever: bool,
     /// With target_rigid_reach_handover, a handover's grasp follows the holder where φ has it.
     pub target_rigid_follow: bool,
+    /// With target_rigid_lever, a first grasp before a handover and a touch keeps the other
+    /// hand its lever (c holds the action after the next too).
+    pub target_rigid_lever_ahead: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -156,6 +159,7 @@ impl TrainConfig {
             target_rigid_reach_handover: c.bool("target_rigid_reach_handover")?,
             target_rigid_lever: c.bool("target_rigid_lever")?,
             target_rigid_follow: c.bool("target_rigid_follow")?,
+            target_rigid_lever_ahead: c.bool("target_rigid_lever_ahead")?,
             target_hold_heights: c.bool("target_hold_heights")?,
             target_lsq_across: c.bool("target_lsq_across")?,
             w_scene: c.float("w_scene")?,
@@ -282,6 +286,12 @@ impl TrainConfig {
                     "train.target_rigid_lever = true slides a grasp along the stick from where the reaches of train.target_rigid_reach and train.target_rigid_reach_handover put it; here target_rigid_reach = {}, target_rigid_reach_handover = {}",
                     cfg.target_rigid_reach, cfg.target_rigid_reach_handover
                 ),
+            ));
+        }
+        if cfg.target_rigid_lever_ahead && !cfg.target_rigid_lever {
+            return Err(StageError::failed(
+                NAME,
+                "train.target_rigid_lever_ahead = true keeps a touch's lever two phases ahead, by the rule of train.target_rigid_lever; here target_rigid_lever = false".to_string(),
             ));
         }
         if cfg.target_rigid_follow && !cfg.target_rigid_reach_handover {
@@ -603,6 +613,15 @@ pub fn params() -> Vec<ParamSpec> {
             "target_rigid_follow",
             false,
             "with target_rigid_reach_handover: a handover's grasping hand takes the stick where the holder holds it in the current φ, not where the holder's target will put it (the rule's target detached, so ψ's target depends on φ and J is as for a target of c)",
+        )
+        .unkeyed_at_default(),
+        // With the lever, 37 of the 127 failures were touches after a handover, φ* of half
+        // of them beyond REACH_M: the first grasp left the other hand too short a lever
+        // (issue 15's notes). Out of the key at its default.
+        ParamSpec::boolean(
+            "target_rigid_lever_ahead",
+            false,
+            "with target_rigid_lever: c also holds the action after the next, and a first grasp followed by a handover and a touch with the stick keeps the touched end at least the other arm's learn::rigid::least_lever and HANDOVER_GAP_M away where the other hand will grasp between them (learn::rigid::first_grasp_before_handover)",
         )
         .unkeyed_at_default(),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
@@ -981,6 +1000,15 @@ mod tests {
             &[("target_rigid_reach_handover", Bool(true))],
         );
         assert!(follow.target_rigid_follow);
+        let mut with_lever = rigid_base.to_vec();
+        with_lever.extend_from_slice(&reaches);
+        let ahead = needs(
+            &with_lever,
+            "target_rigid_lever_ahead",
+            "target_rigid_lever = false",
+            &[("target_rigid_lever", Bool(true))],
+        );
+        assert!(ahead.target_rigid_lever_ahead);
         assert!(lever.target_rigid_lever);
     }
 }
