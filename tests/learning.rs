@@ -1312,8 +1312,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                             // ĉ at zero, so that the heads' hand is their biases', near the
                             // table, and not a random reading's.
                             let _ = c.get(4).narrow(0, 0, n_c).zero_();
-                            let _ = c
-                                .get(4)
+                            c.get(4)
                                 .narrow(0, n_c + 30, 6)
                                 .copy_(&Tensor::from_slice(&ends).to_kind(Kind::Double));
                         });
