@@ -251,16 +251,9 @@ impl Model {
         if !self.cfg.energy.holder {
             return action_ids.shallow_clone();
         }
-        let ids = Vec::<i64>::try_from(action_ids.to_device(Device::Cpu))
-            .expect("action ids are a 1-D i64 tensor");
-        let mut out = Vec::with_capacity(ids.len());
-        let mut at = 0;
-        for &k in lengths {
-            let skeleton = &ids[at..at + k as usize];
-            out.extend((0..skeleton.len()).map(|j| phase_symbol(skeleton, j, true)));
-            at += k as usize;
-        }
-        Tensor::from_slice(&out).to_device(action_ids.device())
+        per_phase(action_ids, lengths, |skeleton, j| {
+            phase_symbol(skeleton, j, true)
+        })
     }
 
     /// Adds `x`'s phase ends to the least-squares fit of φ*'s heads
@@ -523,18 +516,24 @@ pub(crate) fn carried_sticks(
 /// next): the action id of that phase in its skeleton, or `crate::energy::ACTIONS` beyond the
 /// last; `action_ids` (ΣK) skeleton after skeleton, of `lengths`.
 pub(crate) fn next_actions(action_ids: &Tensor, lengths: &[i64], ahead: usize) -> Tensor {
+    per_phase(action_ids, lengths, |skeleton, j| {
+        skeleton
+            .get(j + ahead)
+            .copied()
+            .unwrap_or(crate::energy::ACTIONS)
+    })
+}
+
+/// `f(skeleton, j)` for each phase j of each skeleton of `action_ids` (ΣK, skeleton after
+/// skeleton, of `lengths`), as a ΣK tensor on `action_ids`' device.
+fn per_phase(action_ids: &Tensor, lengths: &[i64], f: impl Fn(&[i64], usize) -> i64) -> Tensor {
     let ids = Vec::<i64>::try_from(action_ids.to_device(Device::Cpu))
         .expect("action ids are a 1-D i64 tensor");
     let mut out = Vec::with_capacity(ids.len());
     let mut at = 0;
     for &k in lengths {
         let skeleton = &ids[at..at + k as usize];
-        out.extend((0..skeleton.len()).map(|j| {
-            skeleton
-                .get(j + ahead)
-                .copied()
-                .unwrap_or(crate::energy::ACTIONS)
-        }));
+        out.extend((0..skeleton.len()).map(|j| f(skeleton, j)));
         at += k as usize;
     }
     Tensor::from_slice(&out).to_device(action_ids.device())
