@@ -1512,7 +1512,10 @@ fn held_heights_take_no_gradient() {
     };
     let c = Tensor::randn([4, cfg.c_width()], (Kind::Double, Device::Cpu));
     let grads = |cfg: EnergyConfig| {
+        // Drawn by `redraw`: the two networks must be the same, whatever other tests draw
+        // from libtorch's global generator meanwhile.
         let (vs, e) = network_with(13, cfg);
+        redraw(&vs, 13);
         let t = e.target(&c).unwrap();
         t.square().sum(Kind::Double).backward();
         let g = vs.variables()["psi.target.weight"].grad();
