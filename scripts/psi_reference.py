@@ -19,7 +19,7 @@ point 0.1 m back to the TCP, the finger axis orthogonalised against it, the poin
 0.1 and 0.05 m. With `rigid_targets` (a bit mask of the train settings target_rigid, 1,
 target_rigid_handover, 2, target_rigid_grasp, 4, target_rigid_reach, 8, and
 target_rigid_reach_handover, 16, target_rigid_lever, 32, target_rigid_follow, 64,
-target_rigid_lever_ahead, 128), c holds phi at
+target_rigid_lever_ahead, 128, target_rigid_hold_turn, 256), c holds phi at
 the switch and the carried stick's ends in 3-D (18 + 6 entries after the points), and a touch
 with the held stick (with 2 a handover's grasping hand, with 4 a first grasp's) takes the
 rigid target of learn::rigid, re-implemented here (`touch_target`, `handover_target`,
@@ -30,7 +30,9 @@ phase's one-hot), and a grasp before a touch with the stick slides along it unti
 the touch its lever (`first_grasp_with_lever`, `handover_with_lever`); with 64 a handover's
 grasping hand takes the stick where the holder's rows of phi hold it, in place of the
 holder's target; with 128 c also holds the action after the next (7 more), and a first grasp
-before a handover and a touch keeps the other hand its lever (`first_grasp_before_handover`).
+before a handover and a touch keeps the other hand its lever (`first_grasp_before_handover`);
+with 256 a handover's holder keeps its hand's turn at the switch and takes only its target's
+TCP (`hold_turn`).
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
 difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
@@ -199,6 +201,12 @@ def hold_within_reach(hand, arm):
     return out
 
 
+def hold_turn(hand, switch):
+    """The holder's hand turned as at the switch, its TCP at `hand`'s: the switch's points
+    translated."""
+    return switch - switch[0:3].repeat(3) + hand[0:3].repeat(3)
+
+
 def handover_within_reach(holder_switch, holder_target, e1, e2, arm):
     """handover_target slid along the carried stick towards the holder into the grasping
     arm's reach, no nearer the holder than HANDOVER_GAP_M."""
@@ -359,6 +367,8 @@ def with_rigid_targets(t, c, n_c, kinds, phi=None):
             sw, hold = switch[row, 9 * holder:9 * holder + 9], heads[row, 9 * holder:9 * holder + 9]
             if kinds & 16:
                 hold = hold_within_reach(hold, holder)
+                if kinds & 256:
+                    hold = hold_turn(hold, sw)
                 t[row, 9 * holder:9 * holder + 9] = hold
                 if kinds & 64 and phi is not None:
                     hold = phi[row, 9 * holder:9 * holder + 9]

@@ -1167,6 +1167,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         "pose-rigid-affine-action-holder-handover-reach-both-lever",
         "pose-rigid-affine-action-holder-handover-reach-both-lever-follow",
         "pose-rigid-affine-action-holder-handover-reach-both-lever-follow-ahead",
+        "pose-rigid-affine-action-holder-handover-reach-both-lever-follow-ahead-turn",
     ];
     for (name, rows, hand, lever, rigid) in [
         ("tcp", GainRows::Tcp, 0.0, 0.0, false),
@@ -1178,7 +1179,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     .into_iter()
     .chain(targets.map(|name| (name, pose, 0.0, 0.6, true)))
     {
-        let ahead = name.ends_with("ahead");
+        let turn = name.ends_with("turn");
+        let ahead = turn || name.ends_with("ahead");
         let follow = ahead || name.ends_with("follow");
         let next = follow || name.ends_with("lever");
         let both = next || name.ends_with("both");
@@ -1207,6 +1209,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.rigid_lever = next;
         cfg.energy.rigid_follow = follow;
         cfg.energy.rigid_lever_ahead = ahead;
+        cfg.energy.rigid_hold_turn = turn;
         tch::manual_seed(3);
         let mut m = Model::new(cfg, Device::Cpu);
         m.vs.double();
@@ -1356,6 +1359,31 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         let psi = tch::no_grad(|| m.energy().forward(&phi, &c));
         let ckpt = dir.path().join(format!("{name}.safetensors"));
         m.save(&ckpt).unwrap();
+        if turn {
+            // The same parameters without the holder's turn: only the handovers (rows 2, 3)
+            // move, their holders' hands at least (with `follow` the grasp takes the stick
+            // where φ holds it, whatever the holder's target).
+            let mut without = cfg;
+            without.energy.rigid_hold_turn = false;
+            let mut m0 = Model::new(without, Device::Cpu);
+            m0.vs.double();
+            m0.load(&ckpt).unwrap();
+            let d = tch::no_grad(|| {
+                (m.energy().target_at(&phi, &c).unwrap() - m0.energy().target_at(&phi, &c).unwrap())
+                    .abs()
+            });
+            let hand = |r: i64, h: i64| d.get(r).narrow(0, 9 * h, 9).max().double_value(&[]);
+            // Row 2 is held left (hand 0) and grasped right; row 3 the other way round.
+            assert!(
+                [0, 1, 4]
+                    .iter()
+                    .all(|&r| hand(r, 0) == 0.0 && hand(r, 1) == 0.0)
+                    && hand(2, 0) > 1e-3
+                    && hand(3, 1) > 1e-3,
+                "{name}: φ*'s rows moved by the holder's turn {:?}",
+                Vec::<f64>::try_from(d.amax(1, false)).unwrap()
+            );
+        }
         if reach {
             // The same parameters without the reach (of the first grasp, or with `both` of the
             // handover): only the first grasp's row (4), whose heads' target lies beyond the
@@ -1389,14 +1417,15 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                 f64::from(u8::from(rigid)),
                 cfg.energy.phase_symbols() as f64,
                 f64::from(
-                    u8::from(touch)
-                        + 2 * u8::from(handover)
-                        + 4 * u8::from(grasp)
-                        + 8 * u8::from(reach)
-                        + 16 * u8::from(both)
-                        + 32 * u8::from(next)
-                        + 64 * u8::from(follow)
-                        + 128 * u8::from(ahead),
+                    u32::from(touch)
+                        + 2 * u32::from(handover)
+                        + 4 * u32::from(grasp)
+                        + 8 * u32::from(reach)
+                        + 16 * u32::from(both)
+                        + 32 * u32::from(next)
+                        + 64 * u32::from(follow)
+                        + 128 * u32::from(ahead)
+                        + 256 * u32::from(turn),
                 ),
             ],
         );

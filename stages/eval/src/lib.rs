@@ -456,11 +456,18 @@ pub fn execute(
                             && let Some(h) = pred.target_tcp(r.ep.q(), c, holder)
                         {
                             let h: nalgebra::Vector3<f64> = h.into();
+                            let (from, at) = reach_and_limits(r.ep.q(), holder, &h);
                             o.failure += &format!(
-                                "; the holder's TCP ended {:.3} m from its φ*'s",
+                                "; the holder's TCP ended {:.3} m from its φ*'s, which is {from:.3} m from its shoulder, its joints at a limit: [{at}]",
                                 (r.ep.world.tcp(holder) - h).norm()
                             );
                         }
+                        // Whether the phase converged or ran out of time, and how fast the
+                        // controller still moved then.
+                        o.failure += &format!(
+                            "; the phase ran {} steps, its last largest |Δq_j| {largest:.4} rad",
+                            r.in_phase
+                        );
                     }
                     // A touch with the stick that missed: whether the holder's target would
                     // put the end on the goal, and whether the hand got there.
@@ -495,7 +502,10 @@ pub fn execute(
                             );
                         }
                         o.failure += &stall_reason(w.q(), arm, &p);
-                        o.failure += ")";
+                        o.failure += &format!(
+                            "; the phase ran {} steps, its last largest |Δq_j| {largest:.4} rad)",
+                            r.in_phase
+                        );
                     }
                     r.failed[r.chosen] = true;
                     let left = (0..r.spec.candidates.len()).any(|k| !r.failed[k]);
@@ -576,6 +586,17 @@ fn weights_reason(
 /// shoulder (its second joint's axis, which a Panda reaches about 0.85 m from), and which of
 /// the arm's joints ended at a limit of `q` (1-based, within 1e-3 rad).
 fn stall_reason(q: &[f64; DOF], arm: world::Arm, target: &nalgebra::Vector3<f64>) -> String {
+    let (from, at) = reach_and_limits(q, arm, target);
+    format!("; φ*'s TCP is {from:.3} m from the shoulder, the arm's joints at a limit: [{at}]")
+}
+
+/// How far `target` is from `arm`'s shoulder, and the arm's joints (1-based, `, `-joined) that
+/// are at a limit at `q`.
+fn reach_and_limits(
+    q: &[f64; DOF],
+    arm: world::Arm,
+    target: &nalgebra::Vector3<f64>,
+) -> (f64, String) {
     let base = world::kinematics::base_pose(arm);
     let shoulder = base.transform(&nalgebra::Vector3::new(
         0.0,
@@ -588,11 +609,7 @@ fn stall_reason(q: &[f64; DOF], arm: world::Arm, target: &nalgebra::Vector3<f64>
         .filter(|&j| q[o + j] - lo[o + j] < 1e-3 || hi[o + j] - q[o + j] < 1e-3)
         .map(|j| (j + 1).to_string())
         .collect();
-    format!(
-        "; φ*'s TCP is {:.3} m from the shoulder, the arm's joints at a limit: [{}]",
-        (target - shoulder).norm(),
-        at.join(", ")
-    )
+    ((target - shoulder).norm(), at.join(", "))
 }
 
 /// Where the stick's end `tip` (held by `arm` of `robot`) would be with the hand at the pose of

@@ -114,6 +114,13 @@ pub struct EnergyConfig {
     /// stick over and whose phase after that touches with it keeps the other hand the lever
     /// that touch needs ([`crate::rigid::first_grasp_before_handover`]).
     pub rigid_lever_ahead: bool,
+    /// With [`EnergyConfig::rigid_reach_handover`]: a handover's holder keeps the turn of its
+    /// hand at the switch and takes only the TCP of its target (kept within reach;
+    /// [`crate::rigid::hold_turn`], a detached slide on the heads' rows), and the grasping
+    /// hand's rule follows the stick so carried. The heads' hand shape is a mean over the
+    /// training phases, and turning a hand that holds the stick into it can take a wrist
+    /// joint to its limit.
+    pub rigid_hold_turn: bool,
 }
 
 const N_FEATURES: i64 = world::features::N_FEATURES as i64;
@@ -257,6 +264,7 @@ impl Default for EnergyConfig {
             rigid_lever: false,
             rigid_follow: false,
             rigid_lever_ahead: false,
+            rigid_hold_turn: false,
         }
     }
 }
@@ -430,7 +438,8 @@ impl Energy {
     /// or `rigid_grasp`'s) are then kept within reach ([`crate::rigid::within_reach`]) by a
     /// detached slide, through which the heads' rows keep their gradient; with
     /// [`EnergyConfig::rigid_reach_handover`] so are a handover's holder's (and its grasping
-    /// hand's rule follows the holder's target so kept); with `now` (φ, B × n_φ;
+    /// hand's rule follows the holder's target so kept), with
+    /// [`EnergyConfig::rigid_hold_turn`] turned as the holder's hand is at the switch; with `now` (φ, B × n_φ;
     /// [`EnergyConfig::rigid_follow`]) a handover's grasping hand's rule takes the holder's
     /// rows of `now` in place of its target.
     fn with_rigid_targets(&self, c: &Tensor, t: Tensor, now: Option<&Tensor>) -> Tensor {
@@ -567,7 +576,14 @@ impl Energy {
             let holder_at = row * n + 9 * (1 - hand);
             let holder = &heads[holder_at..holder_at + 9];
             let hold = (matches!(what, Rigid::Handover) && self.cfg.rigid_reach_handover)
-                .then(|| crate::rigid::hold_within_reach(holder, 1 - hand));
+                .then(|| crate::rigid::hold_within_reach(holder, 1 - hand))
+                .map(|h| {
+                    if self.cfg.rigid_hold_turn {
+                        crate::rigid::hold_turn(&h, switch(1 - hand))
+                    } else {
+                        h
+                    }
+                });
             let goal = [points[0], points[1], world::scene::GOAL_HEIGHT_M];
             let lever = next_touch[row];
             let target = *solved.entry(key).or_insert_with(|| match what {

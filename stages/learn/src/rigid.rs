@@ -314,6 +314,13 @@ pub fn hold_within_reach(hand: &[f64], arm: usize) -> [f64; 9] {
     out
 }
 
+/// A handover holder's target `hand` with the turn of the holder's hand at the switch
+/// (`switch`, 9 values as in φ): the switch's points moved so that its TCP is `hand`'s. The
+/// hand, and the stick fixed in it, only translate.
+pub fn hold_turn(hand: &[f64], switch: &[f64]) -> [f64; 9] {
+    std::array::from_fn(|i| switch[i] - switch[i % 3] + hand[i % 3])
+}
+
 /// [`handover_target`] kept within reach of the grasping arm `arm`: a grasp farther than
 /// [`REACH_M`] from that arm's shoulder slides along the stick (where the holder's target
 /// carries it) towards the holder, by the least slide that brings it within reach, stopping

@@ -1779,6 +1779,92 @@ fn a_handovers_grasp_follows_the_holder_where_phi_has_it() {
     );
 }
 
+/// Claimed: with `rigid_hold_turn` a handover's holder takes the TCP of its target without the
+/// rule (the heads' kept within reach) with the hand turned as at the switch (each point's
+/// offset from the TCP φ's at the switch), and the grasping hand takes
+/// `rigid::handover_within_reach` of that target; a touch with the held stick and a first
+/// grasp keep theirs.
+#[test]
+fn a_handovers_holder_keeps_the_turn_of_its_hand_at_the_switch() {
+    use crate::energy::{ACTIONS, SCENE_POINTS};
+    use schemas::skeletons::ActionId;
+    let mut cfg = affine_action_target(true);
+    cfg.rigid_touch = true;
+    cfg.rigid_handover = true;
+    cfg.rigid_reach = true;
+    cfg.rigid_reach_handover = true;
+    cfg.rigid_hold_turn = true;
+    let (vs, e) = network_with(17, cfg);
+    redraw(&vs, 5);
+    let n_c = cfg.n_c as usize;
+    let mut rng = world::rng::SplitMix64::new(13);
+    let mut q = world::q_home();
+    q[5] += 0.4;
+    q[7 + 3] -= 0.3;
+    let (phi, _) = crate::energy::features(&[q], Kind::Double);
+    let sw = Vec::<f64>::try_from(phi.get(0)).unwrap();
+    let tcp = [sw[0], sw[1], sw[2]];
+    // Rows: grasp(R) with the left hand holding (a handover), touchStick(end 2) held left, a
+    // first grasp(L); φ at the switch q's, the stick along y through the left TCP.
+    let symbols = [
+        ActionId::GraspR.id() as i64 + ACTIONS,
+        ActionId::TouchStickEnd2.id() as i64 + ACTIONS,
+        ActionId::GraspL.id() as i64,
+    ];
+    let mut rows = Vec::new();
+    for &s in &symbols {
+        rows.extend((0..n_c).map(|_| 2.0 * rng.uniform() - 1.0));
+        rows.extend((0..2 * SCENE_POINTS).map(|_| 0.3 * (rng.uniform() - 0.5)));
+        rows.extend(&sw);
+        rows.extend([tcp[0], tcp[1] + 0.1, tcp[2], tcp[0], tcp[1] - 0.4, tcp[2]]);
+        rows.extend((0..3 * ACTIONS).map(|j| if j == s { 1.0 } else { 0.0 }));
+    }
+    let c = Tensor::from_slice(&rows).reshape([3, cfg.c_width()]);
+    let ends: crate::rigid::StickEnds = std::array::from_fn(|k| {
+        std::array::from_fn(|i| rows[n_c + 2 * SCENE_POINTS as usize + 18 + 3 * k + i])
+    });
+    let of = |t: &Tensor| Vec::<f64>::try_from(t.flatten(0, -1)).unwrap();
+    let turned = tch::no_grad(|| of(&e.target(&c).unwrap()));
+    let mut free = e;
+    free.cfg.rigid_hold_turn = false;
+    let plain = tch::no_grad(|| of(&free.target(&c).unwrap()));
+    // The holder: the TCP of its target without the rule, the switch's shape.
+    let shape = |h: &[f64]| -> Vec<f64> { (0..9).map(|i| h[i] - h[i % 3]).collect() };
+    for i in 0..9 {
+        let want = if i < 3 {
+            plain[i]
+        } else {
+            sw[i] - sw[i % 3] + plain[i % 3]
+        };
+        assert!(
+            (turned[i] - want).abs() < 1e-12,
+            "the holder's entry {i}: {} against {want}",
+            turned[i]
+        );
+    }
+    let off = shape(&plain[..9])
+        .iter()
+        .zip(shape(&sw[..9]))
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        off > 1e-3,
+        "the heads' hand is turned as at the switch already ({off}): the case shows nothing"
+    );
+    // The grasp: on the stick the turned holder carries.
+    let want = crate::rigid::handover_within_reach(&sw[..9], &turned[..9], ends, 1);
+    for i in 0..9 {
+        assert!(
+            (turned[9 + i] - want[i]).abs() < 1e-12,
+            "the grasp's entry {i}: {} against {}",
+            turned[9 + i],
+            want[i]
+        );
+    }
+    // The touch and the first grasp: unchanged.
+    assert_eq!(turned[18..], plain[18..], "a touch or a first grasp moved");
+}
+
 /// Claimed: with `rigid_reach` a first grasp's target beyond its arm's reach is the heads'
 /// slid along c's carried stick by `rigid::within_reach`, and the heads keep their gradient
 /// through it (a detached offset: the base head's bias on a TCP's height gets 2·Σ t over every

@@ -121,6 +121,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         rigid_lever: c.target_rigid_lever,
         rigid_follow: c.target_rigid_follow,
         rigid_lever_ahead: c.target_rigid_lever_ahead,
+        rigid_hold_turn: c.target_rigid_hold_turn,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {
             "hand" => GainRows::Hand,

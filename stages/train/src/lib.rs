@@ -104,6 +104,9 @@ pub struct TrainConfig {
     /// With target_rigid_lever, a first grasp before a handover and a touch keeps the other
     /// hand its lever (c holds the action after the next too).
     pub target_rigid_lever_ahead: bool,
+    /// With target_rigid_reach_handover, a handover's holder keeps its hand's turn at the
+    /// switch and only moves it.
+    pub target_rigid_hold_turn: bool,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -160,6 +163,7 @@ impl TrainConfig {
             target_rigid_lever: c.bool("target_rigid_lever")?,
             target_rigid_follow: c.bool("target_rigid_follow")?,
             target_rigid_lever_ahead: c.bool("target_rigid_lever_ahead")?,
+            target_rigid_hold_turn: c.bool("target_rigid_hold_turn")?,
             target_hold_heights: c.bool("target_hold_heights")?,
             target_lsq_across: c.bool("target_lsq_across")?,
             w_scene: c.float("w_scene")?,
@@ -292,6 +296,12 @@ impl TrainConfig {
             return Err(StageError::failed(
                 NAME,
                 "train.target_rigid_lever_ahead = true keeps a touch's lever two phases ahead, by the rule of train.target_rigid_lever; here target_rigid_lever = false".to_string(),
+            ));
+        }
+        if cfg.target_rigid_hold_turn && !cfg.target_rigid_reach_handover {
+            return Err(StageError::failed(
+                NAME,
+                "train.target_rigid_hold_turn = true keeps a handover's holder's turn on the holder's target of train.target_rigid_reach_handover; here target_rigid_reach_handover = false".to_string(),
             ));
         }
         if cfg.target_rigid_follow && !cfg.target_rigid_reach_handover {
@@ -622,6 +632,15 @@ pub fn params() -> Vec<ParamSpec> {
             "target_rigid_lever_ahead",
             false,
             "with target_rigid_lever: c also holds the action after the next, and a first grasp followed by a handover and a touch with the stick keeps the touched end at least the other arm's learn::rigid::least_lever and HANDOVER_GAP_M away where the other hand will grasp between them (learn::rigid::first_grasp_before_handover)",
+        )
+        .unkeyed_at_default(),
+        // With the lever, 57 of the 127 failures were handovers, and in 38 of them the
+        // holder's wrist ended at a joint limit short of its target, its last step at the
+        // velocity limit (issue 15's notes). Out of the key at its default.
+        ParamSpec::boolean(
+            "target_rigid_hold_turn",
+            false,
+            "with target_rigid_reach_handover: a handover's holder keeps the turn of its hand at the switch and takes only the TCP of its target (kept within reach), so the hand and the stick only translate (learn::rigid::hold_turn); the grasping hand's rule follows the stick so carried",
         )
         .unkeyed_at_default(),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
@@ -1000,6 +1019,13 @@ mod tests {
             &[("target_rigid_reach_handover", Bool(true))],
         );
         assert!(follow.target_rigid_follow);
+        let turn = needs(
+            &follow,
+            "target_rigid_hold_turn",
+            "target_rigid_reach_handover = false",
+            &[("target_rigid_reach_handover", Bool(true))],
+        );
+        assert!(turn.target_rigid_hold_turn);
         let mut with_lever = rigid_base.to_vec();
         with_lever.extend_from_slice(&reaches);
         let ahead = needs(
