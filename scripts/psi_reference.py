@@ -32,7 +32,8 @@ grasping hand takes the stick where the holder's rows of phi hold it, in place o
 holder's target; with 128 c also holds the action after the next (7 more), and a first grasp
 before a handover and a touch keeps the other hand its lever (`first_grasp_before_handover`);
 with 256 a handover's holder keeps its hand's turn at the switch and takes only its target's
-TCP (`hold_turn`).
+TCP (`hold_turn`). `handover_reach` (a scalar, the train setting target_handover_reach; 0.85
+if absent) is how far from its shoulder a handover's grasping hand may take the stick.
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
 difference between this module's psi and tampkit's; exits 1 if it is above 1e-5.
@@ -179,10 +180,10 @@ def within_reach(hand, arm, e1, e2):
 HANDOVER_GAP_M = 0.1
 
 
-def least_slide(b, ww):
-    """The least t with |w + t u| <= REACH_M (b = w.u, ww = |w|^2 > REACH_M^2), or the t
+def least_slide(b, ww, reach=REACH_M):
+    """The least t with |w + t u| <= reach (b = w.u, ww = |w|^2 > reach^2), or the t
     nearest the shoulder where there is none."""
-    disc = b * b - ww + REACH_M ** 2
+    disc = b * b - ww + reach ** 2
     if disc < 0:
         return -b
     return min((-b - math.sqrt(disc), -b + math.sqrt(disc)), key=abs)
@@ -207,13 +208,13 @@ def hold_turn(hand, switch):
     return switch - switch[0:3].repeat(3) + hand[0:3].repeat(3)
 
 
-def handover_within_reach(holder_switch, holder_target, e1, e2, arm):
-    """handover_target slid along the carried stick towards the holder into the grasping
-    arm's reach, no nearer the holder than HANDOVER_GAP_M."""
+def handover_within_reach(holder_switch, holder_target, e1, e2, arm, reach):
+    """handover_target slid along the carried stick towards the holder to within `reach` of
+    the grasping arm's shoulder, no nearer the holder than HANDOVER_GAP_M."""
     out = handover_target(holder_switch, holder_target, e1, e2)
     sh = torch.tensor(SHOULDERS[arm], dtype=out.dtype)
     w = out[0:3] - sh
-    if w.norm().item() <= REACH_M:
+    if w.norm().item() <= reach:
         return out
     p0, *r0 = hand_frame(holder_switch)
     p1, *r1 = hand_frame(holder_target)
@@ -223,7 +224,7 @@ def handover_within_reach(holder_switch, holder_target, e1, e2, arm):
     along = ((p1 - out[0:3]) @ x).item()
     room = along - math.copysign(HANDOVER_GAP_M, along)
     room = room if room * along > 0 else 0.0
-    t = min(max(least_slide((w @ x).item(), (w @ w).item()), min(room, 0.0)), max(room, 0.0))
+    t = min(max(least_slide((w @ x).item(), (w @ w).item(), reach), min(room, 0.0)), max(room, 0.0))
     return out + t * torch.cat([x, x, x])
 
 
@@ -238,15 +239,15 @@ def least_lever(arm, goal):
     return w[:2].norm().item() - rho + LEVER_MARGIN_M
 
 
-def lever_slide(w, x, lo, hi, end, lever):
+def lever_slide(w, x, lo, hi, end, lever, reach=REACH_M):
     """The least slide t of a grasp at w from the shoulder along x, within [lo, hi] and
-    REACH_M, that leaves the end (at `end` along x) `lever` away; 0 where it is already; the
+    `reach`, that leaves the end (at `end` along x) `lever` away; 0 where it is already; the
     reachable place nearest that where none does; 0 where none is reachable."""
     b_lo, b_hi = (-math.inf, end - lever) if end > 0 else (end + lever, math.inf)
     if b_lo <= 0.0 <= b_hi:
         return 0.0
     b, ww = (w @ x).item(), (w @ w).item()
-    disc = b * b - ww + REACH_M ** 2
+    disc = b * b - ww + reach ** 2
     if disc < 0:
         return 0.0
     r_lo, r_hi = max(-b - math.sqrt(disc), lo), min(-b + math.sqrt(disc), hi)
@@ -285,10 +286,10 @@ def first_grasp_before_handover(hand, arm, e1, e2, end, goal):
     return first_grasp_with_lever(hand, arm, e1, e2, end, goal, lever, True)
 
 
-def handover_with_lever(holder_switch, holder_target, e1, e2, arm, end, goal):
+def handover_with_lever(holder_switch, holder_target, e1, e2, arm, end, goal, reach):
     """handover_within_reach slid along the carried stick until the touched end is
     least_lever away, HANDOVER_GAP_M short of the holder, HANDOVER_END_M from the ends."""
-    out = handover_within_reach(holder_switch, holder_target, e1, e2, arm)
+    out = handover_within_reach(holder_switch, holder_target, e1, e2, arm, reach)
     p0, *r0 = hand_frame(holder_switch)
     p1, *r1 = hand_frame(holder_target)
     r0, r1 = torch.stack(r0, 1), torch.stack(r1, 1)
@@ -302,7 +303,7 @@ def handover_with_lever(holder_switch, holder_target, e1, e2, arm, end, goal):
     else:
         lo = max(lo, h + HANDOVER_GAP_M)
     w = g - torch.tensor(SHOULDERS[arm], dtype=g.dtype)
-    t = lever_slide(w, x, lo, hi, (c1, c2)[end], least_lever(arm, goal))
+    t = lever_slide(w, x, lo, hi, (c1, c2)[end], least_lever(arm, goal), reach)
     return out + t * torch.cat([x, x, x])
 
 
@@ -322,7 +323,7 @@ def handover_target(holder_switch, holder_target, e1, e2):
     return torch.cat([tcp, tcp - 0.1 * z, tcp + 0.05 * y])
 
 
-def with_rigid_targets(t, c, n_c, kinds, phi=None):
+def with_rigid_targets(t, c, n_c, kinds, phi=None, reach=REACH_M):
     """t with the rigid rows of learn::energy::Energy::with_rigid_targets: c holds, after the
     points, phi at the switch (18) and the carried stick's ends in 3-D (6)."""
     t = t.clone()
@@ -374,16 +375,16 @@ def with_rigid_targets(t, c, n_c, kinds, phi=None):
                     hold = phi[row, 9 * holder:9 * holder + 9]
                 if lever is not None:
                     t[row, 9 * hand:9 * hand + 9] = handover_with_lever(
-                        sw, hold, ends[row, 0], ends[row, 1], hand, lever, g3[row])
+                        sw, hold, ends[row, 0], ends[row, 1], hand, lever, g3[row], reach)
                 else:
                     t[row, 9 * hand:9 * hand + 9] = handover_within_reach(
-                        sw, hold, ends[row, 0], ends[row, 1], hand)
+                        sw, hold, ends[row, 0], ends[row, 1], hand, reach)
             else:
                 t[row, 9 * hand:9 * hand + 9] = handover_target(sw, hold, ends[row, 0], ends[row, 1])
     return t
 
 
-def target_module(state, action=0, rigid_targets=0):
+def target_module(state, action=0, rigid_targets=0, handover_reach=REACH_M):
     """phi*(c) of an anchored psi, or None. With `psi.points` (the train setting
     target_points), c ends in six table-plane points (x, y) and each hand of phi* is shifted
     in the plane by a combination of them, its weights a Linear on c's first n_c entries;
@@ -422,7 +423,9 @@ def target_module(state, action=0, rigid_targets=0):
             shift = alpha @ points
         shift = torch.cat([shift, torch.zeros(b, 2, 1, dtype=c.dtype)], dim=2)
         t = base + shift.unsqueeze(2).expand(b, 2, 3, 3).reshape(b, 18)
-        return with_rigid_targets(t, c, n_c, rigid_targets, phi) if rigid_targets else t
+        if not rigid_targets:
+            return t
+        return with_rigid_targets(t, c, n_c, rigid_targets, phi, handover_reach)
 
     return target
 
@@ -465,7 +468,8 @@ def main():
     phi, c = probe["phi"], probe["c"]
     action = int(probe["target_action"].item()) if "target_action" in probe else 0
     kinds = int(probe["rigid_targets"].item()) if "rigid_targets" in probe else 0
-    net, target = psi_module(state), target_module(state, action, kinds)
+    reach = probe["handover_reach"].item() if "handover_reach" in probe else REACH_M
+    net, target = psi_module(state), target_module(state, action, kinds, reach)
     with torch.no_grad():
         out = net(torch.cat([phi, c], dim=1))
         if target is not None:

@@ -486,6 +486,7 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
                     + 2 * u8::from(tc.target_rigid_handover)
                     + 4 * u8::from(tc.target_rigid_grasp),
             ),
+            tc.target_handover_reach,
         ],
     );
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -1099,16 +1100,17 @@ fn convergence_under_noise_tells_holding_from_approaching() {
 /// anchor is made a rigid hand's (`rigid_anchor`, 0/1), and the width of the phase's one-hot
 /// that c ends in (`target_action`: 0 without it, 6 of the action, 18 with the holder), and
 /// which rigid targets it has (`rigid_targets`, a bit mask: 1 the touch, 2 the handover, 4 the
-/// first grasp).
+/// first grasp, and so on as the script says), and how far a handover's grasp may reach
+/// (`handover_reach`, m).
 fn psi_reference(
     ckpt: &Path,
     probe: &Path,
     [phi, c, psi]: [&Tensor; 3],
-    [gain, hand, lever, rigid, action, kinds]: [f64; 6],
+    [gain, hand, lever, rigid, action, kinds, reach]: [f64; 7],
 ) -> std::process::Output {
     let scalar = |v: f64| Tensor::from_slice(&[v]).reshape([]);
     let (gain, hand, lever, rigid) = (scalar(gain), scalar(hand), scalar(lever), scalar(rigid));
-    let (action, kinds) = (scalar(action), scalar(kinds));
+    let (action, kinds, reach) = (scalar(action), scalar(kinds), scalar(reach));
     Tensor::write_safetensors(
         &[
             ("phi", phi),
@@ -1120,6 +1122,7 @@ fn psi_reference(
             ("rigid_anchor", &rigid),
             ("target_action", &action),
             ("rigid_targets", &kinds),
+            ("handover_reach", &reach),
         ],
         probe,
     )
@@ -1210,6 +1213,11 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.rigid_follow = follow;
         cfg.energy.rigid_lever_ahead = ahead;
         cfg.energy.rigid_hold_turn = turn;
+        // The last case's handovers reach less far than the other rules (the script's
+        // default), so that the setting is checked too.
+        if turn {
+            cfg.energy.handover_reach_m = 0.8;
+        }
         tch::manual_seed(3);
         let mut m = Model::new(cfg, Device::Cpu);
         m.vs.double();
@@ -1383,6 +1391,23 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                 "{name}: φ*'s rows moved by the holder's turn {:?}",
                 Vec::<f64>::try_from(d.amax(1, false)).unwrap()
             );
+            // And at the other rules' reach: a handover's grasp moves (rows 2, 3's grasping
+            // hands), so that the script's reach is checked against a case where it matters.
+            let mut far = cfg;
+            far.energy.handover_reach_m = learn::rigid::REACH_M;
+            let mut m1 = Model::new(far, Device::Cpu);
+            m1.vs.double();
+            m1.load(&ckpt).unwrap();
+            let d = tch::no_grad(|| {
+                (m.energy().target_at(&phi, &c).unwrap() - m1.energy().target_at(&phi, &c).unwrap())
+                    .abs()
+            });
+            let hand = |r: i64, h: i64| d.get(r).narrow(0, 9 * h, 9).max().double_value(&[]);
+            assert!(
+                hand(2, 1).max(hand(3, 0)) > 1e-3,
+                "{name}: no handover's grasp moved with its reach {:?}",
+                Vec::<f64>::try_from(d.amax(1, false)).unwrap()
+            );
         }
         if reach {
             // The same parameters without the reach (of the first grasp, or with `both` of the
@@ -1427,6 +1452,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                         + 128 * u32::from(ahead)
                         + 256 * u32::from(turn),
                 ),
+                cfg.energy.handover_reach_m,
             ],
         );
         // The script's last line is its largest difference.

@@ -590,8 +590,8 @@ fn stall_reason(q: &[f64; DOF], arm: world::Arm, target: &nalgebra::Vector3<f64>
     format!("; φ*'s TCP is {from:.3} m from the shoulder, the arm's joints at a limit: [{at}]")
 }
 
-/// How far `target` is from `arm`'s shoulder, and the arm's joints (1-based, `, `-joined) that
-/// are at a limit at `q`.
+/// How far `target` is from `arm`'s shoulder, and the arm's joints that are at a limit at `q`
+/// (1-based, each with its limit, `7 high`, `, `-joined).
 fn reach_and_limits(
     q: &[f64; DOF],
     arm: world::Arm,
@@ -606,8 +606,15 @@ fn reach_and_limits(
     let (lo, hi) = world::kinematics::q_limits();
     let o = arm.offset();
     let at: Vec<String> = (0..world::kinematics::DOF_ARM)
-        .filter(|&j| q[o + j] - lo[o + j] < 1e-3 || hi[o + j] - q[o + j] < 1e-3)
-        .map(|j| (j + 1).to_string())
+        .filter_map(|j| {
+            if q[o + j] - lo[o + j] < 1e-3 {
+                Some(format!("{} low", j + 1))
+            } else if hi[o + j] - q[o + j] < 1e-3 {
+                Some(format!("{} high", j + 1))
+            } else {
+                None
+            }
+        })
         .collect();
     ((target - shoulder).norm(), at.join(", "))
 }
@@ -681,7 +688,7 @@ mod tests {
     }
 
     /// Claimed: the stall reason measures from the shoulder (the base raised by d₁) and lists
-    /// the joints at a limit, 1-based, of the named arm only.
+    /// the joints at a limit, 1-based, with the limit they are at, of the named arm only.
     #[test]
     fn a_stall_reason_names_the_joints_at_their_limits() {
         let mut q = world::q_home();
@@ -692,11 +699,11 @@ mod tests {
         let target = base + nalgebra::Vector3::new(0.0, 0.6, world::kinematics::DH_D_M[0]);
         let left = stall_reason(&q, world::Arm::Left, &target);
         assert!(
-            left.contains("is 0.600 m from the shoulder") && left.contains("limit: [4]"),
+            left.contains("is 0.600 m from the shoulder") && left.contains("limit: [4 low]"),
             "{left}"
         );
         let right = stall_reason(&q, world::Arm::Right, &target);
-        assert!(right.contains("limit: [7]"), "{right}");
+        assert!(right.contains("limit: [7 high]"), "{right}");
     }
 
     /// Claimed: with φ*'s points the hand's own pose turned by 30° about the vertical through

@@ -167,7 +167,16 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         tch::set_num_threads(cfg.threads);
         let dev = learn::train::device(NAME, &cfg.device)?;
         let image_size = i64::from(examples[0].width);
-        let model_cfg = learn::train::model_config(&tcfg, image_size)?;
+        let mut model_cfg = learn::train::model_config(&tcfg, image_size)?;
+        if cfg.hold_turn {
+            if !model_cfg.energy.rigid_reach_handover {
+                return Err(StageError::Input {
+                    artifact: "train".into(),
+                    message: "eval.hold_turn = true keeps a handover holder's turn on the holder target of train.target_rigid_reach_handover, and this model was trained without it".into(),
+                });
+            }
+            model_cfg.energy.rigid_hold_turn = true;
+        }
         let ckpt = train
             .manifest
             .files

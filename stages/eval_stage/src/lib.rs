@@ -41,6 +41,9 @@ pub struct EvalConfig {
     pub restarts: usize,
     /// The controller keeps a joint at its limit there (`learn::energy::policy_within`).
     pub joint_limits: bool,
+    /// A handover's holder keeps its hand's turn at the switch in execution
+    /// (`learn::rigid::hold_turn`), whatever the model was trained with.
+    pub hold_turn: bool,
     pub grasp_reach: f64,
     pub goal_radius: f64,
     pub slip: f64,
@@ -65,6 +68,7 @@ impl EvalConfig {
             phase_steps: c.usize("phase_steps")?,
             restarts: c.usize("restarts")?,
             joint_limits: c.bool("joint_limits")?,
+            hold_turn: c.bool("hold_turn")?,
             grasp_reach: c.float("grasp_reach")?,
             goal_radius: c.float("goal_radius")?,
             slip: c.float("slip")?,
@@ -144,6 +148,16 @@ pub fn params() -> Vec<ParamSpec> {
             "joint_limits",
             false,
             "the controller knows the joint limits: a joint at a limit that eq. 4's step would take beyond it is held there and the other joints take the best step without it (the quadratic of eq. 4 minimised within the limits, learn::energy::policy_within); false is eq. 4's step, clamped at the limits by the executor",
+        )
+        .unkeyed_at_default(),
+        // With the lever, 57 of the 127 failures were handovers, in 38 of them the holder's
+        // wrist at a joint limit short of its target; trained with the rule
+        // (train.target_rigid_hold_turn) the model's other phases got worse (issue 15's
+        // notes). Out of the key at its default.
+        ParamSpec::boolean(
+            "hold_turn",
+            false,
+            "in execution a handover's holder keeps the turn of its hand at the switch and takes only its target's TCP, the grasp following the stick so carried (learn::rigid::hold_turn, the rule of train.target_rigid_hold_turn applied to a model trained with or without it); needs a model trained with train.target_rigid_reach_handover",
         )
         .unkeyed_at_default(),
         ParamSpec::float(
@@ -347,6 +361,7 @@ mod tests {
             phase_steps: 60,
             restarts: 3,
             joint_limits: false,
+            hold_turn: false,
             grasp_reach: 0.03,
             goal_radius: 0.1,
             slip: 0.02,

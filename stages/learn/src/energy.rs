@@ -121,6 +121,10 @@ pub struct EnergyConfig {
     /// training phases, and turning a hand that holds the stick into it can take a wrist
     /// joint to its limit.
     pub rigid_hold_turn: bool,
+    /// With [`EnergyConfig::rigid_reach_handover`]: how far from its shoulder a handover's
+    /// grasping hand may take the stick (m; [`crate::rigid::handover_within_reach`]). A hand
+    /// that reaches down to the stick at [`crate::rigid::REACH_M`] stalls short of it.
+    pub handover_reach_m: f64,
 }
 
 const N_FEATURES: i64 = world::features::N_FEATURES as i64;
@@ -265,6 +269,7 @@ impl Default for EnergyConfig {
             rigid_follow: false,
             rigid_lever_ahead: false,
             rigid_hold_turn: false,
+            handover_reach_m: crate::rigid::REACH_M,
         }
     }
 }
@@ -630,10 +635,15 @@ impl Energy {
                         hand,
                         end,
                         goal,
+                        self.cfg.handover_reach_m,
                     ),
-                    (Some(hold), None) => {
-                        crate::rigid::handover_within_reach(switch(1 - hand), hold, ends, hand)
-                    }
+                    (Some(hold), None) => crate::rigid::handover_within_reach(
+                        switch(1 - hand),
+                        hold,
+                        ends,
+                        hand,
+                        self.cfg.handover_reach_m,
+                    ),
                     (None, _) => crate::rigid::handover_target(switch(1 - hand), holder, ends),
                 },
             });

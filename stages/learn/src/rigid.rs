@@ -267,7 +267,7 @@ pub fn within_reach(hand: &[f64], arm: usize, ends: StickEnds) -> [f64; 9] {
     let centre: [f64; 3] = std::array::from_fn(|i| 0.5 * (ends[0][i] + ends[1][i]));
     let lim = (0.5 * axis[0].hypot(axis[1]) - HANDOVER_END_M).max(0.0);
     let s0 = (hand[0] - centre[0]) * u[0] + (hand[1] - centre[1]) * u[1];
-    let t = least_slide(dot(w, u), ww);
+    let t = least_slide(dot(w, u), ww, REACH_M);
     let slide = (s0 + t).clamp(-lim, lim) - s0;
     for k in 0..3 {
         out[3 * k] += slide * u[0];
@@ -280,8 +280,8 @@ pub fn within_reach(hand: &[f64], arm: usize, ends: StickEnds) -> [f64; 9] {
 /// (‖w‖ > [`REACH_M`], `b` = w·u, `ww` = ‖w‖²) within [`REACH_M`], or the one nearest the
 /// shoulder where no slide does. ‖w + t·u‖² = ‖w‖² + 2tb + t² ≤ R²: the roots' product
 /// ‖w‖² − R² is positive, so both lie on one side of t = 0 and the nearer one is the least.
-fn least_slide(b: f64, ww: f64) -> f64 {
-    let disc = b * b - ww + REACH_M * REACH_M;
+fn least_slide(b: f64, ww: f64, reach: f64) -> f64 {
+    let disc = b * b - ww + reach * reach;
     if disc < 0.0 {
         -b
     } else {
@@ -322,7 +322,8 @@ pub fn hold_turn(hand: &[f64], switch: &[f64]) -> [f64; 9] {
 }
 
 /// [`handover_target`] kept within reach of the grasping arm `arm`: a grasp farther than
-/// [`REACH_M`] from that arm's shoulder slides along the stick (where the holder's target
+/// `reach` (m; [`REACH_M`] by default, `EnergyConfig::handover_reach_m`) from that arm's
+/// shoulder slides along the stick (where the holder's target
 /// carries it) towards the holder, by the least slide that brings it within reach, stopping
 /// [`HANDOVER_GAP_M`] short of the holder's TCP. The far end the planner hands over at may
 /// lie beyond the other arm's reach where the holder's target is a mean over scenes.
@@ -331,11 +332,12 @@ pub fn handover_within_reach(
     holder_target: &[f64],
     ends: StickEnds,
     arm: usize,
+    reach: f64,
 ) -> [f64; 9] {
     let mut out = handover_target(holder_switch, holder_target, ends);
     let w = sub([out[0], out[1], out[2]], shoulder(arm));
     let ww = dot(w, w);
-    if ww <= REACH_M * REACH_M {
+    if ww <= reach * reach {
         return out;
     }
     let (from, to) = (frame(holder_switch), frame(holder_target));
@@ -344,7 +346,7 @@ pub fn handover_within_reach(
     let along = dot(sub(to.0, [out[0], out[1], out[2]]), x);
     let room = along - along.signum() * HANDOVER_GAP_M;
     let room = if room * along > 0.0 { room } else { 0.0 };
-    let t = least_slide(dot(w, x), ww).clamp(room.min(0.0), room.max(0.0));
+    let t = least_slide(dot(w, x), ww, reach).clamp(room.min(0.0), room.max(0.0));
     for k in 0..3 {
         for i in 0..3 {
             out[3 * k + i] += t * x[i];
@@ -376,7 +378,14 @@ pub fn least_lever(arm: usize, goal: [f64; 3]) -> f64 {
 /// and the holder's gap) and within [`REACH_M`] of the shoulder that does, or where none does
 /// the place within both nearest to one that does; 0 where no place on the line is within
 /// both. `w` is p₀ from the shoulder, so that the reach's slides solve ‖w + t·x‖ ≤ REACH_M.
-fn lever_slide(w: [f64; 3], x: [f64; 3], range: (f64, f64), end: f64, lever: f64) -> f64 {
+fn lever_slide(
+    w: [f64; 3],
+    x: [f64; 3],
+    range: (f64, f64),
+    end: f64,
+    lever: f64,
+    reach: f64,
+) -> f64 {
     // The lever's bound: the grasp stays `lever` short of the end, on its side.
     let (lo, hi) = if end > 0.0 {
         (f64::NEG_INFINITY, end - lever)
@@ -387,7 +396,7 @@ fn lever_slide(w: [f64; 3], x: [f64; 3], range: (f64, f64), end: f64, lever: f64
         return 0.0;
     }
     let b = dot(w, x);
-    let disc = b * b - dot(w, w) + REACH_M * REACH_M;
+    let disc = b * b - dot(w, w) + reach * reach;
     if disc < 0.0 {
         return 0.0;
     }
@@ -472,7 +481,7 @@ fn slide_to_lever(
     if far_side_only && to_end.abs() < half {
         return out;
     }
-    let t = lever_slide(w, u, (-lim - s0, lim - s0), to_end, lever);
+    let t = lever_slide(w, u, (-lim - s0, lim - s0), to_end, lever, REACH_M);
     for k in 0..3 {
         out[3 * k] += t * u[0];
         out[3 * k + 1] += t * u[1];
@@ -484,7 +493,7 @@ fn slide_to_lever(
 /// 1: end 2) held by the grasping arm `arm`: where the grasp leaves a lever along the stick
 /// (where the holder's target carries it) to that end shorter than [`least_lever`], it
 /// slides along the stick by the least slide that leaves it, stopping [`HANDOVER_GAP_M`]
-/// short of the holder, [`HANDOVER_END_M`] from the ends and within [`REACH_M`] of its own
+/// short of the holder, [`HANDOVER_END_M`] from the ends and within `reach` of its own
 /// shoulder; where no place does all, to the place nearest one that does.
 pub fn handover_with_lever(
     holder_switch: &[f64],
@@ -493,8 +502,9 @@ pub fn handover_with_lever(
     arm: usize,
     end: usize,
     goal: [f64; 3],
+    reach: f64,
 ) -> [f64; 9] {
-    let mut out = handover_within_reach(holder_switch, holder_target, ends, arm);
+    let mut out = handover_within_reach(holder_switch, holder_target, ends, arm, reach);
     let (from, to) = (frame(holder_switch), frame(holder_target));
     let carried = ends.map(|e| moved(&from, &to, e));
     let x = unit(sub(carried[0], carried[1]));
@@ -513,6 +523,7 @@ pub fn handover_with_lever(
         (lo, hi),
         [c1, c2][end],
         least_lever(arm, goal),
+        reach,
     );
     for k in 0..3 {
         for i in 0..3 {
@@ -994,7 +1005,7 @@ mod tests {
         for (what, m) in cases {
             let target = hand_moved(&switch, &m);
             let plain = handover_target(&switch, &target, ends);
-            let got = handover_within_reach(&switch, &target, ends, arm);
+            let got = handover_within_reach(&switch, &target, ends, arm, REACH_M);
             let tcp = |h: &[f64; 9]| [h[0], h[1], h[2]];
             assert!(
                 dist(tcp(&plain)) > REACH_M,
@@ -1047,7 +1058,10 @@ mod tests {
         );
         let plain = handover_target(&switch, &near, ends);
         assert!(dist([plain[0], plain[1], plain[2]]) <= REACH_M);
-        assert_eq!(handover_within_reach(&switch, &near, ends, arm), plain);
+        assert_eq!(
+            handover_within_reach(&switch, &near, ends, arm, REACH_M),
+            plain
+        );
     }
 
     /// The slide a 0.1 mm scan finds for a grasp at p(t) = p(0) + t·x, `slides` the places
@@ -1304,8 +1318,8 @@ mod tests {
         ];
         for (end, goal, what) in cases {
             let target = hand_moved(&switch, &lift);
-            let plain = handover_within_reach(&switch, &target, ends, arm);
-            let got = handover_with_lever(&switch, &target, ends, arm, end, goal);
+            let plain = handover_within_reach(&switch, &target, ends, arm, REACH_M);
+            let got = handover_with_lever(&switch, &target, ends, arm, end, goal, REACH_M);
             let tcp = |h: &[f64; 9]| [h[0], h[1], h[2]];
             let carried = [lift(ends[0]), lift(ends[1])];
             let x = unit(sub(carried[0], carried[1]));

@@ -1740,9 +1740,9 @@ fn a_handovers_grasp_follows_the_holder_where_phi_has_it() {
     let phis = of(&phi);
     for r in 0..3 {
         let holder = &phis[r * 18..][..9];
-        let want = crate::rigid::handover_within_reach(&sw, holder, ends, 1);
+        let want = crate::rigid::handover_within_reach(&sw, holder, ends, 1, cfg.handover_reach_m);
         let hold = &plain[r * 18..][..9];
-        let without = crate::rigid::handover_within_reach(&sw, hold, ends, 1);
+        let without = crate::rigid::handover_within_reach(&sw, hold, ends, 1, cfg.handover_reach_m);
         for i in 0..9 {
             assert!(
                 (at_phi[r * 18 + 9 + i] - want[i]).abs() < 1e-12,
@@ -1852,7 +1852,8 @@ fn a_handovers_holder_keeps_the_turn_of_its_hand_at_the_switch() {
         "the heads' hand is turned as at the switch already ({off}): the case shows nothing"
     );
     // The grasp: on the stick the turned holder carries.
-    let want = crate::rigid::handover_within_reach(&sw[..9], &turned[..9], ends, 1);
+    let want =
+        crate::rigid::handover_within_reach(&sw[..9], &turned[..9], ends, 1, cfg.handover_reach_m);
     for i in 0..9 {
         assert!(
             (turned[9 + i] - want[i]).abs() < 1e-12,

@@ -107,6 +107,9 @@ pub struct TrainConfig {
     /// With target_rigid_reach_handover, a handover's holder keeps its hand's turn at the
     /// switch and only moves it.
     pub target_rigid_hold_turn: bool,
+    /// With target_rigid_reach_handover, how far from its shoulder a handover's grasping hand
+    /// may take the stick (m).
+    pub target_handover_reach: f64,
     pub w_scene: f64,
     pub grasp_end1: bool,
     pub coords: bool,
@@ -164,6 +167,7 @@ impl TrainConfig {
             target_rigid_follow: c.bool("target_rigid_follow")?,
             target_rigid_lever_ahead: c.bool("target_rigid_lever_ahead")?,
             target_rigid_hold_turn: c.bool("target_rigid_hold_turn")?,
+            target_handover_reach: c.float("target_handover_reach")?,
             target_hold_heights: c.bool("target_hold_heights")?,
             target_lsq_across: c.bool("target_lsq_across")?,
             w_scene: c.float("w_scene")?,
@@ -643,6 +647,17 @@ pub fn params() -> Vec<ParamSpec> {
             "with target_rigid_reach_handover: a handover's holder keeps the turn of its hand at the switch and takes only the TCP of its target (kept within reach), so the hand and the stick only translate (learn::rigid::hold_turn); the grasping hand's rule follows the stick so carried",
         )
         .unkeyed_at_default(),
+        // With the holder's turn kept in execution, 17 of the 37 handovers that failed had
+        // the grasping hand's target at REACH_M from its shoulder and the hand stalled 6-7 cm
+        // short of it (issue 15's notes). Out of the key at its default.
+        ParamSpec::float(
+            "target_handover_reach",
+            0.3,
+            1.2,
+            0.85,
+            "with target_rigid_reach_handover: how far from its shoulder (m) a handover's grasping hand may take the stick (learn::rigid::handover_within_reach); 0.85 is learn::rigid::REACH_M, the other rules' reach",
+        )
+        .unkeyed_at_default(),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
         // the stick's points (issue 15's notes).
         ParamSpec::boolean(
@@ -1019,8 +1034,10 @@ mod tests {
             &[("target_rigid_reach_handover", Bool(true))],
         );
         assert!(follow.target_rigid_follow);
+        let mut turn = rigid_base.to_vec();
+        turn.extend_from_slice(&reaches[..2]);
         let turn = needs(
-            &follow,
+            &turn,
             "target_rigid_hold_turn",
             "target_rigid_reach_handover = false",
             &[("target_rigid_reach_handover", Bool(true))],
