@@ -203,24 +203,6 @@ impl TrainConfig {
                 ),
             ));
         }
-        if cfg.target_action && !cfg.anchored {
-            return Err(StageError::failed(
-                NAME,
-                "train.target_action = true gives an anchored ψ's target the phase's action, but train.anchored = false: set anchored = true",
-            ));
-        }
-        if cfg.target_holder && !cfg.target_action {
-            return Err(StageError::failed(
-                NAME,
-                "train.target_holder = true widens the target's action one-hot by the hand that holds the stick, but train.target_action = false: set target_action = true",
-            ));
-        }
-        if cfg.affine_points && !cfg.target_points {
-            return Err(StageError::failed(
-                NAME,
-                "train.affine_points = true places each hand at an affine combination of the scene's points, but train.target_points = false: set target_points = true",
-            ));
-        }
         if cfg.scene_input == "moments" && !cfg.moments {
             return Err(StageError::failed(
                 NAME,
@@ -236,92 +218,128 @@ impl TrainConfig {
                 ),
             ));
         }
-        if cfg.target_lsq_across && !(cfg.target_lsq && cfg.affine_points && cfg.target_holder) {
-            return Err(StageError::failed(
-                NAME,
-                format!(
-                    "train.target_lsq_across = true counts a first grasp's residual across Ω's stick in the target heads' fit, which needs target_lsq, affine_points and target_holder (to tell a first grasp from a handover); here target_lsq = {}, affine_points = {}, target_holder = {}",
-                    cfg.target_lsq, cfg.affine_points, cfg.target_holder
-                ),
-            ));
-        }
-        if cfg.target_hold_heights && !(cfg.target_lsq && cfg.target_action) {
-            return Err(StageError::failed(
-                NAME,
-                format!(
-                    "train.target_hold_heights = true holds the target's heights at their least-squares fit per phase symbol, which needs target_lsq = true and target_action = true; here target_lsq = {}, target_action = {}",
-                    cfg.target_lsq, cfg.target_action
-                ),
-            ));
-        }
-        if cfg.target_rigid && !(cfg.anchored && cfg.target_points && cfg.target_holder) {
-            return Err(StageError::failed(
-                NAME,
-                format!(
-                    "train.target_rigid = true gives a touch with the held stick a rigid target from the scene's points and the hand holding the stick, which needs anchored, target_points and target_holder; here anchored = {}, target_points = {}, target_holder = {}",
-                    cfg.anchored, cfg.target_points, cfg.target_holder
-                ),
-            ));
-        }
-        if cfg.target_rigid_handover && !cfg.target_rigid {
-            return Err(StageError::failed(
-                NAME,
-                "train.target_rigid_handover = true puts a handover's grasping hand on the stick where the holder's target carries it, from the points and the switch's φ that train.target_rigid gives c; here target_rigid = false".to_string(),
-            ));
-        }
-        if cfg.target_rigid_grasp && !cfg.target_rigid {
-            return Err(StageError::failed(
-                NAME,
-                "train.target_rigid_grasp = true puts a first grasp's hand on the stick nearest its TCP at the switch, from the points and the switch's φ that train.target_rigid gives c; here target_rigid = false".to_string(),
-            ));
-        }
-        if cfg.target_rigid_reach && !cfg.target_rigid {
-            return Err(StageError::failed(
-                NAME,
-                "train.target_rigid_reach = true slides a first grasp's target along the stick to within the arm's reach, from the stick's ends that train.target_rigid gives c; here target_rigid = false".to_string(),
-            ));
-        }
-        if cfg.target_rigid_reach_handover && !cfg.target_rigid_handover {
-            return Err(StageError::failed(
-                NAME,
-                "train.target_rigid_reach_handover = true keeps a handover's hands within reach, which needs the rigid handover target of train.target_rigid_handover; here target_rigid_handover = false".to_string(),
-            ));
-        }
-        if cfg.target_rigid_lever && !(cfg.target_rigid_reach && cfg.target_rigid_reach_handover) {
-            return Err(StageError::failed(
-                NAME,
-                format!(
-                    "train.target_rigid_lever = true slides a grasp along the stick from where the reaches of train.target_rigid_reach and train.target_rigid_reach_handover put it; here target_rigid_reach = {}, target_rigid_reach_handover = {}",
-                    cfg.target_rigid_reach, cfg.target_rigid_reach_handover
-                ),
-            ));
-        }
-        if cfg.target_rigid_lever_ahead && !cfg.target_rigid_lever {
-            return Err(StageError::failed(
-                NAME,
-                "train.target_rigid_lever_ahead = true keeps a touch's lever two phases ahead, by the rule of train.target_rigid_lever; here target_rigid_lever = false".to_string(),
-            ));
-        }
-        if cfg.target_rigid_hold_turn && !cfg.target_rigid_reach_handover {
-            return Err(StageError::failed(
-                NAME,
-                "train.target_rigid_hold_turn = true keeps a handover's holder's turn on the holder's target of train.target_rigid_reach_handover; here target_rigid_reach_handover = false".to_string(),
-            ));
-        }
-        if cfg.target_rigid_follow && !cfg.target_rigid_reach_handover {
-            return Err(StageError::failed(
-                NAME,
-                "train.target_rigid_follow = true puts a handover's grasp on the stick where the holder holds it now, by the rule of train.target_rigid_reach_handover; here target_rigid_reach_handover = false".to_string(),
-            ));
-        }
-        if cfg.target_hold && !(cfg.target_lsq && cfg.affine_points) {
-            return Err(StageError::failed(
-                NAME,
-                format!(
-                    "train.target_hold = true holds the affine point weights at their least-squares fit, which needs target_lsq = true and affine_points = true; here target_lsq = {}, affine_points = {}",
-                    cfg.target_lsq, cfg.affine_points
-                ),
-            ));
+        // Each setting that builds on others: the setting, whether it is on, what it does, and
+        // what it needs.
+        let requirements: &[Requirement] = &[
+            (
+                "target_action",
+                cfg.target_action,
+                "gives an anchored ψ's target the phase's action",
+                &[("anchored", cfg.anchored)],
+            ),
+            (
+                "target_holder",
+                cfg.target_holder,
+                "widens the target's action one-hot by the hand that holds the stick",
+                &[("target_action", cfg.target_action)],
+            ),
+            (
+                "affine_points",
+                cfg.affine_points,
+                "places each hand at an affine combination of the scene's points",
+                &[("target_points", cfg.target_points)],
+            ),
+            (
+                "target_lsq_across",
+                cfg.target_lsq_across,
+                "counts a first grasp's residual across Ω's stick in the target heads' fit (target_holder tells a first grasp from a handover)",
+                &[
+                    ("target_lsq", cfg.target_lsq),
+                    ("affine_points", cfg.affine_points),
+                    ("target_holder", cfg.target_holder),
+                ],
+            ),
+            (
+                "target_hold_heights",
+                cfg.target_hold_heights,
+                "holds the target's heights at their least-squares fit per phase symbol",
+                &[
+                    ("target_lsq", cfg.target_lsq),
+                    ("target_action", cfg.target_action),
+                ],
+            ),
+            (
+                "target_rigid",
+                cfg.target_rigid,
+                "gives a touch with the held stick a rigid target from the scene's points and the hand holding the stick",
+                &[
+                    ("anchored", cfg.anchored),
+                    ("target_points", cfg.target_points),
+                    ("target_holder", cfg.target_holder),
+                ],
+            ),
+            (
+                "target_rigid_handover",
+                cfg.target_rigid_handover,
+                "puts a handover's grasping hand on the stick where the holder's target carries it, from the points and the switch's φ that target_rigid gives c",
+                &[("target_rigid", cfg.target_rigid)],
+            ),
+            (
+                "target_rigid_grasp",
+                cfg.target_rigid_grasp,
+                "puts a first grasp's hand on the stick nearest its TCP at the switch, from the points and the switch's φ that target_rigid gives c",
+                &[("target_rigid", cfg.target_rigid)],
+            ),
+            (
+                "target_rigid_reach",
+                cfg.target_rigid_reach,
+                "slides a first grasp's target along the stick to within the arm's reach, from the stick's ends that target_rigid gives c",
+                &[("target_rigid", cfg.target_rigid)],
+            ),
+            (
+                "target_rigid_reach_handover",
+                cfg.target_rigid_reach_handover,
+                "keeps a handover's hands within reach, on the rigid handover target",
+                &[("target_rigid_handover", cfg.target_rigid_handover)],
+            ),
+            (
+                "target_rigid_lever",
+                cfg.target_rigid_lever,
+                "slides a grasp along the stick from where the two reaches put it",
+                &[
+                    ("target_rigid_reach", cfg.target_rigid_reach),
+                    (
+                        "target_rigid_reach_handover",
+                        cfg.target_rigid_reach_handover,
+                    ),
+                ],
+            ),
+            (
+                "target_rigid_lever_ahead",
+                cfg.target_rigid_lever_ahead,
+                "keeps a touch's lever two phases ahead, by the lever's rule",
+                &[("target_rigid_lever", cfg.target_rigid_lever)],
+            ),
+            (
+                "target_rigid_follow",
+                cfg.target_rigid_follow,
+                "puts a handover's grasp on the stick where the holder holds it now, by the handover reach's rule",
+                &[(
+                    "target_rigid_reach_handover",
+                    cfg.target_rigid_reach_handover,
+                )],
+            ),
+            (
+                "target_rigid_hold_turn",
+                cfg.target_rigid_hold_turn,
+                "keeps a handover's holder's turn on the holder target of the handover reach",
+                &[(
+                    "target_rigid_reach_handover",
+                    cfg.target_rigid_reach_handover,
+                )],
+            ),
+            (
+                "target_hold",
+                cfg.target_hold,
+                "holds the affine point weights at their least-squares fit",
+                &[
+                    ("target_lsq", cfg.target_lsq),
+                    ("affine_points", cfg.affine_points),
+                ],
+            ),
+        ];
+        for &(key, on, what, needs) in requirements {
+            requires(key, on, what, needs)?;
         }
         if cfg.scene_fit && cfg.scene_input != "moments" {
             return Err(StageError::failed(
@@ -353,6 +371,31 @@ impl TrainConfig {
     pub fn run_id(&self) -> String {
         format!("{}-s{}", self.variant, self.seed)
     }
+}
+
+/// A setting that builds on others: its key, whether it is on, what it does, and the settings
+/// it needs with whether each is on ([`requires`]).
+type Requirement<'a> = (&'a str, bool, &'a str, &'a [(&'a str, bool)]);
+
+/// An error where setting `key` is on (`on`) without every setting of `needs` (name, value)
+/// on: it says what `key` does (`what`), what it needs and what each of those is here.
+fn requires(key: &str, on: bool, what: &str, needs: &[(&str, bool)]) -> Result<(), StageError> {
+    if !on || needs.iter().all(|(_, v)| *v) {
+        return Ok(());
+    }
+    let names: Vec<String> = needs.iter().map(|(n, _)| format!("{n} = true")).collect();
+    let here: Vec<String> = needs
+        .iter()
+        .map(|(n, v)| format!("train.{n} = {v}"))
+        .collect();
+    Err(StageError::failed(
+        NAME,
+        format!(
+            "train.{key} = true {what}, which needs {}; here {}",
+            names.join(" and "),
+            here.join(", ")
+        ),
+    ))
 }
 
 pub fn params() -> Vec<ParamSpec> {
