@@ -151,7 +151,7 @@ pub fn params() -> Vec<ParamSpec> {
         )
         .unkeyed_at_default(),
         // With the lever, 57 of the 127 failures were handovers, in 38 of them the holder's
-        // wrist at a joint limit short of its target; trained with the rule
+        // arm (mostly its wrist) at a joint limit short of its target; trained with the rule
         // (train.target_rigid_hold_turn) the model's other phases got worse (issue 15's
         // notes). Out of the key at its default.
         ParamSpec::boolean(

@@ -444,9 +444,9 @@ impl Energy {
     /// detached slide, through which the heads' rows keep their gradient; with
     /// [`EnergyConfig::rigid_reach_handover`] so are a handover's holder's (and its grasping
     /// hand's rule follows the holder's target so kept), with
-    /// [`EnergyConfig::rigid_hold_turn`] turned as the holder's hand is at the switch; with `now` (φ, B × n_φ;
-    /// [`EnergyConfig::rigid_follow`]) a handover's grasping hand's rule takes the holder's
-    /// rows of `now` in place of its target.
+    /// [`EnergyConfig::rigid_hold_turn`] turned as the holder's hand is at the switch; with
+    /// `now` (φ, B × n_φ; [`EnergyConfig::rigid_follow`]) a handover's grasping hand's rule
+    /// takes the holder's rows of `now` in place of its target.
     fn with_rigid_targets(&self, c: &Tensor, t: Tensor, now: Option<&Tensor>) -> Tensor {
         use schemas::skeletons::ActionId;
         /// What a row's rigid rows are: (row, hand whose rows they are, what they are).

@@ -682,8 +682,9 @@ pub fn params() -> Vec<ParamSpec> {
         )
         .unkeyed_at_default(),
         // With the lever, 57 of the 127 failures were handovers, and in 38 of them the
-        // holder's wrist ended at a joint limit short of its target, its last step at the
-        // velocity limit (issue 15's notes). Out of the key at its default.
+        // holder's arm (mostly its wrist) ended at a joint limit short of its target, in 32
+        // its last step at the velocity limit (issue 15's notes). Out of the key at its
+        // default.
         ParamSpec::boolean(
             "target_rigid_hold_turn",
             false,
