@@ -1186,6 +1186,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         "pose-rigid-affine-action-holder-handover-reach-both-lever",
         "pose-rigid-affine-action-holder-handover-reach-both-lever-follow",
         "pose-rigid-affine-action-holder-handover-reach-both-lever-follow-ahead",
+        "pose-rigid-affine-action-holder-handover-reach-both-lever-turn",
         "pose-rigid-affine-action-holder-handover-reach-both-lever-follow-ahead-turn",
     ];
     for (name, rows, hand, lever, rigid) in [
@@ -1198,19 +1199,21 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     .into_iter()
     .chain(targets.map(|name| (name, pose, 0.0, 0.6, true)))
     {
-        let turn = name.ends_with("turn");
-        let ahead = turn || name.ends_with("ahead");
-        let follow = ahead || name.ends_with("follow");
-        let next = follow || name.ends_with("lever");
-        let both = next || name.ends_with("both");
-        let reach = both || name.ends_with("reach");
-        let grasp = name.ends_with("grasp");
-        let handover = grasp || reach || name.ends_with("handover");
-        let touch = handover || name.ends_with("touch");
-        let holder = touch || name.ends_with("holder");
-        let action = holder || name.ends_with("action");
-        let affine = action || name.ends_with("affine");
-        let points = affine || name.ends_with("points");
+        // The holder's turn goes on top of any case.
+        let turn = name.ends_with("-turn");
+        let stem = name.strip_suffix("-turn").unwrap_or(name);
+        let ahead = stem.ends_with("ahead");
+        let follow = ahead || stem.ends_with("follow");
+        let next = follow || stem.ends_with("lever");
+        let both = next || stem.ends_with("both");
+        let reach = both || stem.ends_with("reach");
+        let grasp = stem.ends_with("grasp");
+        let handover = grasp || reach || stem.ends_with("handover");
+        let touch = handover || stem.ends_with("touch");
+        let holder = touch || stem.ends_with("holder");
+        let action = holder || stem.ends_with("action");
+        let affine = action || stem.ends_with("affine");
+        let points = affine || stem.ends_with("points");
         let mut cfg = ModelConfig::new(Variant::Full);
         cfg.energy.anchored = true;
         cfg.energy.target_gain = 1.7;
@@ -1229,7 +1232,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.rigid_follow = follow;
         cfg.energy.rigid_lever_ahead = ahead;
         cfg.energy.rigid_hold_turn = turn;
-        // The last case's handovers reach less far than the other rules (the script's
+        // The turn's cases' handovers reach less far than the other rules (the script's
         // default), so that the setting is checked too.
         if turn {
             cfg.energy.handover_reach_m = 0.8;
@@ -1386,7 +1389,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         if turn {
             // The same parameters without the holder's turn: only the handovers (rows 2, 3)
             // move, their holders' hands at least (with `follow` the grasp takes the stick
-            // where φ holds it, whatever the holder's target).
+            // where φ holds it, whatever the holder's target; without, it moves too).
             let mut without = cfg;
             without.energy.rigid_hold_turn = false;
             let mut m0 = Model::new(without, Device::Cpu);
@@ -1409,6 +1412,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             );
             // And at the other rules' reach: a handover's grasp moves (rows 2, 3's grasping
             // hands), so that the script's reach is checked against a case where it matters.
+            // Following φ's holder puts the grasps beyond 0.8 m here; without, they lie within
+            // it, and that case checks the turn on the lever's path.
             let mut far = cfg;
             far.energy.handover_reach_m = learn::rigid::REACH_M;
             let mut m1 = Model::new(far, Device::Cpu);
@@ -1420,7 +1425,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             });
             let hand = |r: i64, h: i64| d.get(r).narrow(0, 9 * h, 9).max().double_value(&[]);
             assert!(
-                hand(2, 1).max(hand(3, 0)) > 1e-3,
+                !follow || hand(2, 1).max(hand(3, 0)) > 1e-3,
                 "{name}: no handover's grasp moved with its reach {:?}",
                 Vec::<f64>::try_from(d.amax(1, false)).unwrap()
             );

@@ -157,7 +157,7 @@ pub fn params() -> Vec<ParamSpec> {
         ParamSpec::boolean(
             "hold_turn",
             false,
-            "in execution a handover's holder keeps the turn of its hand at the switch and takes only its target's TCP, the grasp following the stick so carried (learn::rigid::hold_turn, the rule of train.target_rigid_hold_turn applied to a model trained with or without it); needs a model trained with train.target_rigid_reach_handover",
+            "in execution a handover's holder keeps the turn of its hand at the switch and takes only its target's TCP, the grasp following the stick so carried (where φ's holder has it with target_rigid_follow; learn::rigid::hold_turn, the rule of train.target_rigid_hold_turn applied to a model trained with or without it); needs a model trained with train.target_rigid_reach_handover",
         )
         .unkeyed_at_default(),
         ParamSpec::float(

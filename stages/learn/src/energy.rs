@@ -117,7 +117,8 @@ pub struct EnergyConfig {
     /// With [`EnergyConfig::rigid_reach_handover`]: a handover's holder keeps the turn of its
     /// hand at the switch and takes only the TCP of its target (kept within reach;
     /// [`crate::rigid::hold_turn`], a detached slide on the heads' rows), and the grasping
-    /// hand's rule follows the stick so carried. The heads' hand shape is a mean over the
+    /// hand's rule follows the stick so carried (or, with [`EnergyConfig::rigid_follow`],
+    /// where φ's holder has it). The heads' hand shape is a mean over the
     /// training phases, and turning a hand that holds the stick into it can take a wrist
     /// joint to its limit.
     pub rigid_hold_turn: bool,

@@ -277,7 +277,7 @@ pub fn within_reach(hand: &[f64], arm: usize, ends: StickEnds) -> [f64; 9] {
 }
 
 /// The least slide t along a unit direction u that brings a point at w from the shoulder
-/// (‖w‖ > [`REACH_M`], `b` = w·u, `ww` = ‖w‖²) within [`REACH_M`], or the one nearest the
+/// (‖w‖ > R = `reach`, `b` = w·u, `ww` = ‖w‖²) within R, or the one nearest the
 /// shoulder where no slide does. ‖w + t·u‖² = ‖w‖² + 2tb + t² ≤ R²: the roots' product
 /// ‖w‖² − R² is positive, so both lie on one side of t = 0 and the nearer one is the least.
 fn least_slide(b: f64, ww: f64, reach: f64) -> f64 {
@@ -375,9 +375,9 @@ pub fn least_lever(arm: usize, goal: [f64; 3]) -> f64 {
 /// The slide t along a line p₀ + t·x (x unit) for a grasp at p₀ by arm `arm` that leaves
 /// the lever to a touched end at `end` (its coordinate along x from p₀) at least `lever`:
 /// none (0) where it does already; else the least slide within `range` (the stick's margins
-/// and the holder's gap) and within [`REACH_M`] of the shoulder that does, or where none does
+/// and the holder's gap) and within `reach` of the shoulder that does, or where none does
 /// the place within both nearest to one that does; 0 where no place on the line is within
-/// both. `w` is p₀ from the shoulder, so that the reach's slides solve ‖w + t·x‖ ≤ REACH_M.
+/// both. `w` is p₀ from the shoulder, so that the reach's slides solve ‖w + t·x‖ ≤ `reach`.
 fn lever_slide(
     w: [f64; 3],
     x: [f64; 3],
@@ -568,6 +568,13 @@ pub fn handover_target(holder_switch: &[f64], holder_target: &[f64], ends: Stick
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Claimed: the train stage's default handover reach, which it declares without linking
+    /// this crate, is this crate's reach.
+    #[test]
+    fn the_train_stage_declares_the_reach_as_the_handovers_default() {
+        assert_eq!(train_stage::TrainConfig::RIGID_REACH_M, REACH_M);
+    }
     use schemas::skeletons::ActionId;
     use std::f64::consts::PI;
 

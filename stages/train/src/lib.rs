@@ -127,6 +127,10 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
+    /// `learn::rigid::REACH_M`, `target_handover_reach`'s default (this crate declares the
+    /// stage without linking libtorch).
+    pub const RIGID_REACH_M: f64 = 0.85;
+
     pub fn from_config(c: &StageConfig) -> Result<Self, StageError> {
         let cfg = Self {
             variant: c.str("variant")?.to_string(),
@@ -215,6 +219,17 @@ impl TrainConfig {
                 format!(
                     "train.target_lsq = true fits an anchored ψ's target heads by least squares, which needs anchored = true and, with target_points, affine_points = true (the point weights of a plain translation are not fitted); here anchored = {}, target_points = {}, affine_points = {}",
                     cfg.anchored, cfg.target_points, cfg.affine_points
+                ),
+            ));
+        }
+        if cfg.target_handover_reach != TrainConfig::RIGID_REACH_M
+            && !cfg.target_rigid_reach_handover
+        {
+            return Err(StageError::failed(
+                NAME,
+                format!(
+                    "train.target_handover_reach = {} sets how far a handover's grasp may reach on the rule of train.target_rigid_reach_handover; here train.target_rigid_reach_handover = false",
+                    cfg.target_handover_reach
                 ),
             ));
         }
@@ -688,7 +703,7 @@ pub fn params() -> Vec<ParamSpec> {
         ParamSpec::boolean(
             "target_rigid_hold_turn",
             false,
-            "with target_rigid_reach_handover: a handover's holder keeps the turn of its hand at the switch and takes only the TCP of its target (kept within reach), so the hand and the stick only translate (learn::rigid::hold_turn); the grasping hand's rule follows the stick so carried",
+            "with target_rigid_reach_handover: a handover's holder keeps the turn of its hand at the switch and takes only the TCP of its target (kept within reach), so the hand and the stick only translate (learn::rigid::hold_turn); the grasping hand's rule follows the stick so carried (with target_rigid_follow it takes the stick where φ's holder has it)",
         )
         .unkeyed_at_default(),
         // With the holder's turn kept in execution, 17 of the 37 handovers that failed had
@@ -698,7 +713,7 @@ pub fn params() -> Vec<ParamSpec> {
             "target_handover_reach",
             0.3,
             1.2,
-            0.85,
+            TrainConfig::RIGID_REACH_M,
             "with target_rigid_reach_handover: how far from its shoulder (m) a handover's grasping hand may take the stick (learn::rigid::handover_within_reach); 0.85 is learn::rigid::REACH_M, the other rules' reach",
         )
         .unkeyed_at_default(),
@@ -1087,6 +1102,23 @@ mod tests {
             &[("target_rigid_reach_handover", Bool(true))],
         );
         assert!(turn.target_rigid_hold_turn);
+        // A handover's reach set without the handover's reach rule does nothing: refused.
+        let mut reach = rigid_base.to_vec();
+        reach.push(("target_handover_reach", Float(0.8)));
+        let err = TrainConfig::from_config(&config(&reach)).expect_err("a reach for no rule");
+        assert!(
+            err.to_string()
+                .contains("target_rigid_reach_handover = false"),
+            "{err}"
+        );
+        reach.extend_from_slice(&reaches[..2]);
+        reach.push(("target_rigid_reach_handover", Bool(true)));
+        assert_eq!(
+            TrainConfig::from_config(&config(&reach))
+                .unwrap()
+                .target_handover_reach,
+            0.8
+        );
         let mut with_lever = rigid_base.to_vec();
         with_lever.extend_from_slice(&reaches);
         let ahead = needs(
