@@ -1386,19 +1386,28 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         let psi = tch::no_grad(|| m.energy().forward(&phi, &c));
         let ckpt = dir.path().join(format!("{name}.safetensors"));
         m.save(&ckpt).unwrap();
+        // The same parameters under other settings.
+        let reloaded = |settings: ModelConfig| {
+            let mut m0 = Model::new(settings, Device::Cpu);
+            m0.vs.double();
+            m0.load(&ckpt).unwrap();
+            m0
+        };
+        // |φ*(φ, c)| of `m` less that of `other`, per entry.
+        let target_change = |other: &Model| {
+            tch::no_grad(|| {
+                (m.energy().target_at(&phi, &c).unwrap()
+                    - other.energy().target_at(&phi, &c).unwrap())
+                .abs()
+            })
+        };
         if turn {
             // The same parameters without the holder's turn: only the handovers (rows 2, 3)
             // move, their holders' hands at least (with `follow` the grasp takes the stick
             // where φ holds it, whatever the holder's target; without, it moves too).
             let mut without = cfg;
             without.energy.rigid_hold_turn = false;
-            let mut m0 = Model::new(without, Device::Cpu);
-            m0.vs.double();
-            m0.load(&ckpt).unwrap();
-            let d = tch::no_grad(|| {
-                (m.energy().target_at(&phi, &c).unwrap() - m0.energy().target_at(&phi, &c).unwrap())
-                    .abs()
-            });
+            let d = target_change(&reloaded(without));
             let hand = |r: i64, h: i64| d.get(r).narrow(0, 9 * h, 9).max().double_value(&[]);
             // Row 2 is held left (hand 0) and grasped right; row 3 the other way round.
             assert!(
@@ -1416,13 +1425,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             // it, and that case checks the turn on the lever's path.
             let mut far = cfg;
             far.energy.handover_reach_m = learn::rigid::REACH_M;
-            let mut m1 = Model::new(far, Device::Cpu);
-            m1.vs.double();
-            m1.load(&ckpt).unwrap();
-            let d = tch::no_grad(|| {
-                (m.energy().target_at(&phi, &c).unwrap() - m1.energy().target_at(&phi, &c).unwrap())
-                    .abs()
-            });
+            let d = target_change(&reloaded(far));
             let hand = |r: i64, h: i64| d.get(r).narrow(0, 9 * h, 9).max().double_value(&[]);
             assert!(
                 !follow || hand(2, 1).max(hand(3, 0)) > 1e-3,
@@ -1438,10 +1441,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
             let mut without = cfg;
             without.energy.rigid_reach = both;
             without.energy.rigid_reach_handover = false;
-            let mut m0 = Model::new(without, Device::Cpu);
-            m0.vs.double();
-            m0.load(&ckpt).unwrap();
-            let psi0 = tch::no_grad(|| m0.energy().forward(&phi, &c));
+            let psi0 = tch::no_grad(|| reloaded(without).energy().forward(&phi, &c));
             let rows = (&psi - &psi0).abs().amax(1, false);
             let rows = Vec::<f64>::try_from(rows).unwrap();
             let moved = if both { [2, 3] } else { [4, 4] };

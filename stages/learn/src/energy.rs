@@ -581,13 +581,13 @@ impl Energy {
             // A handover's holder: its heads' rows, and where `rigid_reach_handover` keeps them.
             let holder_at = row * n + 9 * (1 - hand);
             let holder = &heads[holder_at..holder_at + 9];
-            let hold = (matches!(what, Rigid::Handover) && self.cfg.rigid_reach_handover)
-                .then(|| crate::rigid::hold_within_reach(holder, 1 - hand))
-                .map(|h| {
+            let hold =
+                (matches!(what, Rigid::Handover) && self.cfg.rigid_reach_handover).then(|| {
+                    let kept = crate::rigid::hold_within_reach(holder, 1 - hand);
                     if self.cfg.rigid_hold_turn {
-                        crate::rigid::hold_turn(&h, switch(1 - hand))
+                        crate::rigid::hold_turn(&kept, switch(1 - hand))
                     } else {
-                        h
+                        kept
                     }
                 });
             let goal = [points[0], points[1], world::scene::GOAL_HEIGHT_M];

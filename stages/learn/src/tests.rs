@@ -1687,6 +1687,35 @@ fn a_touch_with_the_held_stick_takes_the_rigid_target_for_its_holder() {
     assert!((handover[3 * 18 + 9] - rigid[3 * 18 + 9]).abs() > 1e-3);
 }
 
+/// The rules a handover's targets build on: the rigid touch and handover, both reaches.
+fn handover_reaches() -> EnergyConfig {
+    let mut cfg = affine_action_target(true);
+    cfg.rigid_touch = true;
+    cfg.rigid_handover = true;
+    cfg.rigid_reach = true;
+    cfg.rigid_reach_handover = true;
+    cfg
+}
+
+/// A row of c for phase symbol `symbol`: C's outputs in ±1 and the scene's points near the
+/// table's centre from `rng`, φ at the switch `sw`, and the stick in the left hand at the
+/// switch, along y through its TCP.
+fn row_with_the_stick_in_the_left_hand(
+    rng: &mut world::rng::SplitMix64,
+    n_c: usize,
+    sw: &[f64],
+    symbol: i64,
+) -> Vec<f64> {
+    use crate::energy::{ACTIONS, SCENE_POINTS};
+    let mut row: Vec<f64> = (0..n_c).map(|_| 2.0 * rng.uniform() - 1.0).collect();
+    row.extend((0..2 * SCENE_POINTS).map(|_| 0.3 * (rng.uniform() - 0.5)));
+    row.extend(sw);
+    let tcp = [sw[0], sw[1], sw[2]];
+    row.extend([tcp[0], tcp[1] + 0.1, tcp[2], tcp[0], tcp[1] - 0.4, tcp[2]]);
+    row.extend((0..3 * ACTIONS).map(|j| if j == symbol { 1.0 } else { 0.0 }));
+    row
+}
+
 /// Claimed: with `rigid_follow` a handover's grasping hand takes `rigid::handover_within_reach`
 /// with the holder's rows of φ in place of the holder's target, so that its target moves with
 /// φ's holder and with nothing else, and the holder keeps its own target (the heads' kept
@@ -1696,11 +1725,7 @@ fn a_touch_with_the_held_stick_takes_the_rigid_target_for_its_holder() {
 fn a_handovers_grasp_follows_the_holder_where_phi_has_it() {
     use crate::energy::{ACTIONS, SCENE_POINTS};
     use schemas::skeletons::ActionId;
-    let mut cfg = affine_action_target(true);
-    cfg.rigid_touch = true;
-    cfg.rigid_handover = true;
-    cfg.rigid_reach = true;
-    cfg.rigid_reach_handover = true;
+    let mut cfg = handover_reaches();
     cfg.rigid_follow = true;
     let (vs, e) = network_with(17, cfg);
     redraw(&vs, 3);
@@ -1716,14 +1741,8 @@ fn a_handovers_grasp_follows_the_holder_where_phi_has_it() {
     let (phi, _) = crate::energy::features(&qs, Kind::Double);
     let sw = Vec::<f64>::try_from(phi.get(0)).unwrap();
     // One handover row, grasp(R) with the left hand holding, φ at the switch qs[0]'s.
-    let mut row: Vec<f64> = (0..n_c).map(|_| 2.0 * rng.uniform() - 1.0).collect();
-    row.extend((0..2 * SCENE_POINTS).map(|_| 0.3 * (rng.uniform() - 0.5)));
-    row.extend(&sw);
-    // The stick in the left hand at the switch: along y through its TCP.
-    let tcp = [sw[0], sw[1], sw[2]];
-    row.extend([tcp[0], tcp[1] + 0.1, tcp[2], tcp[0], tcp[1] - 0.4, tcp[2]]);
     let symbol = ActionId::GraspR.id() as i64 + ACTIONS;
-    row.extend((0..3 * ACTIONS).map(|j| if j == symbol { 1.0 } else { 0.0 }));
+    let row = row_with_the_stick_in_the_left_hand(&mut rng, n_c, &sw, symbol);
     let c = Tensor::from_slice(&row)
         .reshape([1, cfg.c_width()])
         .repeat([3, 1]);
@@ -1788,11 +1807,7 @@ fn a_handovers_grasp_follows_the_holder_where_phi_has_it() {
 fn a_handovers_holder_keeps_the_turn_of_its_hand_at_the_switch() {
     use crate::energy::{ACTIONS, SCENE_POINTS};
     use schemas::skeletons::ActionId;
-    let mut cfg = affine_action_target(true);
-    cfg.rigid_touch = true;
-    cfg.rigid_handover = true;
-    cfg.rigid_reach = true;
-    cfg.rigid_reach_handover = true;
+    let mut cfg = handover_reaches();
     cfg.rigid_hold_turn = true;
     let (vs, e) = network_with(17, cfg);
     redraw(&vs, 5);
@@ -1803,7 +1818,6 @@ fn a_handovers_holder_keeps_the_turn_of_its_hand_at_the_switch() {
     q[7 + 3] -= 0.3;
     let (phi, _) = crate::energy::features(&[q], Kind::Double);
     let sw = Vec::<f64>::try_from(phi.get(0)).unwrap();
-    let tcp = [sw[0], sw[1], sw[2]];
     // Rows: grasp(R) with the left hand holding (a handover), touchStick(end 2) held left, a
     // first grasp(L); φ at the switch q's, the stick along y through the left TCP.
     let symbols = [
@@ -1811,14 +1825,10 @@ fn a_handovers_holder_keeps_the_turn_of_its_hand_at_the_switch() {
         ActionId::TouchStickEnd2.id() as i64 + ACTIONS,
         ActionId::GraspL.id() as i64,
     ];
-    let mut rows = Vec::new();
-    for &s in &symbols {
-        rows.extend((0..n_c).map(|_| 2.0 * rng.uniform() - 1.0));
-        rows.extend((0..2 * SCENE_POINTS).map(|_| 0.3 * (rng.uniform() - 0.5)));
-        rows.extend(&sw);
-        rows.extend([tcp[0], tcp[1] + 0.1, tcp[2], tcp[0], tcp[1] - 0.4, tcp[2]]);
-        rows.extend((0..3 * ACTIONS).map(|j| if j == s { 1.0 } else { 0.0 }));
-    }
+    let rows: Vec<f64> = symbols
+        .iter()
+        .flat_map(|&s| row_with_the_stick_in_the_left_hand(&mut rng, n_c, &sw, s))
+        .collect();
     let c = Tensor::from_slice(&rows).reshape([3, cfg.c_width()]);
     let ends: crate::rigid::StickEnds = std::array::from_fn(|k| {
         std::array::from_fn(|i| rows[n_c + 2 * SCENE_POINTS as usize + 18 + 3 * k + i])
