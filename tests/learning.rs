@@ -659,8 +659,8 @@ fn eval_key(exp: &Path, store: &Path, sets: &[&str]) -> String {
 /// with its schema's required fields, and per episode one `/tf`, `/joint_states` and
 /// `/phase` message per state (the initial state of each attempt and one per step),
 /// one `/cost_to_go` per step of a learnt controller and none open loop. The open-loop
-/// replay of LGP paths succeeds on every test skeleton. `eval.hold_turn` on a model trained
-/// without the handover's reach is a clear error.
+/// replay of LGP paths succeeds on every test skeleton. `eval.hold_turn` or
+/// `eval.handover_reach` on a model trained without the handover's reach is a clear error.
 #[test]
 fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
     let dir = tempfile::tempdir().unwrap();
@@ -817,19 +817,24 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
     );
     // A rule of execution the model has no target for: a clear error that names both
     // settings, not a panic.
-    let out = Command::new(TAMPKIT)
-        .args(["run", exp.to_str().unwrap(), "--set", "eval.hold_turn=true"])
-        .env("TAMPKIT_STORE", &store)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success()
-            && err.contains("eval.hold_turn")
-            && err.contains("target_rigid_reach_handover")
-            && !err.contains("panicked"),
-        "{err}"
-    );
+    for (set, name) in [
+        ("eval.hold_turn=true", "eval.hold_turn"),
+        ("eval.handover_reach=0.8", "eval.handover_reach = 0.8"),
+    ] {
+        let out = Command::new(TAMPKIT)
+            .args(["run", exp.to_str().unwrap(), "--set", set])
+            .env("TAMPKIT_STORE", &store)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success()
+                && err.contains(name)
+                && err.contains("target_rigid_reach_handover")
+                && !err.contains("panicked"),
+            "{set}: {err}"
+        );
+    }
 }
 
 /// Claimed (issue 15, eq. 6): a scene-level episode follows, at every step, the candidate of

@@ -177,6 +177,18 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
             }
             model_cfg.energy.rigid_hold_turn = true;
         }
+        if cfg.handover_reach > 0.0 {
+            if !model_cfg.energy.rigid_reach_handover {
+                return Err(StageError::Input {
+                    artifact: "train".into(),
+                    message: format!(
+                        "eval.handover_reach = {} sets how far a handover's grasp may reach on the rule of train.target_rigid_reach_handover, and this model was trained without it",
+                        cfg.handover_reach
+                    ),
+                });
+            }
+            model_cfg.energy.handover_reach_m = cfg.handover_reach;
+        }
         let ckpt = train
             .manifest
             .files

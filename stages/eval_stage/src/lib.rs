@@ -44,6 +44,10 @@ pub struct EvalConfig {
     /// A handover's holder keeps its hand's turn at the switch in execution
     /// (`learn::rigid::hold_turn`), whatever the model was trained with.
     pub hold_turn: bool,
+    /// How far from its shoulder a handover's grasping hand may take the stick in execution
+    /// (m; `learn::energy::EnergyConfig::handover_reach_m`); 0 keeps the model's own
+    /// (`train.target_handover_reach`).
+    pub handover_reach: f64,
     pub grasp_reach: f64,
     pub goal_radius: f64,
     pub slip: f64,
@@ -69,6 +73,7 @@ impl EvalConfig {
             restarts: c.usize("restarts")?,
             joint_limits: c.bool("joint_limits")?,
             hold_turn: c.bool("hold_turn")?,
+            handover_reach: c.float("handover_reach")?,
             grasp_reach: c.float("grasp_reach")?,
             goal_radius: c.float("goal_radius")?,
             slip: c.float("slip")?,
@@ -158,6 +163,17 @@ pub fn params() -> Vec<ParamSpec> {
             "hold_turn",
             false,
             "in execution a handover's holder keeps the turn of its hand at the switch and takes only its target's TCP, the grasp following the stick so carried (where φ's holder has it with target_rigid_follow; learn::rigid::hold_turn, the rule of train.target_rigid_hold_turn applied to a model trained with or without it); needs a model trained with train.target_rigid_reach_handover",
+        )
+        .unkeyed_at_default(),
+        // The grasping hands of the handovers that failed mostly stalled 6–7 cm short of
+        // targets 0.84–0.86 m from their shoulders (issue 15's notes). Out of the key at its
+        // default.
+        ParamSpec::float(
+            "handover_reach",
+            0.0,
+            2.0,
+            0.0,
+            "in execution, how far from its shoulder a handover's grasping hand may take the stick (m; the rule of train.target_handover_reach applied to a model trained with train.target_rigid_reach_handover, whatever reach it was trained with); 0 keeps the model's own",
         )
         .unkeyed_at_default(),
         ParamSpec::float(
@@ -362,6 +378,7 @@ mod tests {
             restarts: 3,
             joint_limits: false,
             hold_turn: false,
+            handover_reach: 0.0,
             grasp_reach: 0.03,
             goal_radius: 0.1,
             slip: 0.02,
