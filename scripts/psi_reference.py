@@ -19,7 +19,7 @@ point 0.1 m back to the TCP, the finger axis orthogonalised against it, the poin
 0.1 and 0.05 m. With `rigid_targets` (a bit mask of the train settings target_rigid, 1,
 target_rigid_handover, 2, target_rigid_grasp, 4, target_rigid_reach, 8, and
 target_rigid_reach_handover, 16, target_rigid_lever, 32, target_rigid_follow, 64,
-target_rigid_lever_ahead, 128, target_rigid_hold_turn, 256), c holds phi at
+target_rigid_lever_ahead, 128, target_rigid_hold_turn, 256, target_rigid_half_turn, 512), c holds phi at
 the switch and the carried stick's ends in 3-D (18 + 6 entries after the points), and a touch
 with the held stick (with 2 a handover's grasping hand, with 4 a first grasp's) takes the
 rigid target of learn::rigid, re-implemented here (`touch_target`, `handover_target`,
@@ -32,7 +32,9 @@ grasping hand takes the stick where the holder's rows of phi hold it, in place o
 holder's target; with 128 c also holds the action after the next (7 more), and a first grasp
 before a handover and a touch keeps the other hand its lever (`first_grasp_before_handover`);
 with 256 a handover's holder keeps its hand's turn at the switch and takes only its target's
-TCP (`hold_turn`). `handover_reach` (a scalar, the train setting target_handover_reach; 0.85
+TCP (`hold_turn`); with 512 (target_rigid_half_turn) a handover's grasping hand takes its
+target or the same grasp half a turn about its approach axis, whichever has its x axis nearer
+the hand's at the switch (`nearer_half_turn`). `handover_reach` (a scalar, the train setting target_handover_reach; 0.85
 if absent) is how far from its shoulder a handover's grasping hand may take the stick.
 
 Prints every tensor of the checkpoint as `name shape` (one per line, sorted), then the largest
@@ -208,6 +210,17 @@ def hold_turn(hand, switch):
     return switch - switch[0:3].repeat(3) + hand[0:3].repeat(3)
 
 
+def nearer_half_turn(target, now):
+    """A grasp's target, or the same grasp half a turn about its approach axis (the finger
+    point mirrored through the TCP) where the target's x axis points away from the hand's at
+    the switch."""
+    if hand_frame(target)[1] @ hand_frame(now)[1] >= 0.0:
+        return target
+    out = target.clone()
+    out[6:9] = 2.0 * target[0:3] - target[6:9]
+    return out
+
+
 def handover_within_reach(holder_switch, holder_target, e1, e2, arm, reach):
     """handover_target slid along the carried stick towards the holder to within `reach` of
     the grasping arm's shoulder, no nearer the holder than HANDOVER_GAP_M."""
@@ -381,6 +394,9 @@ def with_rigid_targets(t, c, n_c, kinds, phi=None, reach=REACH_M):
                         sw, hold, ends[row, 0], ends[row, 1], hand, reach)
             else:
                 t[row, 9 * hand:9 * hand + 9] = handover_target(sw, hold, ends[row, 0], ends[row, 1])
+            if kinds & 512:
+                t[row, 9 * hand:9 * hand + 9] = nearer_half_turn(
+                    t[row, 9 * hand:9 * hand + 9], switch[row, 9 * hand:9 * hand + 9])
     return t
 
 

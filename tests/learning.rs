@@ -659,8 +659,9 @@ fn eval_key(exp: &Path, store: &Path, sets: &[&str]) -> String {
 /// with its schema's required fields, and per episode one `/tf`, `/joint_states` and
 /// `/phase` message per state (the initial state of each attempt and one per step),
 /// one `/cost_to_go` per step of a learnt controller and none open loop. The open-loop
-/// replay of LGP paths succeeds on every test skeleton. `eval.hold_turn` or
-/// `eval.handover_reach` on a model trained without the handover's reach is a clear error.
+/// replay of LGP paths succeeds on every test skeleton. `eval.hold_turn`,
+/// `eval.handover_reach` or `eval.handover_half_turn` on a model trained without the rule it
+/// changes is a clear error.
 #[test]
 fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
     let dir = tempfile::tempdir().unwrap();
@@ -817,9 +818,22 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
     );
     // A rule of execution the model has no target for: a clear error that names both
     // settings, not a panic.
-    for (set, name) in [
-        ("eval.hold_turn=true", "eval.hold_turn"),
-        ("eval.handover_reach=0.8", "eval.handover_reach = 0.8"),
+    for (set, name, rule) in [
+        (
+            "eval.hold_turn=true",
+            "eval.hold_turn",
+            "target_rigid_reach_handover",
+        ),
+        (
+            "eval.handover_reach=0.8",
+            "eval.handover_reach = 0.8",
+            "target_rigid_reach_handover",
+        ),
+        (
+            "eval.handover_half_turn=true",
+            "eval.handover_half_turn",
+            "target_rigid_handover",
+        ),
     ] {
         let out = Command::new(TAMPKIT)
             .args(["run", exp.to_str().unwrap(), "--set", set])
@@ -830,7 +844,7 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
         assert!(
             !out.status.success()
                 && err.contains(name)
-                && err.contains("target_rigid_reach_handover")
+                && err.contains(rule)
                 && !err.contains("panicked"),
             "{set}: {err}"
         );
@@ -1185,6 +1199,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         "pose-rigid-affine-action-holder",
         "pose-rigid-affine-action-holder-touch",
         "pose-rigid-affine-action-holder-handover",
+        "pose-rigid-affine-action-holder-handover-half",
         "pose-rigid-affine-action-holder-handover-grasp",
         "pose-rigid-affine-action-holder-handover-reach",
         "pose-rigid-affine-action-holder-handover-reach-both",
@@ -1193,6 +1208,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         "pose-rigid-affine-action-holder-handover-reach-both-lever-follow-ahead",
         "pose-rigid-affine-action-holder-handover-reach-both-lever-turn",
         "pose-rigid-affine-action-holder-handover-reach-both-lever-follow-ahead-turn",
+        "pose-rigid-affine-action-holder-handover-reach-both-lever-follow-ahead-turn-half",
     ];
     for (name, rows, hand, lever, rigid) in [
         ("tcp", GainRows::Tcp, 0.0, 0.0, false),
@@ -1204,9 +1220,11 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
     .into_iter()
     .chain(targets.map(|name| (name, pose, 0.0, 0.6, true)))
     {
-        // The holder's turn goes on top of any case.
-        let turn = name.ends_with("-turn");
-        let stem = name.strip_suffix("-turn").unwrap_or(name);
+        // The grasp's half turn, then the holder's turn, go on top of any case.
+        let half = name.ends_with("-half");
+        let name_turn = name.strip_suffix("-half").unwrap_or(name);
+        let turn = name_turn.ends_with("-turn");
+        let stem = name_turn.strip_suffix("-turn").unwrap_or(name_turn);
         let ahead = stem.ends_with("ahead");
         let follow = ahead || stem.ends_with("follow");
         let next = follow || stem.ends_with("lever");
@@ -1237,6 +1255,7 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         cfg.energy.rigid_follow = follow;
         cfg.energy.rigid_lever_ahead = ahead;
         cfg.energy.rigid_hold_turn = turn;
+        cfg.energy.rigid_half_turn = half;
         // The turn's cases' handovers reach less far than the other rules (the script's
         // default), so that the setting is checked too.
         if turn {
@@ -1438,6 +1457,34 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                 Vec::<f64>::try_from(d.amax(1, false)).unwrap()
             );
         }
+        if half {
+            // The same parameters without the half turn: only the handovers' grasping hands
+            // (row 2's right, row 3's left) may move, and one of them does, half a turn about
+            // its approach axis (its TCP and back point kept), so the case checks the rule.
+            let mut without = cfg;
+            without.energy.rigid_half_turn = false;
+            let d = target_change(&reloaded(without));
+            let part = |r: i64, h: i64, from: i64, n: i64| {
+                d.get(r).narrow(0, 9 * h + from, n).max().double_value(&[])
+            };
+            let others = [
+                (0, 0),
+                (0, 1),
+                (1, 0),
+                (1, 1),
+                (4, 0),
+                (4, 1),
+                (2, 0),
+                (3, 1),
+            ];
+            assert!(
+                others.iter().all(|&(r, h)| part(r, h, 0, 9) == 0.0)
+                    && part(2, 1, 0, 6).max(part(3, 0, 0, 6)) == 0.0
+                    && part(2, 1, 6, 3).max(part(3, 0, 6, 3)) > 1e-3,
+                "{name}: φ*'s rows moved by the half turn {:?}",
+                Vec::<f64>::try_from(d.amax(1, false)).unwrap()
+            );
+        }
         if reach {
             // The same parameters without the reach (of the first grasp, or with `both` of the
             // handover): only the first grasp's row (4), whose heads' target lies beyond the
@@ -1476,7 +1523,8 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
                         + 32 * u32::from(next)
                         + 64 * u32::from(follow)
                         + 128 * u32::from(ahead)
-                        + 256 * u32::from(turn),
+                        + 256 * u32::from(turn)
+                        + 512 * u32::from(half),
                 ),
                 cfg.energy.handover_reach_m,
             ],

@@ -168,25 +168,39 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         let dev = learn::train::device(NAME, &cfg.device)?;
         let image_size = i64::from(examples[0].width);
         let mut model_cfg = learn::train::model_config(&tcfg, image_size)?;
-        if cfg.hold_turn {
-            if !model_cfg.energy.rigid_reach_handover {
-                return Err(StageError::Input {
-                    artifact: "train".into(),
-                    message: "eval.hold_turn = true keeps a handover holder's turn on the holder target of train.target_rigid_reach_handover, and this model was trained without it".into(),
-                });
-            }
-            model_cfg.energy.rigid_hold_turn = true;
+        // Rules of execution on a target the model was trained with: (on, what it does, the
+        // train setting it needs, whether the model has it).
+        let e = model_cfg.energy;
+        let reach = format!("eval.handover_reach = {}", cfg.handover_reach);
+        let rules = [
+            (
+                cfg.hold_turn,
+                "eval.hold_turn = true keeps a handover holder's turn on the holder target",
+                "target_rigid_reach_handover",
+                e.rigid_reach_handover,
+            ),
+            (
+                cfg.handover_reach > 0.0,
+                &format!("{reach} sets how far a handover's grasp may reach on the rule"),
+                "target_rigid_reach_handover",
+                e.rigid_reach_handover,
+            ),
+            (
+                cfg.handover_half_turn,
+                "eval.handover_half_turn = true turns a handover's grasp on the rigid target",
+                "target_rigid_handover",
+                e.rigid_handover,
+            ),
+        ];
+        if let Some((_, what, rule, _)) = rules.iter().find(|(on, _, _, has)| *on && !*has) {
+            return Err(StageError::Input {
+                artifact: "train".into(),
+                message: format!("{what} of train.{rule}, and this model was trained without it"),
+            });
         }
+        model_cfg.energy.rigid_hold_turn |= cfg.hold_turn;
+        model_cfg.energy.rigid_half_turn |= cfg.handover_half_turn;
         if cfg.handover_reach > 0.0 {
-            if !model_cfg.energy.rigid_reach_handover {
-                return Err(StageError::Input {
-                    artifact: "train".into(),
-                    message: format!(
-                        "eval.handover_reach = {} sets how far a handover's grasp may reach on the rule of train.target_rigid_reach_handover, and this model was trained without it",
-                        cfg.handover_reach
-                    ),
-                });
-            }
             model_cfg.energy.handover_reach_m = cfg.handover_reach;
         }
         let ckpt = train

@@ -48,6 +48,9 @@ pub struct EvalConfig {
     /// (m; `learn::energy::EnergyConfig::handover_reach_m`); 0 keeps the model's own
     /// (`train.target_handover_reach`).
     pub handover_reach: f64,
+    /// A handover's grasp takes the nearer of its target's two half turns in execution
+    /// (`learn::rigid::nearer_half_turn`), whatever the model was trained with.
+    pub handover_half_turn: bool,
     pub grasp_reach: f64,
     pub goal_radius: f64,
     pub slip: f64,
@@ -74,6 +77,7 @@ impl EvalConfig {
             joint_limits: c.bool("joint_limits")?,
             hold_turn: c.bool("hold_turn")?,
             handover_reach: c.float("handover_reach")?,
+            handover_half_turn: c.bool("handover_half_turn")?,
             grasp_reach: c.float("grasp_reach")?,
             goal_radius: c.float("goal_radius")?,
             slip: c.float("slip")?,
@@ -174,6 +178,15 @@ pub fn params() -> Vec<ParamSpec> {
             2.0,
             0.0,
             "in execution, how far from its shoulder a handover's grasping hand may take the stick (m; the rule of train.target_handover_reach applied to a model trained with train.target_rigid_reach_handover, whatever reach it was trained with); 0 keeps the model's own",
+        )
+        .unkeyed_at_default(),
+        // Of the handovers that failed on the validation split with the reach above, 9 of 21
+        // had the grasping arm's wrist at a joint limit (issue 15's notes). Out of the key at
+        // its default.
+        ParamSpec::boolean(
+            "handover_half_turn",
+            false,
+            "in execution a handover's grasping hand takes its rule target or the same grasp half a turn about its approach axis, whichever has its x axis nearer the hand's at the switch (learn::rigid::nearer_half_turn, the rule of train.target_rigid_half_turn); needs a model trained with train.target_rigid_handover",
         )
         .unkeyed_at_default(),
         ParamSpec::float(
@@ -379,6 +392,7 @@ mod tests {
             joint_limits: false,
             hold_turn: false,
             handover_reach: 0.0,
+            handover_half_turn: false,
             grasp_reach: 0.03,
             goal_radius: 0.1,
             slip: 0.02,

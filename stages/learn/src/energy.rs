@@ -122,6 +122,10 @@ pub struct EnergyConfig {
     /// training phases, and turning a hand that holds the stick into it can take a wrist
     /// joint to its limit.
     pub rigid_hold_turn: bool,
+    /// With [`EnergyConfig::rigid_handover`]: a handover's grasping hand takes its rule
+    /// target or the same grasp half a turn about its approach axis, whichever turns it less
+    /// from its hand at the switch ([`crate::rigid::nearer_half_turn`]).
+    pub rigid_half_turn: bool,
     /// With [`EnergyConfig::rigid_reach_handover`]: how far from its shoulder a handover's
     /// grasping hand may take the stick (m; [`crate::rigid::handover_within_reach`]). A hand
     /// that reaches down to the stick at [`crate::rigid::REACH_M`] stalls short of it.
@@ -270,6 +274,7 @@ impl Default for EnergyConfig {
             rigid_follow: false,
             rigid_lever_ahead: false,
             rigid_hold_turn: false,
+            rigid_half_turn: false,
             handover_reach_m: crate::rigid::REACH_M,
         }
     }
@@ -648,6 +653,11 @@ impl Energy {
                     (None, _) => crate::rigid::handover_target(switch(1 - hand), holder, ends),
                 },
             });
+            let target = if matches!(what, Rigid::Handover) && self.cfg.rigid_half_turn {
+                crate::rigid::nearer_half_turn(target, switch(hand))
+            } else {
+                target
+            };
             if let Some(hold) = hold {
                 for i in 0..9 {
                     slide[holder_at + i] = hold[i] - heads[holder_at + i];

@@ -321,6 +321,23 @@ pub fn hold_turn(hand: &[f64], switch: &[f64]) -> [f64; 9] {
     std::array::from_fn(|i| switch[i] - switch[i % 3] + hand[i % 3])
 }
 
+/// A parallel-jaw grasp's target `target` (9 values as in φ), or the same grasp half a turn
+/// about its approach axis, whichever has its x axis nearer the grasping hand's at the switch
+/// (`now`, 9 values as in φ): the finger point mirrored through the TCP, the TCP and the back
+/// point kept. The jaws close the same either way; the LGP's grasp term turns the hand's x
+/// axis towards end 1 ([`handover_target`] too), which can leave the wrist more than a
+/// quarter turn to go and take it to its limit.
+pub fn nearer_half_turn(target: [f64; 9], now: &[f64]) -> [f64; 9] {
+    if dot(frame(&target).1[0], frame(now).1[0]) >= 0.0 {
+        return target;
+    }
+    let mut out = target;
+    for i in 0..3 {
+        out[6 + i] = 2.0 * target[i] - target[6 + i];
+    }
+    out
+}
+
 /// [`handover_target`] kept within reach of the grasping arm `arm`: a grasp farther than
 /// `reach` (m; [`REACH_M`] by default, `EnergyConfig::handover_reach_m`) from that arm's
 /// shoulder slides along the stick (where the holder's target
@@ -1417,5 +1434,36 @@ mod tests {
             close([other[0], other[1], other[2]], want, 1e-9),
             "TCP {other:?} against {want:?}"
         );
+    }
+
+    /// Claimed: a grasp target whose x axis points away from the hand's at the switch is
+    /// turned half a turn about its approach axis (TCP and back point kept, x now within a
+    /// quarter turn of the hand's, the turn between them the least of the two), and one
+    /// within a quarter turn is kept as it is.
+    #[test]
+    fn a_grasp_takes_the_nearer_of_its_targets_half_turns() {
+        let now = hand([0.3, 0.4, 0.2], 0.3);
+        let yaw_of = |h: &[f64; 9]| {
+            let x = frame(h).1[0];
+            x[1].atan2(x[0])
+        };
+        let gap = |a: f64, b: f64| (a - b + PI).rem_euclid(2.0 * PI) - PI;
+        for (yaw, turned) in [(0.3 + 2.0, true), (0.3 - 1.8, true), (0.3 + 1.2, false)] {
+            let target = hand([0.5, 0.1, 0.1], yaw);
+            let got = nearer_half_turn(target, &now);
+            assert_eq!(got[..6], target[..6], "yaw {yaw}: TCP and back point");
+            let (f, t) = (frame(&got).1, frame(&target).1);
+            assert!(close(f[2], t[2], 1e-12), "yaw {yaw}: approach axis");
+            let left = gap(yaw_of(&got), yaw_of(&now)).abs();
+            if turned {
+                assert!(
+                    gap(yaw_of(&got), yaw_of(&target) + PI).abs() < 1e-9 && left < 0.5 * PI,
+                    "yaw {yaw}: turned to {} ({left} from the hand's)",
+                    yaw_of(&got)
+                );
+            } else {
+                assert_eq!(got, target, "yaw {yaw}");
+            }
+        }
     }
 }

@@ -122,6 +122,7 @@ pub fn model_config(c: &TrainConfig, image_size: i64) -> Result<ModelConfig, Sta
         rigid_follow: c.target_rigid_follow,
         rigid_lever_ahead: c.target_rigid_lever_ahead,
         rigid_hold_turn: c.target_rigid_hold_turn,
+        rigid_half_turn: c.target_rigid_half_turn,
         handover_reach_m: c.target_handover_reach,
         target_gain: c.target_gain,
         gain_rows: match c.target_rows.as_str() {

@@ -107,6 +107,9 @@ pub struct TrainConfig {
     /// With target_rigid_reach_handover, a handover's holder keeps its hand's turn at the
     /// switch and only moves it.
     pub target_rigid_hold_turn: bool,
+    /// With target_rigid_handover, a handover's grasp takes its target or the same grasp half
+    /// a turn about the approach axis, whichever is nearer the hand's turn at the switch.
+    pub target_rigid_half_turn: bool,
     /// With target_rigid_reach_handover, how far from its shoulder a handover's grasping hand
     /// may take the stick (m).
     pub target_handover_reach: f64,
@@ -171,6 +174,7 @@ impl TrainConfig {
             target_rigid_follow: c.bool("target_rigid_follow")?,
             target_rigid_lever_ahead: c.bool("target_rigid_lever_ahead")?,
             target_rigid_hold_turn: c.bool("target_rigid_hold_turn")?,
+            target_rigid_half_turn: c.bool("target_rigid_half_turn")?,
             target_handover_reach: c.float("target_handover_reach")?,
             target_hold_heights: c.bool("target_hold_heights")?,
             target_lsq_across: c.bool("target_lsq_across")?,
@@ -342,6 +346,12 @@ impl TrainConfig {
                     "target_rigid_reach_handover",
                     cfg.target_rigid_reach_handover,
                 )],
+            ),
+            (
+                "target_rigid_half_turn",
+                cfg.target_rigid_half_turn,
+                "turns a handover's grasp by half a turn where that is nearer, on the rigid handover target",
+                &[("target_rigid_handover", cfg.target_rigid_handover)],
             ),
             (
                 "target_hold",
@@ -715,6 +725,15 @@ pub fn params() -> Vec<ParamSpec> {
             1.2,
             TrainConfig::RIGID_REACH_M,
             "with target_rigid_reach_handover: how far from its shoulder (m) a handover's grasping hand may take the stick (learn::rigid::handover_within_reach); 0.85 is learn::rigid::REACH_M, the other rules' reach",
+        )
+        .unkeyed_at_default(),
+        // With the handover's reach in execution, 9 of the 21 handovers that failed on the
+        // validation split had the grasping arm's wrist at a joint limit (issue 15's notes).
+        // Out of the key at its default.
+        ParamSpec::boolean(
+            "target_rigid_half_turn",
+            false,
+            "with target_rigid_handover: a handover's grasping hand takes its rule target or the same grasp half a turn about its approach axis, whichever has its x axis nearer the hand's at the switch (learn::rigid::nearer_half_turn; the jaws close the same either way)",
         )
         .unkeyed_at_default(),
         // After the fit, 15 epochs of Adam left a first grasp's weights summing to 0.77 over
@@ -1102,6 +1121,13 @@ mod tests {
             &[("target_rigid_reach_handover", Bool(true))],
         );
         assert!(turn.target_rigid_hold_turn);
+        let half = needs(
+            &rigid_base,
+            "target_rigid_half_turn",
+            "target_rigid_handover = false",
+            &reaches[..2],
+        );
+        assert!(half.target_rigid_half_turn);
         // A handover's reach set without the handover's reach rule does nothing: refused.
         let mut reach = rigid_base.to_vec();
         reach.push(("target_handover_reach", Float(0.8)));
