@@ -336,6 +336,18 @@ pub fn epoch_order(examples: &[Example], seed: u32, epoch: u32) -> Vec<usize> {
     order
 }
 
+/// Adam's rate in `epoch` (1-based) of `cfg.lr_schedule`: `cosine` goes from lr in the first
+/// epoch to lr·½(1 + cos(π(E − 1)/E)) in the last, E = `cfg.epochs`; `constant` is lr. A
+/// function of the epoch alone, so a resumed run trains at the rates of an uninterrupted one.
+pub fn epoch_lr(cfg: &TrainConfig, epoch: u32) -> f64 {
+    if cfg.lr_schedule == "cosine" {
+        let t = f64::from(epoch.saturating_sub(1)) / cfg.epochs as f64;
+        cfg.lr * 0.5 * (1.0 + (std::f64::consts::PI * t).cos())
+    } else {
+        cfg.lr
+    }
+}
+
 /// Everything one training run holds.
 struct Run<'a> {
     cfg: TrainConfig,
@@ -361,6 +373,7 @@ impl Run<'_> {
         epoch: u32,
         run_start: (Instant, u32),
     ) -> Result<Sums, StageError> {
+        self.adam.lr = epoch_lr(&self.cfg, epoch);
         let order = epoch_order(examples, self.cfg.seed, epoch);
         let bs = batches(examples, &order, self.cfg.batch);
         let mut sums = Sums::default();
@@ -376,7 +389,7 @@ impl Run<'_> {
                 return Err(fail(format!(
                     "epoch {epoch}, batch {}: the loss is {loss} (lr = {} too large?)",
                     b + 1,
-                    self.cfg.lr
+                    self.adam.lr
                 )));
             }
             sums.add(&x, &l, self.cfg.beta);
@@ -753,4 +766,41 @@ fn record_curves(
     }
     rec.finish().map_err(fail)?;
     Ok(path)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Claimed: the cosine schedule trains epoch 1 at lr and then falls every epoch, to
+    /// lr·½(1 + cos(π(E − 1)/E)) in the last; the constant one keeps lr.
+    #[test]
+    fn the_cosine_schedule_falls_from_lr_every_epoch() {
+        let cfg = |schedule: &str| {
+            let mut values: std::collections::BTreeMap<String, pipeline::Value> =
+                train_stage::params()
+                    .into_iter()
+                    .map(|p| (p.key.to_string(), p.default))
+                    .collect();
+            values.insert("lr_schedule".into(), pipeline::Value::Str(schedule.into()));
+            values.insert("epochs".into(), pipeline::Value::Int(15));
+            values.insert("lr".into(), pipeline::Value::Float(2e-3));
+            TrainConfig::from_config(&StageConfig {
+                stage: NAME.into(),
+                values,
+                seed: 0,
+            })
+            .unwrap()
+        };
+        let (cos, flat) = (cfg("cosine"), cfg("constant"));
+        let rates: Vec<f64> = (1..=15).map(|e| epoch_lr(&cos, e)).collect();
+        assert_eq!(rates[0], 2e-3);
+        assert!(rates.windows(2).all(|w| w[1] < w[0]), "{rates:?}");
+        let last = 2e-3 * 0.5 * (1.0 + (std::f64::consts::PI * 14.0 / 15.0).cos());
+        assert!(
+            (rates[14] - last).abs() < 1e-15 && rates[14] > 0.0,
+            "{rates:?}"
+        );
+        assert!((1..=15).all(|e| epoch_lr(&flat, e) == 2e-3));
+    }
 }

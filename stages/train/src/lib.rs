@@ -35,6 +35,8 @@ pub const TARGET_FITS: [&str; 2] = ["end", "joint"];
 pub const IDLE_TARGETS: [&str; 2] = ["end", "start"];
 pub const TARGET_ROWS: [&str; 3] = ["tcp", "hand", "pose"];
 pub const SCENE_INPUTS: [&str; 2] = ["step", "moments"];
+/// The values of `lr_schedule`.
+pub const LR_SCHEDULES: [&str; 2] = ["constant", "cosine"];
 
 /// The files of a train artifact besides its tables: the kept (best-validation) epoch's
 /// parameters, and the last epoch's.
@@ -51,6 +53,8 @@ pub struct TrainConfig {
     /// (infeasible examples, which have none, ride along).
     pub batch: usize,
     pub lr: f64,
+    /// `constant`, or `cosine`: epoch e of E trains at lr·½(1 + cos(π(e − 1)/E)).
+    pub lr_schedule: String,
     pub beta: f64,
     pub r: f64,
     pub eta: f64,
@@ -141,6 +145,7 @@ impl TrainConfig {
             epochs: c.usize("epochs")?,
             batch: c.usize("batch")?,
             lr: c.float("lr")?,
+            lr_schedule: c.str("lr_schedule")?.to_string(),
             beta: c.float("beta")?,
             r: c.float("r")?,
             eta: c.float("eta")?,
@@ -453,6 +458,15 @@ pub fn params() -> Vec<ParamSpec> {
             "MPC trajectories per batch (DESIGN.md §8: 32)",
         ),
         ParamSpec::float("lr", 1e-7, 1.0, 1e-3, "Adam's learning rate"),
+        // At a constant rate the validation accuracies swing by 2–5 points from epoch to
+        // epoch to the last (issue 14's notes). Out of the key at its default.
+        ParamSpec::choice(
+            "lr_schedule",
+            &LR_SCHEDULES,
+            "constant",
+            "Adam's rate over the epochs: `constant`, lr throughout; `cosine`, epoch e of E at lr·½(1 + cos(π(e − 1)/E)), lr in the first and about lr·π²/(4E²) in the last (learn::train::epoch_lr)",
+        )
+        .unkeyed_at_default(),
         // z regresses z* = exp(−V₁) of feasible skeletons and 0 of infeasible ones, so where
         // the network is unsure it predicts about P(feasible)·E[z* | feasible] (≈ 0.65 on the
         // medium data): 0.25 splits such cases near even odds, and it is below z* of 99 % of
