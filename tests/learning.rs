@@ -595,6 +595,88 @@ fn executed_episodes_end_the_same_batched_or_alone_and_phases_end_at_their_time_
     }
 }
 
+/// Claimed (issue 15, bad input): a scene the simulator cannot set up (a value that is not
+/// finite, a stick of no length, a goal off the table) is a failed episode whose reason names
+/// what is wrong, in the executor and in the open-loop replay, and the episodes beside it in
+/// the batch run as they do alone.
+#[test]
+fn a_scene_the_simulator_cannot_set_up_is_a_failed_episode_with_its_reason() {
+    use schemas::skeletons::ActionId;
+    tch::set_num_threads(1);
+    tch::manual_seed(3);
+    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    let pred = learn::predict::Predictor { model, r: 2.0 };
+    let actions = vec![ActionId::GraspR, ActionId::TouchStickEnd1];
+    let plans = eval::bench::random_plans(&pred, std::slice::from_ref(&actions));
+    let good = world::Scene::new([0.2, 0.5], [-0.2, 0.4], 0.4, 0.5);
+    let mut no_length = good;
+    no_length.stick_length_m = 0.0;
+    let scenes = [
+        (good, ""),
+        (
+            world::Scene::new([0.2, 0.5], [f64::NAN, 0.4], 0.4, 0.5),
+            "the stick's x is NaN",
+        ),
+        (no_length, "the stick is 0 m long"),
+        (
+            world::Scene::new([0.2, 1.5], [-0.2, 0.4], 0.4, 0.5),
+            "the goal (0.200, 1.500) m is off the table",
+        ),
+    ];
+    let specs: Vec<eval::EpisodeSpec<'_>> = scenes
+        .iter()
+        .enumerate()
+        .map(|(i, (scene, _))| eval::EpisodeSpec {
+            scene: *scene,
+            candidates: vec![eval::Candidate {
+                skeleton: 0,
+                actions: actions.clone(),
+                plan: &plans[0],
+            }],
+            seed: i as u64,
+            rec: None,
+        })
+        .collect();
+    let crit = sim::replay::Criteria::default();
+    let sim_cfg = sim::physics::SimConfig::default();
+    let cfg = eval::ExecConfig {
+        phase_steps: 7,
+        ..eval::ExecConfig::default()
+    };
+    let together = eval::execute(&pred, &specs, &cfg, sim_cfg, &crit);
+    let alone = eval::execute(&pred, &specs[..1], &cfg, sim_cfg, &crit);
+    assert!(together[0].outcome.steps > 0, "{:?}", together[0].outcome);
+    let (a, b) = (&alone[0].outcome, &together[0].outcome);
+    assert_eq!(
+        (a.success, a.phases_completed, a.steps, &a.failure),
+        (b.success, b.phases_completed, b.steps, &b.failure)
+    );
+    let path = vec![world::q_home(); 2 * 5];
+    for (i, (scene, why)) in scenes.iter().enumerate().skip(1) {
+        let want = format!("the simulator cannot set up the scene: {why}");
+        let o = &together[i].outcome;
+        assert!(
+            !o.success && o.steps == 0 && o.failure.starts_with(&want),
+            "scene {i}: {o:?}"
+        );
+        let (replayed, _) = sim::replay::replay_traced(
+            scene,
+            &actions,
+            &world::q_home(),
+            &path,
+            sim_cfg,
+            &crit,
+            None,
+            None,
+        )
+        .unwrap();
+        assert!(
+            !replayed.success && replayed.failure.starts_with(&want),
+            "scene {i}, open loop: {replayed:?}"
+        );
+    }
+}
+
 /// An experiment with grasps and handovers for the evaluation: three train, one validation and
 /// two test scenes, skeletons up to K = 2, one rollout each, one epoch. The model is barely
 /// trained: what is checked is how its episodes are run and written, not their success.

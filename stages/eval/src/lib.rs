@@ -253,16 +253,16 @@ pub fn execute(
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            if s.candidates.is_empty() {
+            let unstarted = if s.candidates.is_empty() {
+                Some(Outcome::not_started(
+                    "no skeleton predicted feasible".into(),
+                ))
+            } else {
+                Outcome::of_scene(&s.scene)
+            };
+            if let Some(outcome) = unstarted {
                 out[i] = Some(EpisodeResult {
-                    outcome: Outcome {
-                        success: false,
-                        final_distance_m: f64::NAN,
-                        phases_completed: 0,
-                        steps: 0,
-                        goal_pressed: false,
-                        failure: "no skeleton predicted feasible".into(),
-                    },
+                    outcome,
                     chosen: None,
                     switches: 0,
                     restarts: 0,

@@ -131,6 +131,46 @@ fn link_pose(robot: &world::RobotState, arm: Arm, frame: u8) -> Pose {
     }
 }
 
+/// Why the simulator cannot set up `scene`, if it cannot: a value that is not finite, a stick
+/// without length or thickness, or a stick's centre or the goal off the table. A scene row
+/// that the scenes stage did not make can hold any of these, and rapier does not refuse them.
+pub fn setup_problem(scene: &Scene) -> Option<String> {
+    let values = [
+        ("the goal's x", scene.goal_xy_m[0]),
+        ("the goal's y", scene.goal_xy_m[1]),
+        ("the stick's x", scene.stick_xy_m[0]),
+        ("the stick's y", scene.stick_xy_m[1]),
+        ("the stick's yaw", scene.stick_yaw_rad),
+        ("the stick's length", scene.stick_length_m),
+        ("the stick's radius", scene.stick_radius_m),
+    ];
+    if let Some((what, v)) = values.iter().find(|(_, v)| !v.is_finite()) {
+        return Some(format!("{what} is {v}"));
+    }
+    if scene.stick_length_m <= 0.0 || scene.stick_radius_m <= 0.0 {
+        return Some(format!(
+            "the stick is {} m long and {} m thick",
+            scene.stick_length_m, scene.stick_radius_m
+        ));
+    }
+    let on_table = |p: [f64; 2]| {
+        (TABLE_X_M[0]..=TABLE_X_M[1]).contains(&p[0])
+            && (TABLE_Y_M[0]..=TABLE_Y_M[1]).contains(&p[1])
+    };
+    for (what, p) in [
+        ("the stick's centre", scene.stick_xy_m),
+        ("the goal", scene.goal_xy_m),
+    ] {
+        if !on_table(p) {
+            return Some(format!(
+                "{what} ({:.3}, {:.3}) m is off the table (x in [{}, {}], y in [{}, {}])",
+                p[0], p[1], TABLE_X_M[0], TABLE_X_M[1], TABLE_Y_M[0], TABLE_Y_M[1]
+            ));
+        }
+    }
+    None
+}
+
 impl SimWorld {
     /// The scene's table, goal and resting stick, and the arms at `q0`.
     pub fn new(scene: &Scene, q0: &[f64; DOF], cfg: SimConfig) -> Self {

@@ -35,6 +35,27 @@ impl Default for Criteria {
     }
 }
 
+impl Outcome {
+    /// The outcome of an episode that did not start: no phase, no step, and `why`.
+    pub fn not_started(why: String) -> Self {
+        Self {
+            success: false,
+            final_distance_m: f64::NAN,
+            phases_completed: 0,
+            steps: 0,
+            goal_pressed: false,
+            failure: why,
+        }
+    }
+
+    /// [`Outcome::not_started`] for a scene the simulator cannot set up
+    /// ([`crate::physics::setup_problem`]), or None for one it can.
+    pub fn of_scene(scene: &Scene) -> Option<Self> {
+        crate::physics::setup_problem(scene)
+            .map(|why| Self::not_started(format!("the simulator cannot set up the scene: {why}")))
+    }
+}
+
 /// How an episode ended.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Outcome {
@@ -302,6 +323,9 @@ pub fn replay_traced(
         path.len(),
         actions.len()
     );
+    if let Some(o) = Outcome::of_scene(scene) {
+        return Ok((o, Vec::new()));
+    }
     let t_phase = path.len() / actions.len();
     let mut e = Episode::new(scene, actions, q0, sim, rec)?;
     let mut trace = Vec::new();
