@@ -523,16 +523,21 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
     println!("{}", stdout.lines().last().unwrap());
 }
 
+/// A predictor of a plain `full` model with weights drawn from seed 3, on one thread.
+fn random_predictor() -> learn::predict::Predictor {
+    tch::set_num_threads(1);
+    tch::manual_seed(3);
+    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    learn::predict::Predictor { model, r: 2.0 }
+}
+
 /// Claimed (issue 15): the executor's batching changes nothing — episodes advanced together
 /// through the networks end as they do one at a time, with and without disturbance — and,
 /// with convergence switched off (threshold 0), every phase ends at its time limit.
 #[test]
 fn executed_episodes_end_the_same_batched_or_alone_and_phases_end_at_their_time_limit() {
     use schemas::skeletons::ActionId;
-    tch::set_num_threads(1);
-    tch::manual_seed(3);
-    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
-    let pred = learn::predict::Predictor { model, r: 2.0 };
+    let pred = random_predictor();
     let skeletons: Vec<Vec<ActionId>> = vec![
         vec![ActionId::TouchL],
         vec![ActionId::GraspR, ActionId::TouchStickEnd1],
@@ -602,10 +607,7 @@ fn executed_episodes_end_the_same_batched_or_alone_and_phases_end_at_their_time_
 #[test]
 fn a_scene_the_simulator_cannot_set_up_is_a_failed_episode_with_its_reason() {
     use schemas::skeletons::ActionId;
-    tch::set_num_threads(1);
-    tch::manual_seed(3);
-    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
-    let pred = learn::predict::Predictor { model, r: 2.0 };
+    let pred = random_predictor();
     let actions = vec![ActionId::GraspR, ActionId::TouchStickEnd1];
     let plans = eval::bench::random_plans(&pred, std::slice::from_ref(&actions));
     let good = world::Scene::new([0.2, 0.5], [-0.2, 0.4], 0.4, 0.5);
