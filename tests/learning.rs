@@ -933,6 +933,72 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
             "{set}: {err}"
         );
     }
+    checkpoint_faults_are_recovered_or_clear_errors(&exp, &store);
+}
+
+/// Claimed (issue 15, bad input): a model whose checkpoint is missing is trained again (the
+/// run says so) and then evaluated; a model artifact whose checkpoint is another model's (a
+/// manifest that hashes it, as a model of another version or settings would) is a clear error
+/// that names the checkpoint and what does not fit, not a panic.
+fn checkpoint_faults_are_recovered_or_clear_errors(exp: &Path, store: &Path) {
+    let run = |sets: &[&str]| {
+        let mut args = vec!["run", exp.to_str().unwrap(), "-j", "2"];
+        for s in sets {
+            args.extend(["--set", s]);
+        }
+        Command::new(TAMPKIT)
+            .args(&args)
+            .env("TAMPKIT_STORE", store)
+            .output()
+            .unwrap()
+    };
+    // The store's one model so far.
+    let mut model = artifact_in(store, "train");
+    let best = model.dir.join(train_stage::BEST_CHECKPOINT);
+    std::fs::remove_file(&best).unwrap();
+    let out = run(&["eval.disturbance=0.01"]);
+    let said =
+        String::from_utf8_lossy(&out.stdout).to_string() + &String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success()
+            && said.contains("recovered a corrupt artifact")
+            && said.contains("best.safetensors is missing")
+            && best.exists(),
+        "{said}"
+    );
+    // Another model's checkpoint (a narrower c) in its place, the manifest rehashed.
+    let out = run(&["train.n_c=8"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let narrow = std::fs::read_dir(store.join("train"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| *p != model.dir && !p.file_name().unwrap().to_string_lossy().starts_with('.'))
+        .expect("the n_c = 8 model");
+    std::fs::copy(narrow.join(train_stage::BEST_CHECKPOINT), &best).unwrap();
+    model.manifest =
+        serde_json::from_slice(&std::fs::read(model.dir.join("manifest.json")).unwrap()).unwrap();
+    let (bytes, hash) = pipeline::store::hash_file(&best).unwrap();
+    for f in &mut model.manifest.files {
+        if f.name == train_stage::BEST_CHECKPOINT {
+            (f.bytes, f.blake3) = (bytes, hash.clone());
+        }
+    }
+    pipeline::store::write_json_atomic(&model.dir.join("manifest.json"), &model.manifest).unwrap();
+    let out = run(&["eval.disturbance=0.02"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success()
+            && err.contains("best.safetensors")
+            && err.contains("this model's")
+            && err.contains("another model's settings or version")
+            && !err.contains("panicked"),
+        "{err}"
+    );
 }
 
 /// Claimed (issue 15, eq. 6): a scene-level episode follows, at every step, the candidate of

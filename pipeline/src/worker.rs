@@ -86,6 +86,31 @@ pub fn committed_record(staging_dir: &Path, id: &str) -> Result<ShardRecord, Str
     serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
 }
 
+/// What a failed worker said, from its stderr's lines (less progress): its last `error:` line
+/// or panic (with the panic's message, the line after it), else its last line. A C++
+/// exception from libtorch ends in a backtrace whose last frame says nothing.
+pub fn worker_error(lines: &[String]) -> String {
+    let lines: Vec<&str> = lines
+        .iter()
+        .map(|l| l.trim())
+        .filter(|l| !l.is_empty())
+        .collect();
+    let said = lines.iter().enumerate().rev().find_map(|(i, l)| {
+        if l.starts_with("error:") {
+            Some(l.to_string())
+        } else if l.starts_with("thread '") && l.contains("panicked at") {
+            Some(match lines.get(i + 1) {
+                Some(msg) => format!("{l} {msg}"),
+                None => l.to_string(),
+            })
+        } else {
+            None
+        }
+    });
+    said.or_else(|| lines.last().map(|l| l.to_string()))
+        .unwrap_or_default()
+}
+
 /// Runs one shard in a worker process and returns its committed record.
 pub fn run_in_worker(
     store: &Store,
@@ -110,16 +135,16 @@ pub fn run_in_worker(
         .map_err(|e| format!("cannot start {}: {e}", exe.display()));
     let status = child.and_then(|mut child| {
         // The worker's progress lines go to `report`; the rest is kept for the error.
-        let mut last = String::new();
+        let mut kept = Vec::new();
         if let Some(stderr) = child.stderr.take() {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
                 match parse_progress(&line) {
                     Some((items, note)) => report(items, note),
-                    None if !line.trim().is_empty() => last = line.trim().to_string(),
-                    None => {}
+                    None => kept.push(line),
                 }
             }
         }
+        let last = worker_error(&kept);
         child
             .wait()
             .map(|status| (status, last))
@@ -214,4 +239,28 @@ pub fn serve_task(registry: &Registry, task_path: &Path) -> Result<ShardRecord, 
         },
     )
     .map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::worker_error;
+
+    /// Claimed: a failed worker's error is its `error:` line or its panic with the message,
+    /// not the backtrace after it, and its last line where it said neither.
+    #[test]
+    fn a_workers_error_is_what_it_said_not_its_backtrace() {
+        let lines = |t: &str| t.lines().map(String::from).collect::<Vec<_>>();
+        let torch = "error: input train: x.safetensors: Internal torch error: a.bias: size 64 against 8\nException raised from infer_size_impl (most recent call first):\nframe #0: c10::Error::Error + 0x9\n\nframe #28: <unknown function> + 0x901321";
+        assert_eq!(
+            worker_error(&lines(torch)),
+            "error: input train: x.safetensors: Internal torch error: a.bias: size 64 against 8"
+        );
+        let panic = "some log\nthread 'main' panicked at src/a.rs:3:5:\nindex out of bounds\nstack backtrace:\n   0: rust_begin_unwind";
+        assert_eq!(
+            worker_error(&lines(panic)),
+            "thread 'main' panicked at src/a.rs:3:5: index out of bounds"
+        );
+        assert_eq!(worker_error(&lines("one\ntwo\n\n")), "two");
+        assert_eq!(worker_error(&[]), "");
+    }
 }

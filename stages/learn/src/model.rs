@@ -5,6 +5,7 @@
 //! per-trajectory L^(i); see [`V_FLOOR`]); L_z is
 //! averaged over the batch's skeletons, feasible or not, so infeasible skeletons train L_z only.
 
+use std::collections::BTreeMap;
 use tch::nn;
 use tch::{Device, Kind, Tensor};
 
@@ -434,9 +435,40 @@ impl Model {
         self.vs.save(path)
     }
 
-    /// Reads parameters written by [`Model::save`] into this model (names and shapes must
-    /// match).
+    /// Reads parameters written by [`Model::save`] into this model. The names and shapes
+    /// must match this model's, or it is an error naming the first that does not (libtorch's
+    /// own copy aborts the process on a shape it cannot take).
     pub fn load(&mut self, path: &std::path::Path) -> Result<(), tch::TchError> {
+        let saved: BTreeMap<String, Vec<i64>> = Tensor::read_safetensors(path)?
+            .into_iter()
+            .map(|(name, t)| (name, t.size()))
+            .collect();
+        let ours: BTreeMap<String, Vec<i64>> = self
+            .vs
+            .variables()
+            .into_iter()
+            .map(|(name, t)| (name, t.size()))
+            .collect();
+        for (name, shape) in &ours {
+            match saved.get(name) {
+                None => {
+                    return Err(tch::TchError::FileFormat(format!(
+                        "the checkpoint has no tensor {name} ({shape:?} in this model: another model's settings or version?)"
+                    )));
+                }
+                Some(s) if s != shape => {
+                    return Err(tch::TchError::FileFormat(format!(
+                        "the checkpoint's {name} is {s:?}, this model's {shape:?} (another model's settings or version?)"
+                    )));
+                }
+                _ => {}
+            }
+        }
+        if let Some(extra) = saved.keys().find(|k| !ours.contains_key(*k)) {
+            return Err(tch::TchError::FileFormat(format!(
+                "the checkpoint has a tensor {extra} that this model does not (another model's settings or version?)"
+            )));
+        }
         self.vs.load(path)
     }
 }
