@@ -86,20 +86,30 @@ pub fn committed_record(staging_dir: &Path, id: &str) -> Result<ShardRecord, Str
     serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))
 }
 
-/// What a failed worker said, from its stderr's lines (less progress): its last `error:` line
-/// or panic (with the panic's message, the line after it), else its last line. A C++
-/// exception from libtorch ends in a backtrace whose last frame says nothing.
+/// How many of a worker's last stderr lines (less progress) are kept for its error.
+const KEPT_LINES: usize = 400;
+
+/// What a failed worker said, from its stderr's last lines (less progress): its last `error:`
+/// line, panic (with the panic's message, the line after it) or libtorch abort (`terminate
+/// called …` with its `what():`), else its last line. A C++ exception from libtorch ends in a
+/// backtrace whose last frame says nothing.
 pub fn worker_error(lines: &[String]) -> String {
     let lines: Vec<&str> = lines
         .iter()
         .map(|l| l.trim())
         .filter(|l| !l.is_empty())
         .collect();
+    let trace = |l: &str| {
+        l.starts_with("stack backtrace:") || l.starts_with("note: ") || l.starts_with("frame #")
+    };
+    let next = |i: usize| lines.get(i + 1).filter(|l| !trace(l));
     let said = lines.iter().enumerate().rev().find_map(|(i, l)| {
         if l.starts_with("error:") {
             Some(l.to_string())
-        } else if l.starts_with("thread '") && l.contains("panicked at") {
-            Some(match lines.get(i + 1) {
+        } else if (l.starts_with("thread '") && l.contains("panicked at"))
+            || l.starts_with("terminate called")
+        {
+            Some(match next(i) {
                 Some(msg) => format!("{l} {msg}"),
                 None => l.to_string(),
             })
@@ -135,16 +145,21 @@ pub fn run_in_worker(
         .map_err(|e| format!("cannot start {}: {e}", exe.display()));
     let status = child.and_then(|mut child| {
         // The worker's progress lines go to `report`; the rest is kept for the error.
-        let mut kept = Vec::new();
+        let mut kept = std::collections::VecDeque::new();
         if let Some(stderr) = child.stderr.take() {
             for line in BufReader::new(stderr).lines().map_while(Result::ok) {
                 match parse_progress(&line) {
                     Some((items, note)) => report(items, note),
-                    None => kept.push(line),
+                    None => {
+                        if kept.len() == KEPT_LINES {
+                            kept.pop_front();
+                        }
+                        kept.push_back(line);
+                    }
                 }
             }
         }
-        let last = worker_error(&kept);
+        let last = worker_error(&Vec::from(kept));
         child
             .wait()
             .map(|status| (status, last))
@@ -259,6 +274,17 @@ mod tests {
         assert_eq!(
             worker_error(&lines(panic)),
             "thread 'main' panicked at src/a.rs:3:5: index out of bounds"
+        );
+        let abort = "terminate called after throwing an instance of 'c10::Error'\n  what():  shape mismatch\nException raised from f (most recent call first):\nframe #0: c10::Error + 0x9";
+        assert_eq!(
+            worker_error(&lines(abort)),
+            "terminate called after throwing an instance of 'c10::Error' what():  shape mismatch"
+        );
+        let silent =
+            "thread 'main' panicked at src/a.rs:3:5:\nstack backtrace:\n   0: rust_begin_unwind";
+        assert_eq!(
+            worker_error(&lines(silent)),
+            "thread 'main' panicked at src/a.rs:3:5:"
         );
         assert_eq!(worker_error(&lines("one\ntwo\n\n")), "two");
         assert_eq!(worker_error(&[]), "");

@@ -253,13 +253,11 @@ pub fn execute(
         .iter()
         .enumerate()
         .map(|(i, s)| {
-            let unstarted = if s.candidates.is_empty() {
-                Some(Outcome::not_started(
-                    "no skeleton predicted feasible".into(),
-                ))
-            } else {
-                Outcome::of_scene(&s.scene)
-            };
+            let unstarted = Outcome::of_scene(&s.scene).or_else(|| {
+                s.candidates
+                    .is_empty()
+                    .then(|| Outcome::not_started("no skeleton predicted feasible".into()))
+            });
             if let Some(outcome) = unstarted {
                 out[i] = Some(EpisodeResult {
                     outcome,

@@ -123,8 +123,8 @@ pub struct EnergyConfig {
     /// joint to its limit.
     pub rigid_hold_turn: bool,
     /// With [`EnergyConfig::rigid_handover`]: a handover's grasping hand takes its rule
-    /// target or the same grasp half a turn about its approach axis, whichever turns it less
-    /// from its hand at the switch ([`crate::rigid::nearer_half_turn`]).
+    /// target or the same grasp half a turn about its approach axis, whichever has its x axis
+    /// within a quarter turn of the hand's at the switch ([`crate::rigid::nearer_half_turn`]).
     pub rigid_half_turn: bool,
     /// With [`EnergyConfig::rigid_reach_handover`]: how far from its shoulder a handover's
     /// grasping hand may take the stick (m; [`crate::rigid::handover_within_reach`]). A hand

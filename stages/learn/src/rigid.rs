@@ -1438,8 +1438,7 @@ mod tests {
 
     /// Claimed: a grasp target whose x axis points away from the hand's at the switch is
     /// turned half a turn about its approach axis (TCP and back point kept, x now within a
-    /// quarter turn of the hand's, the turn between them the least of the two), and one
-    /// within a quarter turn is kept as it is.
+    /// quarter turn of the hand's), and one within a quarter turn is kept as it is.
     #[test]
     fn a_grasp_takes_the_nearer_of_its_targets_half_turns() {
         let now = hand([0.3, 0.4, 0.2], 0.3);

@@ -112,7 +112,7 @@ pub struct TrainConfig {
     /// switch and only moves it.
     pub target_rigid_hold_turn: bool,
     /// With target_rigid_handover, a handover's grasp takes its target or the same grasp half
-    /// a turn about the approach axis, whichever is nearer the hand's turn at the switch.
+    /// a turn about the approach axis, whichever has its x axis nearer the hand's at the switch.
     pub target_rigid_half_turn: bool,
     /// With target_rigid_reach_handover, how far from its shoulder a handover's grasping hand
     /// may take the stick (m).
