@@ -278,8 +278,17 @@ fn artifact_in(store: &Path, stage: &str) -> pipeline::store::Artifact {
 const TRAIN_EXP: &str = "[experiment]\nseed = 4\n\n[scenes]\ntrain = 4\nval = 2\ntest = 2\nshard_size = 4\n\n[skeletons]\nmax_length = 1\n\n[lgp]\nrecord = 0\n\n[mpc]\nrollouts = 3\nrecord = 0\n\n[train]\nepochs = 4\nbatch = 4\n";
 
 fn tampkit_run(exp: &Path, store: &Path) -> std::process::Output {
+    tampkit_run_with(exp, store, &[])
+}
+
+/// `tampkit run EXP -j 2` on `store`, each of `sets` a `--set`.
+fn tampkit_run_with(exp: &Path, store: &Path, sets: &[&str]) -> std::process::Output {
+    let mut args = vec!["run", exp.to_str().unwrap(), "-j", "2"];
+    for s in sets {
+        args.extend(["--set", s]);
+    }
     Command::new(TAMPKIT)
-        .args(["run", exp.to_str().unwrap(), "-j", "2"])
+        .args(&args)
         .env("TAMPKIT_STORE", store)
         .output()
         .unwrap()
@@ -764,15 +773,7 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
             "eval.disturbance=0.03".to_string(),
         ];
         let sets: Vec<&str> = sets.iter().map(String::as_str).collect();
-        let mut args = vec!["run", exp.to_str().unwrap(), "-j", "2"];
-        for s in &sets {
-            args.extend(["--set", s]);
-        }
-        let out = Command::new(TAMPKIT)
-            .args(&args)
-            .env("TAMPKIT_STORE", &store)
-            .output()
-            .unwrap();
+        let out = tampkit_run_with(&exp, &store, &sets);
         assert!(
             out.status.success(),
             "{mode}: {}",
@@ -919,11 +920,7 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
             "target_rigid_handover",
         ),
     ] {
-        let out = Command::new(TAMPKIT)
-            .args(["run", exp.to_str().unwrap(), "--set", set])
-            .env("TAMPKIT_STORE", &store)
-            .output()
-            .unwrap();
+        let out = tampkit_run_with(&exp, &store, &[set]);
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(
             !out.status.success()
@@ -941,17 +938,7 @@ fn eval_episodes_and_their_mcap_files_agree_in_every_mode() {
 /// manifest that hashes it, as a model of another version or settings would) is a clear error
 /// that names the checkpoint and what does not fit, not a panic.
 fn checkpoint_faults_are_recovered_or_clear_errors(exp: &Path, store: &Path) {
-    let run = |sets: &[&str]| {
-        let mut args = vec!["run", exp.to_str().unwrap(), "-j", "2"];
-        for s in sets {
-            args.extend(["--set", s]);
-        }
-        Command::new(TAMPKIT)
-            .args(&args)
-            .env("TAMPKIT_STORE", store)
-            .output()
-            .unwrap()
-    };
+    let run = |sets: &[&str]| tampkit_run_with(exp, store, sets);
     // The store's one model so far.
     let mut model = artifact_in(store, "train");
     let best = model.dir.join(train_stage::BEST_CHECKPOINT);

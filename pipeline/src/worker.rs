@@ -159,7 +159,7 @@ pub fn run_in_worker(
                 }
             }
         }
-        let last = worker_error(&Vec::from(kept));
+        let last = worker_error(kept.make_contiguous());
         child
             .wait()
             .map(|status| (status, last))

@@ -171,7 +171,10 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
         // Rules of execution on a target the model was trained with: (on, what it does, the
         // train setting it needs, whether the model has it).
         let e = model_cfg.energy;
-        let reach = format!("eval.handover_reach = {}", cfg.handover_reach);
+        let reach = format!(
+            "eval.handover_reach = {} sets how far a handover's grasp may reach on the rule",
+            cfg.handover_reach
+        );
         let rules = [
             (
                 cfg.hold_turn,
@@ -181,7 +184,7 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
             ),
             (
                 cfg.handover_reach > 0.0,
-                &format!("{reach} sets how far a handover's grasp may reach on the rule"),
+                &reach,
                 "target_rigid_reach_handover",
                 e.rigid_reach_handover,
             ),
