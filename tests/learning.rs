@@ -49,7 +49,7 @@ fn overfit(
     scene: &world::Scene,
     cfg: ModelConfig,
     lc: &LossConfig,
-    lr: f64,
+    lr: &dyn Fn(usize) -> f64,
     iters: usize,
     warm: usize,
 ) -> Overfit {
@@ -58,7 +58,7 @@ fn overfit(
     tch::manual_seed(0);
     let model = Model::new(cfg, Device::Cpu);
     let x = Inputs::new(&batch, 64, lc, Device::Cpu, Kind::Float);
-    let mut opt = learn::adam::Adam::new(&model.vs, lr);
+    let mut opt = learn::adam::Adam::new(&model.vs, lr(0));
     let first = model.losses(&x, lc).dq.double_value(&[]);
     let mut last = first;
     let warm_lc = LossConfig {
@@ -68,6 +68,7 @@ fn overfit(
     };
     let t0 = std::time::Instant::now();
     for it in 0..iters {
+        opt.lr = lr(it);
         let l = model.losses(&x, if it < warm { &warm_lc } else { lc });
         opt.backward_step(&l.total);
         last = l.dq.double_value(&[]);
@@ -245,7 +246,14 @@ fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
             _ => lc.rest_noise = f,
         }
     }
-    let o = overfit(&example, &scene, cfg, &lc, tc.lr, iters, warm);
+    // Adam's rate at iteration `it` is the train stage's (`lr_schedule`) with an epoch per
+    // iteration.
+    let per_iter = train_stage::TrainConfig {
+        epochs: iters,
+        ..tc.clone()
+    };
+    let lr = |it: usize| learn::train::epoch_lr(&per_iter, it as u32 + 1);
+    let o = overfit(&example, &scene, cfg, &lc, &lr, iters, warm);
     assert!(
         o.last * 100.0 <= o.first,
         "L_dq fell from {:.4e} to {:.4e} only",

@@ -261,7 +261,8 @@ fn run(ctx: &ShardCtx<'_>) -> Result<ShardOutcome, StageError> {
                 length: e.actions.len() as u32,
                 lgp_feasible: e.feasible,
                 lgp_cost: e.v1_star,
-                z_star: e.z_star,
+                // The label the model's z was trained towards.
+                z_star: learn::model::z_label(e.z_star, tcfg.z_temperature),
                 z: p.z,
                 v_bar: p.v_bar[0],
                 beta: tcfg.beta,

@@ -125,6 +125,20 @@ pub struct LossConfig {
     /// The images show end 1 beside a grasp's stick (`dataset::image_objects`), so the scene
     /// loss labels a grasp's image with the ends too.
     pub grasp_end1: bool,
+    /// L_z's label of a feasible skeleton is z* = exp(−V₁/τ) with τ this temperature
+    /// ([`z_label`]); 1 is the paper's exp(−V₁). Infeasible skeletons keep z* = 0.
+    pub z_temperature: f64,
+}
+
+/// The label L_z trains z towards for the data's z* = exp(−V₁) (0 for an infeasible skeleton)
+/// at temperature `tau`: exp(−V₁/τ) = z*^(1/τ), 0 staying 0. A τ above 1 lifts the costly
+/// feasible skeletons' labels away from the infeasible ones' 0 and keeps their order.
+pub fn z_label(z_star: f64, tau: f64) -> f64 {
+    if tau == 1.0 || z_star <= 0.0 {
+        z_star
+    } else {
+        z_star.powf(1.0 / tau)
+    }
 }
 
 impl Default for LossConfig {
@@ -144,6 +158,7 @@ impl Default for LossConfig {
             idle_start: false,
             w_scene: 0.0,
             grasp_end1: true,
+            z_temperature: 1.0,
         }
     }
 }
@@ -922,7 +937,13 @@ impl Inputs {
             geometry,
             action_ids: i64s(&b.action_ids),
             lengths: b.lengths.clone(),
-            z_star: f32s(&b.z_star, &[b.lengths.len() as i64]),
+            z_star: f32s(
+                &b.z_star
+                    .iter()
+                    .map(|&z| z_label(f64::from(z), lc.z_temperature) as f32)
+                    .collect::<Vec<_>>(),
+                &[b.lengths.len() as i64],
+            ),
             feasible: f32s(&b.feasible, &[b.lengths.len() as i64]),
             n_traj: n_traj as i64,
             traj_lengths,

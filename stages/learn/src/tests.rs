@@ -1978,3 +1978,32 @@ fn a_first_grasp_beyond_reach_slides_along_the_stick_and_keeps_the_heads_gradien
         );
     }
 }
+
+/// Claimed: at `z_temperature` τ, L_z trains z towards exp(−V₁/τ) for a feasible skeleton whose
+/// data label is z* = exp(−V₁), and towards 0 for an infeasible one; τ = 1 is the data's z*.
+#[test]
+fn l_z_trains_z_towards_the_tempered_label() {
+    use crate::model::{Inputs, LossConfig, Model, ModelConfig, Variant, z_label};
+    let mut batch = synthetic_batch();
+    let v1 = 1.3f64;
+    batch.z_star = vec![(-v1).exp() as f32, 0.0];
+    tch::manual_seed(3);
+    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    for tau in [1.0, 2.0, 3.0] {
+        let lc = LossConfig {
+            z_temperature: tau,
+            ..LossConfig::default()
+        };
+        let x = Inputs::new(&batch, 64, &lc, Device::Cpu, Kind::Float);
+        let l = model.losses(&x, &lc);
+        let z: Vec<f64> = Vec::<f64>::try_from(l.z_pred.to_kind(Kind::Double)).unwrap();
+        let label = [(-v1 / tau).exp(), 0.0];
+        assert!((z_label(f64::from(batch.z_star[0]), tau) - label[0]).abs() < 1e-6);
+        let want = ((z[0] - label[0]).powi(2) + (z[1] - label[1]).powi(2)) / 2.0;
+        let got = l.z.double_value(&[]);
+        assert!(
+            (got - want).abs() < 1e-5 * want.max(1e-3),
+            "τ {tau}: L_z {got} against {want} for the label {label:?} and z {z:?}"
+        );
+    }
+}

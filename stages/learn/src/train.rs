@@ -150,6 +150,7 @@ pub fn loss_config(c: &TrainConfig) -> LossConfig {
         idle_start: c.idle_target == "start",
         w_scene: c.w_scene,
         grasp_end1: c.grasp_end1,
+        z_temperature: c.z_temperature,
         ..LossConfig::default()
     }
 }

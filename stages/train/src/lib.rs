@@ -56,6 +56,8 @@ pub struct TrainConfig {
     /// `constant`, or `cosine`: epoch e of E trains at lr·½(1 + cos(π(e − 1)/E)).
     pub lr_schedule: String,
     pub beta: f64,
+    /// τ of L_z's label exp(−V₁/τ) (`learn::model::z_label`).
+    pub z_temperature: f64,
     pub r: f64,
     pub eta: f64,
     pub gamma: f64,
@@ -147,6 +149,7 @@ impl TrainConfig {
             lr: c.float("lr")?,
             lr_schedule: c.str("lr_schedule")?.to_string(),
             beta: c.float("beta")?,
+            z_temperature: c.float("z_temperature")?,
             r: c.float("r")?,
             eta: c.float("eta")?,
             gamma: c.float("gamma")?,
@@ -478,6 +481,17 @@ pub fn params() -> Vec<ParamSpec> {
             0.25,
             "feasibility threshold: a skeleton is predicted feasible when z > beta",
         ),
+        // The medium data's costly feasible skeletons have z* down to 0.26, next to the
+        // infeasible ones' 0 and to β: most of Table I's misses are such skeletons (issue 14's
+        // notes). Out of the key at its default, the paper's exp(−V₁).
+        ParamSpec::float(
+            "z_temperature",
+            0.01,
+            100.0,
+            1.0,
+            "τ of L_z's label for a feasible skeleton, z* = exp(−V₁/τ) (1: the paper's exp(−V₁)); infeasible ones keep 0, and z > beta still classifies",
+        )
+        .unkeyed_at_default(),
         ParamSpec::float(
             "r",
             1e-9,
