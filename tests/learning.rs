@@ -162,22 +162,41 @@ fn overfit(
 
 /// Claimed (issue 14): training on the 20 trajectories of one feasible touch skeleton lowers
 /// L_Δq by at least 100×, and the controller π(q, c₁) applied from q₀ = q_home brings the
-/// touching arm's TCP within 2 cm of the goal and stops there.
-/// The model and loss are the train stage's defaults; TAMPKIT_OVERFIT overrides any train
-/// setting and the harness's own (`iters`, `warm`, `noise` for the data's MPC noise, and
-/// `w_end`, `rest_copies`, `rest_noise`, loss knobs that are no settings), e.g.
-/// `TAMPKIT_OVERFIT="anchored=1 w_target=1 target_fit=end iters=3000"` (`cargo test --test
-/// learning overfit -- --include-ignored --nocapture`). Ignored while its 100× is not met:
-/// the measurements are in issue 14's notes.
+/// touching arm's TCP within 2 cm of the goal and stops there, at the data's MPC noise.
+/// The model and loss are the train stage's defaults, Adam's rate falling over the iterations
+/// (`lr_schedule = cosine`); TAMPKIT_OVERFIT overrides any train setting and the harness's own
+/// (see [`overfit_with`]), e.g. `TAMPKIT_OVERFIT="iters=3000"` (`cargo test --test learning
+/// overfit -- --include-ignored --nocapture`). Ignored while its 100× is not met: at this
+/// noise the MPC's steps are a time-varying feedback that no time-invariant π(q, c) fits
+/// (issue 14's notes; the test below holds the same claim at a tenth of the noise).
 #[test]
-#[ignore = "issue 14: the overfitting target is not met yet (L_Δq falls 27× at the defaults and stalls; the rollout's 2 cm is met)"]
+#[ignore = "issue 14: at the data's noise L_Δq falls 35× and stalls (the MPC's feedback gains vary along the phase); the rollout's 2 cm is met"]
 fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
-    let dir = tempfile::tempdir().unwrap();
     let settings = std::env::var("TAMPKIT_OVERFIT").unwrap_or_default();
+    overfit_with(&format!("lr_schedule=cosine iters=1500 {settings}"));
+}
+
+/// Claimed (issue 14's overfitting check, with the MPC's noise at 0.003 rad where the data's
+/// is 0.03): the train stage's default model, on the 20 trajectories of one touch skeleton,
+/// lowers L_Δq by at least 100× and its controller stops within 2 cm of the goal. At this noise
+/// the 20 rollouts stay close to one path, which a time-invariant controller can follow; the
+/// test fails if the networks, the loss or its gradients cannot fit one skeleton's steps.
+#[test]
+fn the_networks_overfit_one_skeleton_at_a_tenth_of_the_noise() {
+    overfit_with("noise=0.003 lr_schedule=cosine iters=1500");
+}
+
+/// Makes the data, trains and rolls out as [`overfit`] with the train stage's defaults
+/// overridden by `settings` (`key=value` words, later ones winning): any train setting, and the
+/// harness's own: `iters`, `warm`, `noise` for the data's MPC noise, and `w_end`,
+/// `rest_copies`, `rest_noise`, loss knobs that are no settings. Asserts the 100× and the 2 cm.
+fn overfit_with(settings: &str) {
+    let dir = tempfile::tempdir().unwrap();
     // `noise=σ` makes the data with another MPC noise.
     let mpc_extra = settings
         .split_whitespace()
-        .find_map(|kv| kv.strip_prefix("noise="))
+        .filter_map(|kv| kv.strip_prefix("noise="))
+        .last()
         .map(|v| format!("noise_std = {v}\n"))
         .unwrap_or_default();
     let mpc = make_data(dir.path(), &mpc_extra);
