@@ -195,8 +195,8 @@ fn overfit_with(settings: &str) {
     // `noise=σ` makes the data with another MPC noise.
     let mpc_extra = settings
         .split_whitespace()
-        .filter_map(|kv| kv.strip_prefix("noise="))
-        .last()
+        .rev()
+        .find_map(|kv| kv.strip_prefix("noise="))
         .map(|v| format!("noise_std = {v}\n"))
         .unwrap_or_default();
     let mpc = make_data(dir.path(), &mpc_extra);

@@ -101,6 +101,11 @@ pub(crate) enum Bench {
         /// Timed steps (after 3 warm-up steps).
         #[arg(long, default_value_t = 20)]
         steps: usize,
+        /// Rounds of the three timings (tampkit, PyTorch closed form, PyTorch double
+        /// backward), one after the other in each round, so that a change in the machine's
+        /// speed during the benchmark reaches all three alike.
+        #[arg(long, default_value_t = 3)]
+        rounds: usize,
     },
     /// The executor of the eval stage: policy steps per second of a design-size model with
     /// one physics world per episode, episodes batched, in `--jobs` worker processes at once;
@@ -170,7 +175,11 @@ pub(crate) fn run(what: Bench, store: &Path) -> u8 {
             batch,
             epochs,
         } => dataset::run(store, &exp, &split, batch, epochs),
-        Bench::Train { threads, steps } => train::run(threads, steps),
+        Bench::Train {
+            threads,
+            steps,
+            rounds,
+        } => train::run(threads, steps, rounds),
         Bench::Sim {
             jobs,
             episodes,

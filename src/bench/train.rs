@@ -50,7 +50,7 @@ fn stdout_of(cmd: &mut Command, what: &str) -> Option<String> {
     }
 }
 
-pub(super) fn run(threads: usize, steps: usize) -> u8 {
+pub(super) fn run(threads: usize, steps: usize, rounds: usize) -> u8 {
     let worker = match pipeline::worker::locate_worker(None) {
         Ok(w) => w,
         Err(e) => {
@@ -76,75 +76,122 @@ pub(super) fn run(threads: usize, steps: usize) -> u8 {
         ),
     ] {
         let batch = dir.path().join(format!("batch-{config}.safetensors"));
-        if compare(&worker, config, what, &batch, threads, steps).is_none() {
+        let bench = Bench {
+            worker: &worker,
+            config,
+            batch: &batch,
+            threads,
+            steps,
+        };
+        if compare(&bench, what, rounds.max(1)).is_none() {
             return 1;
         }
     }
     0
 }
 
-/// Times configuration `config` (`defaults` or `paper`) in the worker, then PyTorch on the
-/// batch the worker wrote, J in closed form and by double backward; None after printing why
-/// one of them could not run.
-fn compare(
-    worker: &Path,
-    config: &str,
-    what: &str,
-    batch: &Path,
+/// One configuration's timings: `config` (`defaults` or `paper`) on `threads` threads,
+/// `steps` timed steps a run.
+struct Bench<'a> {
+    worker: &'a Path,
+    config: &'a str,
+    batch: &'a Path,
     threads: usize,
     steps: usize,
-) -> Option<()> {
-    let text = stdout_of(
-        Command::new(worker)
-            .args([
-                "bench-train",
-                config,
-                &threads.to_string(),
-                &steps.to_string(),
-            ])
-            .arg(batch),
-        &format!("{} bench-train {config}", worker.display()),
-    )?;
-    let (Some(mut rust), Some(n), Some(prepare)) = (
-        steps_of(&text),
-        value_of(&text, "transitions"),
-        value_of(&text, "prepare_s"),
-    ) else {
-        eprintln!("error: unexpected bench-train output:\n{text}");
-        return None;
-    };
+}
+
+/// The two PyTorch runs, J in closed form and by double backward.
+const MODES: [&str; 2] = ["closed", "double"];
+
+impl Bench<'_> {
+    /// tampkit's step times, the batch's transitions and the seconds to prepare its tensors;
+    /// the worker writes the batch for the PyTorch script.
+    fn tampkit(&self) -> Option<(Vec<f64>, f64, f64)> {
+        let text = stdout_of(
+            Command::new(self.worker)
+                .args([
+                    "bench-train",
+                    self.config,
+                    &self.threads.to_string(),
+                    &self.steps.to_string(),
+                ])
+                .arg(self.batch),
+            &format!("{} bench-train {}", self.worker.display(), self.config),
+        )?;
+        match (
+            steps_of(&text),
+            value_of(&text, "transitions"),
+            value_of(&text, "prepare_s"),
+        ) {
+            (Some(s), Some(n), Some(p)) => Some((s, n, p)),
+            _ => {
+                eprintln!("error: unexpected bench-train output:\n{text}");
+                None
+            }
+        }
+    }
+
+    /// PyTorch's step times on the batch with J by `mode`.
+    fn pytorch(&self, mode: &str) -> Option<Vec<f64>> {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_train.py");
+        let out = stdout_of(
+            Command::new(python()).arg(&script).arg(self.batch).args([
+                &self.threads.to_string(),
+                &self.steps.to_string(),
+                mode,
+                self.config,
+            ]),
+            &format!(
+                "{} {} {mode} {}",
+                python().display(),
+                script.display(),
+                self.config
+            ),
+        )?;
+        let steps = steps_of(&out);
+        if steps.is_none() {
+            eprintln!("error: {}: no step_s line", script.display());
+        }
+        steps
+    }
+}
+
+/// Times `b` in `rounds` rounds of tampkit, then PyTorch with J in closed form, then by
+/// double backward, and prints the medians over every round's steps and the range of the
+/// rounds' speed-ups; None after printing why one of them could not run.
+fn compare(b: &Bench, what: &str, rounds: usize) -> Option<()> {
+    let (mut rust, mut py) = (Vec::new(), [Vec::new(), Vec::new()]);
+    let mut ratios = [Vec::new(), Vec::new()];
+    let (mut n, mut prepare) = (0.0, Vec::new());
+    for _ in 0..rounds {
+        let (mut r, tn, p) = b.tampkit()?;
+        n = tn;
+        prepare.push(p);
+        let r_med = pct(&mut r, 0.5);
+        rust.extend(r);
+        for (i, mode) in MODES.iter().enumerate() {
+            let mut s = b.pytorch(mode)?;
+            ratios[i].push(pct(&mut s, 0.5) / r_med);
+            py[i].extend(s);
+        }
+    }
     println!(
-        "training step of the full model, {what}, design sizes, {n} transitions per batch (32 × K = 3 × T = 20), {threads} threads, {steps} steps after 3 warm-up:"
+        "training step of the full model, {what}, design sizes, {n} transitions per batch (32 × K = 3 × T = 20), {} threads, {rounds} rounds of {} steps each after 3 warm-up:",
+        b.threads, b.steps
     );
     let rust_med = pct(&mut rust, 0.5);
     println!(
         "  tampkit (closed-form J): median {:.1} ms, {:.0} transitions/s; preparing the batch's tensors {:.1} ms (once per batch, off the step)",
         rust_med * 1e3,
         n / rust_med,
-        prepare * 1e3
+        pct(&mut prepare, 0.5) * 1e3
     );
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/bench_train.py");
-    for mode in ["closed", "double"] {
-        let out = stdout_of(
-            Command::new(python()).arg(&script).arg(batch).args([
-                &threads.to_string(),
-                &steps.to_string(),
-                mode,
-                config,
-            ]),
-            &format!(
-                "{} {} {mode} {config}",
-                python().display(),
-                script.display()
-            ),
-        )?;
-        let Some(mut py) = steps_of(&out) else {
-            eprintln!("error: {}: no step_s line", script.display());
-            return None;
-        };
-        let m = pct(&mut py, 0.5);
+    for (i, mode) in MODES.iter().enumerate() {
+        let m = pct(&mut py[i], 0.5);
+        let lo = ratios[i].iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = ratios[i].iter().copied().fold(0.0f64, f64::max);
         println!(
-            "  PyTorch ({mode} J): median {:.1} ms, {:.0} transitions/s; tampkit is {:.2}× as fast",
+            "  PyTorch ({mode} J): median {:.1} ms, {:.0} transitions/s; tampkit is {:.2}× as fast ({lo:.2}–{hi:.2}× in the rounds)",
             m * 1e3,
             n / m,
             m / rust_med
