@@ -3,9 +3,9 @@
 
 Usage: mpc_feedback.py MPC_ARTIFACT_DIR [SPLIT SCENE SKELETON]
 
-Reads the transitions of one (split, scene, skeleton) of an `mpc` artifact (by default the
-first with the most rollouts) and fits Δq** = q_t** − q_{t−1} by ordinary least squares on
-q_{t−1} in five model classes, printing for each its residual as a fraction of Σ‖Δq**‖² and
+Reads the transitions of the completed rollouts of one (split, scene, skeleton) of an `mpc`
+artifact (by default the first with the most) and fits Δq** = q_t** − q_{t−1} by ordinary
+least squares on q_{t−1} in five model classes, printing for each its residual as a fraction of Σ‖Δq**‖² and
 its number of coefficients per joint:
 
 - a per-step offset a_t (the nominal path's steps, no feedback);
@@ -28,24 +28,36 @@ import numpy as np
 import pyarrow.parquet as pq
 
 
+COLUMNS = ["split", "scene", "skeleton", "rollout", "t", "q_prev", "dq"]
+
+
 def main():
+    if len(sys.argv) not in (2, 5):
+        sys.exit(__doc__)
     art = sys.argv[1]
-    rows = pq.read_table(sorted(glob.glob(f"{art}/transitions/*.parquet"))).to_pylist()
-    groups = {}
-    for r in rows:
-        groups.setdefault((r["split"], r["scene"], r["skeleton"]), []).append(r)
-    if len(sys.argv) > 4:
+    table = pq.read_table(sorted(glob.glob(f"{art}/transitions/*.parquet")), columns=COLUMNS)
+    done = pq.read_table(sorted(glob.glob(f"{art}/rollouts/*.parquet")),
+                         columns=["split", "scene", "skeleton", "rollout", "completed"]).to_pylist()
+    # Completed rollouts only: one that stopped early would leave its last steps with fewer
+    # samples, which the per-step fit matches more closely.
+    complete = {(r["split"], r["scene"], r["skeleton"]): set() for r in done}
+    for r in done:
+        if r["completed"]:
+            complete[(r["split"], r["scene"], r["skeleton"])].add(r["rollout"])
+    if len(sys.argv) == 5:
         key = (sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))
-        if key not in groups:
-            sys.exit(f"{art}: no transitions of {key}")
+        if not complete.get(key):
+            sys.exit(f"{art}: no completed rollouts of {key}")
     else:
-        key = max(sorted(groups), key=lambda k: len({r["rollout"] for r in groups[k]}))
-    g = groups[key]
+        key = max(sorted(complete), key=lambda k: len(complete[k]))
+    keys = table.select(["split", "scene", "skeleton", "rollout"]).to_pylist()
+    g = [table.slice(i, 1).to_pylist()[0] for i, r in enumerate(keys)
+         if (r["split"], r["scene"], r["skeleton"]) == key and r["rollout"] in complete[key]]
     q = np.array([r["q_prev"] for r in g])
     dq = np.array([r["dq"] for r in g])
     t = np.array([r["t"] for r in g])
     steps = np.unique(t)
-    print(f"{key}: {len({r['rollout'] for r in g})} rollouts, {len(g)} steps, {len(steps)} per rollout at most")
+    print(f"{key}: {len(complete[key])} completed rollouts, {len(g)} steps, {len(steps)} per rollout")
     onehot = (t[:, None] == steps[None]).astype(float)
     ones = np.ones((len(q), 1))
     quad = np.hstack([ones, q] + [q[:, [i]] * q[:, i:] for i in range(q.shape[1])])

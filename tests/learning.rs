@@ -9,6 +9,20 @@ use tch::{Device, Kind, Tensor};
 
 const TAMPKIT: &str = env!("CARGO_BIN_EXE_tampkit");
 
+/// libtorch's generator is one per process, and the tests of this file run on parallel
+/// threads: each seeds it and draws from it under this lock, so that its draws do not depend
+/// on what another test draws meanwhile.
+static TORCH_RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// `f`'s value, run with libtorch's generator seeded with `seed` and held by this test alone.
+fn seeded<T>(seed: i64, f: impl FnOnce() -> T) -> T {
+    let _held = TORCH_RNG
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    tch::manual_seed(seed);
+    f()
+}
+
 /// Runs the data stages of a small experiment: two scenes, the touch skeletons only, 20 noisy
 /// rollouts per feasible pair (`mpc_extra`: more lines for the `[mpc]` section).
 fn make_data(dir: &Path, mpc_extra: &str) -> pipeline::store::Artifact {
@@ -55,8 +69,7 @@ fn overfit(
 ) -> Overfit {
     let batch = dataset::Batch::collate(std::slice::from_ref(example));
     tch::set_num_threads(1);
-    tch::manual_seed(0);
-    let model = Model::new(cfg, Device::Cpu);
+    let model = seeded(0, || Model::new(cfg, Device::Cpu));
     let x = Inputs::new(&batch, 64, lc, Device::Cpu, Kind::Float);
     let mut opt = learn::adam::Adam::new(&model.vs, lr(0));
     let first = model.losses(&x, lc).dq.double_value(&[]);
@@ -166,11 +179,11 @@ fn overfit(
 /// The model and loss are the train stage's defaults, Adam's rate falling over the iterations
 /// (`lr_schedule = cosine`); TAMPKIT_OVERFIT overrides any train setting and the harness's own
 /// (see [`overfit_with`]), e.g. `TAMPKIT_OVERFIT="iters=3000"` (`cargo test --test learning
-/// overfit -- --include-ignored --nocapture`). Ignored while its 100× is not met: at this
+/// overfit_one_skeleton_and_its -- --include-ignored --nocapture`). Ignored while its 100× is not met: at this
 /// noise the MPC's steps are a time-varying feedback that no time-invariant π(q, c) fits
 /// (issue 14's notes; the test below holds the same claim at a tenth of the noise).
 #[test]
-#[ignore = "issue 14: at the data's noise L_Δq falls 35× and stalls (the MPC's feedback gains vary along the phase); the rollout's 2 cm is met"]
+#[ignore = "issue 14: at the data's noise L_Δq stalls short of 100× (the MPC's feedback gains vary along the phase); the rollout's 2 cm is met"]
 fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {
     let settings = std::env::var("TAMPKIT_OVERFIT").unwrap_or_default();
     overfit_with(&format!("lr_schedule=cosine iters=1500 {settings}"));
@@ -219,7 +232,7 @@ fn overfit_with(settings: &str) {
         .find(|s| s.split == example.split && s.scene == example.scene)
         .unwrap();
     let scene = scenes::world_scene(row);
-    // The train stage's settings (defaults, then `key=value` of TAMPKIT_OVERFIT), plus the
+    // The train stage's settings (defaults, then `key=value` of `settings`), plus the
     // harness's own: iters, warm, noise (above), and LossConfig's knobs that are no settings.
     let mut values: std::collections::BTreeMap<String, pipeline::Value> = train_stage::params()
         .into_iter()
@@ -493,8 +506,7 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
         })
         .collect();
     let (phi, _) = learn::energy::features(&qs, Kind::Float);
-    tch::manual_seed(5);
-    let c = Tensor::randn([4, 64], (Kind::Float, Device::Cpu));
+    let c = seeded(5, || Tensor::randn([4, 64], (Kind::Float, Device::Cpu)));
     let psi = tch::no_grad(|| p.model.energy().forward(&phi, &c));
     // κ and the rows it pulls, which the checkpoint does not hold: ψ's target-gain rows when
     // κ is above 0.
@@ -562,8 +574,9 @@ fn training_resumes_after_a_kill_with_the_same_bytes_and_its_checkpoint_loads_in
 /// A predictor of a plain `full` model with weights drawn from seed 3, on one thread.
 fn random_predictor() -> learn::predict::Predictor {
     tch::set_num_threads(1);
-    tch::manual_seed(3);
-    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    let model = seeded(3, || {
+        Model::new(ModelConfig::new(Variant::Full), Device::Cpu)
+    });
     learn::predict::Predictor { model, r: 2.0 }
 }
 
@@ -1024,8 +1037,9 @@ fn checkpoint_faults_are_recovered_or_clear_errors(exp: &Path, store: &Path) {
 fn scene_episodes_follow_the_least_cost_to_go_and_restart_without_the_failed_skeleton() {
     use schemas::skeletons::ActionId;
     tch::set_num_threads(1);
-    tch::manual_seed(11);
-    let model = Model::new(ModelConfig::new(Variant::Full), Device::Cpu);
+    let model = seeded(11, || {
+        Model::new(ModelConfig::new(Variant::Full), Device::Cpu)
+    });
     let pred = learn::predict::Predictor { model, r: 2.0 };
     let skeletons: Vec<Vec<ActionId>> = vec![
         vec![ActionId::TouchL],
@@ -1425,23 +1439,26 @@ fn the_pytorch_psi_matches_for_every_kind_of_gain_rows() {
         if turn {
             cfg.energy.handover_reach_m = 0.8;
         }
-        tch::manual_seed(3);
-        let mut m = Model::new(cfg, Device::Cpu);
-        m.vs.double();
-        if points {
-            // The points' weights start at zero, where φ* does not depend on them. In the
-            // names' order: the variables come in a hash map's, which differs run to run.
-            let mut vars: Vec<_> = m.vs.variables().into_iter().collect();
-            vars.sort_by(|a, b| a.0.cmp(&b.0));
-            tch::no_grad(|| {
-                for (name, t) in vars {
-                    if name.starts_with("psi.points") || name.starts_with("psi.affine") {
-                        t.shallow_clone().copy_(&(t.randn_like() * 0.5));
+        // The parameters and c from libtorch's generator, seeded.
+        let (m, c) = seeded(3, || {
+            let mut m = Model::new(cfg, Device::Cpu);
+            m.vs.double();
+            if points {
+                // The points' weights start at zero, where φ* does not depend on them. In the
+                // names' order: the variables come in a hash map's, which differs run to run.
+                let mut vars: Vec<_> = m.vs.variables().into_iter().collect();
+                vars.sort_by(|a, b| a.0.cmp(&b.0));
+                tch::no_grad(|| {
+                    for (name, t) in vars {
+                        if name.starts_with("psi.points") || name.starts_with("psi.affine") {
+                            t.shallow_clone().copy_(&(t.randn_like() * 0.5));
+                        }
                     }
-                }
-            });
-        }
-        let c = Tensor::randn([5, cfg.energy.c_width()], (Kind::Double, Device::Cpu));
+                });
+            }
+            let c = Tensor::randn([5, cfg.energy.c_width()], (Kind::Double, Device::Cpu));
+            (m, c)
+        });
         if touch {
             // Rows whose symbols have rigid targets: touchStick(end 1) held left, (end 2)
             // held right, grasp(R) held left (a handover), grasp(L) held right, and a first

@@ -33,7 +33,7 @@
 //! | `split`, `scene`, `skeleton`, `length` | utf8, u32, u32, u32 | which skeleton of which scene |
 //! | `lgp_feasible` | bool | LGP found it feasible |
 //! | `lgp_cost` | f64 | LGP's V₁* (+∞ when infeasible) |
-//! | `z_star` | f64 | the label z* the model was trained towards, exp(−V₁/τ) at train.z_temperature τ (0 when infeasible) |
+//! | `z_star` | f64 | the label the model was trained towards: the data's z* raised to 1/τ at train.z_temperature τ (0 when infeasible) |
 //! | `z` | f64 | Ω's predicted z |
 //! | `v_bar` | f64 | Ω's v̄₁ (the first phase's cost-to-go offset) |
 //! | `beta` | f64 | the training run's feasibility threshold: predicted feasible when z > beta |

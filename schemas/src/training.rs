@@ -16,7 +16,7 @@
 //! | `transitions` | u32 | their steps |
 //! | `loss` | f64 | L = L_Δq + w_z L_z + w_v L_v + L_end + w_scene L_scene, each part as below |
 //! | `l_dq` | f64 | L_Δq summed over a trajectory's steps, mean over trajectories |
-//! | `l_z` | f64 | (z − z*)², mean over examples |
+//! | `l_z` | f64 | (z − label)², mean over examples; the label is z* raised to 1/τ at the train setting `z_temperature` τ (`learn::model::z_label`) |
 //! | `l_v` | f64 | L_v summed over a trajectory's steps, mean over trajectories |
 //! | `l_end` | f64 | the rest rows' terms, weighted (an anchored ψ's w_target‖φ* − φ(q_end)‖²), mean over trajectories |
 //! | `l_scene` | f64 | Ω's auxiliary scene loss ‖g − g*‖² (m², the train setting `w_scene`), unweighted, mean over examples of their images' mean; 0 without it |

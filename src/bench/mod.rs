@@ -93,8 +93,8 @@ pub(crate) enum Bench {
     },
     /// A training step of the `full` model at the design sizes, as the train stage's defaults
     /// build it and as the paper's plain networks, in `tampkit-worker`, next to PyTorch on the
-    /// same batch (`scripts/bench_train.py`, the `.venv`'s python): medians and transitions
-    /// per second.
+    /// same batch (`scripts/bench_train.py`, the `.venv`'s python): medians, transitions per
+    /// second and the rounds' range of speed-ups.
     Train {
         #[arg(long, default_value_t = 2)]
         threads: usize,
@@ -104,8 +104,8 @@ pub(crate) enum Bench {
         /// Rounds of the three timings (tampkit, PyTorch closed form, PyTorch double
         /// backward), one after the other in each round, so that a change in the machine's
         /// speed during the benchmark reaches all three alike.
-        #[arg(long, default_value_t = 3)]
-        rounds: usize,
+        #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..))]
+        rounds: u64,
     },
     /// The executor of the eval stage: policy steps per second of a design-size model with
     /// one physics world per episode, episodes batched, in `--jobs` worker processes at once;

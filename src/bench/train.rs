@@ -50,7 +50,7 @@ fn stdout_of(cmd: &mut Command, what: &str) -> Option<String> {
     }
 }
 
-pub(super) fn run(threads: usize, steps: usize, rounds: usize) -> u8 {
+pub(super) fn run(threads: usize, steps: usize, rounds: u64) -> u8 {
     let worker = match pipeline::worker::locate_worker(None) {
         Ok(w) => w,
         Err(e) => {
@@ -76,14 +76,14 @@ pub(super) fn run(threads: usize, steps: usize, rounds: usize) -> u8 {
         ),
     ] {
         let batch = dir.path().join(format!("batch-{config}.safetensors"));
-        let bench = Bench {
+        let bench = Timing {
             worker: &worker,
             config,
             batch: &batch,
             threads,
             steps,
         };
-        if compare(&bench, what, rounds.max(1)).is_none() {
+        if compare(&bench, what, rounds).is_none() {
             return 1;
         }
     }
@@ -92,7 +92,7 @@ pub(super) fn run(threads: usize, steps: usize, rounds: usize) -> u8 {
 
 /// One configuration's timings: `config` (`defaults` or `paper`) on `threads` threads,
 /// `steps` timed steps a run.
-struct Bench<'a> {
+struct Timing<'a> {
     worker: &'a Path,
     config: &'a str,
     batch: &'a Path,
@@ -103,7 +103,7 @@ struct Bench<'a> {
 /// The two PyTorch runs, J in closed form and by double backward.
 const MODES: [&str; 2] = ["closed", "double"];
 
-impl Bench<'_> {
+impl Timing<'_> {
     /// tampkit's step times, the batch's transitions and the seconds to prepare its tensors;
     /// the worker writes the batch for the PyTorch script.
     fn tampkit(&self) -> Option<(Vec<f64>, f64, f64)> {
@@ -159,7 +159,7 @@ impl Bench<'_> {
 /// Times `b` in `rounds` rounds of tampkit, then PyTorch with J in closed form, then by
 /// double backward, and prints the medians over every round's steps and the range of the
 /// rounds' speed-ups; None after printing why one of them could not run.
-fn compare(b: &Bench, what: &str, rounds: usize) -> Option<()> {
+fn compare(b: &Timing, what: &str, rounds: u64) -> Option<()> {
     let (mut rust, mut py) = (Vec::new(), [Vec::new(), Vec::new()]);
     let mut ratios = [Vec::new(), Vec::new()];
     let (mut n, mut prepare) = (0.0, Vec::new());

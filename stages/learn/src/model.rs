@@ -125,14 +125,15 @@ pub struct LossConfig {
     /// The images show end 1 beside a grasp's stick (`dataset::image_objects`), so the scene
     /// loss labels a grasp's image with the ends too.
     pub grasp_end1: bool,
-    /// L_z's label of a feasible skeleton is z* = exp(−V₁/τ) with τ this temperature
-    /// ([`z_label`]); 1 is the paper's exp(−V₁). Infeasible skeletons keep z* = 0.
+    /// L_z's label of a feasible skeleton is the data's z* raised to 1/τ, τ this temperature
+    /// ([`z_label`]); 1 is the data's z* itself. Infeasible skeletons keep 0.
     pub z_temperature: f64,
 }
 
-/// The label L_z trains z towards for the data's z* = exp(−V₁) (0 for an infeasible skeleton)
-/// at temperature `tau`: exp(−V₁/τ) = z*^(1/τ), 0 staying 0. A τ above 1 lifts the costly
-/// feasible skeletons' labels away from the infeasible ones' 0 and keeps their order.
+/// The label L_z trains z towards for the data's z* = exp(−V₁/s) (s the lgp stage's
+/// `cost_scale`; 0 for an infeasible skeleton) at temperature `tau`: z*^(1/τ) = exp(−V₁/(sτ)),
+/// 0 staying 0. A τ above 1 lifts the costly feasible skeletons' labels away from the
+/// infeasible ones' 0 and keeps their order.
 pub fn z_label(z_star: f64, tau: f64) -> f64 {
     if tau == 1.0 || z_star <= 0.0 {
         z_star
@@ -637,6 +638,7 @@ pub struct Inputs {
     pub geometry: Option<(Tensor, Tensor)>,
     pub action_ids: Tensor,
     pub lengths: Vec<i64>,
+    /// L_z's label per example: [`z_label`] of the data's z* at [`LossConfig::z_temperature`].
     pub z_star: Tensor,
     pub feasible: Tensor,
     pub n_traj: i64,

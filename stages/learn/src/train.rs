@@ -804,4 +804,22 @@ mod tests {
         );
         assert!((1..=15).all(|e| epoch_lr(&flat, e) == 2e-3));
     }
+
+    /// Claimed: the stage's `z_temperature` setting reaches the loss (a dropped field would
+    /// leave LossConfig's default 1).
+    #[test]
+    fn the_z_temperature_setting_reaches_the_loss() {
+        let mut values: std::collections::BTreeMap<String, pipeline::Value> = train_stage::params()
+            .into_iter()
+            .map(|p| (p.key.to_string(), p.default))
+            .collect();
+        values.insert("z_temperature".into(), pipeline::Value::Float(2.5));
+        let cfg = TrainConfig::from_config(&StageConfig {
+            stage: NAME.into(),
+            values,
+            seed: 0,
+        })
+        .unwrap();
+        assert_eq!(loss_config(&cfg).z_temperature, 2.5);
+    }
 }

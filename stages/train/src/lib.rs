@@ -470,7 +470,7 @@ pub fn params() -> Vec<ParamSpec> {
             "Adam's rate over the epochs: `constant`, lr throughout; `cosine`, epoch e of E at lr·½(1 + cos(π(e − 1)/E)), lr in the first and about lr·π²/(4E²) in the last (learn::train::epoch_lr)",
         )
         .unkeyed_at_default(),
-        // z regresses z* = exp(−V₁) of feasible skeletons and 0 of infeasible ones, so where
+        // At z_temperature 1, z regresses z* = exp(−V₁) of feasible skeletons and 0 of infeasible ones, so where
         // the network is unsure it predicts about P(feasible)·E[z* | feasible] (≈ 0.65 on the
         // medium data): 0.25 splits such cases near even odds, and it is below z* of 99 % of
         // the feasible skeletons (0.5 would be below 83 %).
@@ -481,15 +481,15 @@ pub fn params() -> Vec<ParamSpec> {
             0.25,
             "feasibility threshold: a skeleton is predicted feasible when z > beta",
         ),
-        // The medium data's costly feasible skeletons have z* down to 0.26, next to the
-        // infeasible ones' 0 and to β: most of Table I's misses are such skeletons (issue 14's
-        // notes). Out of the key at its default, the paper's exp(−V₁).
+        // Costly feasible skeletons have labels near the infeasible ones' 0 and near β, and
+        // Table I's misses are mostly such skeletons (issue 14's notes). Out of the key at its
+        // default, the paper's label.
         ParamSpec::float(
             "z_temperature",
             0.01,
             100.0,
             1.0,
-            "τ of L_z's label for a feasible skeleton, z* = exp(−V₁/τ) (1: the paper's exp(−V₁)); infeasible ones keep 0, and z > beta still classifies",
+            "τ of L_z's label for a feasible skeleton: the data's z* = exp(−V₁) raised to 1/τ, exp(−V₁/τ) (1: the paper's label); infeasible ones keep 0, and z > beta still classifies",
         )
         .unkeyed_at_default(),
         ParamSpec::float(
@@ -510,9 +510,8 @@ pub fn params() -> Vec<ParamSpec> {
         ParamSpec::float("w_z", 0.0, 1e6, 1.0, "weight of L_z (feasibility)"),
         // 0.001: L_v's residuals are O(0.1) a step against L_Δq's O(1e-3), and a time-invariant
         // E cannot have both the slope of the time-varying v** and the one the policy needs,
-        // so a larger weight holds L_Δq up (overfitting one skeleton: at 0.01 L_Δq falls 2.6×,
-        // at 0.001 by over 200×; on the medium data at 0.1 it stays 15 % above w_v = 0) and
-        // Ω's z at the constant prediction (issue 14's notes).
+        // so a larger weight holds L_Δq up (in the overfitting check and on the medium data)
+        // and Ω's z at the constant prediction (issue 14's notes).
         ParamSpec::float("w_v", 0.0, 1e6, 0.001, "weight of L_v (cost-to-go)"),
         ParamSpec::float(
             "v_delta",
