@@ -179,9 +179,10 @@ fn overfit(
 /// The model and loss are the train stage's defaults, Adam's rate falling over the iterations
 /// (`lr_schedule = cosine`); TAMPKIT_OVERFIT overrides any train setting and the harness's own
 /// (see [`overfit_with`]), e.g. `TAMPKIT_OVERFIT="iters=3000"` (`cargo test --test learning
-/// overfit_one_skeleton_and_its -- --include-ignored --nocapture`). Ignored while its 100× is not met: at this
-/// noise the MPC's steps are a time-varying feedback that no time-invariant π(q, c) fits
-/// (issue 14's notes; the test below holds the same claim at a tenth of the noise).
+/// overfit_one_skeleton_and_its -- --include-ignored --nocapture`). Ignored while its 100× is
+/// not met: at this noise the MPC's steps are a time-varying feedback that no time-invariant
+/// π(q, c) fits (issue 14's notes; the test below holds the same claim at a tenth of the
+/// noise).
 #[test]
 #[ignore = "issue 14: at the data's noise L_Δq stalls short of 100× (the MPC's feedback gains vary along the phase); the rollout's 2 cm is met"]
 fn the_networks_overfit_one_skeleton_and_its_controller_touches_the_goal() {

@@ -777,21 +777,13 @@ mod tests {
     /// lr·½(1 + cos(π(E − 1)/E)) in the last; the constant one keeps lr.
     #[test]
     fn the_cosine_schedule_falls_from_lr_every_epoch() {
+        use pipeline::Value;
         let cfg = |schedule: &str| {
-            let mut values: std::collections::BTreeMap<String, pipeline::Value> =
-                train_stage::params()
-                    .into_iter()
-                    .map(|p| (p.key.to_string(), p.default))
-                    .collect();
-            values.insert("lr_schedule".into(), pipeline::Value::Str(schedule.into()));
-            values.insert("epochs".into(), pipeline::Value::Int(15));
-            values.insert("lr".into(), pipeline::Value::Float(2e-3));
-            TrainConfig::from_config(&StageConfig {
-                stage: NAME.into(),
-                values,
-                seed: 0,
-            })
-            .unwrap()
+            config_with(&[
+                ("lr_schedule", Value::Str(schedule.into())),
+                ("epochs", Value::Int(15)),
+                ("lr", Value::Float(2e-3)),
+            ])
         };
         let (cos, flat) = (cfg("cosine"), cfg("constant"));
         let rates: Vec<f64> = (1..=15).map(|e| epoch_lr(&cos, e)).collect();
@@ -809,17 +801,25 @@ mod tests {
     /// leave LossConfig's default 1).
     #[test]
     fn the_z_temperature_setting_reaches_the_loss() {
+        let cfg = config_with(&[("z_temperature", pipeline::Value::Float(2.5))]);
+        assert_eq!(loss_config(&cfg).z_temperature, 2.5);
+    }
+
+    /// The train stage's config from its defaults with `set` in their place, as the stage
+    /// reads it.
+    fn config_with(set: &[(&str, pipeline::Value)]) -> TrainConfig {
         let mut values: std::collections::BTreeMap<String, pipeline::Value> = train_stage::params()
             .into_iter()
             .map(|p| (p.key.to_string(), p.default))
             .collect();
-        values.insert("z_temperature".into(), pipeline::Value::Float(2.5));
-        let cfg = TrainConfig::from_config(&StageConfig {
+        for (k, v) in set {
+            values.insert((*k).into(), v.clone());
+        }
+        TrainConfig::from_config(&StageConfig {
             stage: NAME.into(),
             values,
             seed: 0,
         })
-        .unwrap();
-        assert_eq!(loss_config(&cfg).z_temperature, 2.5);
+        .unwrap()
     }
 }

@@ -56,7 +56,7 @@ pub struct TrainConfig {
     /// `constant`, or `cosine`: epoch e of E trains at lr·½(1 + cos(π(e − 1)/E)).
     pub lr_schedule: String,
     pub beta: f64,
-    /// τ of L_z's label exp(−V₁/τ) (`learn::model::z_label`).
+    /// τ of L_z's label z*^(1/τ) (`learn::model::z_label`).
     pub z_temperature: f64,
     pub r: f64,
     pub eta: f64,
@@ -470,10 +470,11 @@ pub fn params() -> Vec<ParamSpec> {
             "Adam's rate over the epochs: `constant`, lr throughout; `cosine`, epoch e of E at lr·½(1 + cos(π(e − 1)/E)), lr in the first and about lr·π²/(4E²) in the last (learn::train::epoch_lr)",
         )
         .unkeyed_at_default(),
-        // At z_temperature 1, z regresses z* = exp(−V₁) of feasible skeletons and 0 of infeasible ones, so where
-        // the network is unsure it predicts about P(feasible)·E[z* | feasible] (≈ 0.65 on the
-        // medium data): 0.25 splits such cases near even odds, and it is below z* of 99 % of
-        // the feasible skeletons (0.5 would be below 83 %).
+        // At z_temperature 1, z regresses z* = exp(−V₁) of feasible skeletons and 0 of
+        // infeasible ones, so where the network is unsure it predicts about
+        // P(feasible)·E[z* | feasible] (≈ 0.65 on the medium data): 0.25 splits such cases near
+        // even odds, and it is below z* of 99 % of the feasible skeletons (0.5 would be below
+        // 83 %).
         ParamSpec::float(
             "beta",
             1e-6,
